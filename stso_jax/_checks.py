@@ -1,0 +1,50 @@
+"""Input validation that runs before anything is traced or compiled.
+
+Every check raises ``ValueError`` with a message that names the parameter and the allowed range,
+so a user sees what to change instead of an XLA shape error.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Iterable
+
+
+def positive(name: str, value: float) -> float:
+    """Return ``value`` if it is a finite number > 0, else raise naming ``name``."""
+    if not _is_real(value) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
+
+
+def non_negative(name: str, value: float) -> float:
+    """Return ``value`` if it is a finite number >= 0, else raise naming ``name``."""
+    if not _is_real(value) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return value
+
+
+def positive_int(name: str, value: int, minimum: int = 1) -> int:
+    """Return ``value`` if it is an integer >= ``minimum``, else raise naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def one_of(name: str, value: str, allowed: Iterable[str]) -> str:
+    """Return ``value`` if it is one of ``allowed``, else raise naming ``name``."""
+    allowed = tuple(allowed)
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+    return value
+
+
+def shape(name: str, actual: tuple[int, ...], expected: tuple[int, ...]) -> None:
+    """Raise naming ``name`` unless ``actual == expected``."""
+    if tuple(actual) != tuple(expected):
+        raise ValueError(f"{name} must have shape {tuple(expected)}, got {tuple(actual)}")
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)

@@ -1,0 +1,167 @@
+"""Actuators: how ``N`` control signals become a force field ``Phi`` on the grid.
+
+Linear actuation (paper eq. finite_actuation): ``Phi_n(xi) = sum_i m_i(xi; x) u_{n,i}`` with
+``u_n = gain * policy(X_n)``. The footprints ``m_i`` depend on the actuator parameters, which
+live in the design pytree as ``{"position": (N, ndim), "width": (N,)}`` (same length units as
+the grid). With the Gram matrix ``M_ik = sum_j m_i(xi_j) m_k(xi_j) dV`` and the projections
+``b_{n,i} = sum_j m_i(xi_j) dW_n(j) dV`` the Girsanov terms are exact quadratures:
+
+    N = sum_n sum_j Phi_n(j) dW_n(j) dV = sum_n u_n . b_n,
+    P = sum_n sum_j Phi_n(j)^2 dV dt   = sum_n u_n^T M u_n dt.
+
+An actuation model is static (grid, count, gain, initial box); its parameters are traced. The
+engine calls :meth:`AbstractActuation.prepare` once per rollout and
+:meth:`AbstractActuation.force` once per step, so nonlinear actuation (forces that depend on the
+state, e.g. a muscle changing rest lengths) fits the same interface.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.grid import Grid
+
+Params = dict
+
+
+class AbstractActuation(abc.ABC):
+    """Static description of ``n_actuators`` actuators on ``grid``.
+
+    Args:
+        grid: the grid the positions snap to (the SPDE's grid, or a particle lattice).
+        n_actuators: N >= 1.
+        gain: fixed scale on the policy output, ``u = gain * policy(X)`` (> 0).
+        width: initial footprint width (> 0, length units).
+        init_low, init_high: initial positions are drawn uniformly in
+            ``[init_low * L, init_high * L]`` per axis (fractions of the side lengths, in [0, 1]).
+        n_noise_channels: number of channels the force has (``len(spde.noise_channels)``).
+        channel: which of those channels the footprint force enters.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        n_actuators: int,
+        *,
+        gain: float = 1.0,
+        width: float | None = None,
+        init_low: float = 0.4,
+        init_high: float = 0.6,
+        n_noise_channels: int = 1,
+        channel: int = 0,
+    ):
+        if not isinstance(grid, Grid):
+            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        self.grid = grid
+        self.n_actuators = _checks.positive_int("n_actuators", n_actuators)
+        self.gain = float(_checks.positive("gain", gain))
+        self.width = float(_checks.positive("width", width if width is not None else 2 * grid.dx))
+        for name, value in (("init_low", init_low), ("init_high", init_high)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(
+                    f"{name} must be in [0, 1] (a fraction of the domain), got {value}"
+                )
+        if init_low > init_high:
+            raise ValueError(f"init_low must be <= init_high, got {init_low} > {init_high}")
+        self.init_low, self.init_high = float(init_low), float(init_high)
+        self.n_noise_channels = _checks.positive_int("n_noise_channels", n_noise_channels)
+        if not 0 <= channel < n_noise_channels:
+            raise ValueError(f"channel must be in [0, {n_noise_channels - 1}], got {channel}")
+        self.channel = channel
+
+    @property
+    def force_shape(self) -> tuple[int, ...]:
+        """Shape of ``Phi``: ``(n_noise_channels, *grid.shape)``."""
+        return (self.n_noise_channels, *self.grid.shape)
+
+    def init_params(self, key: jax.Array) -> Params:
+        """Initial parameters: uniform positions in the initial box, all widths ``width``."""
+        lengths = jnp.asarray(self.grid.lengths)
+        unit = jax.random.uniform(
+            key, (self.n_actuators, self.grid.ndim), minval=self.init_low, maxval=self.init_high
+        )
+        position = jnp.clip(unit * lengths, self.grid.lower, self.grid.upper)
+        return {"position": position, "width": jnp.full((self.n_actuators,), self.width)}
+
+    def check_params(self, params: Params) -> None:
+        """Host-side check of concrete parameters; raises ``ValueError`` naming the problem."""
+        position = np.asarray(params["position"])
+        _checks.shape("actuators.position", position.shape, (self.n_actuators, self.grid.ndim))
+        if not np.all(self.grid.contains(position)):
+            raise ValueError(
+                "actuators.position must lie inside the grid's node range "
+                f"[{self.grid.lower.tolist()}, {self.grid.upper.tolist()}], got {position.tolist()}"
+            )
+        width = np.asarray(params["width"])
+        _checks.shape("actuators.width", width.shape, (self.n_actuators,))
+        if not np.all(width > 0):
+            raise ValueError(f"actuators.width must be > 0, got {width.tolist()}")
+
+    @abc.abstractmethod
+    def prepare(self, params: Params):
+        """Per-rollout precomputation from the (traced) parameters, e.g. the footprints."""
+
+    @abc.abstractmethod
+    def force(self, prepared, u: jax.Array, x: jax.Array) -> jax.Array:
+        """``Phi`` of shape ``force_shape`` from controls ``u`` (N,) (gain applied) and state x."""
+
+
+class FootprintActuation(AbstractActuation):
+    """Linear actuation ``Phi = m(x)^T u`` on one channel; subclasses define the footprint."""
+
+    @abc.abstractmethod
+    def footprints(self, params: Params) -> jax.Array:
+        """``m``, shape ``(N, *grid.shape)``."""
+
+    def prepare(self, params):
+        return self.footprints(params)
+
+    def force(self, prepared, u, x):
+        field = jnp.tensordot(u, prepared, axes=1)
+        return jnp.zeros(self.force_shape, field.dtype).at[self.channel].set(field)
+
+
+class GaussianActuation(FootprintActuation):
+    """``m_i(xi) = exp(-|xi - x_i|^2 / (2 s_i^2))``: smooth in positions and widths."""
+
+    def footprints(self, params):
+        points = jnp.asarray(self.grid.points, dtype=params["position"].dtype)
+        offset = points[None] - params["position"].reshape(
+            (self.n_actuators,) + (1,) * self.grid.ndim + (self.grid.ndim,)
+        )
+        width = params["width"].reshape((self.n_actuators,) + (1,) * self.grid.ndim)
+        return jnp.exp(-jnp.sum(offset**2, axis=-1) / (2.0 * width**2))
+
+
+class IndicatorActuation(FootprintActuation):
+    """``m_i(xi) = 1`` if ``max_k |xi_k - x_ik| <= s_i`` else 0 (a box of half-width ``s_i``).
+
+    Piecewise constant in the parameters: its gradient with respect to positions and widths is
+    zero almost everywhere, so only a gradient-free or grid-snapped search moves such actuators.
+    """
+
+    def footprints(self, params):
+        points = jnp.asarray(self.grid.points, dtype=params["position"].dtype)
+        offset = points[None] - params["position"].reshape(
+            (self.n_actuators,) + (1,) * self.grid.ndim + (self.grid.ndim,)
+        )
+        width = params["width"].reshape((self.n_actuators,) + (1,) * self.grid.ndim)
+        inside = jnp.max(jnp.abs(offset), axis=-1) <= width * (1 + 1e-6)
+        return inside.astype(points.dtype)
+
+
+def gram_matrix(footprints: jax.Array, dV: float) -> jax.Array:
+    """``M_ik = sum_j m_i(xi_j) m_k(xi_j) dV``; footprints ``(N, *grid)`` -> ``(N, N)``."""
+    flat = footprints.reshape(footprints.shape[0], -1)
+    return flat @ flat.T * dV
+
+
+def project(footprints: jax.Array, field: jax.Array, dV: float) -> jax.Array:
+    """``b_i = sum_j m_i(xi_j) field(j) dV``; footprints ``(N, *grid)``, field ``grid`` -> (N,)."""
+    flat = footprints.reshape(footprints.shape[0], -1)
+    return flat @ field.reshape(-1) * dV

@@ -1,0 +1,153 @@
+"""Finite-difference operators on a :class:`~stso_jax.grid.Grid`, as pure stencil functions.
+
+Every operator takes one field ``u`` of shape ``grid.shape`` (no batch axis; ``jax.vmap`` for
+batches) and returns a field of the same shape. Boundary values enter through one ghost layer:
+
+* Dirichlet, value ``g``: the ghost node *is* the boundary vertex, ``u_ghost = g``.
+* Neumann, outward normal derivative ``q`` on the cell face: ``u_ghost = u_edge + q dx``
+  (``q = 0`` is the mirror, a zero-flux wall).
+* Periodic: the ghost is the node on the opposite side; ``values`` must be 0.
+
+``values`` is a scalar (all sides), a ``(low, high)`` pair (1D), or one pair per axis.
+Operators are affine in ``u``: ``op(u) = op(u, values=0) + op(0, values)``; the first part is
+linear, which is what the implicit solvers factorise (:func:`dense_matrix`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax.grid import Grid
+
+BoundaryValues = float | tuple[float, float] | tuple[tuple[float, float], ...]
+
+
+def boundary_pairs(grid: Grid, values: BoundaryValues = 0.0) -> tuple[tuple[float, float], ...]:
+    """Normalise ``values`` to one ``(low, high)`` pair per axis of ``grid``."""
+    if np.ndim(values) == 0:
+        pairs = ((float(values), float(values)),) * grid.ndim
+    elif grid.ndim == 1 and np.shape(values) == (2,):
+        pairs = ((float(values[0]), float(values[1])),)
+    elif np.shape(values) == (grid.ndim, 2):
+        pairs = tuple((float(lo), float(hi)) for lo, hi in values)
+    else:
+        raise ValueError(
+            f"boundary values must be a scalar, a (low, high) pair in 1D, or {grid.ndim} pairs; "
+            f"got {values!r}"
+        )
+    if grid.boundary == "periodic" and any(v != 0.0 for pair in pairs for v in pair):
+        raise ValueError(f"boundary values must be 0 on a periodic grid, got {values!r}")
+    return pairs
+
+
+def pad(u: jax.Array, grid: Grid, axis: int, values: BoundaryValues = 0.0) -> jax.Array:
+    """``u`` with one ghost node on each side of ``axis``; shape grows by 2 along ``axis``."""
+    _check_field(u, grid)
+    low, high = boundary_pairs(grid, values)[axis]
+    first = jax.lax.index_in_dim(u, 0, axis, keepdims=True)
+    last = jax.lax.index_in_dim(u, u.shape[axis] - 1, axis, keepdims=True)
+    h = grid.spacing[axis]
+    if grid.boundary == "dirichlet":
+        ghost_low = jnp.full_like(first, low)
+        ghost_high = jnp.full_like(last, high)
+    elif grid.boundary == "neumann":
+        ghost_low = first + low * h
+        ghost_high = last + high * h
+    else:
+        ghost_low, ghost_high = last, first
+    return jnp.concatenate([ghost_low, u, ghost_high], axis=axis)
+
+
+def second_derivative(
+    u: jax.Array, grid: Grid, axis: int = 0, values: BoundaryValues = 0.0
+) -> jax.Array:
+    """Central second difference ``(u_{j+1} - 2 u_j + u_{j-1}) / h^2`` along ``axis``."""
+    p = pad(u, grid, axis, values)
+    n = u.shape[axis]
+    left = jax.lax.slice_in_dim(p, 0, n, axis=axis)
+    right = jax.lax.slice_in_dim(p, 2, n + 2, axis=axis)
+    return (left - 2.0 * u + right) / grid.spacing[axis] ** 2
+
+
+def laplacian(u: jax.Array, grid: Grid, values: BoundaryValues = 0.0) -> jax.Array:
+    """Standard (3-point in 1D, 5-point in 2D) Laplacian, second order in the spacing."""
+    return sum(second_derivative(u, grid, axis, values) for axis in range(grid.ndim))
+
+
+def derivative(
+    u: jax.Array,
+    grid: Grid,
+    axis: int = 0,
+    values: BoundaryValues = 0.0,
+    scheme: str = "central",
+) -> jax.Array:
+    """First derivative along ``axis``.
+
+    ``scheme``: ``"central"`` ``(u_{j+1} - u_{j-1}) / 2h`` (second order), ``"backward"``
+    ``(u_j - u_{j-1}) / h`` or ``"forward"`` ``(u_{j+1} - u_j) / h`` (first order, for upwinding).
+    """
+    if scheme not in ("central", "backward", "forward"):
+        raise ValueError(f"scheme must be 'central', 'backward' or 'forward', got {scheme!r}")
+    p = pad(u, grid, axis, values)
+    n = u.shape[axis]
+    left = jax.lax.slice_in_dim(p, 0, n, axis=axis)
+    right = jax.lax.slice_in_dim(p, 2, n + 2, axis=axis)
+    h = grid.spacing[axis]
+    if scheme == "central":
+        return (right - left) / (2.0 * h)
+    if scheme == "backward":
+        return (u - left) / h
+    return (right - u) / h
+
+
+def biharmonic_simply_supported(u: jax.Array, grid: Grid) -> jax.Array:
+    """``u_xxxx`` for a simply supported beam or plate: ``u = 0`` and ``u_xx = 0`` on the boundary.
+
+    With both conditions the ghost values are odd reflections, so the operator is the square of
+    the homogeneous Dirichlet Laplacian; its eigenvalues are ``lambda_k^2`` with
+    ``lambda_k = (4 / dx^2) sin^2(k pi / (2 (n + 1)))`` -> ``(k pi / a)^4``. Needs a Dirichlet grid.
+    """
+    if grid.boundary != "dirichlet":
+        raise ValueError(
+            f"biharmonic_simply_supported needs a grid with boundary='dirichlet', "
+            f"got {grid.boundary!r}"
+        )
+    return laplacian(laplacian(u, grid), grid)
+
+
+def dense_matrix(linear_fn, in_shape: tuple[int, ...]) -> np.ndarray:
+    """Matrix of a *linear* map on arrays of ``in_shape``, built from its action on unit vectors.
+
+    Returns a float64 ``(out_size, in_size)`` array with ``fn(u).ravel() == M @ u.ravel()``.
+    Evaluated eagerly in float64; call it outside ``jit``.
+    """
+    size = int(np.prod(in_shape))
+    with jax.enable_x64(True):
+        basis = jnp.eye(size, dtype=jnp.float64).reshape(size, *in_shape)
+        columns = jax.vmap(linear_fn)(basis)
+        columns = np.asarray(columns, dtype=np.float64).reshape(size, -1)
+    return columns.T
+
+
+def _check_field(u: jax.Array, grid: Grid) -> None:
+    if tuple(u.shape) != grid.shape:
+        raise ValueError(
+            f"field must have the grid's shape {grid.shape}, got {tuple(u.shape)}; "
+            "operators act on one field, use jax.vmap for batches"
+        )
+
+
+def axis_grid(grid: Grid, axis: int) -> Grid:
+    """The 1D grid along ``axis`` of ``grid`` (same node count, length and boundary)."""
+    return Grid((grid.shape[axis],), (grid.lengths[axis],), grid.boundary)
+
+
+def second_difference_matrix(grid: Grid, axis: int = 0) -> np.ndarray:
+    """Matrix of the homogeneous second difference along ``axis``, ``(n_axis, n_axis)`` float64.
+
+    Symmetric for every boundary type; the 1D factor of a separable Laplacian.
+    """
+    line = axis_grid(grid, axis)
+    return dense_matrix(lambda u: second_derivative(u, line), line.shape)

@@ -1,0 +1,145 @@
+"""Optimisers for the design pytree: optax, partitioned by parameter group, with grid snap.
+
+``make_optimizer`` builds ``optax.partition`` over three groups — policy weights, actuator
+positions, actuator widths — each with its own Adam learning rate. Positions then pass through
+:func:`grid_snap`, widths through :func:`keep_at_least`.
+
+Grid snap (paper §6.3, DESIGN.md §2). The system only sees positions on grid nodes. With
+``mode="virtual"`` the transform keeps a continuous virtual position ``v`` in its state:
+``v <- clip(v + update)``, applied position ``x_p = snap(v)``, and it returns
+``x_p_new - x_p_old``, so ``optax.apply_updates`` keeps the design on the grid while ``v``
+accumulates sub-cell progress. ``mode="round"`` is the older rule the paper improves on,
+``x_p <- snap(clip(x_p + update))`` (an update below half a cell never moves it);
+``mode="none"`` only clips to the node range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from stso_jax import _checks
+from stso_jax.grid import Grid
+
+SNAP_MODES = ("virtual", "round", "none")
+
+
+class GridSnapState(NamedTuple):
+    """State of :func:`grid_snap` with ``mode="virtual"``: ``v``, same tree as the positions."""
+
+    virtual: optax.Params
+
+
+def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation:
+    """Keep positions ``(..., ndim)`` on the nodes of ``grid`` (see the module docstring).
+
+    Must be the last transform of the position chain: it turns a step into the difference of
+    two snapped positions. Needs ``params`` in ``update``.
+    """
+    _checks.one_of("snap", mode, SNAP_MODES)
+
+    def clip(position):
+        return jnp.clip(
+            position,
+            jnp.asarray(grid.lower, position.dtype),
+            jnp.asarray(grid.upper, position.dtype),
+        )
+
+    def init_fn(params):
+        if mode == "virtual":
+            return GridSnapState(virtual=jax.tree.map(jnp.asarray, params))
+        return optax.EmptyState()
+
+    def update_fn(updates, state, params=None):
+        if params is None:
+            raise ValueError("grid_snap needs the current params in update()")
+        if mode == "virtual":
+            virtual = jax.tree.map(lambda v, u: clip(v + u), state.virtual, updates)
+            target = jax.tree.map(grid.snap, virtual)
+            state = GridSnapState(virtual=virtual)
+        elif mode == "round":
+            target = jax.tree.map(lambda p, u: grid.snap(clip(p + u)), params, updates)
+        else:
+            target = jax.tree.map(lambda p, u: clip(p + u), params, updates)
+        return jax.tree.map(lambda new, old: new - old, target, params), state
+
+    return optax.GradientTransformation(init_fn, update_fn)
+
+
+def keep_at_least(minimum: float) -> optax.GradientTransformation:
+    """Project ``params + update`` onto ``[minimum, inf)`` (keeps widths positive)."""
+    _checks.positive("min_width", minimum)
+
+    def update_fn(updates, state, params=None):
+        if params is None:
+            raise ValueError("keep_at_least needs the current params in update()")
+        return jax.tree.map(lambda u, p: jnp.maximum(p + u, minimum) - p, updates, params), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update_fn)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerConfig:
+    """Adam learning rates per parameter group and the grid-snap rule.
+
+    Attributes:
+        policy_lr: policy learning rate (>= 0; 0 freezes the policy).
+        position_lr: actuator position learning rate, length units per step (>= 0; 0 freezes).
+        width_lr: actuator width learning rate (>= 0; 0 freezes the widths).
+        snap: ``"virtual"``, ``"round"`` or ``"none"``.
+        min_width: smallest width (> 0); None means half the smallest grid spacing.
+        b1, b2: Adam moment decay rates, in [0, 1).
+    """
+
+    policy_lr: float = 1e-3
+    position_lr: float = 1e-2
+    width_lr: float = 0.0
+    snap: str = "virtual"
+    min_width: float | None = None
+    b1: float = 0.9
+    b2: float = 0.999
+
+    def __post_init__(self):
+        for name in ("policy_lr", "position_lr", "width_lr"):
+            _checks.non_negative(name, getattr(self, name))
+        _checks.one_of("snap", self.snap, SNAP_MODES)
+        if self.min_width is not None:
+            _checks.positive("min_width", self.min_width)
+        for name in ("b1", "b2"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {value!r}")
+
+
+def design_labels(design) -> dict:
+    """Group label per leaf: ``"policy"``, ``"position"`` or ``"width"``."""
+    return {
+        "policy": jax.tree.map(lambda _: "policy", design["policy"]),
+        "actuators": {name: name for name in design["actuators"]},
+    }
+
+
+def make_optimizer(grid: Grid, config: OptimizerConfig = OptimizerConfig()):
+    """The design optimiser: Adam per group, grid snap on positions, a floor on widths.
+
+    Args:
+        grid: the grid actuator positions snap to.
+        config: learning rates and snap rule.
+    """
+
+    def adam(lr):
+        if lr == 0:
+            return optax.set_to_zero()
+        return optax.adam(lr, b1=config.b1, b2=config.b2)
+
+    min_width = config.min_width if config.min_width is not None else 0.5 * min(grid.spacing)
+    transforms = {
+        "policy": adam(config.policy_lr),
+        "position": optax.chain(adam(config.position_lr), grid_snap(grid, config.snap)),
+        "width": optax.chain(adam(config.width_lr), keep_at_least(min_width)),
+    }
+    return optax.partition(transforms, design_labels)

@@ -1,0 +1,90 @@
+"""Policy networks ``u = phi(X [, t]; Theta)``: one output per actuator.
+
+A policy takes one state of shape ``(n_channels, *grid.shape)`` and the normalised time
+``t / T`` in [0, 1] (ignored unless ``use_time``) and returns ``(n_outputs,)`` values; the
+actuation gain turns them into physical controls. Weights use Xavier (Glorot uniform)
+initialisation, biases zero, as in the paper; parameters take JAX's default float type (float32,
+or float64 under ``jax.enable_x64``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+xavier = nn.initializers.xavier_uniform()
+
+
+def _float() -> jnp.dtype:
+    return jnp.result_type(float)
+
+
+class MLP(nn.Module):
+    """Fully connected ReLU network on the flattened state.
+
+    Attributes:
+        n_outputs: number of actuators N.
+        hidden: hidden layer widths (the paper uses two layers).
+        zero_init_output: start with a zero output layer (zero control at iteration 0).
+        use_time: append ``t / T`` to the input for a time-varying policy.
+    """
+
+    n_outputs: int
+    hidden: Sequence[int] = (64, 64)
+    zero_init_output: bool = False
+    use_time: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        h = jnp.ravel(x)
+        if self.use_time:
+            h = jnp.concatenate([h, jnp.reshape(jnp.asarray(t, h.dtype), (1,))])
+        for width in self.hidden:
+            h = nn.relu(nn.Dense(width, kernel_init=xavier, param_dtype=_float())(h))
+        out_init = nn.initializers.zeros if self.zero_init_output else xavier
+        return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)
+
+
+class CNN(nn.Module):
+    """Convolutional ReLU network for fields with channels (paper §8.2).
+
+    ``conv -> relu -> max-pool -> conv -> relu -> max-pool -> [dense -> relu]* -> dense``,
+    with 3-wide kernels and 2-wide pools ("SAME" padding, so small grids such as a 3 x 9
+    particle lattice still pool twice). Works on 1D and 2D grids; the channels of the state
+    become the input feature maps.
+
+    Attributes:
+        n_outputs: number of actuators N.
+        features: channels of the two convolutions.
+        hidden: widths of dense layers between the last pool and the output (default none).
+        zero_init_output: start with a zero output layer (the soft limb does).
+        use_time: append ``t / T`` to the flattened features before the dense layers.
+    """
+
+    n_outputs: int
+    features: Sequence[int] = (8, 16)
+    hidden: Sequence[int] = ()
+    zero_init_output: bool = False
+    use_time: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        ndim = x.ndim - 1
+        h = jnp.moveaxis(x, 0, -1)[None]  # (1, *grid, channels)
+        for width in self.features:
+            h = nn.relu(
+                nn.Conv(
+                    width, (3,) * ndim, padding="SAME", kernel_init=xavier, param_dtype=_float()
+                )(h)
+            )
+            h = nn.max_pool(h, (2,) * ndim, strides=(2,) * ndim, padding="SAME")
+        h = jnp.ravel(h)
+        if self.use_time:
+            h = jnp.concatenate([h, jnp.reshape(jnp.asarray(t, h.dtype), (1,))])
+        for width in self.hidden:
+            h = nn.relu(nn.Dense(width, kernel_init=xavier, param_dtype=_float())(h))
+        out_init = nn.initializers.zeros if self.zero_init_output else xavier
+        return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)

@@ -1,0 +1,115 @@
+"""A control problem: the static things one STSO run needs, and the design pytree it optimises.
+
+The design is one pytree, so one ``jax.grad`` and one optax update serve policy and actuators::
+
+    {"policy": <flax params>, "actuators": {"position": (N, ndim), "width": (N,)}}
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from stso_jax import _checks
+from stso_jax.actuation import AbstractActuation
+from stso_jax.cost import AbstractCost
+from stso_jax.spde.base import AbstractSPDE
+
+Design = dict
+
+
+class Problem:
+    """SPDE, actuation model, policy network, state cost, horizon and temperature ``rho``.
+
+    Args:
+        spde: the controlled SPDE (its ``dt`` is the control and cost interval).
+        actuation: the actuator model; its force must have the SPDE's noise shape.
+        policy: a flax module ``(x, t / T) -> (N,)``.
+        cost: the state cost.
+        horizon: final time ``T`` (> 0), a whole number of steps ``dt``.
+        rho: inverse temperature (> 0); the noise enters as ``rho^{-1/2} dW``.
+        name: a label for logs and plots.
+    """
+
+    def __init__(
+        self,
+        spde: AbstractSPDE,
+        actuation: AbstractActuation,
+        policy: nn.Module,
+        cost: AbstractCost,
+        *,
+        horizon: float,
+        rho: float,
+        name: str = "problem",
+    ):
+        for label, value, kind in (
+            ("spde", spde, AbstractSPDE),
+            ("actuation", actuation, AbstractActuation),
+            ("policy", policy, nn.Module),
+            ("cost", cost, AbstractCost),
+        ):
+            if not isinstance(value, kind):
+                raise ValueError(f"{label} must be a {kind.__name__}, got {type(value).__name__}")
+        if actuation.force_shape != spde.noise_shape:
+            raise ValueError(
+                f"actuation force shape {actuation.force_shape} must equal the SPDE's noise "
+                f"shape {spde.noise_shape} (channels where control and noise enter x grid)"
+            )
+        self.horizon = float(_checks.positive("horizon", horizon))
+        self.rho = float(_checks.positive("rho", rho))
+        n_steps = round(self.horizon / spde.dt)
+        if n_steps < 1 or abs(n_steps * spde.dt - self.horizon) > 1e-9 * self.horizon:
+            raise ValueError(
+                f"horizon must be a whole number (>= 1) of steps dt={spde.dt}, got {horizon}"
+            )
+        self.n_steps = n_steps
+        self.spde, self.actuation, self.policy, self.cost = spde, actuation, policy, cost
+        self.name = name
+        out = jax.eval_shape(
+            lambda k: policy.apply(
+                policy.init(k, jnp.zeros(spde.state_shape), 0.0), jnp.zeros(spde.state_shape), 0.0
+            ),
+            jax.random.key(0),
+        )
+        _checks.shape("policy output", out.shape, (actuation.n_actuators,))
+
+    @property
+    def dt(self) -> float:
+        return self.spde.dt
+
+    @property
+    def grid(self):
+        return self.spde.grid
+
+    def init_design(self, key: jax.Array, *, snap: bool = True) -> Design:
+        """Fresh design: policy weights from ``policy.init``, actuators from their init box.
+
+        ``snap`` puts the initial positions on grid nodes (what the grid-snap optimizer keeps).
+        """
+        key_policy, key_actuators = jax.random.split(key)
+        x0 = jnp.zeros(self.spde.state_shape)
+        actuators = self.actuation.init_params(key_actuators)
+        if snap:
+            actuators = {**actuators, "position": self.actuation.grid.snap(actuators["position"])}
+        return {"policy": self.policy.init(key_policy, x0, 0.0), "actuators": actuators}
+
+    def check_design(self, design: Design) -> None:
+        """Host-side check of a concrete design (shapes, positions in range, widths > 0)."""
+        if not isinstance(design, dict) or set(design) != {"policy", "actuators"}:
+            raise ValueError("design must be a dict with keys 'policy' and 'actuators'")
+        self.actuation.check_params(design["actuators"])
+        expected = jax.eval_shape(
+            self.policy.init, jax.random.key(0), jnp.zeros(self.spde.state_shape), 0.0
+        )
+        got_leaves, got_tree = jax.tree.flatten(design["policy"])
+        want_leaves, want_tree = jax.tree.flatten(expected)
+        if got_tree != want_tree or [jnp.shape(a) for a in got_leaves] != [
+            a.shape for a in want_leaves
+        ]:
+            raise ValueError("design['policy'] does not match the policy network's parameters")
+
+    def controls(self, policy_params, x: jax.Array, t: jax.Array) -> jax.Array:
+        """``u = gain * policy(x, t / T)``, shape ``(N,)``."""
+        out = self.policy.apply(policy_params, x, t / self.horizon)
+        return self.actuation.gain * out

@@ -1,0 +1,224 @@
+"""Rollouts: one trajectory as a ``lax.scan`` over time, a batch as a ``vmap`` over keys.
+
+Per step ``n`` (time ``t_n = n dt``), for one rollout:
+
+    u_n   = gain * policy(X_n, t_n / T)                     (N,)
+    Phi_n = actuation.force(u_n, X_n)                       (noise channels, *grid)
+    dW_n  ~ Normal(0, dt / dV) i.i.d.                       (noise channels, *grid)
+    X_{n+1} = spde.step(X_n, t_n, dt Phi_n + rho^{-1/2} dW_n)
+    J += running_cost(t_{n+1}, X_{n+1}) dt,  N += <Phi_n, dW_n> dV,  P += |Phi_n|^2 dV dt
+
+and ``J += terminal_cost(X_K)`` at the end. ``exp(-sqrt(rho) N - rho/2 P)`` is then exactly the
+density of the uncontrolled chain over the controlled one along the sampled path.
+
+Keys: a rollout splits its key into ``(key_init, key_noise)``; the increment of step ``n`` is a
+pure function of ``(key_noise, n)`` (:mod:`stso_jax.noise`), and the step index is the scan
+input. A batch splits its key into one key per rollout, so rollout ``r`` sees the same noise
+however the batch is laid out over devices.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+from jax.sharding import Mesh
+
+from stso_jax import _checks
+from stso_jax.noise import cylindrical_increment
+from stso_jax.problem import Design, Problem
+from stso_jax.sharding import check_divisible, shard_rollouts
+from stso_jax.spde.base import AbstractSPDE
+
+
+@flax.struct.dataclass
+class Trajectory:
+    """What one rollout returns (a batch adds a leading rollout axis to every field).
+
+    Attributes:
+        state_cost: ``J``, scalar.
+        noise_term: ``N = sum_n <Phi_n, dW_n> dV``, scalar.
+        energy_term: ``P = sum_n |Phi_n|^2 dV dt``, scalar.
+        surrogate: the likelihood-ratio surrogate (0 unless ``score_function``), scalar.
+        controls: ``u_n``, ``(K, N)``.
+        states: ``X`` at times ``0, s dt, 2 s dt, ..., T`` for ``save_every = s``,
+            ``(K / s + 1, C, *grid)``; None when states are not saved.
+    """
+
+    state_cost: jax.Array
+    noise_term: jax.Array
+    energy_term: jax.Array
+    surrogate: jax.Array
+    controls: jax.Array
+    states: jax.Array | None = None
+
+
+def rollout(
+    problem: Problem,
+    design: Design,
+    key: jax.Array,
+    *,
+    save_every: int | None = None,
+    controlled: bool = True,
+    score_function: bool = False,
+    remat: bool = False,
+    unroll: int = 1,
+) -> Trajectory:
+    """Simulate one controlled (or uncontrolled) trajectory.
+
+    Args:
+        problem: the static problem.
+        design: ``{"policy", "actuators"}`` pytree (traced).
+        key: PRNG key of this rollout.
+        save_every: save the state every this many steps (must divide ``n_steps``); None saves
+            no states, which is what training needs.
+        controlled: False sets ``u = 0`` (the uncontrolled system; the policy is not called).
+        score_function: the likelihood-ratio mode: the policy sees ``stop_gradient(X)``, the
+            dynamics see ``stop_gradient(Phi)``, and ``surrogate`` accumulates
+            ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``, whose
+            gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
+        remat: rematerialise each step in the backward pass (memory ~ carries only).
+        unroll: ``lax.scan`` unroll factor.
+    """
+    if score_function and not controlled:
+        raise ValueError("score_function=True needs controlled=True")
+    n_steps = problem.n_steps
+    if save_every is not None:
+        _checks.positive_int("save_every", save_every)
+        if n_steps % save_every:
+            raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
+    spde, actuation, cost = problem.spde, problem.actuation, problem.cost
+    dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
+    sqrt_rho = math.sqrt(rho)
+    sg = jax.lax.stop_gradient
+
+    key_init, key_noise = jax.random.split(key)
+    x0 = spde.initial_state(key_init)
+    dtype = x0.dtype
+    prepared = actuation.prepare(design["actuators"]) if controlled else None
+
+    def step(carry, n):
+        x, (j, noise, energy, surrogate) = carry
+        t = n * dt
+        x_seen = sg(x) if score_function else x
+        if controlled:
+            u = problem.controls(design["policy"], x_seen, t)
+            phi = actuation.force(prepared, u, x_seen).astype(dtype)
+        else:
+            u = jnp.zeros((actuation.n_actuators,), dtype)
+            phi = jnp.zeros(spde.noise_shape, dtype)
+        dw = cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype)
+        phi_dynamics = sg(phi) if score_function else phi
+        x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
+        j = j + cost.running(t + dt, x_next) * dt
+        noise = noise + jnp.sum(phi_dynamics * dw) * dV
+        energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
+        if score_function:
+            shifted = dw + sqrt_rho * phi_dynamics * dt
+            surrogate = surrogate + (
+                -sqrt_rho * jnp.sum(phi * shifted) * dV + 0.5 * rho * jnp.sum(phi**2) * dV * dt
+            )
+        return (x_next, (j, noise, energy, surrogate)), u
+
+    if remat:
+        # Saves only the carry per step and recomputes the step (noise included) backwards:
+        # memory O(n_steps * state) and, on CPU, faster than storing every residual.
+        step = jax.checkpoint(step)
+
+    def chunk(carry, steps):
+        carry, u = jax.lax.scan(step, carry, steps, unroll=unroll)
+        return carry, (u, carry[0])
+
+    zero = jnp.zeros((), dtype)
+    carry0 = (x0, (zero, zero, zero, zero))
+    if save_every is None:
+        (x_final, sums), controls = jax.lax.scan(step, carry0, jnp.arange(n_steps), unroll=unroll)
+        states = None
+    else:
+        steps = jnp.arange(n_steps).reshape(n_steps // save_every, save_every)
+        (x_final, sums), (controls, saved) = jax.lax.scan(chunk, carry0, steps)
+        controls = controls.reshape(n_steps, -1)
+        states = jnp.concatenate([x0[None], saved], axis=0)
+
+    j, noise, energy, surrogate = sums
+    return Trajectory(
+        state_cost=j + cost.terminal(x_final),
+        noise_term=noise,
+        energy_term=energy,
+        surrogate=surrogate,
+        controls=controls,
+        states=states,
+    )
+
+
+def batch_rollout(
+    problem: Problem,
+    design: Design,
+    key: jax.Array,
+    n_rollouts: int,
+    *,
+    mesh: Mesh | None = None,
+    **kwargs,
+) -> Trajectory:
+    """``n_rollouts`` independent rollouts, rollout ``r`` from ``split(key, n_rollouts)[r]``.
+
+    Args:
+        problem, design: as :func:`rollout`.
+        key: batch key.
+        n_rollouts: R (>= 1; a multiple of the mesh size).
+        mesh: optional :func:`~stso_jax.sharding.rollout_mesh`; the rollouts are split over its
+            devices (same values as without a mesh).
+        **kwargs: options of :func:`rollout`.
+    Returns:
+        a :class:`Trajectory` whose fields have a leading axis of length R.
+    """
+    _checks.positive_int("n_rollouts", n_rollouts)
+    check_divisible(n_rollouts, mesh)
+    keys = jax.random.split(key, n_rollouts)
+
+    def local(design, keys):
+        return jax.vmap(lambda k: rollout(problem, design, k, **kwargs))(keys)
+
+    if mesh is None or mesh.size == 1:
+        return local(design, keys)
+    return shard_rollouts(local, mesh)(design, keys)
+
+
+def integrate(
+    spde: AbstractSPDE,
+    x0: jax.Array,
+    n_steps: int,
+    *,
+    key: jax.Array | None = None,
+    rho: float = 1.0,
+    save_every: int = 1,
+) -> jax.Array:
+    """Free evolution of ``spde`` from ``x0``: noise-free if ``key`` is None, else noise
+    ``rho^{-1/2} dW``. Returns the states at steps ``0, s, 2s, ..., n_steps`` for
+    ``save_every = s``, shape ``(n_steps / s + 1, *state_shape)``.
+    """
+    _checks.positive_int("n_steps", n_steps)
+    _checks.positive_int("save_every", save_every)
+    if n_steps % save_every:
+        raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
+    _checks.positive("rho", rho)
+    scale = 1.0 / math.sqrt(rho)
+
+    def step(x, n):
+        if key is None:
+            impulse = jnp.zeros(spde.noise_shape, x.dtype)
+        else:
+            impulse = scale * cylindrical_increment(
+                key, n, spde.noise_shape, spde.dt, spde.grid.dV, x.dtype
+            )
+        return spde.step(x, n * spde.dt, impulse), None
+
+    def chunk(x, steps):
+        x, _ = jax.lax.scan(step, x, steps)
+        return x, x
+
+    steps = jnp.arange(n_steps).reshape(n_steps // save_every, save_every)
+    _, saved = jax.lax.scan(chunk, x0, steps)
+    return jnp.concatenate([x0[None], saved], axis=0)

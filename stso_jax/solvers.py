@@ -1,0 +1,84 @@
+"""Implicit solves ``x = (I - dt A)^{-1} rhs`` for the linear part of a semi-implicit step.
+
+A solver is built once, outside ``jit``, from the linear operator; calling it is a pure function
+of ``rhs`` (one state, shape ``state_shape``). The factorisations are computed in float64 and
+cast to the dtype of ``rhs`` when applied.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class DenseImplicitSolver:
+    """Precomputed dense inverse: one ``(n, n)`` matrix-vector product per step.
+
+    Right for small states (1D problems, coupled channels such as a beam's ``(y, v)``): with
+    rollouts vmapped the product is one GEMM per step. For a 2D field of ``n`` nodes the cost is
+    ``2 n^2`` per step; use :class:`SeparableImplicitSolver` there.
+
+    Args:
+        matrix: ``(n, n)`` float array, the linear operator ``A`` on the flattened state.
+        dt: time step (> 0).
+        state_shape: shape of one state, ``prod(state_shape) == n``.
+    """
+
+    def __init__(self, matrix: np.ndarray, dt: float, state_shape: tuple[int, ...]):
+        matrix = np.asarray(matrix, dtype=np.float64)
+        n = int(np.prod(state_shape))
+        if matrix.shape != (n, n):
+            raise ValueError(f"matrix must have shape {(n, n)}, got {matrix.shape}")
+        self.state_shape = tuple(state_shape)
+        self.inverse = np.linalg.inv(np.eye(n) - dt * matrix)
+
+    def __call__(self, rhs: jax.Array) -> jax.Array:
+        inverse = jnp.asarray(self.inverse, dtype=rhs.dtype)
+        return (inverse @ rhs.reshape(-1)).reshape(self.state_shape)
+
+
+class SeparableImplicitSolver:
+    """``(I - dt A)^{-1}`` for a Kronecker sum ``A = sum_k A_k``, each ``A_k`` acting along axis k.
+
+    Each ``A_k`` is a symmetric 1D matrix along axis ``k`` of a field (e.g. the 1D Laplacian with
+    Dirichlet, Neumann or periodic ends), diagonalised once, ``A_k = Q_k diag(l_k) Q_k^T``. The
+    solve is a change of basis per axis, a pointwise division by ``1 - dt sum_k l_k`` and the
+    change back: ``4 n^{3/2}`` flops per step on an ``n``-node square grid instead of ``2 n^2``
+    for a dense inverse.
+
+    Args:
+        axis_matrices: one symmetric ``(n_k, n_k)`` matrix per field axis.
+        dt: time step (> 0).
+        n_channels: the state is ``(n_channels, *field_shape)``; each channel is solved alike.
+    """
+
+    def __init__(self, axis_matrices, dt: float, n_channels: int = 1):
+        self.bases = []
+        eigenvalue_sum = np.zeros(())
+        for k, matrix in enumerate(axis_matrices):
+            matrix = np.asarray(matrix, dtype=np.float64)
+            if not np.allclose(matrix, matrix.T, atol=1e-10 * np.abs(matrix).max()):
+                raise ValueError(f"axis matrix {k} must be symmetric for a separable solve")
+            eigenvalues, basis = np.linalg.eigh(matrix)
+            self.bases.append(basis)
+            shape = [1] * len(axis_matrices)
+            shape[k] = -1
+            eigenvalue_sum = eigenvalue_sum + eigenvalues.reshape(shape)
+        self.field_shape = tuple(b.shape[0] for b in self.bases)
+        self.n_channels = n_channels
+        self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
+
+    def _transform(self, field: jax.Array, transpose: bool) -> jax.Array:
+        for axis, basis in enumerate(self.bases):
+            q = jnp.asarray(basis.T if transpose else basis, dtype=field.dtype)
+            field = jnp.moveaxis(jnp.tensordot(q, field, axes=([1], [axis])), 0, axis)
+        return field
+
+    def __call__(self, rhs: jax.Array) -> jax.Array:
+        symbol = jnp.asarray(self.inverse_symbol, dtype=rhs.dtype)
+
+        def solve_field(field):
+            return self._transform(symbol * self._transform(field, transpose=True), False)
+
+        return jax.vmap(solve_field)(rhs)

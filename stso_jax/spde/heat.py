@@ -1,0 +1,96 @@
+"""The stochastic heat equation in 1D or 2D.
+
+    dh = eps Δh dt + Phi dt + rho^{-1/2} dW,    h = g on the boundary (or zero flux, or periodic)
+
+discretised with the standard Laplacian (:func:`~stso_jax.operators.laplacian`) and stepped
+semi-implicitly (unconditionally stable) or explicitly (stable for
+``dt <= dx_min^2 / (2 d eps)`` in ``d`` dimensions).
+On a Dirichlet grid the discrete eigenmodes are ``sin(k pi x_j / a)`` with eigenvalues
+``-eps (4 / dx^2) sin^2(k pi dx / (2 a))`` per axis, so a mode is multiplied by
+``1 / (1 + dt eps lambda_k)`` per semi-implicit step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.grid import Grid
+from stso_jax.operators import BoundaryValues, boundary_pairs, laplacian, second_difference_matrix
+from stso_jax.solvers import SeparableImplicitSolver
+from stso_jax.spde.base import AbstractSPDE
+
+SOLVERS = ("auto", "dense", "separable")
+
+
+class HeatEquation(AbstractSPDE):
+    """Stochastic heat equation ``h_t = eps Δh + Phi + rho^{-1/2} dW/dt`` on a 1D or 2D grid.
+
+    Args:
+        grid: 1D or 2D grid; its ``boundary`` picks Dirichlet, Neumann or periodic ends.
+        dt: time step (> 0).
+        diffusivity: ``eps`` (> 0), in length^2 / time.
+        boundary_values: Dirichlet values or Neumann fluxes (see :mod:`stso_jax.operators`).
+        initial: ``h_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``
+            for a random initial condition.
+        scheme: ``"semi_implicit"`` or ``"explicit"``.
+        solver: ``"auto"`` (dense in 1D, separable eigen-solve in 2D), ``"dense"``,
+            ``"separable"``.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        dt: float,
+        *,
+        diffusivity: float = 1.0,
+        boundary_values: BoundaryValues = 0.0,
+        initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
+        scheme: str = "semi_implicit",
+        solver: str = "auto",
+    ):
+        self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
+        self.solver = _checks.one_of("solver", solver, SOLVERS)
+        if not isinstance(grid, Grid):
+            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        self.boundary_values = boundary_pairs(grid, boundary_values)
+        if initial is not None and not callable(initial):
+            initial = np.asarray(initial, dtype=np.float64)
+            _checks.shape("initial", initial.shape, grid.shape)
+        self.initial = initial
+        super().__init__(grid, dt, scheme=scheme)
+        self.boundary_forcing = np.asarray(
+            self.diffusivity * laplacian(jnp.zeros(grid.shape), grid, self.boundary_values)
+        )
+
+    def linear(self, x):
+        return self.diffusivity * laplacian(x[0], self.grid)[None]
+
+    def nonlinear(self, t, x):
+        if not np.any(self.boundary_forcing):
+            return jnp.zeros_like(x)
+        return jnp.broadcast_to(jnp.asarray(self.boundary_forcing, x.dtype), x.shape)
+
+    def initial_state(self, key):
+        if self.initial is None:
+            return jnp.zeros(self.state_shape)
+        if callable(self.initial):
+            return jnp.reshape(self.initial(key), self.state_shape)
+        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)[None]
+
+    def max_stable_dt(self):
+        return min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity)
+
+    def make_implicit_solver(self):
+        use_separable = self.solver == "separable" or (self.solver == "auto" and self.grid.ndim > 1)
+        if not use_separable:
+            return super().make_implicit_solver()
+        matrices = [
+            self.diffusivity * second_difference_matrix(self.grid, axis)
+            for axis in range(self.grid.ndim)
+        ]
+        return SeparableImplicitSolver(matrices, self.dt, n_channels=1)

@@ -1,0 +1,98 @@
+"""One STSO iteration as one jitted pure function ``(design, opt_state, key) -> ...``.
+
+rollouts -> estimator objective -> ``jax.value_and_grad`` -> optax update, all inside one
+``jax.jit``; the caller (the Trainer) only feeds keys and records metrics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from stso_jax import _checks
+from stso_jax.loss import ESTIMATORS, objective
+from stso_jax.problem import Design, Problem
+from stso_jax.rollout import batch_rollout
+from stso_jax.sharding import check_divisible, rollout_mesh
+
+Metrics = dict
+
+
+def make_loss(
+    problem: Problem,
+    *,
+    n_rollouts: int,
+    estimator: str = "pathwise",
+    remat: bool = True,
+    unroll: int = 1,
+    devices=None,
+) -> Callable[[Design, jax.Array], tuple[jax.Array, dict]]:
+    """``(design, key) -> (objective, stats)`` for ``estimator`` over ``n_rollouts`` rollouts.
+
+    ``devices``: as :func:`~stso_jax.sharding.rollout_mesh` (None: all devices); the rollouts
+    are split over them and the weights normalised over all rollouts.
+    """
+    _checks.positive_int("n_rollouts", n_rollouts)
+    _checks.one_of("estimator", estimator, ESTIMATORS)
+    _checks.positive_int("unroll", unroll)
+    mesh = rollout_mesh(devices)
+    check_divisible(n_rollouts, mesh)
+
+    def loss_fn(design, key):
+        trajectories = batch_rollout(
+            problem,
+            design,
+            key,
+            n_rollouts,
+            mesh=mesh,
+            score_function=estimator == "likelihood_ratio",
+            remat=remat,
+            unroll=unroll,
+        )
+        return objective(trajectories, problem.rho, estimator)
+
+    return loss_fn
+
+
+def make_update(
+    problem: Problem,
+    optimizer: optax.GradientTransformation,
+    *,
+    n_rollouts: int,
+    estimator: str = "pathwise",
+    remat: bool = True,
+    unroll: int = 1,
+    devices=None,
+    jit: bool = True,
+) -> Callable[[Design, optax.OptState, jax.Array], tuple[Design, optax.OptState, Metrics]]:
+    """The STSO update ``(design, opt_state, key) -> (design, opt_state, metrics)``.
+
+    Options as :func:`make_loss`. ``remat`` (default on) recomputes each step in the backward
+    pass: memory stays O(steps x state) and, measured on heat1d on a CPU, it is also faster
+    than storing every residual (see ``benchmarks/``).
+
+    ``metrics`` (scalars): ``loss`` (the estimator's objective), ``stso_loss`` (the paper's loss
+    value), ``state_cost_mean``, ``state_cost_std``, ``control_effort`` (mean P), ``ess``,
+    ``max_weight``, ``grad_norm``; all computed on the design *before* the step.
+    """
+    loss_fn = make_loss(
+        problem,
+        n_rollouts=n_rollouts,
+        estimator=estimator,
+        remat=remat,
+        unroll=unroll,
+        devices=devices,
+    )
+
+    def update(design, opt_state, key):
+        (value, stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(design, key)
+        updates, opt_state = optimizer.update(grads, opt_state, design)
+        design = optax.apply_updates(design, updates)
+        grad_norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads)))
+        metrics = {"loss": value, **stats, "grad_norm": grad_norm}
+        return design, opt_state, metrics
+
+    return jax.jit(update) if jit else update

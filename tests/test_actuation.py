@@ -1,0 +1,103 @@
+"""Actuation: footprints, the Gram / projection identities behind N and P, validation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stso_jax as stso
+
+
+def test_gaussian_footprint_peaks_at_the_actuator_with_its_width():
+    grid = stso.Grid1D(63, 1.0)
+    act = stso.GaussianActuation(grid, 2, width=0.1)
+    params = {"position": jnp.array([[0.5], [0.75]]), "width": jnp.array([0.1, 0.05])}
+    m = np.asarray(act.footprints(params))
+    assert m.shape == (2, 63)
+    np.testing.assert_allclose(m.max(axis=1), 1.0, atol=1e-6)
+    assert grid.x[m[0].argmax()] == pytest.approx(0.5)
+    # the integral of exp(-x^2 / 2 s^2) is s sqrt(2 pi) (both are 5 widths from the walls)
+    np.testing.assert_allclose(
+        m.sum(axis=1) * grid.dV, np.array([0.1, 0.05]) * np.sqrt(2 * np.pi), rtol=1e-3
+    )
+
+
+def test_gaussian_footprint_in_2d_is_isotropic():
+    grid = stso.Grid2D(21, 21)
+    act = stso.GaussianActuation(grid, 1, width=0.1)
+    m = act.footprints({"position": jnp.array([[0.5, 0.5]]), "width": jnp.array([0.1])})[0]
+    np.testing.assert_allclose(m, m.T, atol=1e-6)
+
+
+def test_indicator_footprint_is_a_box():
+    grid = stso.Grid1D(9, 1.0)
+    act = stso.IndicatorActuation(grid, 1, width=0.15)
+    m = act.footprints({"position": jnp.array([[0.5]]), "width": jnp.array([0.15])})[0]
+    np.testing.assert_array_equal(np.asarray(m), (np.abs(grid.x - 0.5) <= 0.15).astype(float))
+
+
+def test_noise_and_energy_terms_equal_their_gram_and_projection_forms():
+    with jax.enable_x64(True):
+        grid = stso.Grid2D(8, 6, 1.0, 0.5)
+        act = stso.GaussianActuation(grid, 3, width=0.1)
+        params = act.init_params(jax.random.key(0))
+        m = act.footprints(params)
+        u = jnp.array([1.5, -0.7, 2.0])
+        phi = act.force(m, u, None)[0]
+        dw = jnp.asarray(np.random.default_rng(0).normal(size=grid.shape))
+        dt = 0.01
+        direct_n = jnp.sum(phi * dw) * grid.dV
+        direct_p = jnp.sum(phi**2) * grid.dV * dt
+        np.testing.assert_allclose(direct_n, u @ stso.project(m, dw, grid.dV), rtol=1e-12)
+        gram = stso.gram_matrix(m, grid.dV)
+        np.testing.assert_allclose(direct_p, u @ gram @ u * dt, rtol=1e-12)
+        np.testing.assert_allclose(gram, gram.T, rtol=1e-12)
+        assert np.all(np.linalg.eigvalsh(np.asarray(gram)) > 0)
+
+
+def test_force_enters_the_selected_channel():
+    grid = stso.Grid1D(8)
+    act = stso.GaussianActuation(grid, 1, n_noise_channels=2, channel=1, width=0.2)
+    m = act.footprints({"position": jnp.array([[0.5]]), "width": jnp.array([0.2])})
+    phi = act.force(m, jnp.array([2.0]), None)
+    assert phi.shape == (2, 8)
+    np.testing.assert_array_equal(np.asarray(phi[0]), 0.0)
+    np.testing.assert_allclose(phi[1], 2 * m[0])
+
+
+def test_initial_positions_are_uniform_in_the_box():
+    grid = stso.Grid1D(64, 2.0)
+    act = stso.GaussianActuation(grid, 500, init_low=0.4, init_high=0.6)
+    x = np.asarray(act.init_params(jax.random.key(0))["position"])[:, 0]
+    assert x.min() >= 0.8 and x.max() <= 1.2
+    assert x.mean() == pytest.approx(1.0, abs=4 * 0.4 / np.sqrt(12 * 500))
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(n_actuators=0), "n_actuators"),
+        (dict(n_actuators=2, width=0.0), "width"),
+        (dict(n_actuators=2, width=-1.0), "width"),
+        (dict(n_actuators=2, gain=0.0), "gain"),
+        (dict(n_actuators=2, init_low=-0.1), "init_low"),
+        (dict(n_actuators=2, init_low=0.7, init_high=0.6), "init_low"),
+        (dict(n_actuators=2, channel=1), "channel"),
+    ],
+)
+def test_bad_actuation_parameters_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        stso.GaussianActuation(stso.Grid1D(8), **kwargs)
+
+
+def test_check_params_rejects_positions_outside_and_nonpositive_widths():
+    grid = stso.Grid1D(9, 1.0)
+    act = stso.GaussianActuation(grid, 2)
+    good = {"position": jnp.array([[0.1], [0.9]]), "width": jnp.array([0.1, 0.1])}
+    act.check_params(good)
+    with pytest.raises(ValueError, match="position"):
+        act.check_params({**good, "position": jnp.array([[0.1], [1.2]])})
+    with pytest.raises(ValueError, match="position must have shape"):
+        act.check_params({**good, "position": jnp.array([0.1, 0.9])})
+    with pytest.raises(ValueError, match="width"):
+        act.check_params({**good, "width": jnp.array([0.1, 0.0])})

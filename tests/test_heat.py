@@ -1,0 +1,118 @@
+"""The heat equation kernels against the scheme's exact discrete solutions."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stso_jax as stso
+
+
+def discrete_eigenvalue(grid, k, axis=0):
+    """-lambda_k of the Dirichlet second difference along ``axis``: A sin(k pi x / a) = -lam."""
+    h, a = grid.spacing[axis], grid.lengths[axis]
+    return (4 / h**2) * np.sin(k * np.pi * h / (2 * a)) ** 2
+
+
+@pytest.mark.parametrize("scheme", ["semi_implicit", "explicit"])
+def test_sine_mode_decays_by_the_amplification_factor(scheme):
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(31, 1.0)
+        eps, dt, k, n = 0.1, 1e-3, 3, 50
+        spde = stso.HeatEquation(grid, dt, diffusivity=eps, scheme=scheme)
+        mode = np.sin(k * np.pi * grid.x)[None]
+        states = stso.integrate(spde, jnp.asarray(mode), n)
+        q = dt * eps * discrete_eigenvalue(grid, k)
+        factor = 1 / (1 + q) if scheme == "semi_implicit" else 1 - q
+        expected = mode[None] * factor ** np.arange(n + 1)[:, None, None]
+        np.testing.assert_allclose(states, expected, rtol=1e-10, atol=1e-13)
+
+
+def test_time_stepping_error_is_first_order_in_dt():
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(31, 1.0)
+        eps, T, k = 1.0, 0.05, 2
+        x0 = jnp.asarray(np.sin(k * np.pi * grid.x))[None]
+        exact = np.exp(-eps * discrete_eigenvalue(grid, k) * T) * np.asarray(x0)
+        errors = []
+        for n in (25, 50, 100, 200):
+            spde = stso.HeatEquation(grid, T / n, diffusivity=eps)
+            final = stso.integrate(spde, x0, n, save_every=n)[-1]
+            errors.append(np.max(np.abs(np.asarray(final) - exact)))
+        orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+        np.testing.assert_allclose(orders, 1.0, atol=0.05)
+
+
+def test_separable_2d_solve_equals_the_dense_solve_to_round_off():
+    with jax.enable_x64(True):
+        grid = stso.Grid2D(9, 7, 1.0, 1.5)
+        rhs = jnp.asarray(np.random.default_rng(1).normal(size=(1, 9, 7)))
+        fast = stso.HeatEquation(grid, 0.01, diffusivity=0.7, solver="separable")
+        dense = stso.HeatEquation(grid, 0.01, diffusivity=0.7, solver="dense")
+        np.testing.assert_allclose(fast.implicit_solve(rhs), dense.implicit_solve(rhs), atol=1e-12)
+        # and it inverts (I - dt A): applying the operator back recovers rhs
+        x = fast.implicit_solve(rhs)
+        np.testing.assert_allclose(x - 0.01 * fast.linear(x), rhs, atol=1e-12)
+
+
+@pytest.mark.parametrize("boundary", ["neumann", "periodic"])
+def test_separable_solve_handles_every_boundary(boundary):
+    with jax.enable_x64(True):
+        grid = stso.Grid2D(6, 5, 1.0, 1.0, boundary)
+        rhs = jnp.asarray(np.random.default_rng(2).normal(size=(1, 6, 5)))
+        fast = stso.HeatEquation(grid, 0.05, solver="separable")
+        dense = stso.HeatEquation(grid, 0.05, solver="dense")
+        np.testing.assert_allclose(fast.implicit_solve(rhs), dense.implicit_solve(rhs), atol=1e-12)
+
+
+def test_nonhomogeneous_dirichlet_values_give_the_linear_steady_state():
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(15, 1.0)
+        spde = stso.HeatEquation(grid, 0.5, diffusivity=1.0, boundary_values=(1.0, 3.0))
+        final = stso.integrate(spde, jnp.zeros((1, 15)), 400, save_every=400)[-1]
+        np.testing.assert_allclose(final[0], 1.0 + 2.0 * grid.x, atol=1e-9)
+
+
+def test_explicit_scheme_refuses_dt_beyond_its_stability_limit():
+    grid = stso.Grid1D(31, 1.0)
+    limit = grid.dx**2 / 2
+    stso.HeatEquation(grid, 0.99 * limit, scheme="explicit")
+    with pytest.raises(ValueError, match="dt must be <="):
+        stso.HeatEquation(grid, 1.01 * limit, scheme="explicit")
+
+
+def test_step_rejects_batched_state_and_wrong_impulse():
+    spde = stso.HeatEquation(stso.Grid1D(8), 0.01)
+    with pytest.raises(ValueError, match="jax.vmap"):
+        spde.step(jnp.zeros((4, 1, 8)), 0.0, jnp.zeros((1, 8)))
+    with pytest.raises(ValueError, match="impulse"):
+        spde.step(jnp.zeros((1, 8)), 0.0, jnp.zeros((2, 8)))
+
+
+def test_user_defined_allen_cahn_runs_without_touching_the_library():
+    grid = stso.Grid1D(64, 1.0, "neumann")
+    eps = 0.001  # interface width sqrt(2 eps) = 0.045, well inside each phase
+    allen_cahn = stso.SemilinearSPDE(
+        grid,
+        0.01,
+        linear=lambda x: eps * stso.laplacian(x[0], grid)[None] + x,
+        nonlinear=lambda t, x: -(x**3),
+        initial_state=lambda key: 0.1 * jnp.cos(2 * jnp.pi * jnp.asarray(grid.x))[None],
+    )
+    x0 = allen_cahn.initial_state(None)
+    final = stso.integrate(allen_cahn, x0, 1000, save_every=1000)[-1]
+    # the phases separate to the stable states +-1 of u - u^3
+    assert float(jnp.max(final)) == pytest.approx(1.0, abs=0.02)
+    assert float(jnp.min(final)) == pytest.approx(-1.0, abs=0.02)
+
+
+def test_semilinear_spde_checks_shapes_before_building():
+    grid = stso.Grid1D(8)
+    with pytest.raises(ValueError, match="initial_state"):
+        stso.SemilinearSPDE(
+            grid, 0.01, linear=lambda x: x, initial_state=lambda key: jnp.zeros((8,))
+        )
+    with pytest.raises(ValueError, match="dt"):
+        stso.HeatEquation(grid, 0.0)
+    with pytest.raises(ValueError, match="dt"):
+        stso.HeatEquation(grid, -1.0)

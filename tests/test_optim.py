@@ -1,0 +1,94 @@
+"""Grid snap with a virtual variable vs the rounding rule; the partitioned optimiser."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from conftest import small_heat_problem
+
+import stso_jax as stso
+
+
+def _run(transform, position, step, n):
+    state = transform.init(position)
+    history = [position]
+    for _ in range(n):
+        update, state = transform.update(jnp.full_like(position, step), state, position)
+        position = optax.apply_updates(position, update)
+        history.append(position)
+    return np.asarray(jnp.stack(history))[:, :, 0]
+
+
+def test_rounding_never_moves_on_sub_half_cell_steps_while_the_virtual_variable_does():
+    grid = stso.Grid1D(19, 1.0)  # dx = 0.05
+    start = jnp.array([[0.5], [0.25]])
+    step = 0.32 * grid.dx  # no step lands on a tie between two nodes
+    rounded = _run(stso.grid_snap(grid, "round"), start, step, 20)
+    np.testing.assert_allclose(rounded, np.broadcast_to(start[:, 0], rounded.shape), atol=1e-7)
+    virtual = _run(stso.grid_snap(grid, "virtual"), start, step, 20)
+    # the applied position is the node nearest to start + k * step: the first move to the
+    # next node comes after ceil(0.5 / 0.32) = 2 steps, then one node every 1 / 0.32 steps
+    continuous = start[:, 0][None, :, None] + step * np.arange(21)[:, None, None]
+    expected = np.asarray(grid.snap(continuous))
+    np.testing.assert_allclose(virtual, expected[..., 0], atol=1e-6)
+    assert virtual[1, 0] == pytest.approx(0.5) and virtual[2, 0] == pytest.approx(0.55)
+    assert virtual[-1, 0] == pytest.approx(0.8)  # 20 * 0.32 = 6.4 cells
+
+
+def test_applied_positions_stay_on_the_grid_and_inside_the_domain():
+    grid = stso.Grid1D(10, 2.0)
+    position = grid.snap(jnp.array([[1.7], [0.3]]))
+    for mode in ("virtual", "round", "none"):
+        path = _run(stso.grid_snap(grid, mode), position, 0.13, 40)
+        assert path.min() >= grid.lower[0] - 1e-6 and path.max() <= grid.upper[0] + 1e-6
+        if mode != "none":
+            offsets = (path - grid.lower[0]) / grid.dx
+            np.testing.assert_allclose(offsets, np.round(offsets), atol=1e-4)
+    back = _run(stso.grid_snap(grid, "virtual"), jnp.array([[grid.upper[0]]]), -0.13, 3)
+    assert back[-1, 0] < grid.upper[0]  # clipped v does not keep drifting outside
+
+
+def test_design_optimizer_keeps_positions_on_grid_and_widths_above_the_floor():
+    problem = small_heat_problem()
+    grid = problem.grid
+    design = problem.init_design(jax.random.key(0))
+    config = stso.OptimizerConfig(policy_lr=1e-3, position_lr=0.02, width_lr=0.05, min_width=0.03)
+    optimizer = stso.make_optimizer(grid, config)
+    update = stso.make_update(problem, optimizer, n_rollouts=8)
+    state = optimizer.init(design)
+    for i in range(15):
+        design, state, metrics = update(design, state, jax.random.key(i))
+        position = np.asarray(design["actuators"]["position"])[:, 0]
+        offsets = (position - grid.lower[0]) / grid.dx
+        np.testing.assert_allclose(offsets, np.round(offsets), atol=1e-4)
+        assert np.all(np.asarray(design["actuators"]["width"]) >= 0.03 - 1e-7)
+        assert np.isfinite(float(metrics["loss"]))
+
+
+def test_zero_learning_rate_freezes_a_group():
+    problem = small_heat_problem()
+    design = problem.init_design(jax.random.key(0))
+    optimizer = stso.make_optimizer(problem.grid, stso.OptimizerConfig(position_lr=0.0))
+    update = stso.make_update(problem, optimizer, n_rollouts=4)
+    new, _, _ = update(design, optimizer.init(design), jax.random.key(1))
+    np.testing.assert_array_equal(new["actuators"]["position"], design["actuators"]["position"])
+    assert not np.allclose(
+        new["policy"]["params"]["Dense_0"]["kernel"],
+        design["policy"]["params"]["Dense_0"]["kernel"],
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(policy_lr=-1.0), "policy_lr"),
+        (dict(position_lr=float("nan")), "position_lr"),
+        (dict(snap="floor"), "snap"),
+        (dict(min_width=0.0), "min_width"),
+        (dict(b1=1.0), "b1"),
+    ],
+)
+def test_bad_optimizer_config_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        stso.OptimizerConfig(**kwargs)

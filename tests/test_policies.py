@@ -1,0 +1,43 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import stso_jax as stso
+
+
+def test_mlp_outputs_one_signal_per_actuator_and_can_start_at_zero():
+    x = jnp.ones((1, 16))
+    mlp = stso.MLP(3, hidden=(8, 8))
+    params = mlp.init(jax.random.key(0), x, 0.0)
+    assert mlp.apply(params, x, 0.0).shape == (3,)
+    zero = stso.MLP(3, hidden=(8, 8), zero_init_output=True)
+    np.testing.assert_array_equal(zero.apply(zero.init(jax.random.key(0), x, 0.0), x, 0.0), 0.0)
+
+
+def test_mlp_time_input_changes_the_output():
+    x = jnp.ones((1, 16))
+    mlp = stso.MLP(2, hidden=(8,), use_time=True)
+    params = mlp.init(jax.random.key(1), x, 0.0)
+    assert not np.allclose(mlp.apply(params, x, 0.0), mlp.apply(params, x, 1.0))
+
+
+def test_xavier_uniform_bounds_of_the_hidden_layers():
+    mlp = stso.MLP(4, hidden=(64, 64))
+    params = mlp.init(jax.random.key(0), jnp.ones((1, 64)), 0.0)["params"]
+    kernel = np.asarray(params["Dense_1"]["kernel"])
+    limit = np.sqrt(6 / (64 + 64))
+    assert np.abs(kernel).max() <= limit
+    assert kernel.std() == np.float32(kernel.std())  # finite
+    assert abs(kernel.std() - limit / np.sqrt(3)) < 0.05 * limit
+    np.testing.assert_array_equal(params["Dense_1"]["bias"], 0.0)
+
+
+def test_cnn_on_a_2d_field_with_channels_and_on_a_small_particle_lattice():
+    cnn = stso.CNN(5)
+    for shape in [(1, 25, 25), (4, 3, 9)]:
+        x = jnp.ones(shape)
+        params = cnn.init(jax.random.key(0), x, 0.0)
+        assert cnn.apply(params, x, 0.0).shape == (5,)
+    zero = stso.CNN(5, zero_init_output=True)
+    x = jnp.ones((4, 3, 9))
+    np.testing.assert_array_equal(zero.apply(zero.init(jax.random.key(0), x, 0.0), x, 0.0), 0.0)

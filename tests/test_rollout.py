@@ -1,0 +1,82 @@
+"""Rollouts: vmap equals a loop, jit equals eager, saved states, the uncontrolled mode."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import small_heat_problem, tree_allclose
+
+import stso_jax as stso
+
+
+def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
+    design = small_problem.init_design(jax.random.key(0))
+    key = jax.random.key(1)
+    batch = stso.batch_rollout(small_problem, design, key, 5)
+    for r, key_r in enumerate(jax.random.split(key, 5)):
+        single = stso.rollout(small_problem, design, key_r)
+        tree_allclose(jax.tree.map(lambda a, r=r: a[r], batch), single, rtol=1e-5, atol=1e-6)
+
+
+def test_jit_and_eager_agree(small_problem):
+    design = small_problem.init_design(jax.random.key(0))
+    key = jax.random.key(2)
+    eager = stso.batch_rollout(small_problem, design, key, 4, save_every=2)
+    jitted = jax.jit(lambda d, k: stso.batch_rollout(small_problem, d, k, 4, save_every=2))(
+        design, key
+    )
+    tree_allclose(eager, jitted, rtol=1e-5, atol=1e-6)
+
+
+def test_saved_states_cost_and_terms_are_the_quadratures_of_the_path():
+    with jax.enable_x64(True):
+        problem = small_heat_problem()
+        design = problem.init_design(jax.random.key(0))
+        traj = stso.rollout(problem, design, jax.random.key(3), save_every=1)
+        assert traj.states.shape == (problem.n_steps + 1, 1, 16)
+        assert traj.controls.shape == (problem.n_steps, 2)
+        np.testing.assert_array_equal(traj.states[0], 0.0)
+        # J is the rectangle rule over X_1 .. X_K of the tracking cost
+        cost = problem.cost
+        j = sum(cost.running(0.0, x) * problem.dt for x in traj.states[1:])
+        np.testing.assert_allclose(traj.state_cost, j, rtol=1e-12)
+        # P = sum_n u_n^T M u_n dt with the footprints' Gram matrix
+        m = problem.actuation.footprints(design["actuators"])
+        gram = stso.gram_matrix(m, problem.grid.dV)
+        p = sum(u @ gram @ u for u in traj.controls) * problem.dt
+        np.testing.assert_allclose(traj.energy_term, p, rtol=1e-10)
+        # the controls are the policy's output on the saved states
+        u0 = problem.controls(design["policy"], traj.states[3], 3 * problem.dt)
+        np.testing.assert_allclose(traj.controls[3], u0, rtol=1e-12)
+
+
+def test_uncontrolled_rollout_has_zero_control_terms_and_same_noise(small_problem):
+    design = small_problem.init_design(jax.random.key(0))
+    key = jax.random.key(4)
+    free = stso.rollout(small_problem, design, key, controlled=False, save_every=1)
+    assert float(free.noise_term) == 0.0 and float(free.energy_term) == 0.0
+    np.testing.assert_array_equal(free.controls, 0.0)
+    # the uncontrolled path is the free evolution driven by the same increments
+    key_init, key_noise = jax.random.split(key)
+    states = stso.integrate(
+        small_problem.spde, jnp.zeros((1, 16)), small_problem.n_steps, key=key_noise
+    )
+    np.testing.assert_allclose(free.states, states, rtol=1e-5, atol=1e-6)
+
+
+def test_remat_changes_nothing_but_memory(small_problem):
+    design = small_problem.init_design(jax.random.key(0))
+    loss = stso.make_loss(small_problem, n_rollouts=4, remat=False)
+    loss_remat = stso.make_loss(small_problem, n_rollouts=4, remat=True)
+    key = jax.random.key(5)
+    g = jax.grad(lambda d: loss(d, key)[0])(design)
+    g_remat = jax.grad(lambda d: loss_remat(d, key)[0])(design)
+    tree_allclose(g, g_remat, rtol=1e-4, atol=1e-4)
+
+
+def test_save_every_must_divide_the_horizon(small_problem):
+    design = small_problem.init_design(jax.random.key(0))
+    with pytest.raises(ValueError, match="save_every"):
+        stso.rollout(small_problem, design, jax.random.key(0), save_every=3)
+    with pytest.raises(ValueError, match="n_rollouts"):
+        stso.batch_rollout(small_problem, design, jax.random.key(0), 0)

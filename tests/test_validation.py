@@ -1,0 +1,90 @@
+"""Bad input fails with a ValueError naming the parameter, before anything is compiled."""
+
+import logging
+
+import jax
+import jax.numpy as jnp
+import pytest
+from conftest import small_heat_problem
+
+import stso_jax as stso
+
+
+@pytest.fixture
+def pieces():
+    grid = stso.Grid1D(8)
+    spde = stso.HeatEquation(grid, 0.1)
+    actuation = stso.GaussianActuation(grid, 2)
+    cost = stso.region_tracking_cost(grid, [((0.2, 0.4), 1.0)], kappa=1.0)
+    problem = small_heat_problem()
+    return grid, spde, actuation, cost, problem, stso.make_optimizer(problem.grid)
+
+
+@pytest.fixture
+def no_compilation(pieces, caplog):
+    """Fail the test if XLA compiles anything while its body runs."""
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles(True):
+        yield
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation" in r.getMessage()]
+    assert not compiled, f"compiled before the error: {compiled}"
+
+
+def test_bad_spde_inputs(pieces, no_compilation):
+    grid = pieces[0]
+    for dt in (0.0, -0.1, float("inf")):
+        with pytest.raises(ValueError, match="dt must be"):
+            stso.HeatEquation(grid, dt)
+    with pytest.raises(ValueError, match="diffusivity"):
+        stso.HeatEquation(grid, 0.1, diffusivity=-1.0)
+    with pytest.raises(ValueError, match="scheme"):
+        stso.HeatEquation(grid, 0.1, scheme="rk4")
+    with pytest.raises(ValueError, match="grid must be"):
+        stso.HeatEquation("not a grid", 0.1)
+    with pytest.raises(ValueError, match="grid size"):
+        stso.Grid1D(0)
+    with pytest.raises(ValueError, match="boundary"):
+        stso.Grid1D(8, 1.0, "absorbing")
+    with pytest.raises(ValueError, match="initial must have shape"):
+        stso.HeatEquation(grid, 0.1, initial=jnp.zeros(9))
+
+
+def test_bad_problem_inputs(pieces, no_compilation):
+    grid, spde, actuation, cost, _, _ = pieces
+    with pytest.raises(ValueError, match="horizon"):
+        stso.Problem(spde, actuation, stso.MLP(2), cost, horizon=0.25, rho=1.0)
+    with pytest.raises(ValueError, match="rho"):
+        stso.Problem(spde, actuation, stso.MLP(2), cost, horizon=1.0, rho=0.0)
+    with pytest.raises(ValueError, match="policy output"):
+        stso.Problem(spde, actuation, stso.MLP(3), cost, horizon=1.0, rho=1.0)
+    other = stso.GaussianActuation(stso.Grid1D(9), 2)
+    with pytest.raises(ValueError, match="force shape"):
+        stso.Problem(spde, other, stso.MLP(2), cost, horizon=1.0, rho=1.0)
+    with pytest.raises(ValueError, match="n_actuators"):
+        stso.GaussianActuation(grid, 0)
+    with pytest.raises(ValueError, match="width"):
+        stso.GaussianActuation(grid, 2, width=0.0)
+    with pytest.raises(ValueError, match="region"):
+        stso.region_tracking_cost(grid, [((0.42, 0.43), 1.0)], kappa=1.0)
+
+
+def test_bad_run_inputs(pieces, no_compilation):
+    *_, problem, optimizer = pieces
+    for bad in (0, -3, 2.5):
+        with pytest.raises(ValueError, match="n_rollouts"):
+            stso.make_update(problem, optimizer, n_rollouts=bad)
+    with pytest.raises(ValueError, match="estimator"):
+        stso.make_update(problem, optimizer, n_rollouts=4, estimator="ppo")
+    with pytest.raises(ValueError, match="devices"):
+        stso.make_update(problem, optimizer, n_rollouts=4, devices=len(jax.devices()) + 1)
+
+
+def test_bad_designs(pieces, no_compilation):
+    *_, problem, _ = pieces
+    good = {"position": jnp.array([[0.5], [0.6]]), "width": jnp.array([0.1, 0.1])}
+    with pytest.raises(ValueError, match="position must lie"):
+        problem.actuation.check_params({**good, "position": jnp.array([[0.5], [1.5]])})
+    with pytest.raises(ValueError, match="width must be > 0"):
+        problem.actuation.check_params({**good, "width": jnp.array([0.1, -0.1])})
+    with pytest.raises(ValueError, match="policy"):
+        problem.check_design({"policy": {"params": {}}, "actuators": good})
