@@ -24,6 +24,7 @@ import math
 import flax.struct
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 from jax.sharding import Mesh
 
 from stso_jax import _checks
@@ -79,7 +80,8 @@ def rollout(
             dynamics see ``stop_gradient(Phi)``, and ``surrogate`` accumulates
             ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``, whose
             gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
-        remat: rematerialise each step in the backward pass (memory ~ carries only).
+        remat: rematerialise each step in the backward pass; only the state and the noise
+            increment of each step are kept (memory ~ n_steps x (state + noise) per rollout).
         unroll: ``lax.scan`` unroll factor.
     """
     if score_function and not controlled:
@@ -109,7 +111,9 @@ def rollout(
         else:
             u = jnp.zeros((actuation.n_actuators,), dtype)
             phi = jnp.zeros(spde.noise_shape, dtype)
-        dw = cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype)
+        dw = checkpoint_name(
+            cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype), "noise"
+        )
         phi_dynamics = sg(phi) if score_function else phi
         x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
         j = j + cost.running(t + dt, x_next) * dt
@@ -123,9 +127,10 @@ def rollout(
         return (x_next, (j, noise, energy, surrogate)), u
 
     if remat:
-        # Saves only the carry per step and recomputes the step (noise included) backwards:
-        # memory O(n_steps * state) and, on CPU, faster than storing every residual.
-        step = jax.checkpoint(step)
+        # Saves the carry and the noise increment per step and recomputes the rest of the step
+        # backwards: memory O(n_steps * (state + noise)) and, on CPU, faster than storing every
+        # residual (and than regenerating the noise, the costliest part of a step).
+        step = jax.checkpoint(step, policy=jax.checkpoint_policies.save_only_these_names("noise"))
 
     def chunk(carry, steps):
         carry, u = jax.lax.scan(step, carry, steps, unroll=unroll)
