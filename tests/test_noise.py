@@ -68,12 +68,13 @@ def test_same_key_and_step_give_the_same_noise():
 
 
 @pytest.mark.parametrize("k", [1, 3])
-def test_heat_eigenmode_variance_matches_the_schemes_closed_form(k):
-    """Mode c = <h, e_k> obeys c' = (c + rho^-1/2 xi) / (1 + q), xi ~ N(0, dt), so
-    Var c_n = dt / (rho ((1 + q)^2 - 1)) (1 - (1 + q)^(-2 n)): exact for the discrete chain."""
+def test_stationary_variance_of_a_heat_eigenmode_matches_the_schemes_closed_form(k):
+    """Mode c = <h, e_k> obeys c' = (c + rho^-1/2 xi) / (1 + q), xi ~ N(0, dt), q = dt eps lam_k,
+    so its stationary variance is dt / (rho ((1 + q)^2 - 1)) -> 1 / (2 rho eps lam_k) as dt -> 0.
+    After n steps from 0 the variance is that times 1 - (1 + q)^(-2n), here > 0.999."""
     with jax.enable_x64(True):
         grid = stso.Grid1D(15, 1.0)
-        eps, dt, rho, n_steps, n_paths = 0.2, 0.01, 2.0, 40, 4000
+        eps, dt, rho, n_steps, n_paths = 1.0, 0.01, 2.0, 40, 4000
         spde = stso.HeatEquation(grid, dt, diffusivity=eps)
         keys = jax.random.split(jax.random.key(11), n_paths)
         final = jax.vmap(
@@ -85,8 +86,10 @@ def test_heat_eigenmode_variance_matches_the_schemes_closed_form(k):
         c = np.asarray(final) @ e_k * grid.dV
         lam = (4 / grid.dx**2) * np.sin(k * np.pi * grid.dx / 2) ** 2
         q = dt * eps * lam
-        expected = dt / (rho * ((1 + q) ** 2 - 1)) * (1 - (1 + q) ** (-2 * n_steps))
-        assert np.var(c) == pytest.approx(expected, rel=4 * np.sqrt(2 / n_paths))
+        assert (1 + q) ** (-2 * n_steps) < 1e-3  # stationary to well within the MC error
+        stationary = dt / (rho * ((1 + q) ** 2 - 1))
+        # sample variance of n Gaussians has relative standard error sqrt(2 / n)
+        assert np.var(c) == pytest.approx(stationary, rel=4 * np.sqrt(2 / n_paths))
         # and the modes are uncorrelated (the basis diagonalises the scheme)
         other = np.asarray(final) @ (np.sqrt(2.0) * np.sin((k + 1) * np.pi * grid.x)) * grid.dV
         assert abs(np.corrcoef(c, other)[0, 1]) < 4 / np.sqrt(n_paths)
