@@ -1,12 +1,21 @@
-"""Rollouts sharded over devices with JAX's own machinery (a 1D ``Mesh`` + ``shard_map``).
+"""Rollouts sharded over devices and hosts with JAX's own machinery (a 1D ``Mesh`` + ``shard_map``).
 
 The rollout axis is the only axis that grows with a run, and rollouts are independent until the
 loss couples them through the Gibbs weights. So the engine splits the key into one key per
 rollout *before* sharding (rollout ``r`` sees the same noise on 1, 2 or 4 devices), runs each
 device's share of rollouts with ``vmap`` inside ``shard_map``, and returns per-rollout scalars
 sharded along the mesh axis; the loss (log-sum-exp over *all* rollouts) and the gradient
-reduction are then ordinary ``jit`` code over those ``(R,)`` arrays, and the design and
-optimizer state stay replicated.
+reduction are then ordinary ``jit`` code over those ``(R,)`` arrays, for which XLA inserts the
+cross-device (and cross-process) reductions, and the design and optimizer state stay replicated.
+
+Several hosts (multi-controller JAX): every process runs the same script, calling
+``jax.distributed.initialize(coordinator_address, num_processes, process_id)`` before any other
+JAX call (on CPUs the cross-process collectives are gloo's, JAX's default
+``jax_cpu_collectives_implementation``). ``jax.devices()`` then lists the devices of every
+process, :func:`rollout_mesh` spans them, and the jitted update (replicated in- and output
+shardings, :func:`replicated`) runs each process's share of the rollouts on its own devices.
+Its outputs are fully replicated, so every process can read metrics and the design.
+See ``docs/scaling.md`` and ``examples/multihost.py``.
 
 On a CPU, XLA's threading helps little with the small per-step kernels of an SPDE rollout;
 splitting the rollouts over one host device per core (:func:`configure_cpu_devices`) is what
@@ -15,12 +24,13 @@ uses all cores.
 
 from __future__ import annotations
 
+import numbers
 import os
 from collections.abc import Sequence
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from stso_jax import _checks
 
@@ -41,24 +51,49 @@ def rollout_mesh(devices: int | Sequence[jax.Device] | None = None) -> Mesh:
     """A 1D mesh with axis ``"rollouts"``.
 
     Args:
-        devices: None for every device (``jax.devices()``, across processes), a count of the
-            first devices to use, or explicit devices.
+        devices: None for every device (``jax.devices()``, across processes); a count ``n``
+            of devices, taken as the first ``n / P`` local devices of each of the ``P``
+            processes (the first ``n`` devices when ``P = 1``); or explicit devices.
+    Raises:
+        ValueError: a count below 1, above the available devices, or not a multiple of the
+            number of processes; an empty device list.
     """
     available = jax.devices()
     if devices is None:
         chosen = available
-    elif isinstance(devices, int) and not isinstance(devices, bool):
-        if not 1 <= devices <= len(available):
-            raise ValueError(
-                f"devices must be between 1 and the {len(available)} available device(s), "
-                f"got {devices}"
-            )
-        chosen = available[:devices]
-    else:
+    elif isinstance(devices, numbers.Integral) and not isinstance(devices, bool):
+        chosen = _first_devices_per_process(int(devices), available)
+    elif isinstance(devices, Sequence) and all(isinstance(d, jax.Device) for d in devices):
         chosen = list(devices)
         if not chosen:
             raise ValueError("devices must not be empty")
+    else:
+        raise ValueError(
+            f"devices must be None, a device count or a sequence of jax devices, got {devices!r}"
+        )
     return Mesh(np.asarray(chosen), (AXIS,))
+
+
+def _first_devices_per_process(n: int, available: list[jax.Device]) -> list[jax.Device]:
+    if not 1 <= n <= len(available):
+        raise ValueError(
+            f"devices must be between 1 and the {len(available)} available device(s), got {n}"
+        )
+    by_process: dict[int, list[jax.Device]] = {}
+    for device in available:
+        by_process.setdefault(device.process_index, []).append(device)
+    n_processes = len(by_process)
+    if n % n_processes:
+        raise ValueError(
+            f"devices must be a multiple of the number of processes ({n_processes}), got {n}"
+        )
+    per_process = n // n_processes
+    if per_process > min(len(local) for local in by_process.values()):
+        raise ValueError(
+            f"devices={n} needs {per_process} devices on each of the {n_processes} processes, "
+            f"but one has only {min(len(local) for local in by_process.values())}"
+        )
+    return [d for process in sorted(by_process) for d in by_process[process][:per_process]]
 
 
 def check_divisible(n_rollouts: int, mesh: Mesh | None) -> None:
@@ -68,6 +103,13 @@ def check_divisible(n_rollouts: int, mesh: Mesh | None) -> None:
         raise ValueError(
             f"rollouts must be a multiple of the number of devices ({size}), got {n_rollouts}"
         )
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    """The sharding of a value held whole on every device of ``mesh`` (design, optimizer state,
+    keys, metrics). As a ``jit`` in/out sharding it also turns process-local inputs (equal on
+    every process) into global arrays when the mesh spans processes."""
+    return NamedSharding(mesh, PartitionSpec())
 
 
 def shard_rollouts(fn, mesh: Mesh):

@@ -16,7 +16,7 @@ from stso_jax import _checks
 from stso_jax.loss import ESTIMATORS, objective
 from stso_jax.problem import Design, Problem
 from stso_jax.rollout import batch_rollout
-from stso_jax.sharding import check_divisible, rollout_mesh
+from stso_jax.sharding import check_divisible, replicated, rollout_mesh
 
 Metrics = dict
 
@@ -74,17 +74,22 @@ def make_update(
     pass: memory stays O(steps x state) and, measured on heat1d on a CPU, it is also faster
     than storing every residual (see ``benchmarks/``).
 
+    With ``jit`` (default) the update is jitted with the design, optimizer state, key and
+    metrics replicated over the devices; ``jit=False`` returns the plain function for the
+    caller to transform.
+
     ``metrics`` (scalars): ``loss`` (the estimator's objective), ``stso_loss`` (the paper's loss
     value), ``state_cost_mean``, ``state_cost_std``, ``control_effort`` (mean P), ``ess``,
     ``max_weight``, ``grad_norm``; all computed on the design *before* the step.
     """
+    mesh = rollout_mesh(devices)
     loss_fn = make_loss(
         problem,
         n_rollouts=n_rollouts,
         estimator=estimator,
         remat=remat,
         unroll=unroll,
-        devices=devices,
+        devices=list(mesh.devices.flat),
     )
 
     def update(design, opt_state, key):
@@ -95,4 +100,8 @@ def make_update(
         metrics = {"loss": value, **stats, "grad_norm": grad_norm}
         return design, opt_state, metrics
 
-    return jax.jit(update) if jit else update
+    if not jit:
+        return update
+    # Replicated in and out: inputs equal on every process become global arrays when the mesh
+    # spans processes, and every process can read the returned design and metrics.
+    return jax.jit(update, in_shardings=replicated(mesh), out_shardings=replicated(mesh))
