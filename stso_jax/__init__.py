@@ -36,7 +36,14 @@ from stso_jax.policies import CNN, MLP
 from stso_jax.problem import Design, Problem
 from stso_jax.rollout import Trajectory, batch_rollout, integrate, rollout
 from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver
-from stso_jax.spde import AbstractSPDE, HeatEquation, SemilinearSPDE
+from stso_jax.spde import (
+    AbstractSPDE,
+    BurgersEquation,
+    EulerBernoulliBeam,
+    HeatEquation,
+    NagumoEquation,
+    SemilinearSPDE,
+)
 from stso_jax.update import make_loss, make_update
 
 __version__ = "0.1.0"
@@ -45,10 +52,12 @@ __all__ = [
     "AbstractActuation",
     "AbstractCost",
     "AbstractSPDE",
+    "BurgersEquation",
     "CNN",
     "DenseImplicitSolver",
     "Design",
     "ESTIMATORS",
+    "EulerBernoulliBeam",
     "FootprintActuation",
     "GaussianActuation",
     "Grid",
@@ -58,6 +67,7 @@ __all__ = [
     "HeatEquation",
     "IndicatorActuation",
     "MLP",
+    "NagumoEquation",
     "OptimizerConfig",
     "Problem",
     "SNAP_MODES",

@@ -1,6 +1,17 @@
 """SPDEs: one equation per module, all on the shared :class:`AbstractSPDE` shell."""
 
 from stso_jax.spde.base import SCHEMES, AbstractSPDE, SemilinearSPDE
+from stso_jax.spde.burgers import BurgersEquation
+from stso_jax.spde.euler_bernoulli import EulerBernoulliBeam
 from stso_jax.spde.heat import HeatEquation
+from stso_jax.spde.nagumo import NagumoEquation
 
-__all__ = ["SCHEMES", "AbstractSPDE", "HeatEquation", "SemilinearSPDE"]
+__all__ = [
+    "SCHEMES",
+    "AbstractSPDE",
+    "BurgersEquation",
+    "EulerBernoulliBeam",
+    "HeatEquation",
+    "NagumoEquation",
+    "SemilinearSPDE",
+]

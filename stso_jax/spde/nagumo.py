@@ -1,0 +1,130 @@
+"""The stochastic Nagumo equation in 1D (paper eq. nagumo).
+
+    dh = (eps h_xx + f(h)) dt + Phi dt + rho^{-1/2} dW,    f(h) = h (1 - h) (h - alpha),
+
+with zero-flux (Neumann) ends on a cell-centred grid in the paper. Diffusion is the standard
+second difference, taken implicitly; the cubic reaction is explicit. With mirror ghost cells
+the discrete Laplacian has zero column sums, so a semi-implicit step changes the discrete
+integral by exactly the reaction and the impulse:
+``sum_j h_{n+1}(j) dx = sum_j [h_n + dt f(h_n) + impulse_n](j) dx``.
+
+Travelling wave. For every ``alpha`` the front
+``h(t, x) = 1 / (1 + exp((x - x_0 - c t) / sqrt(2 eps)))`` with speed
+``c = sqrt(2 eps) (1/2 - alpha)`` solves the equation on the line (:func:`travelling_wave`);
+the paper's ``h_0 = (1 + exp(-(2 - x) / sqrt 2))^{-1}`` is this front at ``x_0 = 2``,
+``eps = 1``. For ``alpha = -1/2`` the state ``h = 0`` is unstable (``f'(0) = -alpha``) and the
+front invades it at ``c = sqrt(2 eps)``, which is also the linear spreading speed
+``2 sqrt(-alpha eps)``.
+
+Limits: the explicit reaction is stable at the stable states for ``dt <= 2 / L`` with
+``L = max |f'|`` on ``[min(alpha, 0), max(alpha, 1)]`` (checked for both schemes); the explicit
+scheme also needs ``dt <= dx^2 / (2 eps)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.grid import Grid
+from stso_jax.operators import laplacian
+from stso_jax.spde.base import AbstractSPDE
+
+
+def wave_speed(diffusivity: float, alpha: float) -> float:
+    """``c = sqrt(2 eps) (1/2 - alpha)``, the speed of the travelling front (length / time)."""
+    return math.sqrt(2 * diffusivity) * (0.5 - alpha)
+
+
+def travelling_wave(x, t, *, diffusivity: float, alpha: float, position: float):
+    """The exact front ``1 / (1 + exp((x - position - c t) / sqrt(2 eps)))`` (numpy or jnp)."""
+    xp = np if isinstance(x, np.ndarray | float) else jnp
+    z = (x - position - wave_speed(diffusivity, alpha) * t) / math.sqrt(2 * diffusivity)
+    return 0.5 * (1.0 - xp.tanh(0.5 * z))
+
+
+def reaction_lipschitz(alpha: float) -> float:
+    """``max |f'(h)|`` over ``[min(alpha, 0), max(alpha, 1)]``.
+
+    ``f'(h) = -3 h^2 + 2 (1 + alpha) h - alpha`` is a concave parabola, so the maximum of its
+    modulus sits at an end of the interval or at the vertex ``h = (1 + alpha) / 3``.
+    """
+    low, high = min(alpha, 0.0), max(alpha, 1.0)
+    candidates = [low, high]
+    vertex = (1 + alpha) / 3  # where f'' = 0
+    if low <= vertex <= high:
+        candidates.append(vertex)
+    return max(abs(-3 * h**2 + 2 * (1 + alpha) * h - alpha) for h in candidates)
+
+
+class NagumoEquation(AbstractSPDE):
+    """Stochastic Nagumo equation ``h_t = eps h_xx + h (1-h)(h-alpha) + Phi + rho^{-1/2} dW/dt``.
+
+    Args:
+        grid: 1D grid; the paper uses ``boundary="neumann"`` (zero flux).
+        dt: time step (> 0), ``<= 2 / reaction_lipschitz(alpha)``.
+        diffusivity: ``eps`` (> 0), in length^2 / time.
+        alpha: the middle zero of the cubic (a finite number); ``alpha < 1/2`` makes the
+            ``h = 1`` phase invade.
+        initial: ``h_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``.
+        scheme: ``"semi_implicit"`` (diffusion implicit, reaction explicit) or ``"explicit"``.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        dt: float,
+        *,
+        diffusivity: float = 1.0,
+        alpha: float = -0.5,
+        initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
+        scheme: str = "semi_implicit",
+    ):
+        if not isinstance(grid, Grid):
+            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        if grid.ndim != 1:
+            raise ValueError(f"NagumoEquation needs a 1D grid, got shape {grid.shape}")
+        self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
+        if (
+            isinstance(alpha, bool)
+            or not isinstance(alpha, int | float)
+            or not math.isfinite(alpha)
+        ):
+            raise ValueError(f"alpha must be a finite number, got {alpha!r}")
+        self.alpha = float(alpha)
+        limit = 2.0 / reaction_lipschitz(self.alpha)
+        if float(_checks.positive("dt", dt)) > limit:
+            raise ValueError(
+                f"dt must be <= 2 / max|f'| = {limit:.6g} (stability of the explicit reaction "
+                f"at the stable states for alpha={self.alpha}), got {dt}"
+            )
+        if initial is not None and not callable(initial):
+            initial = np.asarray(initial, dtype=np.float64)
+            _checks.shape("initial", initial.shape, grid.shape)
+        self.initial = initial
+        super().__init__(grid, dt, scheme=scheme)
+
+    def reaction(self, h: jax.Array) -> jax.Array:
+        """``f(h) = h (1 - h) (h - alpha)``, pointwise."""
+        return h * (1.0 - h) * (h - self.alpha)
+
+    def linear(self, x):
+        return self.diffusivity * laplacian(x[0], self.grid)[None]
+
+    def nonlinear(self, t, x):
+        return self.reaction(x)
+
+    def initial_state(self, key):
+        if self.initial is None:
+            return jnp.zeros(self.state_shape)
+        if callable(self.initial):
+            return jnp.reshape(self.initial(key), self.state_shape)
+        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)[None]
+
+    def max_stable_dt(self):
+        return min(self.grid.dx**2 / (2 * self.diffusivity), 2.0 / reaction_lipschitz(self.alpha))
