@@ -53,20 +53,23 @@ def rollout_mesh(devices: int | Sequence[jax.Device] | None = None) -> Mesh:
     Args:
         devices: None for every device (``jax.devices()``, across processes); a count ``n``
             of devices, taken as the first ``n / P`` local devices of each of the ``P``
-            processes (the first ``n`` devices when ``P = 1``); or explicit devices.
+            processes (the first ``n`` devices when ``P = 1``); or explicit, distinct devices
+            (a sequence or an array, e.g. another mesh's ``devices``).
     Raises:
         ValueError: a count below 1, above the available devices, or not a multiple of the
-            number of processes; an empty device list.
+            number of processes; an empty or repeating device list.
     """
     available = jax.devices()
     if devices is None:
         chosen = available
     elif isinstance(devices, numbers.Integral) and not isinstance(devices, bool):
         chosen = _first_devices_per_process(int(devices), available)
-    elif isinstance(devices, Sequence) and all(isinstance(d, jax.Device) for d in devices):
-        chosen = list(devices)
+    elif isinstance(devices, (Sequence, np.ndarray)) and not isinstance(devices, str):
+        chosen = list(np.asarray(devices, dtype=object).ravel())
         if not chosen:
             raise ValueError("devices must not be empty")
+        if not all(isinstance(d, jax.Device) for d in chosen) or len(set(chosen)) < len(chosen):
+            raise ValueError(f"devices must be distinct jax devices, got {devices!r}")
     else:
         raise ValueError(
             f"devices must be None, a device count or a sequence of jax devices, got {devices!r}"

@@ -176,10 +176,12 @@ def test_rollouts_not_dividing_over_devices_is_a_value_error_before_compiling(sh
     assert report["compile_events"] == []
 
 
-@pytest.mark.parametrize("devices", [0, -1, "too many", True, 2.0, []])
+@pytest.mark.parametrize("devices", [0, -1, "too many", True, 2.0, [], "repeated", "cpu"])
 def test_bad_device_count_is_a_value_error(small_problem, devices):
     if devices == "too many":
         devices = len(jax.devices()) + 1
+    elif devices == "repeated":
+        devices = [jax.devices()[0]] * 2
     optimizer = stso.make_optimizer(small_problem.grid, stso.OptimizerConfig())
     with pytest.raises(ValueError, match="devices must"):
         stso.make_update(small_problem, optimizer, n_rollouts=4, devices=devices)
