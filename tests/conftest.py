@@ -41,3 +41,30 @@ def as_float64(tree):
     import jax
 
     return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), tree)
+
+
+def short_default_run(name, config, *, iterations, rollouts=32, eval_rollouts=200, seed=0):
+    """Train problem ``name`` (a shortened ``config``) with its registered learning rates and
+    the default estimator; returns the mean state cost of the controlled and the uncontrolled
+    system on held-out noise (the same per-rollout keys for both)."""
+    import jax
+
+    from stso_jax import problems
+    from stso_jax.config import TrainConfig
+
+    entry = problems.get(name)
+    problem = entry.build(config)
+    rates = {k: v for k, v in entry.train_defaults.items() if k.endswith("_lr") or k == "estimator"}
+    train = TrainConfig(rollouts=rollouts, **rates)
+    key_design, key_train, key_eval = jax.random.split(jax.random.key(seed), 3)
+    design = problem.init_design(key_design)
+    optimizer = stso.make_optimizer(problem.grid, train.optimizer)
+    update = stso.make_update(problem, optimizer, n_rollouts=rollouts, estimator=train.estimator)
+    state = optimizer.init(design)
+    for i in range(iterations):
+        design, state, _ = update(design, state, jax.random.fold_in(key_train, i))
+    costs = [
+        stso.batch_rollout(problem, design, key_eval, eval_rollouts, controlled=c).state_cost
+        for c in (True, False)
+    ]
+    return float(jnp.mean(costs[0])), float(jnp.mean(costs[1]))

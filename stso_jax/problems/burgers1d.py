@@ -1,0 +1,162 @@
+"""burgers1d — velocity reaching on the viscous Burgers equation (paper supplement, eq.
+supeq:BurgersSPDE).
+
+    h_t = eps h_xx - h h_x + sum_i m_i(x) u_i + rho^{-1/2} dW/dt,
+    h(t, 0) = h(t, a) = 1,  h(0, x) = 0 in the interior,
+
+on ``[0, a]`` with 64 interior nodes (Dirichlet vertices; the boundary value is exact), up to
+``T = 1``. Diffusion implicit, advection explicit in conservative central-flux form
+(:class:`~stso_jax.spde.burgers.BurgersEquation`: second order, and the integral of ``h``
+changes only through the boundary fluxes). Cost
+``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 2`` on a central
+region ``[0.45a, 0.55a]`` and on ``[0.75a, 0.85a]`` toward the right end. Four Gaussian
+actuators start uniformly in ``[0.4a, 0.6a]``; the policy is a 64-64 ReLU MLP.
+
+Parameter choices the paper leaves open:
+
+* ``eps = 0.1``: advection-dominated (Péclet number ``U a / eps = 20`` at ``|h| ~ 2``) but with
+  a resolved boundary layer at the right end (width ``eps / U ~ 0.05 = 3 dx``); flow carries
+  forcing rightward, so actuators pay off upstream of the regions.
+* ``max_speed = 3`` (targets 2 plus noise), ``dt = 0.005``: CFL number ``dt U / dx = 0.98``
+  and ``dt U^2 = 0.045 <= 2 eps = 0.2``; cell Péclet ``U dx / 2 eps = 0.23``.
+* ``rho = 10``: at ``rho = 1`` the stationary noise standard deviation of ``h`` at the centre
+  is about ``sqrt(a^2 / (8 eps rho)) = 1.1``, larger than the targets; ``rho = 10`` gives 0.35,
+  so the task is reaching, not noise rejection.
+* ``kappa = 100``, ``gain = 10``: the trained controls are ``|u| ~ 4`` on average (advection
+  carries the forcing downstream, so little is needed). With ``gain = 40`` (heat1d's) a fresh
+  Xavier MLP's positive feedback drives ``|h|`` past 10 within the horizon, beyond the
+  explicit advection's CFL limit, and the rollout overflows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from stso_jax import _checks
+from stso_jax.actuation import GaussianActuation
+from stso_jax.cost import region_tracking_cost
+from stso_jax.grid import Grid1D
+from stso_jax.policies import MLP
+from stso_jax.problem import Problem
+from stso_jax.problems.registry import register
+from stso_jax.spde.burgers import BurgersEquation
+
+
+@dataclasses.dataclass(frozen=True)
+class Burgers1DConfig:
+    """Physical and task parameters of burgers1d (lengths in units of the domain length ``a``).
+
+    Attributes:
+        n_points: interior grid nodes (>= 4).
+        length: domain length ``a`` (> 0).
+        viscosity: ``eps`` (> 0).
+        boundary_value: ``h`` at both ends.
+        max_speed: bound on ``|h|`` for the CFL and Péclet checks (> 0).
+        horizon: ``T`` (> 0), a whole number of steps.
+        dt: time step (> 0), within the limits of :class:`BurgersEquation`.
+        rho: inverse temperature (> 0).
+        kappa: state cost weight (> 0).
+        regions: ``(start, end, target)`` triples, start/end as fractions of ``a``.
+        n_actuators: N (>= 1).
+        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
+        actuator_gain: scale on the policy output (> 0).
+        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
+        hidden: MLP hidden widths.
+        use_time: give the policy ``t / T`` as an extra input.
+    """
+
+    n_points: int = 64
+    length: float = 1.0
+    viscosity: float = 0.1
+    boundary_value: float = 1.0
+    max_speed: float = 3.0
+    horizon: float = 1.0
+    dt: float = 0.005
+    rho: float = 10.0
+    kappa: float = 100.0
+    regions: tuple[tuple[float, float, float], ...] = ((0.45, 0.55, 2.0), (0.75, 0.85, 2.0))
+    n_actuators: int = 4
+    actuator_width: float = 0.05
+    actuator_gain: float = 10.0
+    init_low: float = 0.4
+    init_high: float = 0.6
+    hidden: tuple[int, ...] = (64, 64)
+    use_time: bool = False
+
+    def __post_init__(self):
+        _checks.positive_int("n_points", self.n_points, minimum=4)
+        for name in (
+            "length",
+            "viscosity",
+            "max_speed",
+            "horizon",
+            "dt",
+            "rho",
+            "kappa",
+            "actuator_width",
+            "actuator_gain",
+        ):
+            _checks.positive(name, getattr(self, name))
+        if not math.isfinite(self.boundary_value):
+            raise ValueError(f"boundary_value must be a finite number, got {self.boundary_value!r}")
+        _checks.positive_int("n_actuators", self.n_actuators)
+        _check_init_box(self.init_low, self.init_high)
+        _check_regions(self.regions)
+        for width in self.hidden:
+            _checks.positive_int("hidden", width)
+
+
+def _check_init_box(low, high):
+    for name, value in (("init_low", low), ("init_high", high)):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+    if low > high:
+        raise ValueError(f"init_low must be <= init_high, got {low} > {high}")
+
+
+def _check_regions(regions):
+    if not regions:
+        raise ValueError("regions must hold at least one (start, end, target) triple")
+    for region in regions:
+        if len(region) != 3 or not 0.0 <= region[0] <= region[1] <= 1.0:
+            raise ValueError(
+                f"regions must be (start, end, target) with 0 <= start <= end <= 1, got {region!r}"
+            )
+
+
+def build(config: Burgers1DConfig) -> Problem:
+    """The burgers1d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = Grid1D(config.n_points, a, "dirichlet")
+    spde = BurgersEquation(
+        grid,
+        config.dt,
+        viscosity=config.viscosity,
+        boundary_values=config.boundary_value,
+        max_speed=config.max_speed,
+    )
+    regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
+    cost = region_tracking_cost(grid, regions, kappa=config.kappa)
+    actuation = GaussianActuation(
+        grid,
+        config.n_actuators,
+        gain=config.actuator_gain,
+        width=config.actuator_width * a,
+        init_low=config.init_low,
+        init_high=config.init_high,
+    )
+    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
+    return Problem(
+        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="burgers1d"
+    )
+
+
+register(
+    "burgers1d",
+    "1D stochastic viscous Burgers equation, h = 1 at both ends: reach h = 2 on a central and "
+    "a right region",
+    Burgers1DConfig,
+    build,
+    train_defaults={"iterations": 400, "rollouts": 100},
+)

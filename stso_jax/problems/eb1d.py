@@ -1,0 +1,172 @@
+"""eb1d — suppress the initial oscillation of a simply supported Euler–Bernoulli beam (paper eq.
+EB_SPDE, EB_matrix_form).
+
+    y_tt + (y_xx + C_d y_xxt)_xx + mu y_t = sum_i m_i(x) u_i + rho^{-1/2} dW/dt,
+    y = y_xx = 0 at x = 0, a,   y(0, x) = A sin(k_0 pi x / a),  y_t(0, x) = 0,
+
+as the first-order system in ``(y, v)`` with control and noise as forces on ``v``, on
+``[0, a]`` with 64 interior vertices, up to ``T = 1``
+(:class:`~stso_jax.spde.euler_bernoulli.EulerBernoulliBeam`, exact propagator
+``X_{n+1} = e^{A dt}(X_n + G impulse_n)``). Cost
+``J = sum_n sum_j kappa y_n(j)^2 1_S(j) dV dt`` on the whole beam ``S = [0, a]``. Four Gaussian
+actuators start uniformly in ``[0.4a, 0.6a]``; the policy is a 64-64 ReLU MLP on the
+128 values of ``(y, v)``.
+
+Parameter choices the paper leaves open:
+
+* ``a = 1``: mode ``k`` has angular frequency ``(k pi / a)^2``; ``k_0 = 3`` (88.8 rad/s, 14
+  periods in ``T``) has its middle antinode inside the initial box, so the actuators can act on
+  it from where they start.
+* ``C_d = 1e-4``, ``mu = 0.1``: mode 3 decays at ``(C_d lam_3 + mu) / 2 = 0.44`` per unit time,
+  so uncontrolled the oscillation lasts the whole horizon (amplitude 0.64 at ``T``), while the
+  grid-scale modes excited by the noise are overdamped (``C_d lam_max ~ 3e4`` per unit time).
+* ``scheme = "exponential"``, ``dt = 0.01``: the propagator is exact, so the uncontrolled decay
+  is the physical one; backward Euler would damp mode 3 at ``omega^2 dt / 2 = 39`` per unit
+  time, numerically, and do the controller's job.
+* ``A = 0.5``, ``rho = 1``: the noise-driven displacement (mostly mode 1, variance
+  ``~ t / (2 omega_1^2)``) adds about 7 % to the uncontrolled cost.
+* ``kappa = 1e6``: damping mode 3 within ~0.2 time units takes forces of order ``10^2 - 10^3``
+  (control energy ``P / 2 ~ 5e3``), worth it only if ``kappa`` times the uncontrolled
+  ``J / kappa ~ 0.04`` is much larger.
+* ``gain = 10``: the policy sees velocities of order ``omega_3 A = 44``, so a fresh Xavier MLP
+  already outputs ``O(10)``; a larger gain makes the initial random feedback pump energy in
+  (``J`` 100 times the uncontrolled one at gain 30).
+* training position learning rate 0.02 (``train_defaults``): the actuators travel ~0.3 to
+  the outer antinodes of mode 3 (``a/6``, ``5a/6``), where damping is cheaper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.actuation import GaussianActuation
+from stso_jax.cost import region_tracking_cost
+from stso_jax.grid import Grid1D
+from stso_jax.policies import MLP
+from stso_jax.problem import Problem
+from stso_jax.problems.registry import register
+from stso_jax.spde.euler_bernoulli import BEAM_SCHEMES, EulerBernoulliBeam
+
+
+@dataclasses.dataclass(frozen=True)
+class EB1DConfig:
+    """Physical and task parameters of eb1d (region bounds as fractions of ``a``).
+
+    Attributes:
+        n_points: interior grid vertices (>= 4).
+        length: beam length ``a`` (> 0).
+        kelvin_voigt: ``C_d`` (>= 0).
+        viscous_damping: ``mu`` (>= 0).
+        mode: ``k_0`` of the initial shape ``A sin(k_0 pi x / a)`` (>= 1).
+        amplitude: ``A`` (finite).
+        horizon: ``T`` (> 0), a whole number of steps.
+        dt: time step (> 0).
+        scheme: ``"exponential"``, ``"semi_implicit"`` or ``"explicit"``.
+        rho: inverse temperature (> 0).
+        kappa: state cost weight (> 0).
+        region: ``(start, end)`` of the scored region ``S``, fractions of ``a``.
+        n_actuators: N (>= 1).
+        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
+        actuator_gain: scale on the policy output (> 0).
+        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
+        hidden: MLP hidden widths.
+        use_time: give the policy ``t / T`` as an extra input.
+    """
+
+    n_points: int = 64
+    length: float = 1.0
+    kelvin_voigt: float = 1e-4
+    viscous_damping: float = 0.1
+    mode: int = 3
+    amplitude: float = 0.5
+    horizon: float = 1.0
+    dt: float = 0.01
+    scheme: str = "exponential"
+    rho: float = 1.0
+    kappa: float = 1e6
+    region: tuple[float, float] = (0.0, 1.0)
+    n_actuators: int = 4
+    actuator_width: float = 0.05
+    actuator_gain: float = 10.0
+    init_low: float = 0.4
+    init_high: float = 0.6
+    hidden: tuple[int, ...] = (64, 64)
+    use_time: bool = False
+
+    def __post_init__(self):
+        _checks.positive_int("n_points", self.n_points, minimum=4)
+        for name in (
+            "length",
+            "horizon",
+            "dt",
+            "rho",
+            "kappa",
+            "actuator_width",
+            "actuator_gain",
+        ):
+            _checks.positive(name, getattr(self, name))
+        for name in ("kelvin_voigt", "viscous_damping"):
+            _checks.non_negative(name, getattr(self, name))
+        _checks.positive_int("mode", self.mode)
+        if not math.isfinite(self.amplitude):
+            raise ValueError(f"amplitude must be a finite number, got {self.amplitude!r}")
+        _checks.one_of("scheme", self.scheme, BEAM_SCHEMES)
+        if len(self.region) != 2 or not 0.0 <= self.region[0] < self.region[1] <= 1.0:
+            raise ValueError(
+                f"region must be (start, end) with 0 <= start < end <= 1, got {self.region!r}"
+            )
+        _checks.positive_int("n_actuators", self.n_actuators)
+        for name in ("init_low", "init_high"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.init_low > self.init_high:
+            raise ValueError(
+                f"init_low must be <= init_high, got {self.init_low} > {self.init_high}"
+            )
+        for width in self.hidden:
+            _checks.positive_int("hidden", width)
+
+
+def build(config: EB1DConfig) -> Problem:
+    """The eb1d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = Grid1D(config.n_points, a, "dirichlet")
+    displacement = config.amplitude * np.sin(config.mode * np.pi * grid.x / a)
+    spde = EulerBernoulliBeam(
+        grid,
+        config.dt,
+        kelvin_voigt=config.kelvin_voigt,
+        viscous_damping=config.viscous_damping,
+        initial=np.stack([displacement, np.zeros_like(displacement)]),
+        scheme=config.scheme,
+    )
+    low, high = config.region
+    cost = region_tracking_cost(
+        grid, [((low * a, high * a), 0.0)], kappa=config.kappa, n_channels=2, channel=0
+    )
+    actuation = GaussianActuation(
+        grid,
+        config.n_actuators,
+        gain=config.actuator_gain,
+        width=config.actuator_width * a,
+        init_low=config.init_low,
+        init_high=config.init_high,
+    )
+    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
+    return Problem(
+        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="eb1d"
+    )
+
+
+register(
+    "eb1d",
+    "1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous damping: "
+    "suppress the initial oscillation",
+    EB1DConfig,
+    build,
+    train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.02},
+)

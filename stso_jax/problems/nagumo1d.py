@@ -1,0 +1,168 @@
+"""nagumo1d — suppress the front of the Nagumo equation (paper eq. nagumo).
+
+    h_t = eps h_xx + h (1 - h)(h - alpha) + sum_i m_i(x) u_i + rho^{-1/2} dW/dt,
+    h_x(t, 0) = h_x(t, a) = 0,  h(0, x) = (1 + exp(-(x_0 - x) / sqrt(2 eps)))^{-1},
+
+on ``[0, a] = [0, 20]`` with 64 cells (cell centres, mirror ghost cells), ``alpha = -0.5``,
+``eps = 1``, ``x_0 = 2``, up to ``T = 3.5`` (the paper's values). Diffusion implicit, reaction
+explicit (:class:`~stso_jax.spde.nagumo.NagumoEquation`). Uncontrolled, ``h_0`` is the exact
+travelling front: it invades the unstable state ``h = 0`` at ``c = sqrt(2 eps)(1/2 - alpha)
+= sqrt 2``, from ``x = 2`` to ``x ~ 7`` by ``T``. Cost
+``J = sum_n sum_j kappa h_n(j)^2 1_S(j) dV dt`` on ``S = [0.2a, a]`` (keep ``h ~ 0`` right of
+``x = 4``). Four Gaussian actuators start uniformly in ``[0.4a, 0.6a] = [8, 12]``, ahead of the
+front; the policy is a 64-64 ReLU MLP.
+
+Parameter choices the paper leaves open:
+
+* ``S = [0.2a, a]``: the front enters it at ``t ~ 1.4``, so the uncontrolled cost is mostly the
+  front (about 2.0 per unit ``kappa``), not noise.
+* ``rho = 1000``: ``h = 0`` is unstable (growth rate ``-alpha = 0.5``), so noise grows on the
+  whole domain; at ``rho = 1`` the linearised variance at ``T`` is about 4.6 and the noise
+  nucleates both stable phases everywhere (no front left to suppress). At ``rho = 1000`` noise
+  adds about 4 % to the uncontrolled cost.
+* ``dt = 0.05``: the reaction rates are at most ``max|f'| = 1.5``; the front speed error of the
+  semi-implicit step is about ``0.16 dt`` relative (measured, see ``tests/test_nagumo.py``),
+  i.e. 0.8 %.
+* ``kappa = 100``, ``gain = 2``: holding the front needs a sink of order ``max f = 0.27`` to 1
+  over its width (~3), so ``|u| ~ 1`` and a control energy ``P / 2 ~ 1``, small beside the
+  uncontrolled ``J ~ 200``.
+* training (``train_defaults``): the ``direct`` estimator and a position learning rate of 0.1
+  (a third of a cell per step at most; the leftmost actuator travels from ~8 to ~4). At
+  ``rho = 1000`` the Gibbs weights collapse (effective sample size 1), and the pathwise
+  estimator reduces to the gradient of the single best rollout: measured after 300 updates,
+  held-out cost ratio 0.14 (pathwise) vs 0.03 (direct); see ``docs/results.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from stso_jax import _checks
+from stso_jax.actuation import GaussianActuation
+from stso_jax.cost import region_tracking_cost
+from stso_jax.grid import Grid1D
+from stso_jax.policies import MLP
+from stso_jax.problem import Problem
+from stso_jax.problems.registry import register
+from stso_jax.spde.nagumo import NagumoEquation, travelling_wave
+
+
+@dataclasses.dataclass(frozen=True)
+class Nagumo1DConfig:
+    """Physical and task parameters of nagumo1d (region bounds as fractions of ``a``).
+
+    Attributes:
+        n_points: grid cells (>= 4).
+        length: domain length ``a`` (> 0).
+        diffusivity: ``eps`` (> 0).
+        alpha: the unstable middle zero of the cubic (finite).
+        front_position: ``x_0``, where ``h_0 = 1/2``, in length units, inside ``[0, a]``.
+        horizon: ``T`` (> 0), a whole number of steps.
+        dt: time step (> 0).
+        rho: inverse temperature (> 0).
+        kappa: state cost weight (> 0).
+        region: ``(start, end)`` of the suppressed region ``S``, fractions of ``a``.
+        n_actuators: N (>= 1).
+        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
+        actuator_gain: scale on the policy output (> 0).
+        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
+        hidden: MLP hidden widths.
+        use_time: give the policy ``t / T`` as an extra input.
+    """
+
+    n_points: int = 64
+    length: float = 20.0
+    diffusivity: float = 1.0
+    alpha: float = -0.5
+    front_position: float = 2.0
+    horizon: float = 3.5
+    dt: float = 0.05
+    rho: float = 1000.0
+    kappa: float = 100.0
+    region: tuple[float, float] = (0.2, 1.0)
+    n_actuators: int = 4
+    actuator_width: float = 0.05
+    actuator_gain: float = 2.0
+    init_low: float = 0.4
+    init_high: float = 0.6
+    hidden: tuple[int, ...] = (64, 64)
+    use_time: bool = False
+
+    def __post_init__(self):
+        _checks.positive_int("n_points", self.n_points, minimum=4)
+        for name in (
+            "length",
+            "diffusivity",
+            "horizon",
+            "dt",
+            "rho",
+            "kappa",
+            "actuator_width",
+            "actuator_gain",
+        ):
+            _checks.positive(name, getattr(self, name))
+        if not math.isfinite(self.alpha):
+            raise ValueError(f"alpha must be a finite number, got {self.alpha!r}")
+        if not 0.0 <= self.front_position <= self.length:
+            raise ValueError(
+                f"front_position must be in [0, length={self.length}], got {self.front_position!r}"
+            )
+        if len(self.region) != 2 or not 0.0 <= self.region[0] < self.region[1] <= 1.0:
+            raise ValueError(
+                f"region must be (start, end) with 0 <= start < end <= 1, got {self.region!r}"
+            )
+        _checks.positive_int("n_actuators", self.n_actuators)
+        for name in ("init_low", "init_high"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.init_low > self.init_high:
+            raise ValueError(
+                f"init_low must be <= init_high, got {self.init_low} > {self.init_high}"
+            )
+        for width in self.hidden:
+            _checks.positive_int("hidden", width)
+
+
+def build(config: Nagumo1DConfig) -> Problem:
+    """The nagumo1d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = Grid1D(config.n_points, a, "neumann")
+    front = travelling_wave(
+        grid.x,
+        0.0,
+        diffusivity=config.diffusivity,
+        alpha=config.alpha,
+        position=config.front_position,
+    )
+    spde = NagumoEquation(
+        grid, config.dt, diffusivity=config.diffusivity, alpha=config.alpha, initial=front
+    )
+    low, high = config.region
+    cost = region_tracking_cost(grid, [((low * a, high * a), 0.0)], kappa=config.kappa)
+    actuation = GaussianActuation(
+        grid,
+        config.n_actuators,
+        gain=config.actuator_gain,
+        width=config.actuator_width * a,
+        init_low=config.init_low,
+        init_high=config.init_high,
+    )
+    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
+    return Problem(
+        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="nagumo1d"
+    )
+
+
+register(
+    "nagumo1d",
+    "1D stochastic Nagumo equation, zero-flux ends: stop the front invading h = 0 on the right",
+    Nagumo1DConfig,
+    build,
+    train_defaults={
+        "iterations": 400,
+        "rollouts": 100,
+        "position_lr": 0.1,
+        "estimator": "direct",
+    },
+)
