@@ -1,24 +1,29 @@
-"""heat1d co-design with the engine directly: 400 jitted updates, then held-out evaluation."""
+"""heat1d co-design from Python: the README's ``stso train heat1d`` run, figures included.
 
-import jax
-import numpy as np
+    python examples/heat1d.py [OUT]        # default OUT: runs/heat1d-example
+
+Trains policy and actuator positions with the problem's registered defaults, evaluates the
+final design on 1000 held-out rollouts and draws the figures into OUT/figures.
+"""
+
+import sys
 
 import stso_jax as stso
-from stso_jax import problems
 
-problem = problems.build("heat1d")
-key_init, key_train, key_eval = jax.random.split(jax.random.key(0), 3)
-design = problem.init_design(key_init)
-optimizer = stso.make_optimizer(problem.grid, stso.OptimizerConfig(position_lr=1e-2))
-update = stso.make_update(problem, optimizer, n_rollouts=200)
-state = optimizer.init(design)
-for i in range(400):
-    design, state, metrics = update(design, state, jax.random.fold_in(key_train, i))
-    if i % 50 == 0:
-        print(f"{i:4d}  state cost {float(metrics['state_cost_mean']):8.2f}  ess {float(metrics['ess']):5.1f}")
+out = sys.argv[1] if len(sys.argv) > 1 else "runs/heat1d-example"
+run = stso.RunConfig.default("heat1d")  # the problem's config and its training defaults
+stso.configure_devices(run.train.rollouts)  # one CPU device per core, before JAX starts
 
-evaluate = jax.jit(lambda d, k, c: stso.batch_rollout(problem, d, k, 1000, controlled=c).state_cost)
-controlled = np.asarray(evaluate(design, key_eval, True))
-free = np.asarray(evaluate(design, key_eval, False))
-print(f"held-out state cost: controlled {controlled.mean():.1f}, uncontrolled {free.mean():.1f}")
-print("actuator positions:", np.round(np.asarray(design["actuators"]["position"])[:, 0], 3))
+result = stso.train("heat1d", out=out, force=True)  # train, evaluate, write the figures
+if result.status != "completed":
+    sys.exit(result.message)
+
+summary = result.summary
+print(
+    f"held-out state cost: controlled {summary['state_cost_controlled_mean']:.1f}, "
+    f"uncontrolled {summary['state_cost_uncontrolled_mean']:.1f} "
+    f"(ratio {summary['state_cost_ratio']:.3f})"
+)
+print("actuators at", [round(p[0], 3) for p in summary["actuator_positions"]])
+last = {k: float(result.history[k][-1]) for k in ("loss", "state_cost_mean", "ess")}
+print("last iteration:", last, "| figures in", f"{out}/figures")

@@ -2,7 +2,7 @@
 
 The public API, in the order data flows (DESIGN.md §1): grid and operators, SPDE kernels,
 noise, actuation, policies, costs, the problem, rollouts, the loss, the optimiser and the
-jitted update.
+jitted update, and training (Trainer, train, evaluation).
 """
 
 from stso_jax.actuation import (
@@ -13,7 +13,9 @@ from stso_jax.actuation import (
     gram_matrix,
     project,
 )
+from stso_jax.config import RunConfig, TrainConfig
 from stso_jax.cost import AbstractCost, TrackingCost, region_mask, region_tracking_cost
+from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.grid import Grid, Grid1D, Grid2D
 from stso_jax.loss import ESTIMATORS, effective_sample_size, log_weights, objective
 from stso_jax.noise import cylindrical_increment
@@ -44,11 +46,31 @@ from stso_jax.spde import (
     NagumoEquation,
     SemilinearSPDE,
 )
+from stso_jax.training import (
+    Trainer,
+    TrainResult,
+    TrainState,
+    configure_devices,
+    evaluate_run,
+    make_train,
+    train,
+)
 from stso_jax.update import make_loss, make_update
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Evaluation",
+    "RunConfig",
+    "TrainConfig",
+    "TrainResult",
+    "TrainState",
+    "Trainer",
+    "configure_devices",
+    "evaluate",
+    "evaluate_run",
+    "make_train",
+    "train",
     "AbstractActuation",
     "AbstractCost",
     "AbstractSPDE",

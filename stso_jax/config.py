@@ -2,12 +2,19 @@
 
 A problem's physical and task parameters live in its own config dataclass
 (:mod:`stso_jax.problems`); this one is shared by every problem, and each registered problem
-overrides its defaults (``ProblemEntry.train_defaults``).
+overrides its defaults (``ProblemEntry.train_defaults``). :class:`RunConfig` is the two
+together with the problem's name — a run's ``config.json`` — and the helpers below turn config
+dataclasses into JSON and back and apply ``--set FIELD=VALUE`` overrides by field name.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import pathlib
+import types
+import typing
+from typing import Any
 
 from stso_jax import _checks
 from stso_jax.loss import ESTIMATORS
@@ -60,8 +67,10 @@ class TrainConfig:
         _checks.one_of("snap", self.snap, SNAP_MODES)
         if self.devices is not None:
             _checks.positive_int("devices", self.devices)
-        if isinstance(self.eval_every, bool) or not isinstance(self.eval_every, int) or (
-            self.eval_every < 0
+        if (
+            isinstance(self.eval_every, bool)
+            or not isinstance(self.eval_every, int)
+            or (self.eval_every < 0)
         ):
             raise ValueError(f"eval_every must be an integer >= 0, got {self.eval_every!r}")
         _checks.positive_int("eval_rollouts", self.eval_rollouts)
@@ -79,3 +88,213 @@ class TrainConfig:
             snap=self.snap,
             min_width=self.min_width,
         )
+
+
+# -- JSON round trip and overrides ----------------------------------------------------------
+
+
+def config_to_dict(config) -> dict:
+    """A config dataclass as a JSON-ready dict (tuples become lists when dumped)."""
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(config_type: type, data: dict):
+    """Rebuild ``config_type`` from :func:`config_to_dict` output (JSON lists become tuples).
+
+    Values are checked against the field annotations (see :func:`coerce_field`), then the
+    dataclass validates ranges itself; both raise ``ValueError`` naming the field.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"{config_type.__name__} must be a JSON object, got {data!r}")
+    known = {f.name for f in dataclasses.fields(config_type)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown {config_type.__name__} field(s) {', '.join(unknown)}; "
+            f"known: {', '.join(sorted(known))}"
+        )
+    hints = typing.get_type_hints(config_type)
+    return config_type(**{k: coerce_field(k, hints.get(k, Any), v) for k, v in data.items()})
+
+
+def coerce_field(name: str, hint, value):
+    """``value`` (parsed from JSON) as the annotated type ``hint`` of field ``name``.
+
+    Lists become tuples, an integer becomes a float where a float is expected; a value of the
+    wrong kind raises ``ValueError`` naming the field. Annotations other than ``bool``, ``int``,
+    ``float``, ``str``, ``None``, unions and ``tuple[...]`` pass the value through unchecked.
+    """
+    if hint is Any:
+        return _tuples(value)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return coerce_field(name, option, value)
+            except ValueError as error:
+                errors.append(error)
+        raise (
+            errors[0]
+            if len(errors) == 1
+            else ValueError(f"{name} must be {_describe(hint)}, got {value!r}")
+        )
+    if hint is type(None):
+        if value is not None:
+            raise ValueError(f"{name} must be null, got {value!r}")
+        return None
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{name} must be a list ({_describe(hint)}), got {value!r}")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(coerce_field(name, args[0], v) for v in value)
+        if args and len(args) != len(value):
+            raise ValueError(f"{name} must have {len(args)} entries, got {value!r}")
+        return tuple(coerce_field(name, a, v) for a, v in zip(args or [Any] * len(value), value))
+    return _tuples(value)
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """``"FIELD=VALUE"`` -> ``(FIELD, value)``: VALUE parsed as JSON, else kept as a string."""
+    field, sep, raw = text.partition("=")
+    field = field.strip()
+    if not sep or not field:
+        raise ValueError(f"--set takes FIELD=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return field, _tuples(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines a run: the problem's name and config, and the TrainConfig.
+
+    ``config.json`` of a run directory is :meth:`to_dict`; ``stso train --config FILE``
+    rebuilds the run from it with :meth:`load`.
+
+    Attributes:
+        problem: registered problem name.
+        problem_config: an instance of the problem's config dataclass.
+        train: the training config.
+    """
+
+    problem: str
+    problem_config: Any
+    train: TrainConfig
+
+    @classmethod
+    def default(cls, problem: str) -> RunConfig:
+        """The problem's default config and its registered training defaults."""
+        from stso_jax import problems
+
+        entry = problems.get(problem)
+        train = config_from_dict(TrainConfig, entry.train_defaults)
+        return cls(problem, entry.config_type(), train)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
+        """Set fields by name; each name is a field of the problem config or of TrainConfig.
+
+        Raises ``ValueError`` naming the field for an unknown name, a value of the wrong kind
+        or one out of range.
+        """
+        problem_fields = {f.name for f in dataclasses.fields(self.problem_config)}
+        train_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+        problem_values = config_to_dict(self.problem_config)
+        train_values = config_to_dict(self.train)
+        for name, value in overrides.items():
+            if name in problem_fields and name in train_fields:
+                raise ValueError(f"{name} is a field of both {self.problem} and TrainConfig")
+            if name in problem_fields:
+                problem_values[name] = value
+            elif name in train_fields:
+                train_values[name] = value
+            else:
+                raise ValueError(
+                    f"unknown field {name!r}; {self.problem} fields: "
+                    f"{', '.join(sorted(problem_fields))}; training fields: "
+                    f"{', '.join(sorted(train_fields))}"
+                )
+        return RunConfig(
+            self.problem,
+            config_from_dict(type(self.problem_config), problem_values),
+            config_from_dict(TrainConfig, train_values),
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "problem": self.problem,
+            "problem_config": config_to_dict(self.problem_config),
+            "train_config": config_to_dict(self.train),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RunConfig:
+        from stso_jax import problems
+
+        missing = [k for k in ("problem", "problem_config", "train_config") if k not in data]
+        if missing:
+            raise ValueError(f"run config lacks {', '.join(missing)}")
+        entry = problems.get(data["problem"])
+        return cls(
+            entry.name,
+            config_from_dict(entry.config_type, data["problem_config"]),
+            config_from_dict(TrainConfig, data["train_config"]),
+        )
+
+    def save(self, path) -> None:
+        """Write as JSON (``config.json``)."""
+        text = json.dumps({**self.to_dict(), "stso_jax_version": _version()}, indent=2)
+        pathlib.Path(path).write_text(text + "\n")
+
+    @classmethod
+    def load(cls, path) -> RunConfig:
+        """Read a file written by :meth:`save`; ``ValueError`` if it is not a run config."""
+        path = pathlib.Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"config {path} cannot be read as JSON: {error}") from None
+        data.pop("stso_jax_version", None)
+        return cls.from_dict(data)
+
+
+def _tuples(value):
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
+def _describe(hint) -> str:
+    return getattr(hint, "__name__", None) or str(hint)
+
+
+def _version() -> str:
+    from stso_jax import __version__
+
+    return __version__

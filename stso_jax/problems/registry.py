@@ -25,6 +25,13 @@ class ProblemEntry:
         config_type: frozen dataclass of the physical and task parameters.
         build: ``config -> Problem``.
         train_defaults: overrides of the training config defaults (iterations, rollouts, lrs).
+        plot: optional figures of the problem's own, drawn by ``stso plot`` after the generic
+            ones: ``plot(problem, evaluation, figures_dir) -> list[pathlib.Path]`` with the
+            built :class:`~stso_jax.problem.Problem`, the held-out
+            :class:`~stso_jax.evaluation.Evaluation` (per-time state mean/std fields, sample
+            trajectories and their controls, final actuator positions and widths) and the
+            run's ``figures/`` directory; it returns the files it wrote. Draw on
+            :func:`stso_jax.plotting.new_figure` (Agg canvas, no pyplot).
     """
 
     name: str
@@ -32,6 +39,7 @@ class ProblemEntry:
     config_type: type
     build: Callable[[Any], Problem]
     train_defaults: dict = dataclasses.field(default_factory=dict)
+    plot: Callable[..., Any] | None = None
 
 
 _REGISTRY: dict[str, ProblemEntry] = {}
@@ -43,11 +51,18 @@ def register(
     config_type: type,
     build: Callable[[Any], Problem],
     train_defaults: dict | None = None,
+    *,
+    plot: Callable[..., Any] | None = None,
 ) -> ProblemEntry:
-    """Add a problem to the registry (raises if ``name`` is taken by another definition)."""
+    """Add a problem to the registry (raises if ``name`` is taken by another definition).
+
+    ``plot``: the problem's own figures (see :class:`ProblemEntry`), or None.
+    """
     if not dataclasses.is_dataclass(config_type):
         raise ValueError(f"config_type of {name!r} must be a dataclass")
-    entry = ProblemEntry(name, description, config_type, build, dict(train_defaults or {}))
+    entry = ProblemEntry(
+        name, description, config_type, build, dict(train_defaults or {}), plot=plot
+    )
     existing = _REGISTRY.get(name)
     if existing is not None and existing.config_type is not config_type:
         raise ValueError(f"a problem named {name!r} is already registered")

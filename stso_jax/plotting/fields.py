@@ -1,0 +1,77 @@
+"""Figures of the state field of a 1D problem, from a held-out evaluation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stso_jax.evaluation import Evaluation
+from stso_jax.plotting import style
+
+
+def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channel: int = 0):
+    """Contours of one random rollout, uncontrolled and controlled on the same noise, with the
+    actuator positions and the desired regions (1D problems)."""
+    x, t = problem.grid.x, evaluation.times
+    fields = [
+        evaluation.uncontrolled.samples[sample, :, channel],
+        evaluation.controlled.samples[sample, :, channel],
+    ]
+    limit = max(np.max(np.abs(f)) for f in fields)
+    figure = style.new_figure(10.0, 4.2)
+    axes = figure.subplots(1, 2, sharey=True)
+    for ax, field, title in zip(axes, fields, ("uncontrolled", "controlled (same noise)")):
+        mesh = ax.pcolormesh(
+            x, t, field, shading="nearest", cmap="RdBu_r", vmin=-limit, vmax=limit, rasterized=True
+        )
+        for low, high, _ in style.desired_regions(problem, channel):
+            for edge in (low, high):
+                ax.axvline(edge, color=style.TARGET, lw=1.4, ls="-.")
+        ax.set_xlabel(style.X_LABEL)
+        ax.set_title(title)
+    for i, position in enumerate(evaluation.position[:, 0]):
+        axes[1].axvline(
+            position, color="black", lw=1.6, ls="--", label="actuators" if i == 0 else None
+        )
+    axes[1].plot([], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions")
+    axes[1].legend(loc="upper right", framealpha=0.9, fontsize="small")
+    axes[0].set_ylabel(style.T_LABEL)
+    colorbar = figure.colorbar(mesh, ax=axes, shrink=0.9)
+    colorbar.set_label(style.state_label(channel, problem.spde.state_shape[0]))
+    figure.suptitle(f"{problem.name}: one held-out rollout (sample {sample})")
+    return style.save(figure, path)
+
+
+def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
+    """Mean ±2σ of the state at the final time over the held-out rollouts, controlled and
+    uncontrolled, with the desired regions shaded (1D problems)."""
+    x = problem.grid.x
+    figure = style.new_figure(7.5, 4.2)
+    ax = figure.subplots()
+    for i, (low, high, target) in enumerate(style.desired_regions(problem, channel)):
+        ax.axvspan(low, high, color=style.REGION, label="desired region" if i == 0 else None)
+        ax.hlines(target, low, high, color=style.TARGET, lw=2, label="target" if i == 0 else None)
+    for system, color, label in (
+        (evaluation.uncontrolled, style.UNCONTROLLED, "uncontrolled"),
+        (evaluation.controlled, style.CONTROLLED, "controlled"),
+    ):
+        mean, std = system.state_mean[-1, channel], system.state_std[-1, channel]
+        ax.fill_between(x, mean - 2 * std, mean + 2 * std, color=color, alpha=0.25, lw=0)
+        ax.plot(x, mean, color=color, lw=2, label=f"{label} mean ± 2σ")
+    ax.plot(
+        evaluation.position[:, 0],
+        np.full(len(evaluation.position), ax.get_ylim()[0]),
+        "^",
+        color="black",
+        ms=9,
+        clip_on=False,
+        label="actuators",
+    )
+    ax.set_xlabel(style.X_LABEL)
+    ax.set_ylabel(f"{style.state_label(channel, problem.spde.state_shape[0])} at t = T")
+    ax.set_xlim(0.0, problem.grid.lengths[0])
+    ax.set_title(
+        f"{problem.name}: final time T = {evaluation.times[-1]:g}, "
+        f"{evaluation.n_rollouts} held-out rollouts"
+    )
+    ax.legend(loc="best", fontsize="small", framealpha=0.9)
+    return style.save(figure, path)

@@ -1,0 +1,97 @@
+"""Figures of a run's metrics history (``metrics.csv``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stso_jax.plotting import style
+
+
+def convergence(problem, history: dict, path, evaluation_summary: dict | None = None):
+    """Loss, state cost (mean ±1σ over the training rollouts) and effective sample size per
+    iteration; held-out results as reference lines when ``evaluation_summary`` is given."""
+    it = np.asarray(history["iteration"])
+    window = max(1, len(it) // 50)
+    figure = style.new_figure(7.5, 8.0)
+    ax_loss, ax_cost, ax_ess = figure.subplots(3, 1, sharex=True)
+
+    loss = np.asarray(history["loss"])
+    ax_loss.plot(it, loss, color="tab:purple", lw=0.6, alpha=0.4, label="per iteration")
+    ax_loss.plot(
+        it,
+        style.moving_average(loss, window),
+        color="tab:purple",
+        lw=1.8,
+        label=f"moving average ({window})",
+    )
+    ax_loss.set_ylabel("loss (estimator objective) [-]")
+    ax_loss.legend(fontsize="small")
+
+    mean, std = np.asarray(history["state_cost_mean"]), np.asarray(history["state_cost_std"])
+    ax_cost.fill_between(
+        it,
+        np.maximum(mean - std, 1e-12),
+        mean + std,
+        color=style.CONTROLLED,
+        alpha=0.2,
+        lw=0,
+        label="training rollouts ± 1σ",
+    )
+    ax_cost.plot(it, mean, color=style.CONTROLLED, lw=1.0, label="training mean")
+    if "validation_state_cost_mean" in history:
+        val = np.asarray(history["validation_state_cost_mean"])
+        keep = np.isfinite(val)
+        ax_cost.plot(it[keep], val[keep], "o-", color="tab:orange", ms=3, label="validation mean")
+    if evaluation_summary:
+        for key, color, label in (
+            ("state_cost_uncontrolled_mean", style.UNCONTROLLED, "held-out uncontrolled"),
+            ("state_cost_controlled_mean", "black", "held-out controlled (final design)"),
+        ):
+            ax_cost.axhline(evaluation_summary[key], color=color, ls="--", lw=1.2, label=label)
+    ax_cost.set_yscale("log")
+    style.plain_log_ticks(ax_cost)
+    ax_cost.set_ylabel("state cost J [-]")
+    ax_cost.legend(fontsize="small", ncols=2)
+
+    ess = np.asarray(history["ess"])
+    ax_ess.plot(it, ess, color="tab:red", lw=0.6, alpha=0.4)
+    ax_ess.plot(it, style.moving_average(ess, window), color="tab:red", lw=1.8)
+    of = f" of {evaluation_summary['rollouts']}" if "rollouts" in (evaluation_summary or {}) else ""
+    ax_ess.set_ylabel(f"effective sample size [rollouts{of}]")
+    ax_ess.set_xlabel("iteration")
+    ax_ess.set_ylim(0.0, max(2.0, 1.1 * float(np.max(ess))))
+    figure.suptitle(f"{problem.name}: convergence")
+    return style.save(figure, path)
+
+
+def actuator_positions(problem, history: dict, path, *, channel: int = 0):
+    """Actuator positions over the iterations: lines against iteration in 1D (desired regions
+    shaded), paths in the domain in 2D."""
+    it = np.asarray(history["iteration"])
+    n = problem.actuation.n_actuators
+    figure = style.new_figure(7.5, 4.2 if problem.grid.ndim == 1 else 6.0)
+    ax = figure.subplots()
+    colors = [f"C{i % 10}" for i in range(n)]
+    if problem.grid.ndim == 1:
+        for k, (low, high, _) in enumerate(style.desired_regions(problem, channel)):
+            ax.axhspan(low, high, color=style.REGION, label="desired region" if k == 0 else None)
+        for i in range(n):
+            ax.plot(it, history[f"position_{i}"], color=colors[i], lw=1.5, label=f"actuator {i}")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(style.X_LABEL)
+        ax.set_ylim(0.0, problem.grid.lengths[0])
+    else:
+        for i in range(n):
+            xs, ys = history[f"position_{i}_x"], history[f"position_{i}_y"]
+            ax.plot(xs, ys, color=colors[i], lw=1.2, label=f"actuator {i}")
+            ax.plot(xs[0], ys[0], "o", color=colors[i], mfc="none")
+            ax.plot(xs[-1], ys[-1], "s", color=colors[i])
+        ax.set_xlim(0.0, problem.grid.lengths[0])
+        ax.set_ylim(0.0, problem.grid.lengths[1])
+        ax.set_aspect("equal")
+        ax.set_xlabel(style.X_LABEL)
+        ax.set_ylabel("position y [length unit]")
+    ax.legend(fontsize="small", loc="best", ncols=2)
+    title = f"{problem.name}: actuator positions during training"
+    ax.set_title(title if problem.grid.ndim == 1 else f"{title} (○ start, ■ end)")
+    return style.save(figure, path)

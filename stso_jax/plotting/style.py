@@ -1,0 +1,90 @@
+"""Shared pieces of the figures: Agg figures, axis labels, desired regions from the cost.
+
+Figures are built with :class:`matplotlib.figure.Figure` on the Agg canvas, never through
+``pyplot``, so drawing them neither needs a display nor changes the user's backend. Lengths
+and times are in the problem's own units (heat1d: the rod length and the diffusion time).
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+from matplotlib import ticker
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from stso_jax.cost import TrackingCost
+
+X_LABEL = "position x [length unit]"
+T_LABEL = "time t [time unit]"
+CONTROLLED, UNCONTROLLED, TARGET, REGION = "tab:blue", "tab:gray", "tab:green", "#c7e9c0"
+
+
+def new_figure(width: float = 6.4, height: float = 4.0) -> Figure:
+    """An Agg figure (constrained layout) for a problem's own plot hook to draw on."""
+    figure = Figure(figsize=(width, height), layout="constrained", dpi=120)
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def save(figure: Figure, path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    figure.savefig(path)
+    return path
+
+
+def state_label(channel: int, n_channels: int) -> str:
+    return "state X(t, x)" if n_channels == 1 else f"state channel {channel}"
+
+
+def cost_channels(problem) -> list[int]:
+    """Channels the state cost weighs (channel 0 if the cost says nothing)."""
+    cost = problem.cost
+    if isinstance(cost, TrackingCost):
+        weight = np.broadcast_to(cost.weight, problem.spde.state_shape)
+        channels = [c for c in range(weight.shape[0]) if np.any(weight[c] > 0)]
+        if channels:
+            return channels
+    return [0]
+
+
+def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
+    """``(low, high, target)`` intervals of a 1D tracking cost on ``channel``: maximal runs of
+    weighted nodes with one target, each widened by half a spacing to its cells' extent."""
+    cost, grid = problem.cost, problem.grid
+    if not isinstance(cost, TrackingCost) or grid.ndim != 1:
+        return []
+    shape = problem.spde.state_shape
+    weight = np.broadcast_to(cost.weight, shape)[channel]
+    target = np.broadcast_to(cost.target, shape)[channel]
+    x, half = grid.x, 0.5 * grid.dx
+    regions, start = [], None
+    for j in range(len(x) + 1):
+        inside = j < len(x) and weight[j] > 0
+        if inside and start is not None and target[j] != target[start]:
+            regions.append((x[start] - half, x[j - 1] + half, float(target[start])))
+            start = j
+        elif inside and start is None:
+            start = j
+        elif not inside and start is not None:
+            regions.append((x[start] - half, x[j - 1] + half, float(target[start])))
+            start = None
+    return regions
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over ``window`` entries (shorter at the start), NaN-free input."""
+    values = np.asarray(values, float)
+    cumulative = np.concatenate([[0.0], np.cumsum(values)])
+    index = np.arange(1, len(values) + 1)
+    low = np.maximum(index - window, 0)
+    return (cumulative[index] - cumulative[low]) / (index - low)
+
+
+def plain_log_ticks(ax) -> None:
+    """Label a log y-axis at 1, 2, 5 x 10^k with plain numbers (``200`` rather than
+    ``2 x 10^2``)."""
+    ax.yaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(ticker.NullFormatter())

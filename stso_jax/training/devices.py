@@ -1,0 +1,61 @@
+"""How many devices to split the rollouts over, decided before JAX's backend starts.
+
+On a CPU-only machine XLA's threading helps little with the small per-step kernels of an SPDE
+rollout; one CPU device per core, each running its share of the rollouts, is what uses the
+cores (measured: a 2-core heat1d update takes ~36 ms over 2 devices, ~55 ms on one). Machines
+with an accelerator plugin are left to JAX (all accelerators, ``TrainConfig.devices`` to pick).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import os
+import pkgutil
+
+from stso_jax.sharding import configure_cpu_devices
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def cpu_only() -> bool:
+    """Whether JAX will run on the CPU: ``JAX_PLATFORMS=cpu``, or no accelerator plugin
+    (a ``jax_plugins`` module or entry point, or libtpu) is installed."""
+    platforms = os.environ.get("JAX_PLATFORMS", "").strip()
+    if platforms:
+        return all(p.strip() == "cpu" for p in platforms.split(","))
+    if importlib.metadata.entry_points(group="jax_plugins"):
+        return False
+    spec = importlib.util.find_spec("jax_plugins")
+    if spec is not None and spec.submodule_search_locations:
+        if any(pkgutil.iter_modules(spec.submodule_search_locations)):
+            return False
+    return importlib.util.find_spec("libtpu") is None
+
+
+def cpu_device_count(rollouts: int, cores: int | None = None) -> int:
+    """The largest device count <= ``cores`` that divides ``rollouts``."""
+    cores = available_cores() if cores is None else cores
+    return max(n for n in range(1, max(cores, 1) + 1) if rollouts % n == 0)
+
+
+def configure_devices(rollouts: int, devices: int | None = None) -> int | None:
+    """On a CPU-only machine, expose ``devices`` CPU devices (default
+    :func:`cpu_device_count`) to JAX; call before any JAX operation.
+
+    Returns the count set, or None when nothing was changed: an accelerator is present, or
+    the backend already runs (then the devices it has are used).
+    """
+    if not cpu_only():
+        return None
+    n = devices if devices is not None else cpu_device_count(rollouts)
+    try:
+        return configure_cpu_devices(n)
+    except RuntimeError:
+        return None

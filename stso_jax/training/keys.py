@@ -1,0 +1,43 @@
+"""The key streams of a run, all derived from its integer seed.
+
+    root        = key(seed)
+    init        = fold_in(root, 0)                      design initialisation
+    train(i)    = fold_in(fold_in(root, 1), i)          rollouts of iteration i
+    eval(s)     = fold_in(fold_in(root, 2), s)          held-out evaluation, evaluation seed s
+    validation  = fold_in(root, 3)                      periodic evaluation during training
+
+The training key of iteration ``i`` is a function of ``i`` alone, so a run resumed from a
+checkpoint at iteration ``k`` draws exactly the noise an uninterrupted run draws; evaluation
+never sees a training key (``fold_in`` of distinct stream indices gives independent keys).
+"""
+
+from __future__ import annotations
+
+import jax
+
+INIT, TRAIN, EVALUATION, VALIDATION = 0, 1, 2, 3
+
+
+def root_key(seed: int) -> jax.Array:
+    """``key(seed)``."""
+    return jax.random.key(seed)
+
+
+def init_key(seed: int) -> jax.Array:
+    """Key of the initial design."""
+    return jax.random.fold_in(root_key(seed), INIT)
+
+
+def train_key(seed: int, iteration) -> jax.Array:
+    """Key of the rollouts of iteration ``iteration`` (an int or a traced integer scalar)."""
+    return jax.random.fold_in(jax.random.fold_in(root_key(seed), TRAIN), iteration)
+
+
+def evaluation_key(seed: int, eval_seed: int = 0) -> jax.Array:
+    """Key of a held-out evaluation (``stso eval --seed eval_seed``)."""
+    return jax.random.fold_in(jax.random.fold_in(root_key(seed), EVALUATION), eval_seed)
+
+
+def validation_key(seed: int) -> jax.Array:
+    """Key of the periodic evaluations during training (the same noise at every evaluation)."""
+    return jax.random.fold_in(root_key(seed), VALIDATION)

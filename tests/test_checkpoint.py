@@ -1,0 +1,55 @@
+"""Checkpoints: what is kept (latest few + best) and an exact round trip of the train state."""
+
+import jax
+import numpy as np
+from conftest import small_heat_problem
+
+import stso_jax as stso
+from stso_jax.checkpoint import Checkpoints
+from stso_jax.training.core import TrainState
+
+
+def _state(problem, seed=0):
+    design = problem.init_design(jax.random.key(seed))
+    optimizer = stso.make_optimizer(problem.grid)
+    return TrainState(design, optimizer.init(design), np.asarray(seed, np.int32))
+
+
+def test_keeps_the_latest_few_and_the_best(tmp_path):
+    problem = small_heat_problem()
+    state = _state(problem)
+    # step 2 has the lowest score, step 5 a NaN one (never the best)
+    scores = {1: 9.0, 2: 1.0, 3: 8.0, 4: 7.0, 5: float("nan"), 6: 6.0, 7: 5.0, 8: 4.0}
+    with Checkpoints(tmp_path / "ckpt", keep=3) as ckpt:
+        for step, score in scores.items():
+            ckpt.save(step, state, {"loss": [float(step)]}, score)
+        assert ckpt.latest_step() == 8
+        assert ckpt.best_step() == 2
+        assert ckpt.all_steps() == [2, 6, 7, 8]
+    # a new manager on the same directory sees the same steps (what --resume relies on)
+    with Checkpoints(tmp_path / "ckpt", keep=3) as ckpt:
+        assert ckpt.all_steps() == [2, 6, 7, 8]
+        assert ckpt.best_step() == 2
+
+
+def test_round_trip_is_exact(tmp_path):
+    problem = small_heat_problem()
+    state = _state(problem, seed=3)
+    # a few optimiser steps so the Adam moments and the virtual positions are non-trivial
+    optimizer = stso.make_optimizer(problem.grid)
+    grads = jax.tree.map(lambda x: 0.1 * np.ones_like(x), state.design)
+    opt_state, design = state.opt_state, state.design
+    for _ in range(3):
+        updates, opt_state = optimizer.update(grads, opt_state, design)
+        design = jax.tree.map(lambda p, u: p + u, design, updates)
+    state = TrainState(design, opt_state, np.asarray(3, np.int32))
+    history = {"loss": [0.5, -1.25, 3.0e-8], "validation_state_cost_mean": [None, 2.0, None]}
+    with Checkpoints(tmp_path / "ckpt") as ckpt:
+        ckpt.save(3, state, history, 1.0)
+    with Checkpoints(tmp_path / "ckpt") as ckpt:
+        restored, restored_history = ckpt.restore(_state(problem, seed=7))
+    assert jax.tree.structure(restored) == jax.tree.structure(state)
+    for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(state)):
+        assert np.asarray(a).dtype == np.asarray(b).dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert restored_history == history

@@ -1,0 +1,266 @@
+"""The ``stso`` command's contract: commands, files, CSV columns, JSON keys, exit statuses."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from stso_jax import cli, problems
+from stso_jax.evaluation import evaluate
+from stso_jax.problems import registry
+from stso_jax.training import keys
+from stso_jax.training.run import load_design
+from stso_jax.training.run_dir import RunDirectory
+
+# A heat1d that compiles in about a second (8 nodes, 5 steps); one device, as in the rest of
+# the test process.
+TINY = [
+    "n_points=8",
+    "dt=0.1",
+    "horizon=0.5",
+    "hidden=[8]",
+    "n_actuators=2",
+    "eval_rollouts=16",
+    "checkpoint_every=2",
+    "policy_lr=0.01",
+]
+REQUIRED_COLUMNS = [
+    "iteration",
+    "loss",
+    "state_cost_mean",
+    "state_cost_std",
+    "control_effort",
+    "ess",
+    "seconds",
+]
+REQUIRED_SUMMARY = [
+    "state_cost_controlled_mean",
+    "state_cost_controlled_std",
+    "state_cost_uncontrolled_mean",
+    "state_cost_uncontrolled_std",
+    "control_effort_mean",
+    "control_effort_per_actuator",
+    "actuator_positions",
+    "iterations",
+    "estimator",
+]
+FIGURES = ["spacetime.png", "final_snapshot.png", "convergence.png", "actuators.png"]
+
+
+def train_args(out, *extra):
+    return ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "heat1d"
+    argv = train_args(out, "--iterations", "4", "--rollouts", "8", "--seed", "3", "--set", *TINY)
+    assert cli.main(argv) == 0
+    return out
+
+
+@pytest.fixture
+def run_copy(run_dir, tmp_path):
+    return Path(shutil.copytree(run_dir, tmp_path / "copy"))
+
+
+def test_list_prints_every_problem_with_its_description(capsys):
+    assert cli.main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(problems.names())
+    for name, line in zip(problems.names(), lines):
+        assert line.split()[0] == name
+        assert problems.get(name).description in line
+
+
+def test_train_writes_the_run_directory(run_dir):
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["problem"] == "heat1d"
+    assert config["problem_config"]["n_points"] == 8 and config["problem_config"]["hidden"] == [8]
+    assert config["train_config"]["iterations"] == 4 and config["train_config"]["seed"] == 3
+
+    metrics = RunDirectory(run_dir).read_metrics()
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert header[: len(REQUIRED_COLUMNS)] == REQUIRED_COLUMNS
+    for column in ("stso_loss", "max_weight", "grad_norm", "position_0", "position_1", "width_0"):
+        assert column in header
+    assert metrics["iteration"] == [0.0, 1.0, 2.0, 3.0]
+    assert all(np.isfinite(metrics["loss"])) and np.all(np.diff(metrics["seconds"]) > 0)
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in REQUIRED_SUMMARY:
+        assert key in summary, key
+    assert summary["iterations"] == 4 and summary["estimator"] == "pathwise"
+    assert summary["eval_rollouts"] == 16 and len(summary["control_effort_per_actuator"]) == 2
+    assert np.shape(summary["actuator_positions"]) == (2, 1)
+    # the checkpoints hold steps 2 and 4 (every 2 iterations), the latest being the final one
+    steps = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [2, 4] and summary["checkpoint_latest"] == 4
+    for name in FIGURES:
+        assert (run_dir / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_config_json_reproduces_the_run(run_dir, tmp_path):
+    again = tmp_path / "again"
+    argv = ["train", "--config", str(run_dir / "config.json"), "--out", str(again), "--quiet"]
+    assert cli.main([*argv, "--no-eval"]) == 0
+    a, b = RunDirectory(run_dir).read_metrics(), RunDirectory(again).read_metrics()
+    assert set(a) == set(b)
+    for column in a:
+        if column != "seconds":
+            assert a[column] == b[column], column
+    state_a, *_ = load_design(run_dir)
+    state_b, *_ = load_design(again)
+    for x, y in zip(jax.tree.leaves(state_a), jax.tree.leaves(state_b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_an_existing_run_is_never_overwritten(run_dir, capsys):
+    before = (run_dir / "metrics.csv").read_bytes()
+    assert cli.main(train_args(run_dir, "--iterations", "2", "--set", *TINY)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "already holds a run" in err[0] and "--resume" in err[0]
+    assert (run_dir / "metrics.csv").read_bytes() == before
+
+
+def test_force_deletes_only_the_run_files(tmp_path):
+    run = RunDirectory(tmp_path / "run")
+    run.path.mkdir()
+    for name in ("config.json", "metrics.csv", "summary.json", "notes.txt"):
+        (run.path / name).write_text("x")
+    (run.path / "checkpoints" / "3").mkdir(parents=True)
+    run.prepare(force=True)
+    assert sorted(p.name for p in run.path.iterdir()) == ["notes.txt"]
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (["--set", "kappa=-1"], "kappa"),
+        (["--set", "n_points=abc"], "n_points"),
+        (["--set", "regions=[[0.3, 0.2, 1.0]]"], "regions"),
+        (["--set", "bogus=1"], "bogus"),
+        (["--iterations", "0"], "iterations"),
+        (["--rollouts", "7.5"], "rollouts"),
+        (["--estimator", "newton"], "estimator"),
+        (["--snap", "nearest"], "snap"),
+        (["--seed", "-1"], "seed"),
+        (["--set", "eval_every=-2"], "eval_every"),
+    ],
+)
+def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
+    out = tmp_path / "run"
+    assert cli.main(train_args(out, *args)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert field in err[0] and "Traceback" not in err[0]
+    assert not out.exists()
+
+
+def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
+    assert cli.main(["train", "no_such_problem", "--out", str(tmp_path / "x")]) == 2
+    assert "problem must be one of" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(run_dir), "--set", "kappa=5"]) == 2
+    assert "kappa cannot change when resuming" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["train", "--resume", str(tmp_path / "empty")]) == 2
+    assert "config.json does not exist" in capsys.readouterr().err
+
+
+def test_eval_uses_fresh_noise_from_its_own_stream(run_copy):
+    assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1"]) == 0
+    summary = json.loads((run_copy / "summary.json").read_text())
+    assert summary["eval_rollouts"] == 32 and summary["eval_seed"] == 1
+    state, run_config, problem = load_design(run_copy)
+    seed = run_config.train.seed
+    mine = evaluate(problem, state.design, keys.evaluation_key(seed, 1), 32).summary()
+    np.testing.assert_allclose(
+        summary["state_cost_controlled_mean"], mine["state_cost_controlled_mean"], rtol=1e-6
+    )
+    # ... and not the noise of any training iteration
+    for i in range(4):
+        other = evaluate(problem, state.design, keys.train_key(seed, i), 32).summary()
+        assert other["state_cost_uncontrolled_mean"] != summary["state_cost_uncontrolled_mean"]
+
+
+def test_plot_draws_the_figures_and_calls_the_problem_hook(run_copy, monkeypatch, capsys):
+    calls = []
+
+    def hook(problem, evaluation, figures):
+        calls.append((problem.name, evaluation.n_rollouts, figures))
+        path = figures / "extra.png"
+        path.write_bytes(b"x")
+        return [path]
+
+    entry = registry.get("heat1d")
+    monkeypatch.setitem(
+        registry._REGISTRY,
+        "heat1d",
+        registry.ProblemEntry(
+            entry.name,
+            entry.description,
+            entry.config_type,
+            entry.build,
+            entry.train_defaults,
+            plot=hook,
+        ),
+    )
+    shutil.rmtree(run_copy / "figures")
+    assert cli.main(["plot", str(run_copy)]) == 0
+    printed = capsys.readouterr().out.split()
+    assert [Path(p).name for p in printed] == [*FIGURES, "extra.png"]
+    assert calls == [("heat1d", 16, run_copy / "figures")]
+
+
+def _stso():
+    script = Path(sys.executable).with_name("stso")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "stso_jax.cli"]
+
+
+def test_the_installed_command_exits_2_without_a_traceback(tmp_path):
+    done = subprocess.run(
+        [*_stso(), "train", "heat1d", "--out", str(tmp_path / "r"), "--set", "kappa=-1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == ("stso train: error: kappa must be a finite number > 0, got -1.0")
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
+    out = tmp_path / "run"
+    argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
+    process = subprocess.Popen(
+        [*argv, "--set", *TINY, "checkpoint_every=100000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = out / "metrics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if metrics.exists() and len(metrics.read_text().splitlines()) > 3:
+            break
+        time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    done = len(RunDirectory(out).read_metrics()["iteration"])
+    assert f"interrupted after {done} iterations" in stdout
+    assert done >= 3 and (out / "checkpoints" / str(done)).is_dir()
+    assert (
+        cli.main(
+            ["train", "--resume", str(out), "--iterations", str(done + 2), "--quiet", "--no-eval"]
+        )
+        == 0
+    )
+    assert RunDirectory(out).read_metrics()["iteration"] == list(range(done + 2))

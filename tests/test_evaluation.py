@@ -1,0 +1,61 @@
+"""Held-out evaluation: chunking does not change results, moments match a direct computation,
+per-actuator effort matches its definition, and both systems see the same noise."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from conftest import small_heat_problem
+
+import stso_jax as stso
+from stso_jax.evaluation import evaluate
+
+
+def _setup(width=0.1):
+    problem = small_heat_problem(n_points=12, dt=0.1, horizon=0.5, hidden=(8,))
+    design = problem.init_design(jax.random.key(1))
+    design["actuators"] = {
+        "position": jnp.asarray(problem.grid.snap(jnp.array([[0.2], [0.8]]))),
+        "width": jnp.full((2,), width),
+    }
+    return problem, design
+
+
+def test_chunked_statistics_equal_the_unchunked_ones():
+    problem, design = _setup()
+    key = jax.random.key(5)
+    n = 10
+    # one state is 12 floats x 6 saved times x 3 (budget factor) x 4 bytes = 864 bytes, so a
+    # 3000-byte budget gives chunks of 3 rollouts: 4 chunks, the last one padded by 2
+    ev = evaluate(problem, design, key, n, chunk_bytes=3000, n_samples=2)
+    direct = jax.vmap(
+        lambda r: stso.rollout(problem, design, jax.random.fold_in(key, r), save_every=1)
+    )(jnp.arange(n))
+    states = np.asarray(direct.states, np.float64)
+    # float32 sums over 10 rollouts: relative rounding ~1e-6
+    np.testing.assert_allclose(ev.controlled.state_cost, direct.state_cost, rtol=1e-5)
+    np.testing.assert_allclose(ev.controlled.state_mean, states.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ev.controlled.state_std, states.std(0), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(ev.controlled.samples, states[:2], rtol=1e-6, atol=1e-7)
+    assert ev.controlled.state_cost.shape == (n,)
+    np.testing.assert_allclose(ev.times, np.arange(6) * 0.1, rtol=1e-12)
+
+
+def test_effort_per_actuator_and_common_noise():
+    # actuators 0.6 apart with width 0.05: the footprints' overlap exp(-0.36 / (4 * 0.0025))
+    # ~ e^-36 is far below float32 resolution, so M is diagonal and sum_i P_i = P
+    problem, design = _setup(width=0.05)
+    ev = evaluate(problem, design, jax.random.key(2), 6, n_samples=6)
+    c = ev.controlled
+    np.testing.assert_allclose(c.effort_per_actuator.sum(1), c.control_effort, rtol=1e-5)
+    footprints = problem.actuation.footprints(design["actuators"])
+    diagonal = np.diag(np.asarray(stso.gram_matrix(footprints, problem.grid.dV)))
+    expected = (c.sample_controls**2).sum(1) * diagonal * problem.dt
+    np.testing.assert_allclose(c.effort_per_actuator, expected, rtol=1e-5)
+    np.testing.assert_array_equal(ev.uncontrolled.control_effort, 0.0)
+    # a policy that outputs exactly zero makes the controlled system the uncontrolled one:
+    # equal results (up to float32 rounding of two compiled programs, ~1e-7 relative) only if
+    # both saw the same noise; other noise would change each cost by O(its spread, ~30%)
+    silent = jax.tree.map(jnp.zeros_like, design["policy"])
+    ev = evaluate(problem, {**design, "policy": silent}, jax.random.key(2), 6)
+    np.testing.assert_allclose(ev.controlled.state_cost, ev.uncontrolled.state_cost, rtol=1e-6)
+    assert np.std(ev.controlled.state_cost) > 0.1 * np.mean(ev.controlled.state_cost)

@@ -1,0 +1,220 @@
+"""Trainer: resume is bit-identical, the NaN guard stops and keeps the last good state, key
+streams are disjoint, and configs survive a JSON round trip."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stso_jax as stso
+from stso_jax import problems
+from stso_jax.config import RunConfig, TrainConfig, parse_assignment
+from stso_jax.training import core, keys
+from stso_jax.training.run_dir import RunDirectory
+
+# A heat1d small enough to compile in about a second: 8 nodes, 5 steps, 8 rollouts.
+TINY = {
+    "n_points": 8,
+    "dt": 0.1,
+    "horizon": 0.5,
+    "hidden": (8,),
+    "n_actuators": 2,
+    "rollouts": 8,
+    "eval_rollouts": 16,
+    "iterations": 12,
+    "checkpoint_every": 5,
+    "policy_lr": 1e-2,
+}
+
+
+def tiny_run_config(**overrides):
+    return RunConfig.default("heat1d").with_overrides({**TINY, **overrides})
+
+
+def trainer(run_config, run_dir=None, callback=None):
+    problem = problems.build(run_config.problem, run_config.problem_config)
+    return stso.Trainer(
+        problem,
+        run_config.train,
+        run_dir=run_dir,
+        run_config=run_config,
+        progress=False,
+        callback=callback,
+    )
+
+
+def assert_trees_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_interrupted_and_resumed_run_ends_bit_identical(tmp_path):
+    run_config = tiny_run_config()
+    straight = trainer(run_config, tmp_path / "straight").fit()
+    assert straight.status == "completed" and straight.iterations == 12
+
+    def ctrl_c_after_7(iteration, row, state):
+        if iteration == 7:
+            raise KeyboardInterrupt
+
+    first = trainer(run_config, tmp_path / "cut", callback=ctrl_c_after_7).fit()
+    assert first.status == "interrupted" and first.iterations == 8
+    assert "checkpoint 8" in first.message
+    resumed = trainer(run_config, tmp_path / "cut").fit(resume=True)
+    assert resumed.status == "completed" and resumed.iterations == 12
+
+    assert_trees_equal(resumed.design, straight.design)
+    assert_trees_equal(resumed.state.opt_state, straight.state.opt_state)
+    for column, values in straight.history.items():
+        if column != "seconds":
+            np.testing.assert_array_equal(resumed.history[column], values, err_msg=column)
+    # metrics.csv holds every iteration once, also after the resume rewrote it
+    a = RunDirectory(tmp_path / "straight").read_metrics()
+    b = RunDirectory(tmp_path / "cut").read_metrics()
+    assert b["iteration"] == list(range(12))
+    assert {k: v for k, v in a.items() if k != "seconds"} == {
+        k: v for k, v in b.items() if k != "seconds"
+    }
+
+
+@pytest.mark.parametrize("poison", ["loss", "design"])
+def test_nan_guard_stops_and_keeps_the_last_good_state(tmp_path, monkeypatch, poison):
+    bad_iteration = 6
+    real_make_update = core.make_update
+
+    def poisoned_make_update(*args, **kwargs):
+        update = real_make_update(*args, **kwargs)
+
+        def update_fn(design, opt_state, key):
+            design, opt_state, metrics = update(design, opt_state, key)
+            # the key says which iteration this is: poison exactly iteration 6
+            hit = jnp.all(
+                jax.random.key_data(key) == jax.random.key_data(keys.train_key(0, bad_iteration))
+            )
+            if poison == "loss":
+                metrics = {**metrics, "loss": jnp.where(hit, jnp.nan, metrics["loss"])}
+            else:
+                design = jax.tree.map(lambda x: jnp.where(hit, jnp.inf, x), design)
+            return design, opt_state, metrics
+
+        return update_fn
+
+    monkeypatch.setattr(core, "make_update", poisoned_make_update)
+    run_dir = tmp_path / "run"
+    t = trainer(tiny_run_config(), run_dir)
+    result = t.fit()
+    assert result.status == "non_finite"
+    assert f"iteration {bad_iteration}" in result.message
+    assert ("loss is nan" if poison == "loss" else "design has NaN/Inf") in result.message
+    assert result.iterations == bad_iteration
+    # the last good state is the latest checkpoint, and the regular checkpoint 5 survives
+    restored, history = t.restore()
+    assert int(restored.iteration) == bad_iteration
+    assert_trees_equal(restored.design, result.design)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(restored.design))
+    assert len(history["loss"]) == bad_iteration
+    steps = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [5, bad_iteration]
+    assert len(RunDirectory(run_dir).read_metrics()["loss"]) == bad_iteration
+
+
+def test_key_streams_are_disjoint():
+    def data(key):
+        return tuple(np.asarray(jax.random.key_data(key)).tolist())
+
+    seeds, n_iterations = range(3), 500
+    training = {data(keys.train_key(s, i)) for s in seeds for i in range(n_iterations)}
+    others = {data(keys.evaluation_key(s, e)) for s in seeds for e in range(20)}
+    others |= {data(keys.validation_key(s)) for s in seeds}
+    others |= {data(keys.init_key(s)) for s in seeds}
+    assert len(training) == len(seeds) * n_iterations
+    assert len(others) == len(seeds) * 22
+    assert not training & others
+    # inside the jitted step the key comes from the traced iteration counter: same key
+    traced = jax.jit(lambda i: jax.random.key_data(keys.train_key(1, i)))(jnp.int32(17))
+    assert data(keys.train_key(1, 17)) == tuple(np.asarray(traced).tolist())
+
+
+def test_every_registered_config_round_trips_through_json(tmp_path):
+    for name in problems.names():
+        run_config = RunConfig.default(name)
+        run_config.save(tmp_path / f"{name}.json")
+        assert RunConfig.load(tmp_path / f"{name}.json") == run_config
+    changed = RunConfig.default("heat1d").with_overrides(
+        {
+            "regions": [[0.1, 0.2, 0.5]],
+            "hidden": [16, 8],
+            "use_time": True,
+            "kappa": 500,
+            "estimator": "direct",
+            "min_width": 0.01,
+            "devices": None,
+            "eval_every": 3,
+        }
+    )
+    assert changed.problem_config.regions == ((0.1, 0.2, 0.5),)
+    assert changed.problem_config.hidden == (16, 8)
+    assert changed.problem_config.kappa == 500.0 and isinstance(changed.problem_config.kappa, float)
+    assert changed.train.estimator == "direct" and changed.train.eval_every == 3
+    changed.save(tmp_path / "changed.json")
+    assert RunConfig.load(tmp_path / "changed.json") == changed
+
+
+def test_overrides_reach_every_field():
+    run_config = RunConfig.default("heat1d")
+    for section, config in (
+        ("problem_config", run_config.problem_config),
+        ("train", run_config.train),
+    ):
+        for field in dataclasses.fields(config):
+            value = getattr(config, field.name)
+            updated = run_config.with_overrides({field.name: value})
+            assert getattr(getattr(updated, section), field.name) == value
+    updated = run_config.with_overrides({"n_points": 32, "iterations": 7, "snap": "round"})
+    assert updated.problem_config.n_points == 32
+    assert updated.train.iterations == 7 and updated.train.snap == "round"
+
+
+@pytest.mark.parametrize(
+    "assignment, field",
+    [
+        ("n_points=2", "n_points"),
+        ("kappa=-1", "kappa"),
+        ("init_low=abc", "init_low"),
+        ("hidden=[0]", "hidden"),
+        ("regions=[[0.2, 0.3]]", "regions"),
+        ("estimator=newton", "estimator"),
+        ("rollouts=0", "rollouts"),
+        ("policy_lr=-1e-3", "policy_lr"),
+        ("use_time=maybe", "use_time"),
+        ("no_such_field=1", "no_such_field"),
+    ],
+)
+def test_bad_values_name_the_field(assignment, field):
+    name, value = parse_assignment(assignment)
+    with pytest.raises(ValueError, match=field):
+        RunConfig.default("heat1d").with_overrides({name: value})
+
+
+def test_parse_assignment_reads_json_then_strings():
+    assert parse_assignment("kappa=500") == ("kappa", 500)
+    assert parse_assignment("estimator=direct") == ("estimator", "direct")
+    assert parse_assignment("hidden=[32, 32]") == ("hidden", (32, 32))
+    assert parse_assignment("min_width=null") == ("min_width", None)
+    assert parse_assignment("use_time=true") == ("use_time", True)
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        parse_assignment("kappa")
+
+
+def test_python_train_returns_history_and_design():
+    result = stso.train("heat1d", progress=False, **{**TINY, "iterations": 3})
+    assert result.status == "completed" and result.iterations == 3
+    assert result.history["loss"].shape == (3,)
+    assert np.all(np.isfinite(result.history["state_cost_mean"]))
+    assert result.design["actuators"]["position"].shape == (2, 1)
+    assert math.isnan(result.history.get("validation_state_cost_mean", [math.nan])[0])
+    assert TrainConfig().estimator == "pathwise"
