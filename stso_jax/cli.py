@@ -11,14 +11,15 @@
 Every field of the problem's config and of TrainConfig is settable with ``--set FIELD=VALUE``
 (VALUE is read as JSON, else taken as a string; lists become tuples). An invalid value exits
 with status 2 and one line naming the field and its allowed range. Exit status: 0 done,
-1 stopped on a NaN/Inf, 2 bad input, 130 interrupted (a checkpoint is saved; continue with
-``--resume DIR``).
+1 stopped on a NaN/Inf, 2 bad input, 130 interrupted by Ctrl-C or SIGTERM (a checkpoint is
+saved; continue with ``--resume DIR``).
 """
 
 from __future__ import annotations
 
 import argparse
 import pathlib
+import signal
 import sys
 
 EXIT_OK, EXIT_NON_FINITE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -138,6 +139,9 @@ def cmd_train(args) -> int:
     configure_devices(run_config.train.rollouts, run_config.train.devices)
     from stso_jax.training.run import train
 
+    # SIGTERM (a scheduler's preemption, `kill`) is handled like Ctrl-C: checkpoint, exit 130
+    signal.signal(signal.SIGTERM, _interrupt)
+
     options = dict(
         out=out,
         progress=not args.quiet,
@@ -228,6 +232,10 @@ def _print_summary(summary: dict) -> None:
         f"control effort {summary['control_effort_mean']:.4g}; actuators at {positions} "
         f"after {summary['iterations']} iterations ({summary['estimator']})"
     )
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _one_line(error: Exception) -> str:

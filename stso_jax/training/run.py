@@ -105,7 +105,9 @@ def train(
             train_config.eval_rollouts,
             devices=train_config.devices,
         )
-        result.summary = write_evaluation(run_dir, built, train_config, result, evaluation, 0)
+        result.summary = write_evaluation(
+            run_dir, built, train_config, result, evaluation, 0, train_config.devices
+        )
         if plot:
             from stso_jax.plotting import plot_run
 
@@ -143,7 +145,8 @@ def load_design(path, checkpoint: str | int = "latest"):
     """``(state, run_config, problem)`` of checkpoint ``"latest"``, ``"best"`` or a step."""
     run_config, problem = open_run(path)
     config = run_config.train
-    init_fn, _ = make_train(problem, config)
+    # the state's structure does not depend on the devices; this process may have fewer
+    init_fn, _ = make_train(problem, dataclasses.replace(config, devices=None))
     with Checkpoints(RunDirectory(path).checkpoints, keep=config.keep_checkpoints) as ckpt:
         if checkpoint == "latest":
             step = ckpt.latest_step()
@@ -161,13 +164,15 @@ def evaluate_run(
     path, *, rollouts: int | None = None, seed: int = 0, checkpoint: str | int = "latest"
 ) -> dict:
     """``stso eval``: evaluate a run's design on the evaluation stream ``seed``; writes
-    ``evaluation.npz`` and ``summary.json`` and returns the summary."""
+    ``evaluation.npz`` and ``summary.json`` and returns the summary.
+
+    Uses every device of this process: evaluation results do not depend on the device count
+    (rollout ``r`` has its own key), so a run trained on 2 devices evaluates anywhere.
+    """
     state, run_config, problem = load_design(path, checkpoint)
     config = run_config.train
     n = config.eval_rollouts if rollouts is None else rollouts
-    evaluation = evaluate(
-        problem, state.design, keys.evaluation_key(config.seed, seed), n, devices=config.devices
-    )
+    evaluation = evaluate(problem, state.design, keys.evaluation_key(config.seed, seed), n)
     history = RunDirectory(path).read_metrics() if RunDirectory(path).metrics.exists() else None
     result = TrainResult(state, history or {}, "completed", "", pathlib.Path(path))
     return write_evaluation(RunDirectory(path), problem, config, result, evaluation, seed)
@@ -180,8 +185,10 @@ def write_evaluation(
     result: TrainResult,
     evaluation: Evaluation,
     eval_seed: int,
+    devices=None,
 ) -> dict:
-    """Save ``evaluation.npz`` and ``summary.json`` (run facts + evaluation summary)."""
+    """Save ``evaluation.npz`` and ``summary.json`` (run facts + evaluation summary);
+    ``devices`` as given to the evaluation (recorded as a count)."""
     evaluation.save(run_dir.evaluation)
     history = result.history
     summary = {
@@ -191,7 +198,7 @@ def write_evaluation(
         "seed": config.seed,
         "eval_seed": eval_seed,
         "rollouts": config.rollouts,
-        "devices": rollout_mesh(config.devices).size,
+        "devices": rollout_mesh(devices).size,
         "platform": jax.devices()[0].platform,
         **evaluation.summary(),
     }

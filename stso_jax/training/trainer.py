@@ -148,13 +148,6 @@ class Trainer:
 
         def save(step):
             nonlocal saved
-            # An interrupt between the two updates of an iteration (history, then state) can
-            # leave one row more than `state` has iterations: drop it, here and in the CSV.
-            if len(history["iteration"]) > step:
-                for column in history.values():
-                    del column[step:]
-                if run_dir is not None:
-                    run_dir.write_metrics(self.columns, history)
             if ckpt is None or step == saved:
                 return
             window = history["state_cost_mean"][saved:step]
@@ -197,7 +190,13 @@ class Trainer:
                 if self.callback is not None:
                     self.callback(i, row, state)
         except KeyboardInterrupt:
+            # The interrupt may fall anywhere in an iteration's bookkeeping (history row,
+            # state, CSV row): make history and metrics.csv hold exactly the state's rows.
             done = int(state.iteration)
+            for column in history.values():
+                del column[done:]
+            if run_dir is not None:
+                run_dir.write_metrics(self.columns, history)
             save(done)
             status = "interrupted"
             message = f"interrupted after {done} iterations"
