@@ -1,9 +1,10 @@
-"""heat1d co-design from Python: the README's ``stso train heat1d`` run, figures included.
+"""heat1d co-design from Python: the README's ``stso train heat1d --estimator direct`` run.
 
     python examples/heat1d.py [OUT]        # default OUT: runs/heat1d-example
 
-Trains policy and actuator positions with the problem's registered defaults, evaluates the
-final design on 1000 held-out rollouts and draws the figures into OUT/figures.
+Trains policy and actuator positions with the problem's registered defaults and the direct
+estimator (the library's default, pathwise, ends near 0.165x the uncontrolled cost here; see the
+README), evaluates the final design on 1000 held-out rollouts and draws OUT/figures/*.png.
 """
 
 import sys
@@ -14,7 +15,8 @@ out = sys.argv[1] if len(sys.argv) > 1 else "runs/heat1d-example"
 run = stso.RunConfig.default("heat1d")  # the problem's config and its training defaults
 stso.configure_devices(run.train.rollouts)  # one CPU device per core, before JAX starts
 
-result = stso.train("heat1d", out=out, force=True)  # train, evaluate, write the figures
+# train, evaluate, write the figures; any config field can be set by name, as with --set
+result = stso.train("heat1d", out=out, force=True, estimator="direct")
 if result.status != "completed":
     sys.exit(result.message)
 
