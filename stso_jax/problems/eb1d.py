@@ -162,6 +162,14 @@ def build(config: EB1DConfig) -> Problem:
     )
 
 
+def plot(problem: Problem, evaluation, figures_dir) -> list:
+    """The velocity channel's space-time contours (``stso plot`` draws the deflection's):
+    with the deflection figure this is the paper's fig. EB, deflection on top, velocity below."""
+    from stso_jax.plotting.fields import space_time
+
+    return [space_time(problem, evaluation, figures_dir / "spacetime_velocity.png", channel=1)]
+
+
 register(
     "eb1d",
     "1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous damping: "
@@ -169,4 +177,5 @@ register(
     EB1DConfig,
     build,
     train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.02},
+    plot=plot,
 )

@@ -1,0 +1,248 @@
+"""Shared pieces of the studies: a plain ``make_update`` training loop, held-out evaluation,
+and JSON results.
+
+Keys: the design is initialised from ``fold_in(key(seed), 0)``, training iteration ``i`` uses
+``fold_in(fold_in(key(seed), 1), i)``; evaluations use ``key(EVAL_SEED)``, a stream no
+training run touches, and the controlled and uncontrolled systems of an evaluation share their
+noise (the same per-rollout keys), so their costs are compared on common random numbers.
+
+Run the studies from the repository root, e.g. ``.venv/bin/python studies/estimators.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import time
+
+import jax
+import numpy as np
+
+import stso_jax as stso
+from stso_jax import problems
+
+EVAL_SEED = 10_000
+RESULTS = pathlib.Path(__file__).parent / "results"
+FIGURES = pathlib.Path(__file__).parent.parent / "docs" / "figures"
+
+
+@dataclasses.dataclass
+class RunResult:
+    """A finished training run: final design, per-iteration metrics, wall time."""
+
+    design: dict
+    history: dict
+    seconds: float
+    diverged_at: int | None = None
+    first_seconds: float = 0.0
+
+
+def build(name, **overrides):
+    """Problem ``name`` at its default config with ``overrides`` applied."""
+    entry = problems.get(name)
+    return entry.build(entry.config_type(**overrides))
+
+
+def default_rates(name) -> dict:
+    """The learning rates a problem registers in its ``train_defaults``."""
+    defaults = problems.get(name).train_defaults
+    return {k: v for k, v in defaults.items() if k.endswith("_lr")}
+
+
+def train(
+    problem,
+    *,
+    iterations,
+    rollouts,
+    seed=0,
+    estimator="pathwise",
+    optimizer=None,
+    design=None,
+    log_every=0,
+    phase_fn=None,
+):
+    """``iterations`` STSO updates; stops early (recording where) once the metrics turn NaN/Inf.
+
+    ``phase_fn(i) -> OptimizerConfig`` switches optimiser configs during the run (each switch
+    starts a fresh optimiser state), for alternating policy / position optimisation.
+    """
+    optimizer = optimizer or stso.OptimizerConfig()
+    key = jax.random.key(seed)
+    if design is None:
+        design = problem.init_design(jax.random.fold_in(key, 0))
+    key_train = jax.random.fold_in(key, 1)
+    cache = {}
+
+    def updater(config):
+        if config not in cache:
+            opt = stso.make_optimizer(problem.grid, config)
+            update = stso.make_update(problem, opt, n_rollouts=rollouts, estimator=estimator)
+            cache[config] = (opt, update)
+        return cache[config]
+
+    current, state, diverged_at, first_seconds = None, None, None, 0.0
+    names = ("state_cost_mean", "control_effort", "ess", "loss", "grad_norm")
+    history = {k: [] for k in names}
+    start = time.perf_counter()
+    for i in range(iterations):
+        config = phase_fn(i) if phase_fn else optimizer
+        opt, update = updater(config)
+        if config != current:
+            state, current = opt.init(design), config
+        new_design, new_state, metrics = update(design, state, jax.random.fold_in(key_train, i))
+        row = {k: float(metrics[k]) for k in names}
+        for k in names:
+            history[k].append(row[k])
+        if not all(math.isfinite(v) for v in row.values()):
+            diverged_at = i
+            break
+        design, state = new_design, new_state
+        if i == 0:
+            first_seconds = time.perf_counter() - start
+        if log_every and (i % log_every == 0 or i == iterations - 1):
+            positions = np.sort(np.asarray(design["actuators"]["position"])[:, 0])
+            print(
+                f"  it {i:4d} J {row['state_cost_mean']:10.3f} P {row['control_effort']:9.3f} "
+                f"ess {row['ess']:6.1f} pos {np.round(positions, 3)}",
+                flush=True,
+            )
+    history = {k: np.asarray(v) for k, v in history.items()}
+    return RunResult(design, history, time.perf_counter() - start, diverged_at, first_seconds)
+
+
+def evaluate(problem, design, n_rollouts=500, save_every=None, seed=EVAL_SEED):
+    """Held-out controlled and uncontrolled :class:`~stso_jax.Trajectory` batches (NumPy)."""
+    key = jax.random.key(seed)
+
+    @jax.jit
+    def run(design):
+        c = stso.batch_rollout(problem, design, key, n_rollouts, save_every=save_every)
+        u = stso.batch_rollout(
+            problem, design, key, n_rollouts, save_every=save_every, controlled=False
+        )
+        return c, u
+
+    c, u = run(design)
+    return jax.tree.map(np.asarray, c), jax.tree.map(np.asarray, u)
+
+
+def summarise(problem, design, n_rollouts=500) -> dict:
+    """Held-out state costs (controlled, uncontrolled, ratio), control effort and magnitudes."""
+    c, u = evaluate(problem, design, n_rollouts)
+    jc, ju = c.state_cost, u.state_cost
+    return {
+        "J_controlled": float(jc.mean()),
+        "J_controlled_se": float(jc.std() / math.sqrt(jc.size)),
+        "J_uncontrolled": float(ju.mean()),
+        "J_uncontrolled_se": float(ju.std() / math.sqrt(ju.size)),
+        "ratio": float(jc.mean() / ju.mean()),
+        "control_effort": float(c.energy_term.mean()),
+        "mean_abs_u": np.abs(c.controls).mean(axis=(0, 1)).tolist(),
+        "positions": np.asarray(design["actuators"]["position"])[:, 0].tolist(),
+        "eval_rollouts": n_rollouts,
+    }
+
+
+def save(name: str, data) -> pathlib.Path:
+    """Write ``data`` to ``studies/results/<name>.json``."""
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(data, indent=1, default=_plain))
+    return path
+
+
+def load(name: str):
+    return json.loads((RESULTS / f"{name}.json").read_text())
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+def run_variant(
+    folder: str,
+    variant: str,
+    seed: int,
+    name: str,
+    *,
+    rates=None,
+    design_fn=None,
+    phase_fn=None,
+    estimator=None,
+    iterations=None,
+    eval_rollouts=1000,
+) -> dict:
+    """Train one variant of problem ``name`` at its defaults (cached in
+    ``studies/results/<folder>/<variant>-<seed>.json``) and evaluate it on held-out noise.
+
+    Args:
+        rates: learning-rate overrides on the problem's registered ones.
+        design_fn: ``(problem, design) -> design`` applied to the initial design.
+        phase_fn: ``(rates) -> (i -> OptimizerConfig)`` for phased optimisation.
+        estimator: default: the problem's registered one, else ``pathwise``.
+        iterations: default: the problem's registered ``iterations``.
+    """
+    path = RESULTS / folder / f"{variant}-{seed}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    problem = build(name)
+    defaults = problems.get(name).train_defaults
+    config = stso.OptimizerConfig(**{**default_rates(name), **(rates or {})})
+    design = problem.init_design(jax.random.fold_in(jax.random.key(seed), 0))
+    if design_fn is not None:
+        design = design_fn(problem, design)
+    result = train(
+        problem,
+        iterations=iterations or defaults["iterations"],
+        rollouts=defaults["rollouts"],
+        seed=seed,
+        estimator=estimator or defaults.get("estimator", "pathwise"),
+        optimizer=config,
+        design=design,
+        phase_fn=phase_fn(config) if phase_fn else None,
+    )
+    record = {
+        "problem": name,
+        "variant": variant,
+        "seed": seed,
+        "seconds": result.seconds,
+        "first_iteration_seconds": result.first_seconds,
+        "diverged_at": result.diverged_at,
+        "state_cost": result.history["state_cost_mean"].tolist(),
+        "eval": None
+        if result.diverged_at is not None
+        else summarise(problem, result.design, eval_rollouts),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record))
+    save_design(path.with_suffix(".npz"), result.design)
+    return record
+
+
+def save_design(path, design) -> None:
+    """The design pytree as an ``.npz`` of its leaves (restored by :func:`load_design`)."""
+    leaves = jax.tree.leaves(design)
+    np.savez(path, *[np.asarray(leaf) for leaf in leaves])
+
+
+def load_design(path, problem) -> dict:
+    """A design saved by :func:`save_design`, on the tree structure of ``problem``'s designs."""
+    template = problem.init_design(jax.random.key(0))
+    with np.load(path) as data:
+        leaves = [data[f"arr_{i}"] for i in range(len(data.files))]
+    return jax.tree.unflatten(jax.tree.structure(template), leaves)
+
+
+def load_variants(folder: str) -> dict:
+    """``{variant: [record per seed, ...]}`` of the stored runs of a study."""
+    out = {}
+    for path in sorted((RESULTS / folder).glob("*-[0-9].json")):
+        record = json.loads(path.read_text())
+        out.setdefault(record["variant"], []).append(record)
+    return out
