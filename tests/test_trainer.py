@@ -11,7 +11,7 @@ import pytest
 
 import stso_jax as stso
 from stso_jax import problems
-from stso_jax.config import RunConfig, TrainConfig, parse_assignment
+from stso_jax.config import RunConfig, parse_assignment
 from stso_jax.training import core, keys
 from stso_jax.training.run_dir import RunDirectory
 
@@ -210,11 +210,17 @@ def test_parse_assignment_reads_json_then_strings():
         parse_assignment("kappa")
 
 
-def test_python_train_returns_history_and_design():
-    result = stso.train("heat1d", progress=False, **{**TINY, "iterations": 3})
+def test_python_train_returns_history_design_and_validation():
+    result = stso.train("heat1d", progress=False, **{**TINY, "iterations": 3, "eval_every": 2})
     assert result.status == "completed" and result.iterations == 3
     assert result.history["loss"].shape == (3,)
     assert np.all(np.isfinite(result.history["state_cost_mean"]))
     assert result.design["actuators"]["position"].shape == (2, 1)
-    assert math.isnan(result.history.get("validation_state_cost_mean", [math.nan])[0])
-    assert TrainConfig().estimator == "pathwise"
+    # validation on rows 0 and 2 only, on the validation stream: row 0 is the initial design
+    validation = result.history["validation_state_cost_mean"]
+    assert np.isfinite(validation[[0, 2]]).all() and math.isnan(validation[1])
+    run_config = tiny_run_config(eval_every=2)
+    problem = problems.build("heat1d", run_config.problem_config)
+    initial = core.make_train(problem, run_config.train)[0]().design
+    costs = stso.batch_rollout(problem, initial, keys.validation_key(0), 16).state_cost
+    np.testing.assert_allclose(validation[0], float(np.mean(costs)), rtol=1e-6)
