@@ -86,7 +86,8 @@ class AbstractActuation(abc.ABC):
             key, (self.n_actuators, self.grid.ndim), minval=self.init_low, maxval=self.init_high
         )
         position = jnp.clip(unit * lengths, self.grid.lower, self.grid.upper)
-        return {"position": position, "width": jnp.full((self.n_actuators,), self.width)}
+        width = jnp.full((self.n_actuators,), self.width, dtype=position.dtype)
+        return {"position": position, "width": width}
 
     def check_params(self, params: Params) -> None:
         """Host-side check of concrete parameters; raises ``ValueError`` naming the problem."""

@@ -101,3 +101,10 @@ def test_check_params_rejects_positions_outside_and_nonpositive_widths():
         act.check_params({**good, "position": jnp.array([0.1, 0.9])})
     with pytest.raises(ValueError, match="width"):
         act.check_params({**good, "width": jnp.array([0.1, 0.0])})
+
+
+def test_initial_parameters_are_strongly_typed():
+    """A weakly typed leaf would make a jitted update compile a second time after one step."""
+    act = stso.GaussianActuation(stso.Grid2D(6, 6), 3)
+    params = act.init_params(jax.random.key(0))
+    assert not any(jax.typeof(leaf).weak_type for leaf in jax.tree.leaves(params))
