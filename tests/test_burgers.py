@@ -1,6 +1,7 @@
 """The Burgers kernel against exact steady states, a refined grid, and its flux identity."""
 
 import dataclasses
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -96,6 +97,23 @@ def test_time_step_and_peclet_limits_raise_value_errors():
         stso.BurgersEquation(grid, 1e-3, viscosity=0.0)
     with pytest.raises(ValueError, match="dt must be <="):  # explicit diffusion dx^2 / (2 eps)
         stso.BurgersEquation(grid, 0.004, viscosity=0.1, scheme="explicit")
+
+
+def test_bad_inputs_raise_before_any_compilation(caplog):
+    grid = stso.Grid1D(64, 1.0)
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles(True):
+        for kwargs, message in (
+            (dict(dt=0.01), "dt must be <= dx / max_speed"),
+            (dict(dt=1e-4, viscosity=0.01), "Péclet"),
+            (dict(dt=1e-3, boundary_values=2.0, max_speed=1.5), "max_speed must be >="),
+            (dict(dt=1e-3, viscosity=-1.0), "viscosity"),
+            (dict(dt=1e-3, scheme="rk4"), "scheme"),
+        ):
+            with pytest.raises(ValueError, match=message):
+                stso.BurgersEquation(grid, **kwargs)
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation" in r.getMessage()]
+    assert not compiled, compiled
 
 
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():

@@ -1,6 +1,7 @@
 """The Euler–Bernoulli beam: modal frequencies, modal decay, simply supported ends, schemes."""
 
 import dataclasses
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -162,6 +163,22 @@ def test_bad_beam_inputs_raise_value_errors():
         stso.EulerBernoulliBeam(grid, 0.01, scheme="crank_nicolson")
     with pytest.raises(ValueError, match="initial must have shape"):
         stso.EulerBernoulliBeam(grid, 0.01, initial=np.zeros(16))
+
+
+def test_bad_inputs_raise_before_any_compilation(caplog):
+    grid = stso.Grid1D(16, 1.0)
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles(True):
+        for kwargs, message in (
+            (dict(dt=0.01, scheme="explicit"), "dt must be <= 0"),
+            (dict(dt=0.01, scheme="explicit", kelvin_voigt=1e-3, viscous_damping=0.5), "dt must"),
+            (dict(dt=0.01, viscous_damping=-1.0), "viscous_damping"),
+            (dict(dt=0.0), "dt must be"),
+        ):
+            with pytest.raises(ValueError, match=message):
+                stso.EulerBernoulliBeam(grid, **kwargs)
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation" in r.getMessage()]
+    assert not compiled, compiled
 
 
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():

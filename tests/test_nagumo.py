@@ -1,6 +1,7 @@
 """The Nagumo kernel: its exact front, what zero-flux ends conserve, and the front speed."""
 
 import dataclasses
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -94,6 +95,22 @@ def test_time_step_limits_raise_value_errors():
         stso.NagumoEquation(grid, 0.1, alpha=float("nan"))
     with pytest.raises(ValueError, match="diffusivity"):
         stso.NagumoEquation(grid, 0.1, diffusivity=-1.0)
+
+
+def test_bad_inputs_raise_before_any_compilation(caplog):
+    grid = stso.Grid1D(64, 20.0, "neumann")
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles(True):
+        for kwargs, message in (
+            (dict(dt=1.4), "dt must be <= 2 / max"),
+            (dict(dt=0.1, scheme="explicit"), "dt must be <="),
+            (dict(dt=0.1, alpha=float("nan")), "alpha"),
+            (dict(dt=0.1, diffusivity=0.0), "diffusivity"),
+        ):
+            with pytest.raises(ValueError, match=message):
+                stso.NagumoEquation(grid, **kwargs)
+    compiled = [r.getMessage() for r in caplog.records if "XLA compilation" in r.getMessage()]
+    assert not compiled, compiled
 
 
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():

@@ -21,8 +21,8 @@ Parameter choices the paper leaves open:
   so uncontrolled the oscillation lasts the whole horizon (amplitude 0.64 at ``T``), while the
   grid-scale modes excited by the noise are overdamped (``C_d lam_max ~ 3e4`` per unit time).
 * ``scheme = "exponential"``, ``dt = 0.01``: the propagator is exact, so the uncontrolled decay
-  is the physical one; backward Euler would damp mode 3 at ``omega^2 dt / 2 = 39`` per unit
-  time, numerically, and do the controller's job.
+  is the physical one; backward Euler would damp mode 3 numerically at
+  ``log(1 + omega^2 dt^2) / (2 dt) = 29`` per unit time and do the controller's job.
 * ``A = 0.5``, ``rho = 1``: the noise-driven displacement (mostly mode 1, variance
   ``~ t / (2 omega_1^2)``) adds about 7 % to the uncontrolled cost.
 * ``kappa = 1e6``: damping mode 3 within ~0.2 time units takes forces of order ``10^2 - 10^3``

@@ -12,7 +12,8 @@ with the boundary vertices (``h = g``) as ghost nodes. Why this form: it is seco
 the plain central difference ``h_j (h_{j+1} - h_{j-1}) / 2 dx``, but the sum ``sum_j h_j dx``
 changes only through the two boundary fluxes, so steep fronts the controller builds travel at
 the right (Rankine–Hugoniot) speed; first-order upwinding would add a numerical viscosity
-``|h| dx / 2`` comparable to ``eps`` on the default grids and blur the targets.
+``|h| dx / 2`` (0.015 at ``|h| = 2`` on burgers1d's grid, 15 % of its ``eps``) and blur the
+targets.
 
 Limits (checked at construction for a bound ``U >= max |h|`` the user states, ``max_speed``):
 

@@ -22,7 +22,8 @@ Schemes (all advance the coupled ``(y, v)`` system as one linear map, precompute
 
 * ``"semi_implicit"`` — backward Euler, ``X_{n+1} = (I - dt A)^{-1} (X_n + G impulse_n)``;
   unconditionally stable, but it damps an undamped mode of frequency ``omega`` at the
-  numerical rate ``~ omega^2 dt / 2`` (0.5 / s for ``omega = pi^2``, ``dt = 0.01``).
+  numerical rate ``log(1 + omega^2 dt^2) / (2 dt) ~ omega^2 dt / 2`` (0.49 per unit time for
+  ``omega = pi^2``, ``dt = 0.01``; 29 for ``omega = 9 pi^2``).
 * ``"exponential"`` — the exact propagator, ``X_{n+1} = e^{A dt} (X_n + G impulse_n)``
   (exponential Euler for a linear SPDE; Lord, Powell & Shardlow 2014, ch. 10): no numerical
   damping or phase error at any ``dt``, stiff Kelvin–Voigt modes still decay (unlike
@@ -44,7 +45,7 @@ import scipy.linalg
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
-from stso_jax.operators import biharmonic_simply_supported, dense_matrix
+from stso_jax.operators import biharmonic_simply_supported
 from stso_jax.spde.base import AbstractSPDE
 
 BEAM_SCHEMES = ("semi_implicit", "exponential", "explicit")
@@ -95,8 +96,11 @@ class EulerBernoulliBeam(AbstractSPDE):
         self.kelvin_voigt = float(_checks.non_negative("kelvin_voigt", kelvin_voigt))
         self.viscous_damping = float(_checks.non_negative("viscous_damping", viscous_damping))
         _checks.one_of("scheme", scheme, BEAM_SCHEMES)
-        stiffness = dense_matrix(lambda u: biharmonic_simply_supported(u, grid), grid.shape)
-        self.stiffness_eigenvalues, self.modes = np.linalg.eigh(stiffness)
+        # A_0 = L^2 as a NumPy matrix (no XLA compilation before the explicit-dt check); it is
+        # the matrix of biharmonic_simply_supported, which linear() applies.
+        n, dx = grid.shape[0], grid.dx
+        second = (np.eye(n, k=1) + np.eye(n, k=-1) - 2 * np.eye(n)) / dx**2
+        self.stiffness_eigenvalues, self.modes = np.linalg.eigh(second @ second)
         if initial is not None and not callable(initial):
             initial = np.asarray(initial, dtype=np.float64)
             _checks.shape("initial", initial.shape, (2, *grid.shape))
