@@ -14,6 +14,9 @@ actuators start uniformly in ``[0.4a, 0.6a]``; the policy is a 64-64 ReLU MLP.
 
 Parameter choices the paper leaves open:
 
+* Shared with heat1d: 64 nodes (the paper's), four actuators of initial width ``0.05 a`` (the
+  paper gives no count or width; heat1d's choice, kept so that the problems compare), a
+  64-64 ReLU MLP (the paper's two hidden layers, Xavier initialisation).
 * ``eps = 0.1``: advection-dominated (Péclet number ``U a / eps = 20`` at ``|h| ~ 2``) but with
   a resolved boundary layer at the right end (width ``eps / U ~ 0.05 = 3 dx``); flow carries
   forcing rightward, so actuators pay off upstream of the regions.

@@ -14,6 +14,9 @@ actuators start uniformly in ``[0.4a, 0.6a]``; the policy is a 64-64 ReLU MLP on
 
 Parameter choices the paper leaves open:
 
+* Shared with heat1d: 64 nodes (the paper's), four actuators of initial width ``0.05 a`` (the
+  paper gives no count or width; heat1d's choice, kept so that the problems compare), a
+  64-64 ReLU MLP (the paper's two hidden layers, Xavier initialisation).
 * ``a = 1``: mode ``k`` has angular frequency ``(k pi / a)^2``; ``k_0 = 3`` (88.8 rad/s, 14
   periods in ``T``) has its middle antinode inside the initial box, so the actuators can act on
   it from where they start.

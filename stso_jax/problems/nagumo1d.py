@@ -14,6 +14,9 @@ front; the policy is a 64-64 ReLU MLP.
 
 Parameter choices the paper leaves open:
 
+* Shared with heat1d: 64 nodes (the paper's), four actuators of initial width ``0.05 a`` (the
+  paper gives no count or width; heat1d's choice, kept so that the problems compare), a
+  64-64 ReLU MLP (the paper's two hidden layers, Xavier initialisation).
 * ``S = [0.2a, a]``: the front enters it at ``t ~ 1.4``, so the uncontrolled cost is mostly the
   front (about 2.0 per unit ``kappa``), not noise.
 * ``rho = 1000``: ``h = 0`` is unstable (growth rate ``-alpha = 0.5``), so noise grows on the
