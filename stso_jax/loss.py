@@ -46,6 +46,30 @@ def log_weights(trajectories: Trajectory, rho: float) -> jax.Array:
     return -rho * tilde_cost
 
 
+def relative_log_weights(trajectories: Trajectory, rho: float) -> jax.Array:
+    """``-rho (Jt - Jt_b)`` per rollout, ``(R,)``: the log-weights less a constant (held fixed
+    under differentiation), ``b`` the rollout of least ``Jt``, whose entry is exactly 0.
+
+    The differences are taken term by term, ``(J - J_b) + (N - N_b) / sqrt(rho) + (P - P_b) / 2``,
+    so the large common part cancels before ``rho`` multiplies it. Shifting ``-rho Jt`` by its
+    max instead fails in float32 when ``rho Jt`` is large (``~1e10`` for the soft limb): XLA
+    fuses the product into the subtraction as a multiply-add, the best rollout's shifted value
+    comes out hundreds away from 0 and the weights overflow.
+    """
+    sg = jax.lax.stop_gradient
+    best = jnp.argmax(sg(log_weights(trajectories, rho)))
+
+    def relative(values):
+        return values - sg(values[best])
+
+    tilde_cost = (
+        relative(trajectories.state_cost)
+        + relative(trajectories.noise_term) / math.sqrt(rho)
+        + 0.5 * relative(trajectories.energy_term)
+    )
+    return -rho * tilde_cost
+
+
 def effective_sample_size(log_w: jax.Array) -> jax.Array:
     """``(sum w)^2 / sum w^2`` from log-weights ``(R,)``: between 1 and R."""
     return jnp.exp(2.0 * logsumexp(log_w) - logsumexp(2.0 * log_w))
@@ -68,7 +92,7 @@ def objective(trajectories: Trajectory, rho: float, estimator: str) -> tuple[jax
         ``(value, stats)``; ``stats`` has ``stso_loss`` (the paper's loss value), ``ess``,
         ``max_weight`` and the state-cost and control-effort moments.
     """
-    log_w = log_weights(trajectories, rho)
+    log_w = relative_log_weights(trajectories, rho)
     log_norm = logsumexp(log_w)
     weights = jnp.exp(log_w - log_norm)
     integrand = girsanov_integrand(trajectories, rho)
