@@ -15,6 +15,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from stso_jax.convolution import StencilConv, max_pool2
+
 xavier = nn.initializers.xavier_uniform()
 
 
@@ -62,6 +64,9 @@ class CNN(nn.Module):
         hidden: widths of dense layers between the last pool and the output (default none).
         zero_init_output: start with a zero output layer (the soft limb does).
         use_time: append ``t / T`` to the flattened features before the dense layers.
+        stencil: evaluate the convolutions and pools with :mod:`stso_jax.convolution` (sums
+            of shifted slices, a hand-written VJP): same values and parameters, 2-3x faster on
+            a CPU for few channels on a large grid (heat2d), slower for many on a tiny one.
     """
 
     n_outputs: int
@@ -69,18 +74,28 @@ class CNN(nn.Module):
     hidden: Sequence[int] = ()
     zero_init_output: bool = False
     use_time: bool = False
+    stencil: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
-        h = jnp.moveaxis(x, 0, -1)[None]  # (1, *grid, channels)
-        for width in self.features:
-            h = nn.relu(
-                nn.Conv(
-                    width, (3,) * ndim, padding="SAME", kernel_init=xavier, param_dtype=_float()
-                )(h)
-            )
-            h = nn.max_pool(h, (2,) * ndim, strides=(2,) * ndim, padding="SAME")
+        if self.stencil:
+            h = x  # (channels, *grid)
+            for k, width in enumerate(self.features):
+                conv = StencilConv(
+                    width, kernel_init=xavier, param_dtype=_float(), name=f"Conv_{k}"
+                )
+                h = max_pool2(nn.relu(conv(h)))
+            h = jnp.moveaxis(h, 0, -1)
+        else:
+            h = jnp.moveaxis(x, 0, -1)[None]  # (1, *grid, channels)
+            for width in self.features:
+                h = nn.relu(
+                    nn.Conv(
+                        width, (3,) * ndim, padding="SAME", kernel_init=xavier, param_dtype=_float()
+                    )(h)
+                )
+                h = nn.max_pool(h, (2,) * ndim, strides=(2,) * ndim, padding="SAME")
         h = jnp.ravel(h)
         if self.use_time:
             h = jnp.concatenate([h, jnp.reshape(jnp.asarray(t, h.dtype), (1,))])
