@@ -17,6 +17,7 @@ from stso_jax.config import RunConfig, TrainConfig
 from stso_jax.cost import AbstractCost, TrackingCost, region_mask, region_tracking_cost
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.grid import Grid, Grid1D, Grid2D
+from stso_jax.hydrostat import HydrostatActuation
 from stso_jax.loss import ESTIMATORS, effective_sample_size, log_weights, objective
 from stso_jax.noise import cylindrical_increment
 from stso_jax.operators import (
@@ -45,6 +46,8 @@ from stso_jax.spde import (
     HeatEquation,
     NagumoEquation,
     SemilinearSPDE,
+    SoftLimb,
+    limb_grid,
 )
 from stso_jax.training import (
     Trainer,
@@ -87,6 +90,7 @@ __all__ = [
     "Grid2D",
     "GridSnapState",
     "HeatEquation",
+    "HydrostatActuation",
     "IndicatorActuation",
     "MLP",
     "NagumoEquation",
@@ -94,6 +98,7 @@ __all__ = [
     "Problem",
     "SNAP_MODES",
     "SemilinearSPDE",
+    "SoftLimb",
     "SeparableImplicitSolver",
     "TrackingCost",
     "Trajectory",
@@ -108,6 +113,7 @@ __all__ = [
     "integrate",
     "keep_at_least",
     "laplacian",
+    "limb_grid",
     "log_weights",
     "make_loss",
     "make_optimizer",

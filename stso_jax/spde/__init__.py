@@ -5,6 +5,7 @@ from stso_jax.spde.burgers import BurgersEquation
 from stso_jax.spde.euler_bernoulli import EulerBernoulliBeam
 from stso_jax.spde.heat import HeatEquation
 from stso_jax.spde.nagumo import NagumoEquation
+from stso_jax.spde.soft_limb import SoftLimb, limb_grid
 
 __all__ = [
     "SCHEMES",
@@ -14,4 +15,6 @@ __all__ = [
     "HeatEquation",
     "NagumoEquation",
     "SemilinearSPDE",
+    "SoftLimb",
+    "limb_grid",
 ]

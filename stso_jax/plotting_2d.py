@@ -1,0 +1,208 @@
+"""Figures of the 2D problems, drawn by ``stso plot`` through their registry ``plot`` hooks.
+
+* heat2d — ``heat2d_contours.png``: one held-out rollout at the initial, middle and final
+  time, uncontrolled and controlled on the same noise, with the desired regions outlined and
+  the actuators in magenta (the paper's Fig. heat2d);
+* softlimb2d — ``softlimb_shapes.png``: the limb's mean final shape over the held-out rollouts,
+  controlled and uncontrolled, with the rest shape, the target tip and the actuators (on the
+  particles they sit on; a number counts co-located actuators); ``softlimb_rollout.gif``: one
+  held-out rollout, both systems on the same noise, animated.
+
+Everything is drawn on Agg figures from :func:`stso_jax.plotting.new_figure` (no pyplot).
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+from matplotlib.animation import FuncAnimation, PillowWriter
+
+from stso_jax.evaluation import Evaluation
+from stso_jax.plotting import new_figure
+from stso_jax.plotting.style import CONTROLLED, TARGET, UNCONTROLLED, save
+
+ACTUATOR = "magenta"
+
+
+# -- heat2d ---------------------------------------------------------------------------------
+
+
+def heat2d_figures(problem, evaluation: Evaluation, figures_dir) -> list[pathlib.Path]:
+    """The heat2d plot hook."""
+    return [heat2d_contours(problem, evaluation, pathlib.Path(figures_dir) / "heat2d_contours.png")]
+
+
+def heat2d_contours(problem, evaluation: Evaluation, path, *, sample: int = 0) -> pathlib.Path:
+    """Temperature of held-out rollout ``sample`` at ``t = 0, T/2, T``, both systems."""
+    grid = problem.grid
+    x, y = grid.axes
+    frames = [0, len(evaluation.times) // 2, len(evaluation.times) - 1]
+    systems = (
+        ("uncontrolled", evaluation.uncontrolled.samples[sample, :, 0]),
+        ("controlled", evaluation.controlled.samples[sample, :, 0]),
+    )
+    limit = max(float(np.max(np.abs(field[frames]))) for _, field in systems)
+    levels = np.linspace(-limit, limit, 25)
+    mask = np.asarray(problem.cost.weight)[0] > 0
+    figure = new_figure(12.0, 7.6)
+    axes = figure.subplots(2, 3, sharex=True, sharey=True)
+    for row, (label, field) in enumerate(systems):
+        for col, frame in enumerate(frames):
+            ax = axes[row, col]
+            filled = ax.contourf(x, y, field[frame].T, levels=levels, cmap="RdBu_r")
+            ax.contour(x, y, mask.T.astype(float), levels=[0.5], colors=TARGET, linewidths=1.5)
+            if label == "controlled":
+                ax.scatter(
+                    *evaluation.position.T,
+                    s=70,
+                    color=ACTUATOR,
+                    edgecolor="black",
+                    zorder=3,
+                    label="actuators",
+                )
+            ax.set_title(f"{label}, t = {evaluation.times[frame]:.2f}")
+            ax.set_aspect("equal")
+    for ax in axes[1]:
+        ax.set_xlabel("x [side a]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y [side a]")
+    axes[1, 0].legend(loc="lower left", fontsize="small", framealpha=0.9)
+    colorbar = figure.colorbar(filled, ax=axes, shrink=0.85)
+    colorbar.set_label("temperature h")
+    figure.suptitle(
+        f"{problem.name}: one held-out rollout (targets 1.0 on the four outer regions, 0.5 in "
+        "the centre, outlined in green)"
+    )
+    return save(figure, path)
+
+
+# -- softlimb2d -----------------------------------------------------------------------------
+
+
+def softlimb_figures(problem, evaluation: Evaluation, figures_dir) -> list[pathlib.Path]:
+    """The softlimb2d plot hook."""
+    figures_dir = pathlib.Path(figures_dir)
+    return [
+        softlimb_shapes(problem, evaluation, figures_dir / "softlimb_shapes.png"),
+        softlimb_animation(problem, evaluation, figures_dir / "softlimb_rollout.gif"),
+    ]
+
+
+def _positions(limb, state: np.ndarray) -> np.ndarray:
+    """All particle positions ``(nx + 1, ny, 2)`` of a state ``(4, nx, ny)`` (NumPy)."""
+    free = limb.rest[1:] + np.moveaxis(np.asarray(state[:2]), 0, -1)
+    return np.concatenate([limb.rest[:1], free], axis=0)
+
+
+def _draw_lattice(ax, positions: np.ndarray, color, label=None, **style) -> None:
+    for j in range(positions.shape[1]):
+        ax.plot(*positions[:, j].T, color=color, label=label if j == 0 else None, **style)
+    for i in range(positions.shape[0]):
+        ax.plot(*positions[i].T, color=color, **style)
+
+
+def _actuator_particles(limb, position: np.ndarray) -> dict[tuple[int, int], int]:
+    """``(i, j)`` lattice index (root column 0) of each actuator -> how many sit there."""
+    index = np.rint((position - limb.grid.lower) / limb.spacing).astype(int)
+    counts: dict[tuple[int, int], int] = {}
+    for i, j in index:
+        counts[(int(i) + 1, int(j))] = counts.get((int(i) + 1, int(j)), 0) + 1
+    return counts
+
+
+def _tip_target(problem) -> np.ndarray:
+    """Target tip positions: rest tip column plus the cost's target displacement."""
+    limb = problem.spde
+    target = np.asarray(problem.cost.target)
+    return limb.rest[-1] + np.stack([target[0, -1], target[1, -1]], axis=-1)
+
+
+def softlimb_shapes(problem, evaluation: Evaluation, path) -> pathlib.Path:
+    """Mean final shapes, controlled and uncontrolled, with actuators and the target."""
+    limb = problem.spde
+    controlled = _positions(limb, evaluation.controlled.state_mean[-1])
+    uncontrolled = _positions(limb, evaluation.uncontrolled.state_mean[-1])
+    figure = new_figure(9.0, 4.6)
+    ax = figure.subplots()
+    _draw_lattice(ax, limb.rest, "0.75", "rest (initial)", lw=1, ls="--")
+    _draw_lattice(ax, uncontrolled, UNCONTROLLED, "uncontrolled, mean at T", lw=1.8)
+    _draw_lattice(ax, controlled, CONTROLLED, "controlled, mean at T", lw=1.8)
+    target = _tip_target(problem)
+    ax.scatter(
+        *target.T, marker="*", s=160, color=TARGET, edgecolor="black", zorder=4, label="target tip"
+    )
+    ax.plot([0, 0], [limb.rest[0, 0, 1] - 0.5, limb.rest[0, -1, 1] + 0.5], color="black", lw=4)
+    for n, ((i, j), count) in enumerate(_actuator_particles(limb, evaluation.position).items()):
+        ax.scatter(
+            *controlled[i, j],
+            s=90 + 40 * (count - 1),
+            color=ACTUATOR,
+            edgecolor="black",
+            zorder=5,
+            label="actuators" if n == 0 else None,
+        )
+        if count > 1:
+            ax.annotate(str(count), controlled[i, j], xytext=(6, 6), textcoords="offset points")
+    tip_c = controlled[-1].mean(axis=0) - limb.rest[-1].mean(axis=0)
+    tip_u = uncontrolled[-1].mean(axis=0) - limb.rest[-1].mean(axis=0)
+    ax.set_title(
+        f"{problem.name}: final shapes over {evaluation.n_rollouts} held-out rollouts; mean tip "
+        f"displacement controlled ({tip_c[0]:+.3f}, {tip_c[1]:+.3f}), uncontrolled "
+        f"({tip_u[0]:+.3f}, {tip_u[1]:+.3f})",
+        fontsize="medium",
+    )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [particle spacing l]")
+    ax.set_ylabel("y [l]")
+    ax.legend(loc="lower left", fontsize="small", ncol=3, framealpha=0.9)
+    return save(figure, path)
+
+
+def softlimb_animation(
+    problem, evaluation: Evaluation, path, *, sample: int = 0, max_frames: int = 100
+) -> pathlib.Path:
+    """One held-out rollout, uncontrolled and controlled on the same noise, as a GIF."""
+    limb = problem.spde
+    states = {
+        "uncontrolled": evaluation.uncontrolled.samples[sample],
+        "controlled": evaluation.controlled.samples[sample],
+    }
+    stride = max(1, -(-len(evaluation.times) // max_frames))
+    frames = list(range(0, len(evaluation.times), stride))
+    everything = np.concatenate(
+        [_positions(limb, s[f]).reshape(-1, 2) for s in states.values() for f in frames]
+    )
+    low, high = everything.min(axis=0) - 0.5, everything.max(axis=0) + 0.5
+    figure = new_figure(9.0, 4.2)
+    ax = figure.subplots()
+    target = _tip_target(problem)
+    actuators = list(_actuator_particles(limb, evaluation.position))
+
+    def draw(frame):
+        ax.clear()
+        _draw_lattice(ax, limb.rest, "0.8", "rest", lw=1, ls="--")
+        for (label, series), color in zip(states.items(), (UNCONTROLLED, CONTROLLED)):
+            positions = _positions(limb, series[frame])
+            _draw_lattice(ax, positions, color, label, lw=1.8)
+            if label == "controlled":
+                ax.scatter(
+                    *np.array([positions[i, j] for i, j in actuators]).T,
+                    s=60,
+                    color=ACTUATOR,
+                    edgecolor="black",
+                    zorder=5,
+                )
+        ax.scatter(*target.T, marker="*", s=140, color=TARGET, edgecolor="black", zorder=4)
+        ax.set_xlim(low[0], high[0])
+        ax.set_ylim(low[1], high[1])
+        ax.set_aspect("equal")
+        ax.set_title(
+            f"{problem.name}: held-out rollout {sample}, t = {evaluation.times[frame]:.3f}"
+        )
+        ax.legend(loc="lower left", fontsize="small", ncol=3)
+
+    animation = FuncAnimation(figure, draw, frames=frames)
+    path = pathlib.Path(path)
+    animation.save(path, writer=PillowWriter(fps=15))
+    return path

@@ -1,0 +1,197 @@
+"""heat2d — heat a plate on four outer regions to 1 and a central one to 0.5 (paper §8.1).
+
+    h_t = eps (h_xx + h_yy) + sum_i m_i(x, y) u_i + rho^{-1/2} dW/dt,  h = 0 on the boundary,
+
+on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
+to ``T = 1``. The implicit solve is the separable eigen-solve of
+:class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
+inverse). Cost ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1``
+on the squares ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four
+quadrants, ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
+the square (snapped to the grid); the policy is the CNN of :class:`~stso_jax.policies.CNN`
+(two 3x3 convolutions, two 2x2 max-pools, a dense output; ReLU, Xavier).
+
+Parameter choices the paper leaves open:
+
+* initial condition: the paper's is "spatially random"; here a smooth random field that obeys
+  the boundary condition, ``h_0 = (A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``
+  with ``c_kl ~ N(0, 1)`` i.i.d. per rollout, ``K = 3``, ``A = 0.3`` (pointwise standard
+  deviation about ``A / 2``). A white-noise field would be smoothed away within one step.
+* ``eps = 0.1``: the random initial field decays over the horizon (its slowest mode by
+  ``e^-2``) and heat spreads across a region (0.2 a) in about ``0.1``, so the transient is part
+  of the task; holding the steady state takes ``|u| ~ 10`` on the outer actuators and a
+  *negative* (cooling) centre actuator, since the outer sources overheat the centre.
+* ``rho = 100``: the noise ``rho^{-1/2} dW`` then gives a stationary pointwise standard
+  deviation of about 0.1 on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 200)
+  dominate the control energy of the steady solution (``P ~ 10``).
+* actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.actuation import GaussianActuation
+from stso_jax.cost import region_tracking_cost
+from stso_jax.grid import Grid2D
+from stso_jax.policies import CNN
+from stso_jax.problem import Problem
+from stso_jax.problems.registry import register
+from stso_jax.spde.heat import HeatEquation
+
+OUTER = ((0.15, 0.35), (0.65, 0.85))
+DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in OUTER) + (
+    (0.4, 0.6, 0.4, 0.6, 0.5),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Heat2DConfig:
+    """Physical and task parameters of heat2d (lengths in units of the side ``a``).
+
+    Attributes:
+        n: interior nodes per axis (>= 8).
+        length: side ``a`` (> 0).
+        diffusivity: ``eps`` (> 0).
+        horizon: ``T`` (> 0), a whole number of steps.
+        dt: time step (> 0).
+        rho: inverse temperature (> 0).
+        kappa: state cost weight (> 0).
+        regions: ``(x0, x1, y0, y1, target)`` boxes, bounds as fractions of ``a``.
+        init_amplitude: ``A >= 0`` of the random initial field (0: start from zero).
+        init_modes: ``K >= 1`` sine modes per axis in the initial field.
+        n_actuators: N (>= 1).
+        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
+        actuator_gain: scale on the policy output (> 0).
+        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]^2``.
+        features: channels of the CNN's two convolutions (each >= 1).
+        use_time: give the policy ``t / T`` as an extra input.
+    """
+
+    n: int = 25
+    length: float = 1.0
+    diffusivity: float = 0.1
+    horizon: float = 1.0
+    dt: float = 0.01
+    rho: float = 100.0
+    kappa: float = 1000.0
+    regions: tuple[tuple[float, float, float, float, float], ...] = DEFAULT_REGIONS
+    init_amplitude: float = 0.3
+    init_modes: int = 3
+    n_actuators: int = 5
+    actuator_width: float = 0.08
+    actuator_gain: float = 10.0
+    init_low: float = 0.0
+    init_high: float = 1.0
+    features: tuple[int, int] = (2, 4)
+    use_time: bool = False
+
+    def __post_init__(self):
+        _checks.positive_int("n", self.n, minimum=8)
+        for name in (
+            "length",
+            "diffusivity",
+            "horizon",
+            "dt",
+            "rho",
+            "kappa",
+            "actuator_width",
+            "actuator_gain",
+        ):
+            _checks.positive(name, getattr(self, name))
+        _checks.non_negative("init_amplitude", self.init_amplitude)
+        _checks.positive_int("init_modes", self.init_modes)
+        _checks.positive_int("n_actuators", self.n_actuators)
+        for name in ("init_low", "init_high"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.init_low > self.init_high:
+            raise ValueError(
+                f"init_low must be <= init_high, got {self.init_low} > {self.init_high}"
+            )
+        if not self.regions:
+            raise ValueError("regions must hold at least one (x0, x1, y0, y1, target) box")
+        for region in self.regions:
+            if (
+                len(region) != 5
+                or not 0.0 <= region[0] <= region[1] <= 1.0
+                or not 0.0 <= region[2] <= region[3] <= 1.0
+            ):
+                raise ValueError(
+                    "regions must be (x0, x1, y0, y1, target) with 0 <= x0 <= x1 <= 1 and "
+                    f"0 <= y0 <= y1 <= 1, got {region!r}"
+                )
+        if len(self.features) != 2:
+            raise ValueError(f"features must be two channel counts, got {self.features!r}")
+        for width in self.features:
+            _checks.positive_int("features", width)
+
+
+def random_sine_field(grid, amplitude: float, modes: int):
+    """``key -> h_0``: ``(A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``,
+    ``c_kl ~ N(0, 1)``; a field of shape ``grid.shape`` that vanishes on the boundary."""
+    k = np.arange(1, modes + 1)
+    basis = [
+        np.sin(np.pi * np.outer(axis, k) / length) for axis, length in zip(grid.axes, grid.lengths)
+    ]  # (n_axis, K) per axis
+
+    def initial(key):
+        c = jax.random.normal(key, (modes, modes))
+        bx, by = (jnp.asarray(b, c.dtype) for b in basis)
+        return (amplitude / modes) * bx @ c @ by.T
+
+    return initial
+
+
+def build(config: Heat2DConfig) -> Problem:
+    """The heat2d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = Grid2D(config.n, config.n, a, a, "dirichlet")
+    initial = (
+        random_sine_field(grid, config.init_amplitude, config.init_modes)
+        if config.init_amplitude > 0
+        else None
+    )
+    spde = HeatEquation(
+        grid, config.dt, diffusivity=config.diffusivity, initial=initial, solver="separable"
+    )
+    regions = [
+        (((x0 * a, x1 * a), (y0 * a, y1 * a)), target) for x0, x1, y0, y1, target in config.regions
+    ]
+    cost = region_tracking_cost(grid, regions, kappa=config.kappa)
+    actuation = GaussianActuation(
+        grid,
+        config.n_actuators,
+        gain=config.actuator_gain,
+        width=config.actuator_width * a,
+        init_low=config.init_low,
+        init_high=config.init_high,
+    )
+    policy = CNN(
+        config.n_actuators, features=tuple(config.features), use_time=config.use_time, stencil=True
+    )
+    return Problem(
+        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="heat2d"
+    )
+
+
+def plot(problem, evaluation, figures_dir):
+    """``stso plot`` hook: contours at t = 0, T/2, T (:mod:`stso_jax.plotting_2d`)."""
+    from stso_jax.plotting_2d import heat2d_figures
+
+    return heat2d_figures(problem, evaluation, figures_dir)
+
+
+register(
+    "heat2d",
+    "2D stochastic heat equation: four outer regions to 1, the centre to 0.5 (paper §8.1)",
+    Heat2DConfig,
+    build,
+    train_defaults={"iterations": 1000, "rollouts": 100, "eval_rollouts": 100},
+    plot=plot,
+)
