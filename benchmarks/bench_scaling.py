@@ -22,6 +22,8 @@ import statistics
 import subprocess
 import sys
 
+from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
+
 BENCH_UPDATE = pathlib.Path(__file__).with_name("bench_update.py")
 
 
@@ -30,7 +32,7 @@ def parse_args(argv=None):
     parser.add_argument("--workload", default="heat1d", help="a registered problem name")
     parser.add_argument("--rollouts", type=int, default=400)
     parser.add_argument("--devices", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--estimator", default="pathwise")
+    parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS)
     parser.add_argument("--repeats", type=int, default=30, help="timed updates per point")
     parser.add_argument("--rounds", type=int, default=1, help="sweeps over the device counts")
     parser.add_argument(

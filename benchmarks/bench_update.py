@@ -22,23 +22,36 @@ import resource
 import statistics
 import time
 
+from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
+
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workload", default="heat1d", help="a registered problem name")
-    parser.add_argument("--estimator", default="pathwise")
+    parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS)
     parser.add_argument("--rollouts", type=int, default=None, help="default: the problem's")
     parser.add_argument("--steps", type=int, default=None, help="horizon in steps (keeps dt)")
     parser.add_argument("--remat", choices=("on", "off"), default="on")
     parser.add_argument(
-        "--devices", type=int, default=None, help="CPU devices to split rollouts over (default: one per core)"
+        "--devices",
+        type=int,
+        default=None,
+        help="CPU devices to split rollouts over (default: one per core)",
     )
     parser.add_argument("--repeats", type=int, default=30)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="override a problem config field (JSON value)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a problem config field (JSON value)",
+    )
     parser.add_argument("--no-flops", action="store_true", help="skip the FLOP count")
-    parser.add_argument("--baseline", action="store_true",
-                        help="also time a plain JAX version (jax.random noise, no remat, one device; heat1d only)")
+    parser.add_argument(
+        "--baseline",
+        action="store_true",
+        help="also time a plain JAX version (jax.random noise, no remat, one device; heat1d only)",
+    )
     return parser.parse_args(argv)
 
 
@@ -71,8 +84,14 @@ def main(argv=None):
     def build_update(problem, devices, unroll=1):
         optimizer = stso.make_optimizer(problem.grid, stso.OptimizerConfig())
         update = stso.make_update(
-            problem, optimizer, n_rollouts=n_rollouts, estimator=args.estimator, remat=remat,
-            unroll=unroll, devices=devices, jit=False,
+            problem,
+            optimizer,
+            n_rollouts=n_rollouts,
+            estimator=args.estimator,
+            remat=remat,
+            unroll=unroll,
+            devices=devices,
+            jit=False,
         )
         return optimizer, jax.jit(update)
 
@@ -122,7 +141,6 @@ def main(argv=None):
 
 def count_flops(entry, config, build_update, key):
     """XLA's FLOP count of one update, from unrolled 1- and 2-step programs (see module doc)."""
-    import jax
 
     counts = []
     for steps in (1, 2):

@@ -30,7 +30,9 @@ def time_plain_update(config, n_rollouts: int, repeats: int) -> float:
 
     def loss(design, key):
         policy, actuators = design["policy"], design["actuators"]
-        m = jnp.exp(-((x[None] - actuators["position"]) ** 2) / (2 * actuators["width"][:, None] ** 2))
+        m = jnp.exp(
+            -((x[None] - actuators["position"]) ** 2) / (2 * actuators["width"][:, None] ** 2)
+        )
 
         def one(key):
             def step(carry, key_n):
@@ -43,8 +45,9 @@ def time_plain_update(config, n_rollouts: int, repeats: int) -> float:
                 return (h, J, N + jnp.sum(phi * dw) * dV, P + jnp.sum(phi**2) * dV * dt), None
 
             zero = jnp.zeros(())
-            (_, J, N, P), _ = jax.lax.scan(step, (jnp.zeros(grid.shape), zero, zero, zero),
-                                           jax.random.split(key, K))
+            (_, J, N, P), _ = jax.lax.scan(
+                step, (jnp.zeros(grid.shape), zero, zero, zero), jax.random.split(key, K)
+            )
             return J, N, P
 
         J, N, P = jax.vmap(one)(jax.random.split(key, n_rollouts))

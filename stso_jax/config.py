@@ -17,7 +17,7 @@ import typing
 from typing import Any
 
 from stso_jax import _checks
-from stso_jax.loss import ESTIMATORS
+from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
 from stso_jax.optim import SNAP_MODES, OptimizerConfig
 
 
@@ -45,7 +45,7 @@ class TrainConfig:
     iterations: int = 400
     rollouts: int = 200
     seed: int = 0
-    estimator: str = "pathwise"
+    estimator: str = DEFAULT_ESTIMATOR
     snap: str = "virtual"
     policy_lr: float = 1e-3
     position_lr: float = 1e-2

@@ -20,6 +20,15 @@ Estimators (all but ``direct`` have this value; they differ in what is different
   blows up within a few hundred iterations. Kept only to reproduce that failure.
 * ``direct`` — baseline: ``mean_r (J_r + P_r / 2)`` by backpropagation through time. Same
   minimiser (the optimal control), no importance weights.
+
+The library's default is ``direct`` (:data:`DEFAULT_ESTIMATOR`), chosen by measurement
+(``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d and eb1d it
+reached the lowest held-out state cost in 8 of 8 runs (12–21 % below the next best) at the same
+cost per update. At the paper's temperatures the Gibbs weights collapse (effective sample size
+1–3 of 100–200 rollouts), so ``pathwise`` and ``likelihood_ratio`` follow the gradient of one or
+two lucky rollouts. ``likelihood_ratio`` is the estimator for simulators without gradients or
+for measured data; every run logs the paper's loss value (``stso_loss``) and the ESS whatever
+the estimator.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ from jax.scipy.special import logsumexp
 from stso_jax.rollout import Trajectory
 
 ESTIMATORS = ("pathwise", "likelihood_ratio", "naive", "direct")
+DEFAULT_ESTIMATOR = "direct"
 
 
 def log_weights(trajectories: Trajectory, rho: float) -> jax.Array:

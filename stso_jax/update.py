@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
-from stso_jax.loss import ESTIMATORS, objective
+from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS, objective
 from stso_jax.problem import Design, Problem
 from stso_jax.rollout import batch_rollout
 from stso_jax.sharding import check_divisible, replicated, rollout_mesh
@@ -25,7 +25,7 @@ def make_loss(
     problem: Problem,
     *,
     n_rollouts: int,
-    estimator: str = "pathwise",
+    estimator: str = DEFAULT_ESTIMATOR,
     remat: bool = True,
     unroll: int = 1,
     devices=None,
@@ -62,7 +62,7 @@ def make_update(
     optimizer: optax.GradientTransformation,
     *,
     n_rollouts: int,
-    estimator: str = "pathwise",
+    estimator: str = DEFAULT_ESTIMATOR,
     remat: bool = True,
     unroll: int = 1,
     devices=None,

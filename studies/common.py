@@ -22,6 +22,7 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import problems
+from stso_jax.loss import DEFAULT_ESTIMATOR
 
 EVAL_SEED = 10_000
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -202,7 +203,7 @@ def run_variant(
         iterations=iterations or defaults["iterations"],
         rollouts=defaults["rollouts"],
         seed=seed,
-        estimator=estimator or defaults.get("estimator", "pathwise"),
+        estimator=estimator or defaults.get("estimator", DEFAULT_ESTIMATOR),
         optimizer=config,
         design=design,
         phase_fn=phase_fn(config) if phase_fn else None,

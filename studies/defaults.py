@@ -20,6 +20,7 @@ from figures import contours, convergence, final_snapshot
 
 import stso_jax as stso
 from stso_jax import problems
+from stso_jax.loss import DEFAULT_ESTIMATOR
 
 PROBLEMS = ("burgers1d", "nagumo1d", "eb1d")
 SEEDS = (0, 1, 2)
@@ -38,7 +39,7 @@ def run_one(name, seed):
         iterations=defaults["iterations"],
         rollouts=defaults["rollouts"],
         seed=seed,
-        estimator=defaults.get("estimator", "pathwise"),
+        estimator=defaults.get("estimator", DEFAULT_ESTIMATOR),
         optimizer=stso.OptimizerConfig(**default_rates(name)),
     )
     summary = summarise(problem, result.design, 1000)

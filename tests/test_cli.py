@@ -14,6 +14,7 @@ import pytest
 
 from stso_jax import cli, problems
 from stso_jax.evaluation import evaluate
+from stso_jax.loss import DEFAULT_ESTIMATOR
 from stso_jax.problems import registry
 from stso_jax.training import keys
 from stso_jax.training.run import load_design
@@ -97,7 +98,7 @@ def test_train_writes_the_run_directory(run_dir):
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in REQUIRED_SUMMARY:
         assert key in summary, key
-    assert summary["iterations"] == 4 and summary["estimator"] == "pathwise"
+    assert summary["iterations"] == 4 and summary["estimator"] == DEFAULT_ESTIMATOR
     assert summary["eval_rollouts"] == 16 and len(summary["control_effort_per_actuator"]) == 2
     assert np.shape(summary["actuator_positions"]) == (2, 1)
     # the checkpoints hold steps 2 and 4 (every 2 iterations), the latest being the final one

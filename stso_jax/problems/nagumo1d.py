@@ -29,11 +29,11 @@ Parameter choices the paper leaves open:
 * ``kappa = 100``, ``gain = 2``: holding the front needs a sink of order ``max f = 0.27`` to 1
   over its width (~3), so ``|u| ~ 1`` and a control energy ``P / 2 ~ 1``, small beside the
   uncontrolled ``J ~ 200``.
-* training (``train_defaults``): the ``direct`` estimator and a position learning rate of 0.1
-  (a third of a cell per step at most; the leftmost actuator travels from ~8 to ~4). At
-  ``rho = 1000`` the Gibbs weights collapse (effective sample size 1), and the pathwise
-  estimator reduces to the gradient of the single best rollout: measured after 300 updates,
-  held-out cost ratio 0.14 (pathwise) vs 0.03 (direct); see ``docs/results.md``.
+* training (``train_defaults``): a position learning rate of 0.1 (a third of a cell per step
+  at most; the leftmost actuator travels from ~8 to ~4), with the library's default ``direct``
+  estimator. At ``rho = 1000`` the Gibbs weights collapse (effective sample size 1), and the
+  pathwise estimator reduces to the gradient of the single best rollout: measured after 300
+  updates, held-out cost ratio 0.14 (pathwise) vs 0.03 (direct); see ``docs/results.md``.
 """
 
 from __future__ import annotations
@@ -166,6 +166,5 @@ register(
         "iterations": 400,
         "rollouts": 100,
         "position_lr": 0.1,
-        "estimator": "direct",
     },
 )

@@ -16,12 +16,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
-from jax.sharding import NamedSharding, PartitionSpec
 
 from stso_jax.config import TrainConfig
 from stso_jax.optim import make_optimizer
 from stso_jax.problem import Design, Problem
-from stso_jax.sharding import rollout_mesh
+from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training import keys
 from stso_jax.update import make_update
 
@@ -62,7 +61,7 @@ def make_train(
         devices=config.devices,
         jit=False,
     )
-    sharding = replicated_sharding(config.devices)
+    sharding = replicated(rollout_mesh(config.devices))
 
     def init_fn() -> TrainState:
         # Strong dtypes (an actuator init may be weakly typed), so that the state going in
@@ -86,8 +85,3 @@ def make_train(
         return TrainState(design, opt_state, state.iteration + 1), metrics
 
     return init_fn, jax.jit(step_fn, in_shardings=sharding, out_shardings=sharding)
-
-
-def replicated_sharding(devices=None) -> NamedSharding:
-    """Whole copies on every device of :func:`~stso_jax.sharding.rollout_mesh` ``(devices)``."""
-    return NamedSharding(rollout_mesh(devices), PartitionSpec())

@@ -22,9 +22,9 @@ from stso_jax.checkpoint import Checkpoints
 from stso_jax.config import RunConfig, TrainConfig
 from stso_jax.problem import Design, Problem
 from stso_jax.rollout import batch_rollout
-from stso_jax.sharding import rollout_mesh
+from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training import keys
-from stso_jax.training.core import TrainState, make_train, replicated_sharding
+from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.run_dir import RunDirectory, metric_columns
 
 STATUSES = ("completed", "interrupted", "non_finite")
@@ -111,7 +111,7 @@ class Trainer:
             raise ValueError("restore needs a run_dir")
         with Checkpoints(self.run_dir.checkpoints, keep=self.config.keep_checkpoints) as ckpt:
             state, history = ckpt.restore(self.init(), step)
-        return jax.device_put(state, replicated_sharding(self.config.devices)), history
+        return jax.device_put(state, replicated(rollout_mesh(self.config.devices))), history
 
     # -- the loop ---------------------------------------------------------------------------
 
