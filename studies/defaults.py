@@ -34,12 +34,13 @@ def run_one(name, seed):
         return json.loads(path.read_text())
     problem = build(name)
     defaults = problems.get(name).train_defaults
+    estimator = defaults.get("estimator", DEFAULT_ESTIMATOR)
     result = train(
         problem,
         iterations=defaults["iterations"],
         rollouts=defaults["rollouts"],
         seed=seed,
-        estimator=defaults.get("estimator", DEFAULT_ESTIMATOR),
+        estimator=estimator,
         optimizer=stso.OptimizerConfig(**default_rates(name)),
     )
     summary = summarise(problem, result.design, 1000)
@@ -49,6 +50,7 @@ def run_one(name, seed):
     record = {
         "problem": name,
         "seed": seed,
+        "estimator": estimator,
         "iterations": defaults["iterations"],
         "rollouts": defaults["rollouts"],
         "seconds": result.seconds,
