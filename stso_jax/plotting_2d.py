@@ -147,9 +147,9 @@ def softlimb_shapes(problem, evaluation: Evaluation, path) -> pathlib.Path:
     tip_c = controlled[-1].mean(axis=0) - limb.rest[-1].mean(axis=0)
     tip_u = uncontrolled[-1].mean(axis=0) - limb.rest[-1].mean(axis=0)
     ax.set_title(
-        f"{problem.name}: final shapes over {evaluation.n_rollouts} held-out rollouts; mean tip "
-        f"displacement controlled ({tip_c[0]:+.3f}, {tip_c[1]:+.3f}), uncontrolled "
-        f"({tip_u[0]:+.3f}, {tip_u[1]:+.3f})",
+        f"{problem.name}: mean final shapes over {evaluation.n_rollouts} held-out rollouts\n"
+        f"mean tip displacement (x, y): controlled ({tip_c[0]:+.3f}, {tip_c[1]:+.3f}), "
+        f"uncontrolled ({tip_u[0]:+.3f}, {tip_u[1]:+.3f})",
         fontsize="medium",
     )
     ax.set_aspect("equal")
@@ -160,9 +160,10 @@ def softlimb_shapes(problem, evaluation: Evaluation, path) -> pathlib.Path:
 
 
 def softlimb_animation(
-    problem, evaluation: Evaluation, path, *, sample: int = 0, max_frames: int = 100
+    problem, evaluation: Evaluation, path, *, sample: int = 0, max_frames: int = 60
 ) -> pathlib.Path:
-    """One held-out rollout, uncontrolled and controlled on the same noise, as a GIF."""
+    """One held-out rollout, uncontrolled and controlled on the same noise, as a GIF of at most
+    ``max_frames`` frames."""
     limb = problem.spde
     states = {
         "uncontrolled": evaluation.uncontrolled.samples[sample],
@@ -204,5 +205,5 @@ def softlimb_animation(
 
     animation = FuncAnimation(figure, draw, frames=frames)
     path = pathlib.Path(path)
-    animation.save(path, writer=PillowWriter(fps=15))
+    animation.save(path, writer=PillowWriter(fps=12), dpi=72)  # ~0.5 MB
     return path

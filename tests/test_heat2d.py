@@ -4,6 +4,8 @@ The generic 2D checks (separable solve against the dense one on a 9 x 7 grid, ev
 are in tests/test_heat.py; here the problem's own SPDE is checked at its scale.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -111,13 +113,16 @@ def test_stencil_cnn_equals_the_flax_cnn(shape):
 
 
 def test_shortened_default_run_lowers_the_state_cost():
-    # the default problem and estimator (pathwise), shortened: T = 0.5, 32 rollouts, 40
-    # iterations (measured: 116 -> 35, the drop starting after ~20 iterations)
+    # the default problem and its registered estimator (pathwise), shortened: T = 0.5, 32
+    # rollouts, 40 iterations at a policy rate of 3e-3 instead of 1e-3 (measured: 116 -> 35,
+    # the drop starting after ~20 iterations)
     problem = problems.build("heat2d", Heat2DConfig(horizon=0.5))
+    train = stso.RunConfig.default("heat2d").train
     key_design, key_train = jax.random.split(jax.random.key(0))
     design = problem.init_design(key_design)
-    optimizer = stso.make_optimizer(problem.grid, stso.OptimizerConfig(policy_lr=3e-3))
-    update = stso.make_update(problem, optimizer, n_rollouts=32)
+    rates = dataclasses.replace(train.optimizer, policy_lr=3e-3)
+    optimizer = stso.make_optimizer(problem.grid, rates)
+    update = stso.make_update(problem, optimizer, n_rollouts=32, estimator=train.estimator)
     state = optimizer.init(design)
     costs = []
     for i in range(40):

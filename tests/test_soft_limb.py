@@ -359,17 +359,17 @@ def test_bad_soft_limb_inputs_raise_before_compiling():
 
 
 def test_shortened_default_run_lowers_the_state_cost():
-    config = SoftLimb2DConfig(horizon=0.06)
-    problem = problems.build("softlimb2d", config)
+    # the default problem and training config (direct estimator, its learning rates),
+    # shortened: T = 0.06 (40 control steps), 8 rollouts, 25 iterations (measured: 0.09x)
+    problem = problems.build("softlimb2d", SoftLimb2DConfig(horizon=0.06))
+    train = stso.RunConfig.default("softlimb2d").train
     key_design, key_train = jax.random.split(jax.random.key(0))
     design = problem.init_design(key_design)
-    optimizer = stso.make_optimizer(
-        problem.grid, stso.OptimizerConfig(policy_lr=3e-3, position_lr=0.05)
-    )
-    update = stso.make_update(problem, optimizer, n_rollouts=8)
+    optimizer = stso.make_optimizer(problem.grid, train.optimizer)
+    update = stso.make_update(problem, optimizer, n_rollouts=8, estimator=train.estimator)
     state = optimizer.init(design)
     costs = []
     for i in range(25):
         design, state, metrics = update(design, state, jax.random.fold_in(key_train, i))
         costs.append(float(metrics["state_cost_mean"]))
-    assert np.mean(costs[-5:]) < 0.8 * costs[0], costs
+    assert np.mean(costs[-5:]) < 0.5 * costs[0], costs

@@ -21,10 +21,13 @@ Parameter choices the paper leaves open:
   ``e^-2``) and heat spreads across a region (0.2 a) in about ``0.1``, so the transient is part
   of the task; holding the steady state takes ``|u| ~ 10`` on the outer actuators and a
   *negative* (cooling) centre actuator, since the outer sources overheat the centre.
-* ``rho = 100``: the noise ``rho^{-1/2} dW`` then gives a stationary pointwise standard
-  deviation of about 0.1 on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 200)
+* ``rho = 100``: the noise ``rho^{-1/2} dW`` then gives a pointwise standard deviation of
+  about 0.15 at ``T`` on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 230)
   dominate the control energy of the steady solution (``P ~ 10``).
 * actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
+* CNN features ``(2, 4)``, evaluated as shifted-slice sums (``CNN(stencil=True)``): on this
+  CPU the convolutions are most of an update's time, and these counts solve the task (held-out
+  cost ratio 0.07 after 1000 iterations; docs/results_2d.md has the timings).
 """
 
 from __future__ import annotations
@@ -71,6 +74,10 @@ class Heat2DConfig:
         init_low, init_high: initial positions uniform in ``[init_low a, init_high a]^2``.
         features: channels of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
+        solver: implicit solve, ``"separable"`` (eigen-solve per axis) or ``"dense"`` (the
+            ``(n^2, n^2)`` inverse; for benchmarks).
+        cnn_stencil: evaluate the CNN's convolutions as shifted-slice sums (``CNN(stencil=
+            True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
 
     n: int = 25
@@ -90,6 +97,8 @@ class Heat2DConfig:
     init_high: float = 1.0
     features: tuple[int, int] = (2, 4)
     use_time: bool = False
+    solver: str = "separable"
+    cnn_stencil: bool = True
 
     def __post_init__(self):
         _checks.positive_int("n", self.n, minimum=8)
@@ -130,6 +139,9 @@ class Heat2DConfig:
             raise ValueError(f"features must be two channel counts, got {self.features!r}")
         for width in self.features:
             _checks.positive_int("features", width)
+        _checks.one_of("solver", self.solver, ("separable", "dense"))
+        if not isinstance(self.cnn_stencil, bool):
+            raise ValueError(f"cnn_stencil must be true or false, got {self.cnn_stencil!r}")
 
 
 def random_sine_field(grid, amplitude: float, modes: int):
@@ -158,7 +170,7 @@ def build(config: Heat2DConfig) -> Problem:
         else None
     )
     spde = HeatEquation(
-        grid, config.dt, diffusivity=config.diffusivity, initial=initial, solver="separable"
+        grid, config.dt, diffusivity=config.diffusivity, initial=initial, solver=config.solver
     )
     regions = [
         (((x0 * a, x1 * a), (y0 * a, y1 * a)), target) for x0, x1, y0, y1, target in config.regions
@@ -173,7 +185,10 @@ def build(config: Heat2DConfig) -> Problem:
         init_high=config.init_high,
     )
     policy = CNN(
-        config.n_actuators, features=tuple(config.features), use_time=config.use_time, stencil=True
+        config.n_actuators,
+        features=tuple(config.features),
+        use_time=config.use_time,
+        stencil=config.cnn_stencil,
     )
     return Problem(
         spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="heat2d"
@@ -192,6 +207,11 @@ register(
     "2D stochastic heat equation: four outer regions to 1, the centre to 0.5 (paper §8.1)",
     Heat2DConfig,
     build,
-    train_defaults={"iterations": 1000, "rollouts": 100, "eval_rollouts": 100},
+    train_defaults={
+        "iterations": 1000,
+        "rollouts": 100,
+        "eval_rollouts": 100,
+        "estimator": "pathwise",
+    },
     plot=plot,
 )

@@ -30,7 +30,13 @@ Parameter choices the paper leaves open, in SI-like units (length ``l``, time s)
   against a noise scale ``rho^{-1/2} (dt dV)^{-1/2} ~ 260``, so the control energy of a lift
   is ``P ~ 1e11``; the state cost (``~2.6 kappa`` uncontrolled) must dominate it.
 * actuator gain 0.05 (strain per unit policy output), saturation ``a_max = 0.1``, footprint
-  width ``l / 2``.
+  width ``l / 2``; CNN features ``(8, 8)`` (``(4, 4)`` plateaued with the tip at 0.87).
+
+Training defaults (measured, docs/results_2d.md): the ``direct`` estimator (backpropagation of
+``mean(J + P / 2)``, the same minimiser), policy learning rate ``5e-4``, 400 iterations. With
+``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and the ``pathwise`` gradient scales
+like ``(rho Jt)^2``: its norm was ``3e18`` after one iteration and overflowed float32 (inf)
+after eleven. A policy rate of ``3e-3`` sent the backpropagated gradient to inf as well.
 """
 
 from __future__ import annotations
@@ -95,7 +101,7 @@ class SoftLimb2DConfig:
     actuator_width: float = 0.5
     actuator_gain: float = 0.05
     max_activation: float = 0.1
-    features: tuple[int, int] = (4, 4)
+    features: tuple[int, int] = (8, 8)
     use_time: bool = False
 
     def __post_init__(self):
@@ -188,6 +194,7 @@ register(
         "rollouts": 50,
         "eval_rollouts": 50,
         "estimator": "direct",
+        "policy_lr": 5e-4,
         "position_lr": 0.05,
     },
     plot=plot,
