@@ -129,9 +129,13 @@ class Grid:
         return lower + index * spacing
 
     def contains(self, position: np.ndarray) -> np.ndarray:
-        """Whether each position ``(..., ndim)`` lies in the closed node range."""
-        position = np.asarray(position, dtype=np.float64)
-        tol = 1e-9 * np.asarray(self.lengths)
+        """Whether each position ``(..., ndim)`` lies in the closed node range, up to the
+        rounding of the positions' own dtype (a float32 node can round past the float64 bound)."""
+        position = np.asarray(position)
+        dtype = position.dtype if np.issubdtype(position.dtype, np.floating) else np.float64
+        eps = max(float(np.finfo(dtype).eps), 1e-9)
+        tol = 4 * eps * np.maximum(np.asarray(self.lengths), np.abs(self.upper))
+        position = position.astype(np.float64)
         return np.all((position >= self.lower - tol) & (position <= self.upper + tol), axis=-1)
 
 

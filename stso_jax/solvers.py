@@ -7,6 +7,8 @@ cast to the dtype of ``rhs`` when applied.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,15 +72,38 @@ class SeparableImplicitSolver:
         self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
 
     def _transform(self, field: jax.Array, transpose: bool) -> jax.Array:
-        for axis, basis in enumerate(self.bases):
-            q = jnp.asarray(basis.T if transpose else basis, dtype=field.dtype)
-            field = jnp.moveaxis(jnp.tensordot(q, field, axes=([1], [axis])), 0, axis)
+        """``field[.., i, ..] <- sum_j Q_k[i, j] field[.., j, ..]`` along every axis ``k``
+        (``Q_k^T`` if ``transpose``); channels first, the field axes last."""
+        n_axes = len(self.bases)
+        for k, basis in enumerate(self.bases):
+            q = jnp.asarray(basis if transpose else basis.T, dtype=field.dtype)
+            # a matmul on the minor axis: measured 2x faster on CPU than tensordot + moveaxis
+            axis = field.ndim - n_axes + k
+            field = jnp.swapaxes(jnp.swapaxes(field, axis, -1) @ q, axis, -1)
         return field
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
-        symbol = jnp.asarray(self.inverse_symbol, dtype=rhs.dtype)
+        return _symmetric_solve(self, rhs)
 
-        def solve_field(field):
-            return self._transform(symbol * self._transform(field, transpose=True), False)
 
-        return jax.vmap(solve_field)(rhs)
+def _solve(solver: SeparableImplicitSolver, rhs: jax.Array) -> jax.Array:
+    symbol = jnp.asarray(solver.inverse_symbol, dtype=rhs.dtype)
+    return solver._transform(symbol * solver._transform(rhs, transpose=True), transpose=False)
+
+
+# The solve is linear and symmetric, so its VJP is the solve itself: this keeps the backward
+# pass on the same minor-axis matmuls (autodiff's transpose reorders them) and keeps no residual.
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _symmetric_solve(solver, rhs):
+    return _solve(solver, rhs)
+
+
+def _symmetric_solve_fwd(solver, rhs):
+    return _solve(solver, rhs), None
+
+
+def _symmetric_solve_bwd(solver, _, cotangent):
+    return (_solve(solver, cotangent),)
+
+
+_symmetric_solve.defvjp(_symmetric_solve_fwd, _symmetric_solve_bwd)

@@ -6,8 +6,8 @@
   and uncontrolled, desired regions shaded (1D problems);
 * ``convergence.png`` — loss, state cost and effective sample size per iteration;
 * ``actuators.png`` — actuator positions over the iterations;
-* whatever the problem's own ``plot`` hook draws (:class:`~stso_jax.problems.ProblemEntry`),
-  e.g. 2D contours or animations.
+* whatever the problem's own ``plot`` hook draws (:class:`~stso_jax.problems.ProblemEntry`):
+  the 2D problems' contours, shapes and animation are in :mod:`stso_jax.plotting.fields_2d`.
 """
 
 from __future__ import annotations

@@ -196,10 +196,28 @@ def build(config: Heat2DConfig) -> Problem:
 
 
 def plot(problem, evaluation, figures_dir):
-    """``stso plot`` hook: contours at t = 0, T/2, T (:mod:`stso_jax.plotting_2d`)."""
-    from stso_jax.plotting_2d import heat2d_figures
+    """``stso plot`` hook: contours at t = 0, T/2, T (:mod:`stso_jax.plotting.fields_2d`)."""
+    from stso_jax.plotting.fields_2d import heat2d_figures
 
     return heat2d_figures(problem, evaluation, figures_dir)
+
+
+def region_metrics(problem, evaluation) -> dict:
+    """Mean final temperature (over the held-out rollouts and the nodes of the target regions
+    that share a target value), controlled and uncontrolled, keyed by the target value."""
+    inside = problem.cost.weight[0] > 0
+    target = problem.cost.target[0]
+    out = {}
+    for value in np.unique(target[inside]):
+        nodes = inside & (target == value)
+        for name, stats in (
+            ("controlled", evaluation.controlled),
+            ("uncontrolled", evaluation.uncontrolled),
+        ):
+            out[f"final_mean_{name}_target_{value:g}"] = float(
+                stats.state_mean[-1, 0][nodes].mean()
+            )
+    return out
 
 
 register(
@@ -214,4 +232,5 @@ register(
         "estimator": "pathwise",
     },
     plot=plot,
+    metrics=region_metrics,
 )

@@ -32,6 +32,9 @@ class ProblemEntry:
             trajectories and their controls, final actuator positions and widths) and the
             run's ``figures/`` directory; it returns the files it wrote. Draw on
             :func:`stso_jax.plotting.new_figure` (Agg canvas, no pyplot).
+        metrics: optional task measures of the problem's own, added to ``summary.json`` by
+            ``stso train`` and ``stso eval``: ``metrics(problem, evaluation) -> dict`` of
+            JSON-serialisable values (e.g. the soft limb's final tip displacement).
     """
 
     name: str
@@ -40,6 +43,7 @@ class ProblemEntry:
     build: Callable[[Any], Problem]
     train_defaults: dict = dataclasses.field(default_factory=dict)
     plot: Callable[..., Any] | None = None
+    metrics: Callable[..., dict] | None = None
 
 
 _REGISTRY: dict[str, ProblemEntry] = {}
@@ -53,15 +57,23 @@ def register(
     train_defaults: dict | None = None,
     *,
     plot: Callable[..., Any] | None = None,
+    metrics: Callable[..., dict] | None = None,
 ) -> ProblemEntry:
     """Add a problem to the registry (raises if ``name`` is taken by another definition).
 
-    ``plot``: the problem's own figures (see :class:`ProblemEntry`), or None.
+    ``plot``, ``metrics``: the problem's own figures and summary measures (see
+    :class:`ProblemEntry`), or None.
     """
     if not dataclasses.is_dataclass(config_type):
         raise ValueError(f"config_type of {name!r} must be a dataclass")
     entry = ProblemEntry(
-        name, description, config_type, build, dict(train_defaults or {}), plot=plot
+        name,
+        description,
+        config_type,
+        build,
+        dict(train_defaults or {}),
+        plot=plot,
+        metrics=metrics,
     )
     existing = _REGISTRY.get(name)
     if existing is not None and existing.config_type is not config_type:

@@ -178,10 +178,33 @@ def build(config: SoftLimb2DConfig) -> Problem:
 
 
 def plot(problem, evaluation, figures_dir):
-    """``stso plot`` hook: final shapes and a rollout GIF (:mod:`stso_jax.plotting_2d`)."""
-    from stso_jax.plotting_2d import softlimb_figures
+    """``stso plot`` hook: final shapes and a rollout GIF (:mod:`stso_jax.plotting.fields_2d`)."""
+    from stso_jax.plotting.fields_2d import softlimb_figures
 
     return softlimb_figures(problem, evaluation, figures_dir)
+
+
+def tip_metrics(problem, evaluation) -> dict:
+    """Final tip displacement (mean over the tip column and the held-out rollouts), controlled
+    and uncontrolled, and the controlled tip's distance from the target as a fraction of it.
+
+    ``tip_*_std`` is the rollout standard deviation of a tip particle's displacement, averaged
+    over the tip column (length units, as the state).
+    """
+    lift = float(problem.cost.target[1, -1, 0])
+    out = {"tip_target_y": lift}
+    for name, stats in (
+        ("controlled", evaluation.controlled),
+        ("uncontrolled", evaluation.uncontrolled),
+    ):
+        mean = stats.state_mean[-1, 0:2, -1, :].mean(axis=-1)
+        std = stats.state_std[-1, 0:2, -1, :].mean(axis=-1)
+        out[f"tip_{name}_x"], out[f"tip_{name}_y"] = float(mean[0]), float(mean[1])
+        out[f"tip_{name}_x_std"], out[f"tip_{name}_y_std"] = float(std[0]), float(std[1])
+    if lift:
+        error = np.hypot(out["tip_controlled_x"], out["tip_controlled_y"] - lift)
+        out["tip_relative_error"] = float(error / abs(lift))
+    return out
 
 
 register(
@@ -198,4 +221,5 @@ register(
         "position_lr": 0.05,
     },
     plot=plot,
+    metrics=tip_metrics,
 )

@@ -202,6 +202,9 @@ def write_evaluation(
         "platform": jax.devices()[0].platform,
         **evaluation.summary(),
     }
+    entry = _registry().get(problem.name) if problem.name in _registry().names() else None
+    if entry is not None and entry.metrics is not None:
+        summary.update(entry.metrics(problem, evaluation))
     if len(history.get("seconds", [])):
         summary["train_seconds"] = float(history["seconds"][-1])
         summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])

@@ -1,0 +1,73 @@
+"""The 2D problems' ``stso plot`` and summary hooks on small held-out evaluations.
+
+With as many kept samples as rollouts, the evaluation's mean field is the mean of the samples,
+so each summary measure is recomputed here from the sample trajectories.
+"""
+
+import jax
+import numpy as np
+from PIL import Image
+
+from stso_jax import problems
+from stso_jax.evaluation import evaluate
+from stso_jax.problems.heat2d import Heat2DConfig
+from stso_jax.problems.softlimb2d import SoftLimb2DConfig
+
+N_ROLLOUTS = 4
+
+
+def _evaluation(name, config):
+    problem = problems.build(name, config)
+    design = problem.init_design(jax.random.key(0))
+    evaluation = evaluate(
+        problem, design, jax.random.key(1), N_ROLLOUTS, n_samples=N_ROLLOUTS, devices=1
+    )
+    return problem, evaluation
+
+
+def test_heat2d_region_means_and_contour_figure(tmp_path):
+    problem, evaluation = _evaluation("heat2d", Heat2DConfig(n=12, horizon=0.1))
+    metrics = problems.get("heat2d").metrics(problem, evaluation)
+    inside = problem.cost.weight[0] > 0
+    target = problem.cost.target[0]
+    assert sorted(metrics) == [
+        f"final_mean_{system}_target_{value:g}"
+        for system in ("controlled", "uncontrolled")
+        for value in (0.5, 1.0)
+    ]
+    for system in ("controlled", "uncontrolled"):
+        final = getattr(evaluation, system).samples[:, -1, 0]  # (R, n, n)
+        for value in (0.5, 1.0):
+            nodes = inside & (target == value)
+            expected = final[:, nodes].mean()
+            assert np.isclose(metrics[f"final_mean_{system}_target_{value:g}"], expected, atol=1e-6)
+
+    paths = problems.get("heat2d").plot(problem, evaluation, tmp_path)
+    assert [p.name for p in paths] == ["heat2d_contours.png"]
+    with Image.open(paths[0]) as image:
+        assert image.format == "PNG" and min(image.size) > 200
+
+
+def test_softlimb_tip_measures_shapes_and_animation(tmp_path):
+    problem, evaluation = _evaluation("softlimb2d", SoftLimb2DConfig(horizon=0.015))
+    metrics = problems.get("softlimb2d").metrics(problem, evaluation)
+    assert metrics["tip_target_y"] == 1.0
+    for system in ("controlled", "uncontrolled"):
+        tip = getattr(evaluation, system).samples[:, -1, 0:2, -1, :]  # (R, 2, rows)
+        mean = tip.mean(axis=(0, 2))
+        std = tip.std(axis=0).mean(axis=-1)
+        assert np.allclose(
+            [metrics[f"tip_{system}_x"], metrics[f"tip_{system}_y"]], mean, atol=1e-6
+        )
+        assert np.allclose(
+            [metrics[f"tip_{system}_x_std"], metrics[f"tip_{system}_y_std"]], std, rtol=1e-3
+        )
+    # the initial design's zero output layer leaves the limb uncontrolled: it sags under gravity
+    assert metrics["tip_uncontrolled_y"] < 0
+    error = np.hypot(metrics["tip_controlled_x"], metrics["tip_controlled_y"] - 1.0)
+    assert np.isclose(metrics["tip_relative_error"], error)
+
+    paths = problems.get("softlimb2d").plot(problem, evaluation, tmp_path)
+    assert [p.name for p in paths] == ["softlimb_shapes.png", "softlimb_rollout.gif"]
+    with Image.open(paths[1]) as gif:
+        assert gif.format == "GIF" and gif.n_frames >= 2
