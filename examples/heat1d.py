@@ -1,10 +1,11 @@
-"""heat1d co-design from Python: the README's ``stso train heat1d --estimator direct`` run.
+"""heat1d co-design from Python: the README's ``stso train heat1d`` run.
 
     python examples/heat1d.py [OUT]        # default OUT: runs/heat1d-example
 
 Trains policy and actuator positions with the problem's registered defaults and the direct
-estimator (the library's default, pathwise, ends near 0.165x the uncontrolled cost here; see the
-README), evaluates the final design on 1000 held-out rollouts and draws OUT/figures/*.png.
+estimator (the library's default; the paper's pathwise estimator ends near 0.165x the
+uncontrolled cost here, see the README), evaluates the final design on 1000 held-out rollouts
+and draws OUT/figures/*.png.
 """
 
 import sys

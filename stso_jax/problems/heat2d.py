@@ -228,7 +228,6 @@ register(
     train_defaults={
         "iterations": 1000,
         "rollouts": 100,
-        "eval_rollouts": 100,
         "estimator": "pathwise",
     },
     plot=plot,

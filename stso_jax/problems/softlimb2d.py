@@ -215,7 +215,6 @@ register(
     train_defaults={
         "iterations": 400,
         "rollouts": 50,
-        "eval_rollouts": 50,
         "estimator": "direct",
         "policy_lr": 5e-4,
         "position_lr": 0.05,
