@@ -53,6 +53,9 @@ class SeparableImplicitSolver:
         axis_matrices: one symmetric ``(n_k, n_k)`` matrix per field axis.
         dt: time step (> 0).
         n_channels: the state is ``(n_channels, *field_shape)``; each channel is solved alike.
+
+    Differentiable in reverse mode (``jax.grad``, ``jax.vjp``: the solve is its own VJP), not in
+    forward mode (``jax.jvp``, ``jax.jacfwd``).
     """
 
     def __init__(self, axis_matrices, dt: float, n_channels: int = 1):
@@ -93,6 +96,8 @@ def _solve(solver: SeparableImplicitSolver, rhs: jax.Array) -> jax.Array:
 
 # The solve is linear and symmetric, so its VJP is the solve itself: this keeps the backward
 # pass on the same minor-axis matmuls (autodiff's transpose reorders them) and keeps no residual.
+# Measured on heat2d (2 CPU devices): fastest update 334-345 ms against 358-362 ms without it.
+# A custom_vjp admits reverse mode only: jax.jvp / jacfwd through this solve raise.
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _symmetric_solve(solver, rhs):
     return _solve(solver, rhs)
