@@ -46,5 +46,15 @@ def shape(name: str, actual: tuple[int, ...], expected: tuple[int, ...]) -> None
         raise ValueError(f"{name} must have shape {tuple(expected)}, got {tuple(actual)}")
 
 
+def init_box(low: float, high: float) -> None:
+    """Raise unless ``0 <= init_low <= init_high <= 1`` (an initial-position box as fractions
+    of the domain), naming the offending field."""
+    for name, value in (("init_low", low), ("init_high", high)):
+        if not _is_real(value) or not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+    if low > high:
+        raise ValueError(f"init_low must be <= init_high, got {low} > {high}")
+
+
 def _is_real(value: object) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)

@@ -104,18 +104,10 @@ class Burgers1DConfig:
         if not math.isfinite(self.boundary_value):
             raise ValueError(f"boundary_value must be a finite number, got {self.boundary_value!r}")
         _checks.positive_int("n_actuators", self.n_actuators)
-        _check_init_box(self.init_low, self.init_high)
+        _checks.init_box(self.init_low, self.init_high)
         _check_regions(self.regions)
         for width in self.hidden:
             _checks.positive_int("hidden", width)
-
-
-def _check_init_box(low, high):
-    for name, value in (("init_low", low), ("init_high", high)):
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
-    if low > high:
-        raise ValueError(f"init_low must be <= init_high, got {low} > {high}")
 
 
 def _check_regions(regions):

@@ -77,13 +77,7 @@ class Heat1DConfig:
         ):
             _checks.positive(name, getattr(self, name))
         _checks.positive_int("n_actuators", self.n_actuators)
-        for name in ("init_low", "init_high"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        if self.init_low > self.init_high:
-            raise ValueError(
-                f"init_low must be <= init_high, got {self.init_low} > {self.init_high}"
-            )
+        _checks.init_box(self.init_low, self.init_high)
         if not self.regions:
             raise ValueError("regions must hold at least one (start, end, target) triple")
         for region in self.regions:
