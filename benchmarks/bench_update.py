@@ -21,6 +21,7 @@ import platform
 import resource
 import statistics
 import time
+import types
 
 from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
 
@@ -55,8 +56,13 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def main(argv=None):
-    args = parse_args(argv)
+def setup(args):
+    """Devices, problem and jitted update of the workload ``args`` names (parsed flags).
+
+    Returns a namespace with ``entry``, ``config``, ``problem``, ``n_rollouts``, ``n_devices``,
+    ``cores``, ``remat``, ``build_update`` (``(problem, devices, unroll) -> (optimizer,
+    jitted update)``), ``update`` and its inputs ``design``, ``opt_state``, ``key``.
+    """
     from stso_jax.sharding import configure_cpu_devices
 
     cores = os.cpu_count() or 1
@@ -98,7 +104,28 @@ def main(argv=None):
     key = jax.random.key(0)
     design = problem.init_design(key)
     optimizer, update = build_update(problem, n_devices)
-    opt_state = optimizer.init(design)
+    return types.SimpleNamespace(
+        entry=entry,
+        config=config,
+        problem=problem,
+        n_rollouts=n_rollouts,
+        n_devices=n_devices,
+        cores=cores,
+        remat=remat,
+        build_update=build_update,
+        update=update,
+        design=design,
+        opt_state=optimizer.init(design),
+        key=key,
+    )
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    work = setup(args)
+    import jax
+
+    design, opt_state, key, update = work.design, work.opt_state, work.key, work.update
 
     start = time.perf_counter()
     compiled = update.lower(design, opt_state, key).compile()
@@ -111,7 +138,7 @@ def main(argv=None):
         jax.block_until_ready(compiled(design, opt_state, key_i))
         times.append(time.perf_counter() - start)
 
-    flops = None if args.no_flops else count_flops(entry, config, build_update, key)
+    flops = None if args.no_flops else count_flops(work.entry, work.config, work.build_update, key)
     result = {
         "workload": args.workload,
         "estimator": args.estimator,
@@ -121,12 +148,12 @@ def main(argv=None):
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "flops": flops,
         "repeats": args.repeats,
-        "rollouts": n_rollouts,
-        "steps": problem.n_steps,
-        "remat": remat,
-        "devices": n_devices,
-        "cores": cores,
-        "machine": f"{platform.processor() or platform.machine()} ({cores} cores)",
+        "rollouts": work.n_rollouts,
+        "steps": work.problem.n_steps,
+        "remat": work.remat,
+        "devices": work.n_devices,
+        "cores": work.cores,
+        "machine": f"{platform.processor() or platform.machine()} ({work.cores} cores)",
         "jax": jax.__version__,
         "dtype": str(jax.numpy.zeros(()).dtype),
     }
@@ -135,7 +162,7 @@ def main(argv=None):
             raise SystemExit("--baseline is implemented for the heat1d workload only")
         from plain_heat1d import time_plain_update
 
-        result["baseline_median_ms"] = time_plain_update(config, n_rollouts, args.repeats)
+        result["baseline_median_ms"] = time_plain_update(work.config, work.n_rollouts, args.repeats)
     print(json.dumps(result))
 
 

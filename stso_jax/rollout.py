@@ -105,25 +105,32 @@ def rollout(
         x, (j, noise, energy, surrogate) = carry
         t = n * dt
         x_seen = sg(x) if score_function else x
+        # the named scopes label the compiled ops for benchmarks/profile_update.py
         if controlled:
-            u = problem.controls(design["policy"], x_seen, t)
-            phi = actuation.force(prepared, u, x_seen).astype(dtype)
+            with jax.named_scope("policy"):
+                u = problem.controls(design["policy"], x_seen, t)
+            with jax.named_scope("actuation"):
+                phi = actuation.force(prepared, u, x_seen).astype(dtype)
         else:
             u = jnp.zeros((actuation.n_actuators,), dtype)
             phi = jnp.zeros(spde.noise_shape, dtype)
-        dw = checkpoint_name(
-            cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype), "noise"
-        )
-        phi_dynamics = sg(phi) if score_function else phi
-        x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
-        j = j + cost.running(t + dt, x_next) * dt
-        noise = noise + jnp.sum(phi_dynamics * dw) * dV
-        energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
-        if score_function:
-            shifted = dw + sqrt_rho * phi_dynamics * dt
-            surrogate = surrogate + (
-                -sqrt_rho * jnp.sum(phi * shifted) * dV + 0.5 * rho * jnp.sum(phi**2) * dV * dt
+        with jax.named_scope("noise"):
+            dw = checkpoint_name(
+                cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype), "noise"
             )
+        phi_dynamics = sg(phi) if score_function else phi
+        with jax.named_scope("dynamics"):
+            x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
+        with jax.named_scope("cost"):
+            j = j + cost.running(t + dt, x_next) * dt
+        with jax.named_scope("girsanov"):
+            noise = noise + jnp.sum(phi_dynamics * dw) * dV
+            energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
+            if score_function:
+                shifted = dw + sqrt_rho * phi_dynamics * dt
+                surrogate = surrogate + (
+                    -sqrt_rho * jnp.sum(phi * shifted) * dV + 0.5 * rho * jnp.sum(phi**2) * dV * dt
+                )
         return (x_next, (j, noise, energy, surrogate)), u
 
     if remat:

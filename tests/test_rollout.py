@@ -80,3 +80,16 @@ def test_save_every_must_divide_the_horizon(small_problem):
         stso.rollout(small_problem, design, jax.random.key(0), save_every=3)
     with pytest.raises(ValueError, match="n_rollouts"):
         stso.batch_rollout(small_problem, design, jax.random.key(0), 0)
+
+
+def test_compiled_update_ops_carry_the_step_scopes_the_profiler_groups_by(small_problem):
+    # benchmarks/profile_update.py charges op time to these scopes, forward and backward
+    optimizer = stso.make_optimizer(small_problem.grid, stso.OptimizerConfig())
+    update = stso.make_update(small_problem, optimizer, n_rollouts=2, jit=False, devices=1)
+    design = small_problem.init_design(jax.random.key(0))
+    compiled = jax.jit(update).lower(design, optimizer.init(design), jax.random.key(1)).compile()
+    lines = [line for line in compiled.as_text().splitlines() if "op_name=" in line]
+    for scope in ("policy", "actuation", "noise", "dynamics", "cost", "girsanov"):
+        assert any(f"/{scope}/" in line for line in lines), scope
+    for scope in ("policy", "dynamics"):  # and the backward pass keeps them
+        assert any(f"/{scope}/" in line and "transpose(" in line for line in lines), scope
