@@ -57,31 +57,18 @@ def minor_conv(x, kernel, bias):
     return jnp.stack(out) + bias[:, None, None, None]
 
 
-def minor_pool(x):
-    """2x2 max-pool, stride 2, odd sizes padded with -inf, on axes 1 and 2."""
-    import jax
-    import jax.numpy as jnp
-
-    for axis in (1, 2):
-        if x.shape[axis] % 2:
-            pad = [(0, 0)] * x.ndim
-            pad[axis] = (0, 1)
-            x = jnp.pad(x, pad, constant_values=-jnp.inf)
-        even = jax.lax.slice_in_dim(x, 0, None, 2, axis)
-        odd = jax.lax.slice_in_dim(x, 1, None, 2, axis)
-        x = jnp.maximum(even, odd)
-    return x
-
-
 def minor_cnn(params, x):
     """The CNN on ``x`` ``(1, H, W, R)``: ``(n_outputs, R)``."""
     import jax
     import jax.numpy as jnp
 
+    from stso_jax.convolution import max_pool2
+
     p = params["params"]
     h = x
     for name in ("Conv_0", "Conv_1"):
-        h = minor_pool(jax.nn.relu(minor_conv(h, p[name]["kernel"], p[name]["bias"])))
+        h = jax.nn.relu(minor_conv(h, p[name]["kernel"], p[name]["bias"]))
+        h = max_pool2(h, axes=(1, 2))
     h = jnp.transpose(h, (1, 2, 0, 3)).reshape(-1, h.shape[-1])  # flax's (H, W, C) order
     return p["Dense_0"]["kernel"].T @ h + p["Dense_0"]["bias"][:, None]
 

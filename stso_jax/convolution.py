@@ -75,13 +75,14 @@ def _conv3_bwd(residuals, g):
 conv3.defvjp(_conv3_fwd, _conv3_bwd)
 
 
-def max_pool2(x: jax.Array) -> jax.Array:
+def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
     """2^d max-pool with stride 2 and "SAME" padding (odd sizes round up), ``(c, *spatial)``.
 
     Pairwise maxima of strided slices, axis by axis: the same values as ``nn.max_pool`` with
-    window and stride 2, and a VJP of selects instead of a scatter.
+    window and stride 2, and a VJP of selects instead of a scatter. ``axes``: the pooled axes
+    (default all but the first, the channels).
     """
-    for axis in range(1, x.ndim):
+    for axis in range(1, x.ndim) if axes is None else axes:
         if x.shape[axis] % 2:
             pad = [(0, 0)] * x.ndim
             pad[axis] = (0, 1)
