@@ -26,8 +26,9 @@ import types
 from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def make_parser(description: str = __doc__.splitlines()[0]) -> argparse.ArgumentParser:
+    """The workload flags (also used by ``profile_update.py``)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--workload", default="heat1d", help="a registered problem name")
     parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS)
     parser.add_argument("--rollouts", type=int, default=None, help="default: the problem's")
@@ -53,7 +54,11 @@ def parse_args(argv=None):
         action="store_true",
         help="also time a plain JAX version (jax.random noise, no remat, one device; heat1d only)",
     )
-    return parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv=None):
+    return make_parser().parse_args(argv)
 
 
 def setup(args):

@@ -29,36 +29,33 @@ import tempfile
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
-from bench_update import parse_args as bench_args  # noqa: E402
-from bench_update import setup  # noqa: E402
+from bench_update import make_parser, setup  # noqa: E402
 
-PARTS = ("policy", "actuation", "noise", "dynamics", "cost", "girsanov")
-# profiler events that are not compiled ops, or that contain other ops (a while loop's time is
-# its body's); the collectives' time is mostly one device waiting for the other
-_RUNTIME_EVENTS = re.compile(
-    r"Thunk|Pjit|Slinky|Execut|Allocate|Parse|Rendezvous|Wait|^end:|^\$|^(while|conditional|call)(\.\d+)?$"
-)
+from stso_jax.rollout import STEP_SCOPES as PARTS  # noqa: E402
+
+# instructions whose time is that of the ops they contain (a while loop's is its body's)
+_CONTAINERS = re.compile(r"^(while|conditional|call)(\.\d+)?$")
+# the collectives' time is mostly one device waiting for the other
 _COLLECTIVES = re.compile(r"^(all-gather|all-reduce|reduce-scatter|collective-permute|all-to-all)")
 
 
 def parse_args(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    top = 0
-    if "--top" in argv:
-        at = argv.index("--top")
-        top = int(argv[at + 1])
-        del argv[at : at + 2]
-    args = bench_args(argv + ["--no-flops"])
-    args.top = top
-    return args
+    parser = make_parser(__doc__.splitlines()[0])
+    parser.add_argument("--top", type=int, default=0, help="also list the N slowest ops")
+    return parser.parse_args(argv)
 
 
 def op_metadata(hlo_text: str) -> dict[str, str]:
-    """``{instruction name: op_name metadata}`` of a compiled module's text."""
-    pattern = re.compile(
-        r"^\s*(?:ROOT )?%?([\w.\-]+) = [^\n]*?metadata=\{op_name=\"([^\"]*)\"", re.M
-    )
-    return {name: op_name for name, op_name in pattern.findall(hlo_text)}
+    """``{instruction name: op_name metadata ("" if none)}`` of a compiled module's text, less
+    the instructions that only contain others."""
+    instruction = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = ([^\n]*)", re.M)
+    op_name = re.compile(r"metadata=\{op_name=\"([^\"]*)\"")
+    metadata = {}
+    for name, rest in instruction.findall(hlo_text):
+        if not _CONTAINERS.match(name):
+            found = op_name.search(rest)
+            metadata[name] = found.group(1) if found else ""
+    return metadata
 
 
 def classify(name: str, op_name: str) -> tuple[str, str]:
@@ -71,17 +68,17 @@ def classify(name: str, op_name: str) -> tuple[str, str]:
     return part, "backward" if backward else "forward"
 
 
-def op_times(trace_dir: str) -> collections.Counter:
-    """Total microseconds per op name in the perfetto trace under ``trace_dir``."""
+def op_times(trace_dir: str, ops) -> collections.Counter:
+    """Total microseconds per op of ``ops`` (compiled instruction names) in the perfetto trace
+    under ``trace_dir``; the host's dispatch and runtime events are left out."""
     (path,) = glob.glob(f"{trace_dir}/**/*.trace.json.gz", recursive=True)
     with gzip.open(path) as f:
         events = json.load(f)
     events = events["traceEvents"] if isinstance(events, dict) else events
     times = collections.Counter()
     for event in events:
-        name = event.get("name", "")
-        if event.get("ph") == "X" and not _RUNTIME_EVENTS.search(name):
-            times[name] += event.get("dur", 0)
+        if event.get("ph") == "X" and event.get("name") in ops:
+            times[event["name"]] += event.get("dur", 0)
     return times
 
 
@@ -98,12 +95,12 @@ def main(argv=None):
             for i in range(args.repeats):
                 key_i = jax.random.fold_in(work.key, i)
                 jax.block_until_ready(compiled(work.design, work.opt_state, key_i))
-        times = op_times(trace_dir)
+        times = op_times(trace_dir, metadata)
 
     scale = 1e-3 / (args.repeats * work.n_devices)  # us summed -> ms per device per update
     by_part = collections.Counter()
     for name, us in times.items():
-        by_part[classify(name, metadata.get(name, ""))] += us * scale
+        by_part[classify(name, metadata[name])] += us * scale
     total = sum(by_part.values())
     print(
         f"{args.workload}: {work.n_rollouts} rollouts, {work.problem.n_steps} steps, "
@@ -116,7 +113,7 @@ def main(argv=None):
     if args.top:
         print(f"\nslowest {args.top} ops (ms per device per update, part, pass, op_name)")
         for name, us in times.most_common(args.top):
-            op_name = metadata.get(name, "")
+            op_name = metadata[name]
             part, pass_ = classify(name, op_name)
             print(f"{us * scale:8.2f}  {part:<9} {pass_:<8} {name}  {op_name[-90:]}")
     result = {

@@ -33,6 +33,11 @@ from stso_jax.problem import Design, Problem
 from stso_jax.sharding import check_divisible, shard_rollouts
 from stso_jax.spde.base import AbstractSPDE
 
+# Named scopes of the parts of a step; they label the compiled ops, forward and backward, for
+# benchmarks/profile_update.py.
+STEP_SCOPES = ("policy", "actuation", "noise", "dynamics", "cost", "girsanov")
+POLICY, ACTUATION, NOISE, DYNAMICS, COST, GIRSANOV = STEP_SCOPES
+
 
 @flax.struct.dataclass
 class Trajectory:
@@ -105,25 +110,24 @@ def rollout(
         x, (j, noise, energy, surrogate) = carry
         t = n * dt
         x_seen = sg(x) if score_function else x
-        # the named scopes label the compiled ops for benchmarks/profile_update.py
         if controlled:
-            with jax.named_scope("policy"):
+            with jax.named_scope(POLICY):
                 u = problem.controls(design["policy"], x_seen, t)
-            with jax.named_scope("actuation"):
+            with jax.named_scope(ACTUATION):
                 phi = actuation.force(prepared, u, x_seen).astype(dtype)
         else:
             u = jnp.zeros((actuation.n_actuators,), dtype)
             phi = jnp.zeros(spde.noise_shape, dtype)
-        with jax.named_scope("noise"):
+        with jax.named_scope(NOISE):
             dw = checkpoint_name(
                 cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype), "noise"
             )
         phi_dynamics = sg(phi) if score_function else phi
-        with jax.named_scope("dynamics"):
+        with jax.named_scope(DYNAMICS):
             x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
-        with jax.named_scope("cost"):
+        with jax.named_scope(COST):
             j = j + cost.running(t + dt, x_next) * dt
-        with jax.named_scope("girsanov"):
+        with jax.named_scope(GIRSANOV):
             noise = noise + jnp.sum(phi_dynamics * dw) * dV
             energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
             if score_function:

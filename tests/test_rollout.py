@@ -7,6 +7,7 @@ import pytest
 from conftest import small_heat_problem, tree_allclose
 
 import stso_jax as stso
+from stso_jax.rollout import STEP_SCOPES
 
 
 def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
@@ -89,7 +90,7 @@ def test_compiled_update_ops_carry_the_step_scopes_the_profiler_groups_by(small_
     design = small_problem.init_design(jax.random.key(0))
     compiled = jax.jit(update).lower(design, optimizer.init(design), jax.random.key(1)).compile()
     lines = [line for line in compiled.as_text().splitlines() if "op_name=" in line]
-    for scope in ("policy", "actuation", "noise", "dynamics", "cost", "girsanov"):
+    for scope in STEP_SCOPES:
         assert any(f"/{scope}/" in line for line in lines), scope
     for scope in ("policy", "dynamics"):  # and the backward pass keeps them
         assert any(f"/{scope}/" in line and "transpose(" in line for line in lines), scope
