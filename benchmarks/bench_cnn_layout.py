@@ -1,23 +1,26 @@
-"""The heat2d policy's forward + backward pass: as the engine runs it and rollouts-minor.
+"""The heat2d policy under ``vmap``: rollouts-minor (the library's) against the default layout.
 
     python benchmarks/bench_cnn_layout.py                 # 50 rollouts: one device's share of 100
     python benchmarks/bench_cnn_layout.py --rollouts 100
+    python benchmarks/bench_cnn_layout.py --update        # also inside the whole heat2d update
 
-``vmap``: the library's ``CNN(stencil=True)`` on one ``(1, 25, 25)`` state, ``vmap``-ped over
-rollouts, as a rollout step calls it (state layout ``(rollouts, channels, H, W)``).
-``rollouts-minor``: the same network and parameters written for a batch laid out
-``(channels, H, W, rollouts)``, so the 3x3 shifts and the 2x2 pools act on major axes and every
-op is vectorised over the rollouts. Both are timed as ``jax.grad`` with respect to the
-parameters and the state (what one step of an update's backward pass needs), after checking
-that they agree. One device; medians of ``--repeats`` calls. This measures the candidate
-layout of docs/results_2d.md §2; the engine does not use it yet (the policy contract is one
-state per call). The last line printed is one JSON object.
+``rollouts_minor``: the library's ``CNN(stencil=True)``, whose convolution stack
+(:func:`stso_jax.convolution.conv_pool_stack`) has its own batching rule: under the rollouts'
+``vmap`` it runs on ``(channels, H, W, rollouts)``, forward and backward. ``vmap``: the same
+network and parameters as a plain per-state function (:func:`stso_jax.convolution.features`
+and the dense layer) that ``vmap`` batches its default way, rollouts first, so the 3x3 shifts
+and 2x2 pools act on the minor axes.
+
+Per call: ``jax.grad`` with respect to the parameters and the states (what one step of an
+update's backward pass needs), one device, medians of ``--repeats`` calls, after checking that
+both agree. ``--update`` also times the heat2d update of ``bench_update.py`` (its defaults: 100
+rollouts over one device per core) with each policy, interleaved over ``--rounds``, after
+checking that the metrics agree. The last line printed is one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import statistics
 import time
@@ -27,6 +30,11 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rollouts", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=100)
+    parser.add_argument(
+        "--update", action="store_true", help="also time the heat2d update with each layout"
+    )
+    parser.add_argument("--update-repeats", type=int, default=15, help="updates per timing")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
     return parser.parse_args(argv)
 
 
@@ -42,42 +50,63 @@ def median_us(fn, *args, repeats):
     return 1e6 * statistics.median(times)
 
 
-def minor_conv(x, kernel, bias):
-    """3x3 "SAME" correlation of ``x`` ``(c_in, H, W, R)`` -> ``(c_out, H, W, R)``."""
+def default_layout_cnn(params, x):
+    """The heat2d CNN on one state ``x`` ``(1, H, W)`` without the batching rule: ``(N,)``."""
     import jax.numpy as jnp
 
-    c_in, height, width, _ = x.shape
-    padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
-    out = [0.0] * kernel.shape[-1]
-    for a, b in itertools.product(range(3), repeat=2):
-        window = padded[:, a : a + height, b : b + width]
-        for i in range(c_in):
-            for o in range(kernel.shape[-1]):
-                out[o] = out[o] + kernel[a, b, i, o] * window[i]
-    return jnp.stack(out) + bias[:, None, None, None]
-
-
-def minor_cnn(params, x):
-    """The CNN on ``x`` ``(1, H, W, R)``: ``(n_outputs, R)``."""
-    import jax
-    import jax.numpy as jnp
-
-    from stso_jax.convolution import max_pool2
+    from stso_jax.convolution import features
 
     p = params["params"]
-    h = x
-    for name in ("Conv_0", "Conv_1"):
-        h = jax.nn.relu(minor_conv(h, p[name]["kernel"], p[name]["bias"]))
-        h = max_pool2(h, axes=(1, 2))
-    h = jnp.transpose(h, (1, 2, 0, 3)).reshape(-1, h.shape[-1])  # flax's (H, W, C) order
-    return p["Dense_0"]["kernel"].T @ h + p["Dense_0"]["bias"][:, None]
+    layers = tuple((p[name]["kernel"], p[name]["bias"]) for name in ("Conv_0", "Conv_1"))
+    h = jnp.ravel(jnp.moveaxis(features(x, layers), 0, -1))  # flax's (H, W, C) order
+    return h @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]
+
+
+def time_updates(args, bench):
+    """Median ms of ``bench_update.setup``'s heat2d update ``bench`` (the library's policy)
+    and of the same update with :func:`default_layout_cnn`, interleaved."""
+    import jax
+    import numpy as np
+
+    from stso_jax.problem import Problem
+
+    base = bench.problem
+
+    class DefaultLayoutProblem(Problem):
+        def controls(self, policy_params, x, t):
+            return self.actuation.gain * default_layout_cnn(policy_params, x)
+
+    default = DefaultLayoutProblem(
+        base.spde, base.actuation, base.policy, base.cost, horizon=base.horizon, rho=base.rho
+    )
+    _, default_update = bench.build_update(default, bench.n_devices)
+    updates = {"vmap": default_update, "rollouts_minor": bench.update}
+    inputs = (bench.design, bench.opt_state, bench.key)
+    metrics = {name: update(*inputs)[2] for name, update in updates.items()}
+    for a, b in zip(jax.tree.leaves(metrics["vmap"]), jax.tree.leaves(metrics["rollouts_minor"])):
+        np.testing.assert_allclose(a, b, rtol=1e-3)  # costs, gradient norm: float32 sums
+    times = {name: [] for name in updates}
+    for _ in range(args.rounds):
+        for name, update in updates.items():
+            times[name].append(median_us(update, *inputs, repeats=args.update_repeats) / 1e3)
+    return {
+        "update_devices": bench.n_devices,
+        "update_rollouts": bench.n_rollouts,
+        "update_vmap_ms": statistics.median(times["vmap"]),
+        "update_rollouts_minor_ms": statistics.median(times["rollouts_minor"]),
+    }
 
 
 def main(argv=None):
     args = parse_args(argv)
-    from stso_jax.sharding import configure_cpu_devices
+    if args.update:  # first: it configures one CPU device per core
+        import bench_update
 
-    configure_cpu_devices(1)
+        bench = bench_update.setup(bench_update.make_parser().parse_args(["--workload", "heat2d"]))
+    else:
+        from stso_jax.sharding import configure_cpu_devices
+
+        configure_cpu_devices(1)
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -90,28 +119,30 @@ def main(argv=None):
     params = policy.init(jax.random.key(0), states[0], 0.0)
     weights = jax.random.normal(jax.random.key(2), (args.rollouts, policy.n_outputs))
 
-    def loss_vmap(params, states):
+    def loss_minor(params, states):
         return jnp.sum(jax.vmap(lambda x: policy.apply(params, x, 0.0))(states) * weights)
 
-    def loss_minor(params, states_minor):
-        return jnp.sum(minor_cnn(params, states_minor) * weights.T)
+    def loss_vmap(params, states):
+        return jnp.sum(jax.vmap(lambda x: default_layout_cnn(params, x))(states) * weights)
 
-    grad_vmap = jax.jit(jax.grad(loss_vmap, argnums=(0, 1)))
     grad_minor = jax.jit(jax.grad(loss_minor, argnums=(0, 1)))
-    states_minor = jnp.transpose(states, (1, 2, 3, 0))
-    (gp_v, gx_v), (gp_m, gx_m) = grad_vmap(params, states), grad_minor(params, states_minor)
-    for a, b in zip(jax.tree.leaves(gp_v), jax.tree.leaves(gp_m)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(gx_v, jnp.transpose(gx_m, (3, 0, 1, 2)), rtol=1e-4, atol=1e-5)
+    grad_vmap = jax.jit(jax.grad(loss_vmap, argnums=(0, 1)))
+    for a, b in zip(
+        jax.tree.leaves(grad_vmap(params, states)), jax.tree.leaves(grad_minor(params, states))
+    ):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
     result = {
         "rollouts": args.rollouts,
         "features": list(config.features),
         "vmap_us": median_us(grad_vmap, params, states, repeats=args.repeats),
-        "rollouts_minor_us": median_us(grad_minor, params, states_minor, repeats=args.repeats),
+        "rollouts_minor_us": median_us(grad_minor, params, states, repeats=args.repeats),
         "jax": jax.__version__,
     }
     result["speedup"] = result["vmap_us"] / result["rollouts_minor_us"]
+    if args.update:
+        result.update(time_updates(args, bench))
+        result["update_speedup"] = result["update_vmap_ms"] / result["update_rollouts_minor_ms"]
     print(json.dumps(result))
 
 

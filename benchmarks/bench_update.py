@@ -23,6 +23,7 @@ import statistics
 import time
 import types
 
+from stso_jax.config import parse_assignment
 from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
 
 
@@ -46,7 +47,7 @@ def make_parser(description: str = __doc__.splitlines()[0]) -> argparse.Argument
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override a problem config field (JSON value)",
+        help="override a problem config field (VALUE as JSON, else a string)",
     )
     parser.add_argument("--no-flops", action="store_true", help="skip the FLOP count")
     parser.add_argument(
@@ -79,10 +80,7 @@ def setup(args):
     from stso_jax import problems
 
     entry = problems.get(args.workload)
-    overrides = {}
-    for item in args.set:
-        field, _, value = item.partition("=")
-        overrides[field] = json.loads(value)
+    overrides = dict(parse_assignment(item) for item in args.set)
     config = entry.config_type(**overrides)
     if args.steps is not None:
         config = dataclasses.replace(config, horizon=args.steps * config.dt)

@@ -1,78 +1,65 @@
-"""3^d "SAME" convolutions and 2^d max-pools on one channels-first field, for CPU speed.
+"""The CNN's convolution and pooling stack as sums of shifted slices, rollouts-minor under vmap.
 
 XLA's CPU convolution is slow for the policies' shapes (one to a few channels on a 25 x 25
 field, a batch of rollouts from ``vmap``): measured on heat2d, the flax ``nn.Conv`` CNN with
-``(2, 4)`` features made an update 2.3x slower than the same network written here as sums of
-shifted slices with a hand-written VJP (docs/results_2d.md). With many channels on a tiny grid
-the op count (``9 c_in`` terms per layer) dominates instead and XLA's convolution is faster.
+``(2, 4)`` features made an update 2.3x slower than the same network written as sums of shifted
+slices. With many channels on a tiny grid the op count (``9 c_in`` terms per layer) dominates
+instead and XLA's convolution is faster.
 
-Shapes: a field is ``(channels, *spatial)`` (no batch axis; ``jax.vmap`` over rollouts), a
-kernel ``(3,) * d + (c_in, c_out)`` as in ``flax.linen.Conv``, so parameters are
-interchangeable with it.
+Shapes: a field is ``(channels, *spatial, *batch)``: no batch axes for one state, trailing ones
+for a batch; a kernel is ``(3,) * d + (c_in, c_out)`` as in ``flax.linen.Conv`` (so parameters
+are interchangeable with it), ``d`` the number of spatial axes.
+
+:func:`conv_pool_stack` is the per-state function a policy calls. Under ``jax.vmap`` over the
+states (the rollouts) it does not let vmap put the batch axis first: it moves the batch axis
+last and runs the same arithmetic on ``(channels, *spatial, rollouts)``, forward and backward,
+so every shift and pool acts on major axes and every op is vectorised over the rollouts.
+Measured on heat2d (``benchmarks/bench_cnn_layout.py --update``), that made the update
+1.3-1.4x faster than the default layout.
 """
 
 from __future__ import annotations
 
 import itertools
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
+
+Layers = tuple[tuple[jax.Array, jax.Array], ...]  # ((kernel, bias), ...) per convolution
 
 
-def _windows(x: jax.Array):
-    """``(offset, window)`` for the ``3^d`` shifts of ``x`` padded by one zero on each side."""
-    spatial = x.shape[1:]
-    padded = jnp.pad(x, [(0, 0)] + [(1, 1)] * len(spatial))
-    for offset in itertools.product(range(3), repeat=len(spatial)):
+def _windows(x: jax.Array, n_spatial: int):
+    """``(offset, window)`` for the ``3^d`` shifts of ``x`` (spatial axes ``1..d``) padded by
+    one zero on each side of each spatial axis."""
+    spatial = x.shape[1 : 1 + n_spatial]
+    rest = x.ndim - 1 - n_spatial
+    padded = jnp.pad(x, [(0, 0)] + [(1, 1)] * n_spatial + [(0, 0)] * rest)
+    for offset in itertools.product(range(3), repeat=n_spatial):
         index = (slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, spatial))
         yield offset, padded[index]
 
 
-def _correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
-    """``out[o] = sum_{s, i} kernel[s][i, o] x_pad[i, . + s]``: ``(c_in, *sp) -> (c_out, *sp)``."""
-    expand = (slice(None),) + (None,) * (x.ndim - 1)
-    out = 0.0
-    for offset, window in _windows(x):
-        for i in range(x.shape[0]):
-            out = out + kernel[offset][i][expand] * window[i][None]
-    return out
-
-
-@jax.custom_vjp
-def conv3(x: jax.Array, kernel: jax.Array) -> jax.Array:
-    """ "SAME" cross-correlation with a 3^d kernel (zero padding), as ``flax.linen.Conv``.
+def correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """ "SAME" cross-correlation with a 3^d kernel (zero padding), as ``flax.linen.Conv``:
+    ``out[o] = sum_{s, i} kernel[s][i, o] x_pad[i, . + s]``.
 
     Args:
-        x: ``(c_in, *spatial)``.
+        x: ``(c_in, *spatial, *batch)``.
         kernel: ``(3,) * d + (c_in, c_out)``.
     Returns:
-        ``(c_out, *spatial)``.
+        ``(c_out, *spatial, *batch)``.
     """
-    return _correlate(x, kernel)
-
-
-def _conv3_fwd(x, kernel):
-    return _correlate(x, kernel), (x, kernel)
-
-
-def _conv3_bwd(residuals, g):
-    x, kernel = residuals
-    ndim = x.ndim - 1
-    # d/dx: correlation of g with the flipped kernel, input and output channels swapped
-    flipped = jnp.swapaxes(jnp.flip(kernel, tuple(range(ndim))), -1, -2)
-    grad_x = _correlate(g, flipped)
-    axes = tuple(range(1, ndim + 1))
-    grad_kernel = jnp.stack(
-        [
-            jnp.stack([jnp.sum(window[i][None] * g, axis=axes) for i in range(x.shape[0])])
-            for _, window in _windows(x)
-        ]
-    )
-    return grad_x, grad_kernel.reshape(kernel.shape)
-
-
-conv3.defvjp(_conv3_fwd, _conv3_bwd)
+    n_spatial = kernel.ndim - 2
+    out = [0.0] * kernel.shape[-1]
+    for offset, window in _windows(x, n_spatial):
+        for i in range(x.shape[0]):
+            for o in range(kernel.shape[-1]):
+                # one scalar weight times one channel: a broadcast over the output
+                # channels instead measured 3x slower in the heat2d update (XLA:CPU fuses
+                # its kernel-gradient reductions badly)
+                out[o] = out[o] + kernel[offset + (i, o)] * window[i]
+    return jnp.stack(out)
 
 
 def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
@@ -93,26 +80,78 @@ def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
     return x
 
 
-class StencilConv(nn.Module):
-    """A 3^d "SAME" convolution layer on a channels-first field, parameters as ``nn.Conv``.
+def features(x: jax.Array, layers: Layers) -> jax.Array:
+    """``conv -> ReLU -> max-pool`` per layer: ``(c, *spatial, *batch)`` ->
+    ``(c_out, *pooled, *batch)``, the spatial sizes halved (rounded up) per layer."""
+    for kernel, bias in layers:
+        n_spatial = kernel.ndim - 2
+        h = correlate(x, kernel.astype(x.dtype))
+        h = h + bias.astype(x.dtype)[(slice(None),) + (None,) * (x.ndim - 1)]
+        x = max_pool2(jax.nn.relu(h), axes=tuple(range(1, 1 + n_spatial)))
+    return x
 
-    Attributes:
-        features: output channels.
-        kernel_init: initializer of the ``(3,) * d + (c_in, c_out)`` kernel.
-        param_dtype: parameter dtype.
+
+def _broadcast(tree, batched, size: int):
+    """Give every unbatched leaf of ``tree`` a leading batch axis of ``size``; ``batched``:
+    one flag per leaf, in any container (custom_vmap hands lists for tuples)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    flags = jax.tree.leaves(batched)
+    return treedef.unflatten(
+        [
+            leaf if b else jnp.broadcast_to(leaf, (size, *leaf.shape))
+            for leaf, b in zip(leaves, flags)
+        ]
+    )
+
+
+def _minor(fn, x, *rest):
+    """``fn`` on ``x`` with its leading batch axis moved last; the result's moved back."""
+    return jnp.moveaxis(fn(jnp.moveaxis(x, 0, -1), *rest), -1, 0)
+
+
+@jax.custom_vjp
+@custom_vmap
+def conv_pool_stack(x: jax.Array, layers: Layers) -> jax.Array:
+    """:func:`features` of one state ``x`` ``(c, *spatial)``; rollouts-minor under ``vmap``.
+
+    Differentiable in reverse mode (its VJP is :func:`features`' VJP, rollouts-minor under
+    ``vmap`` too), not in forward mode.
     """
+    return features(x, layers)
 
-    features: int
-    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
-    param_dtype: jnp.dtype = jnp.float32
 
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        ndim = x.ndim - 1
-        kernel = self.param(
-            "kernel", self.kernel_init, (3,) * ndim + (x.shape[0], self.features), self.param_dtype
-        )
-        bias = self.param("bias", nn.initializers.zeros, (self.features,), self.param_dtype)
-        return (
-            conv3(x, kernel.astype(x.dtype)) + bias.astype(x.dtype)[(slice(None),) + (None,) * ndim]
-        )
+@conv_pool_stack.def_vmap
+def _stack_batched(axis_size, in_batched, x, layers):
+    x_batched, layers_batched = in_batched
+    if any(jax.tree.leaves(layers_batched)):  # e.g. vmap over designs: the default batching
+        x, layers = _broadcast((x, layers), in_batched, axis_size)
+        return jax.vmap(features)(x, layers), True
+    if not x_batched:
+        return features(x, layers), False
+    return _minor(features, x, layers), True
+
+
+@custom_vmap
+def _stack_vjp(x, layers, cotangent):
+    return jax.vjp(features, x, layers)[1](cotangent)
+
+
+@_stack_vjp.def_vmap
+def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
+    x_batched, layers_batched, _ = in_batched
+    if any(jax.tree.leaves(layers_batched)):
+        args = _broadcast((x, layers, cotangent), in_batched, axis_size)
+        grads = jax.vmap(lambda *a: jax.vjp(features, *a[:2])[1](a[2]))(*args)
+        return grads, jax.tree.map(lambda _: True, grads)
+    x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
+    last = (jnp.moveaxis(x, 0, -1), jnp.moveaxis(cotangent, 0, -1))
+    grad_x, grad_layers = jax.vjp(features, last[0], layers)[1](last[1])
+    # the layers' cotangent is summed over the rollouts: one, unbatched
+    grads = (jnp.moveaxis(grad_x, -1, 0), grad_layers)
+    return grads, (True, jax.tree.map(lambda _: False, grad_layers))
+
+
+conv_pool_stack.defvjp(
+    lambda x, layers: (conv_pool_stack(x, layers), (x, layers)),
+    lambda residuals, cotangent: _stack_vjp(*residuals, cotangent),
+)

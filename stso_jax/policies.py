@@ -15,7 +15,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from stso_jax.convolution import StencilConv, max_pool2
+from stso_jax.convolution import conv_pool_stack
 
 xavier = nn.initializers.xavier_uniform()
 
@@ -50,6 +50,18 @@ class MLP(nn.Module):
         return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)
 
 
+class _ConvParams(nn.Module):
+    """The ``kernel`` and ``bias`` of one convolution, under the names ``nn.Conv`` uses."""
+
+    shape: tuple[int, ...]  # (3,) * d + (c_in, c_out)
+
+    @nn.compact
+    def __call__(self):
+        kernel = self.param("kernel", xavier, self.shape, _float())
+        bias = self.param("bias", nn.initializers.zeros, self.shape[-1:], _float())
+        return kernel, bias
+
+
 class CNN(nn.Module):
     """Convolutional ReLU network for fields with channels (paper §8.2).
 
@@ -64,9 +76,10 @@ class CNN(nn.Module):
         hidden: widths of dense layers between the last pool and the output (default none).
         zero_init_output: start with a zero output layer (the soft limb does).
         use_time: append ``t / T`` to the flattened features before the dense layers.
-        stencil: evaluate the convolutions and pools with :mod:`stso_jax.convolution` (sums
-            of shifted slices, a hand-written VJP): same values and parameters, 2-3x faster on
-            a CPU for few channels on a large grid (heat2d), slower for many on a tiny one.
+        stencil: evaluate the convolutions and pools with
+            :func:`stso_jax.convolution.conv_pool_stack` (sums of shifted slices,
+            rollouts-minor under ``vmap``): same values and parameters, ~3x faster on a CPU
+            for few channels on a large grid (heat2d), slower for many on a tiny one.
     """
 
     n_outputs: int
@@ -80,13 +93,11 @@ class CNN(nn.Module):
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
         if self.stencil:
-            h = x  # (channels, *grid)
+            layers, c_in = [], x.shape[0]
             for k, width in enumerate(self.features):
-                conv = StencilConv(
-                    width, kernel_init=xavier, param_dtype=_float(), name=f"Conv_{k}"
-                )
-                h = max_pool2(nn.relu(conv(h)))
-            h = jnp.moveaxis(h, 0, -1)
+                layers.append(_ConvParams((3,) * ndim + (c_in, width), name=f"Conv_{k}")())
+                c_in = width
+            h = jnp.moveaxis(conv_pool_stack(x, tuple(layers)), 0, -1)  # (*pooled, channels)
         else:
             h = jnp.moveaxis(x, 0, -1)[None]  # (1, *grid, channels)
             for width in self.features:

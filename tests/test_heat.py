@@ -55,6 +55,35 @@ def test_separable_2d_solve_equals_the_dense_solve_to_round_off():
         np.testing.assert_allclose(x - 0.01 * fast.linear(x), rhs, atol=1e-12)
 
 
+@pytest.mark.parametrize("shape", [(5,), (4, 3), (3, 4, 2)])
+def test_separable_solver_equals_the_kronecker_sum_inverse_on_any_number_of_axes(shape):
+    """The solve swaps axes into the minor position and back; on 1 to 3 axes of unequal sizes
+    (a swapped pair of axes would not even broadcast) it must equal the dense inverse of
+    ``I - dt sum_k A_k``, and so must its VJP (the transpose, equal by symmetry)."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(3)
+        matrices = [(m + m.T) / 2 for m in (rng.normal(size=(n, n)) for n in shape)]
+        total = 0.0
+        for k, matrix in enumerate(matrices):
+            factors = [np.eye(n) for n in shape]
+            factors[k] = matrix
+            kron = factors[0]
+            for factor in factors[1:]:
+                kron = np.kron(kron, factor)
+            total = total + kron
+        dt = 0.1
+        inverse = np.linalg.inv(np.eye(total.shape[0]) - dt * total)
+        solver = stso.SeparableImplicitSolver(matrices, dt, n_channels=2)
+        rhs = rng.normal(size=(2, *shape))
+        want = (rhs.reshape(2, -1) @ inverse.T).reshape(rhs.shape)
+        np.testing.assert_allclose(solver(jnp.asarray(rhs)), want, atol=1e-12)
+        weights = rng.normal(size=rhs.shape)
+        grad = jax.grad(lambda r: jnp.sum(weights * solver(r)))(jnp.asarray(rhs))
+        np.testing.assert_allclose(
+            grad, (weights.reshape(2, -1) @ inverse).reshape(rhs.shape), atol=1e-12
+        )
+
+
 @pytest.mark.parametrize("boundary", ["neumann", "periodic"])
 def test_separable_solve_handles_every_boundary(boundary):
     with jax.enable_x64(True):

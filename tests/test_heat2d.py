@@ -112,6 +112,54 @@ def test_stencil_cnn_equals_the_flax_cnn(shape):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.parametrize("shape", [(1, 11, 7), (2, 15)])
+def test_stencil_cnn_under_vmap_equals_the_flax_cnn(shape):
+    """Under vmap the stencil CNN runs rollouts-minor (its own batching rule, forward and
+    backward); over a batch of states, and over a batch of parameter sets (the default
+    batching), values and gradients must be the flax network's."""
+    with jax.enable_x64(True):
+        flax_cnn = stso.CNN(3, features=(2, 3))
+        stencil_cnn = stso.CNN(3, features=(2, 3), stencil=True)
+        states = jax.random.normal(jax.random.key(0), (4, *shape))
+        params = flax_cnn.init(jax.random.key(1), states[0], 0.0)
+        stacked = jax.vmap(lambda k: flax_cnn.init(k, states[0], 0.0))(
+            jax.random.split(jax.random.key(2), 4)
+        )
+        weights = jax.random.normal(jax.random.key(3), (4, 3))
+
+        def loss(model, params_axis):
+            def batch(p, xs):
+                out = jax.vmap(lambda p, x: model.apply(p, x, 0.0), in_axes=(params_axis, 0))(p, xs)
+                return jnp.sum(jnp.sin(out) * weights)
+
+            return batch
+
+        for p, axis in ((params, None), (stacked, 0)):
+            want = jax.value_and_grad(loss(flax_cnn, axis), argnums=(0, 1))(p, states)
+            got = jax.value_and_grad(loss(stencil_cnn, axis), argnums=(0, 1))(p, states)
+            # same arithmetic up to summation order: float64 round-off
+            for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+                np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
+
+
+def test_affine_policy_is_affine_in_the_whole_field():
+    problem = problems.build("heat2d", Heat2DConfig(n=10, policy="affine"))
+    design = problem.init_design(jax.random.key(0))
+    kernel = design["policy"]["params"]["Dense_0"]["kernel"]
+    assert kernel.shape == (10 * 10, 5)
+    x1, x2 = jax.random.normal(jax.random.key(1), (2, 1, 10, 10))
+
+    def u(x):
+        return problem.controls(design["policy"], x, 0.0)
+
+    # u(a x1 + (1 - a) x2) = a u(x1) + (1 - a) u(x2) for an affine map (not for the CNN's ReLU);
+    # float32 sums of 100 terms of order 1 x gain 10: round-off ~1e-5
+    a = 0.3
+    np.testing.assert_allclose(u(a * x1 + (1 - a) * x2), a * u(x1) + (1 - a) * u(x2), atol=1e-4)
+    with pytest.raises(ValueError, match="policy must be one of 'cnn', 'affine'; got 'mlp'"):
+        Heat2DConfig(policy="mlp")
+
+
 def test_shortened_default_run_lowers_the_state_cost():
     # the default problem and its registered estimator (pathwise), shortened: T = 0.5, 32
     # rollouts, 40 iterations at a policy rate of 3e-3 instead of 1e-3 (measured: 116 -> 35,

@@ -25,9 +25,14 @@ Parameter choices the paper leaves open:
   about 0.15 at ``T`` on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 230)
   dominate the control energy of the steady solution (``P ~ 10``).
 * actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
-* CNN features ``(2, 4)``, evaluated as shifted-slice sums (``CNN(stencil=True)``): on this
-  CPU the convolutions are most of an update's time, and these counts solve the task (held-out
-  cost ratio 0.07 after 1000 iterations; docs/results_2d.md has the timings).
+* CNN features ``(2, 4)``, evaluated as shifted-slice sums (``CNN(stencil=True)``, which runs
+  rollouts-minor under ``vmap``): on this CPU the convolutions are most of an update's time,
+  and these counts solve the task (held-out cost ratio 0.07 after 1000 iterations;
+  docs/results_2d.md has the timings).
+* ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
+  optimal feedback of this linear-quadratic problem up to its time dependence, and an update
+  2.5x cheaper than the CNN's. Trained with ``--estimator direct`` and ``policy_lr=3e-3`` it
+  reaches a held-out ratio of 0.11 in 1000 iterations (docs/results_2d.md).
 """
 
 from __future__ import annotations
@@ -42,11 +47,12 @@ from stso_jax import _checks
 from stso_jax.actuation import GaussianActuation
 from stso_jax.cost import region_tracking_cost
 from stso_jax.grid import Grid2D
-from stso_jax.policies import CNN
+from stso_jax.policies import CNN, MLP
 from stso_jax.problem import Problem
 from stso_jax.problems.registry import register
 from stso_jax.spde.heat import HeatEquation
 
+POLICIES = ("cnn", "affine")
 OUTER = ((0.15, 0.35), (0.65, 0.85))
 DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in OUTER) + (
     (0.4, 0.6, 0.4, 0.6, 0.5),
@@ -72,6 +78,8 @@ class Heat2DConfig:
         actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
         actuator_gain: scale on the policy output (> 0).
         init_low, init_high: initial positions uniform in ``[init_low a, init_high a]^2``.
+        policy: ``"cnn"`` (the paper's) or ``"affine"``, a feedback ``u = K h + b`` on the whole
+            field (:class:`~stso_jax.policies.MLP` without hidden layers).
         features: channels of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
         solver: implicit solve, ``"separable"`` (eigen-solve per axis) or ``"dense"`` (the
@@ -95,6 +103,7 @@ class Heat2DConfig:
     actuator_gain: float = 10.0
     init_low: float = 0.0
     init_high: float = 1.0
+    policy: str = "cnn"
     features: tuple[int, int] = (2, 4)
     use_time: bool = False
     solver: str = "separable"
@@ -133,6 +142,7 @@ class Heat2DConfig:
             raise ValueError(f"features must be two channel counts, got {self.features!r}")
         for width in self.features:
             _checks.positive_int("features", width)
+        _checks.one_of("policy", self.policy, POLICIES)
         _checks.one_of("solver", self.solver, ("separable", "dense"))
         if not isinstance(self.cnn_stencil, bool):
             raise ValueError(f"cnn_stencil must be true or false, got {self.cnn_stencil!r}")
@@ -178,12 +188,15 @@ def build(config: Heat2DConfig) -> Problem:
         init_low=config.init_low,
         init_high=config.init_high,
     )
-    policy = CNN(
-        config.n_actuators,
-        features=tuple(config.features),
-        use_time=config.use_time,
-        stencil=config.cnn_stencil,
-    )
+    if config.policy == "affine":
+        policy = MLP(config.n_actuators, hidden=(), use_time=config.use_time)
+    else:
+        policy = CNN(
+            config.n_actuators,
+            features=tuple(config.features),
+            use_time=config.use_time,
+            stencil=config.cnn_stencil,
+        )
     return Problem(
         spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="heat2d"
     )
