@@ -40,6 +40,19 @@ def _windows(x: jax.Array, n_spatial: int):
         yield offset, padded[index]
 
 
+def _correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    n_spatial = kernel.ndim - 2
+    out = [0.0] * kernel.shape[-1]
+    for offset, window in _windows(x, n_spatial):
+        for i in range(x.shape[0]):
+            for o in range(kernel.shape[-1]):
+                # one scalar weight times one channel: a broadcast over the output
+                # channels instead measured 3x slower in the heat2d update
+                out[o] = out[o] + kernel[offset + (i, o)] * window[i]
+    return jnp.stack(out)
+
+
+@jax.custom_vjp
 def correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """ "SAME" cross-correlation with a 3^d kernel (zero padding), as ``flax.linen.Conv``:
     ``out[o] = sum_{s, i} kernel[s][i, o] x_pad[i, . + s]``.
@@ -50,16 +63,27 @@ def correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
     Returns:
         ``(c_out, *spatial, *batch)``.
     """
+    return _correlate(x, kernel)
+
+
+def _correlate_bwd(residuals, cotangent):
+    x, kernel = residuals
     n_spatial = kernel.ndim - 2
-    out = [0.0] * kernel.shape[-1]
-    for offset, window in _windows(x, n_spatial):
-        for i in range(x.shape[0]):
-            for o in range(kernel.shape[-1]):
-                # one scalar weight times one channel: a broadcast over the output
-                # channels instead measured 3x slower in the heat2d update (XLA:CPU fuses
-                # its kernel-gradient reductions badly)
-                out[o] = out[o] + kernel[offset + (i, o)] * window[i]
-    return jnp.stack(out)
+    # d/dx: the correlation of the cotangent with the flipped kernel, channels swapped
+    flipped = jnp.swapaxes(jnp.flip(kernel, tuple(range(n_spatial))), -1, -2)
+    grad_x = _correlate(cotangent, flipped)
+    # d/dkernel: one matmul of the shifted windows with the cotangent. Autodiff of the sum
+    # above gives one reduction per weight instead (90 for heat2d's CNN), and on a CPU the
+    # update is then dominated by launching those small ops.
+    patches = jnp.stack(
+        [window[i] for _, window in _windows(x, n_spatial) for i in range(x.shape[0])]
+    )
+    flat = patches.reshape(patches.shape[0], -1)
+    grad_kernel = flat @ cotangent.reshape(cotangent.shape[0], -1).T
+    return grad_x, grad_kernel.reshape(kernel.shape).astype(kernel.dtype)
+
+
+correlate.defvjp(lambda x, kernel: (correlate(x, kernel), (x, kernel)), _correlate_bwd)
 
 
 def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:

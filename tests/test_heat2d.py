@@ -103,11 +103,11 @@ def test_stencil_cnn_equals_the_flax_cnn(shape):
             return lambda p, x: jnp.sum(jnp.sin(model.apply(p, x, 0.0)))
 
         np.testing.assert_allclose(
-            stencil_cnn.apply(params, x, 0.0), flax_cnn.apply(params, x, 0.0), rtol=1e-12
+            jax.jit(stencil_cnn.apply)(params, x, 0.0), flax_cnn.apply(params, x, 0.0), rtol=1e-12
         )
         # same arithmetic up to summation order: float64 round-off, ~1e-15
-        want = jax.grad(loss(flax_cnn), argnums=(0, 1))(params, x)
-        got = jax.grad(loss(stencil_cnn), argnums=(0, 1))(params, x)
+        want = jax.jit(jax.grad(loss(flax_cnn), argnums=(0, 1)))(params, x)
+        got = jax.jit(jax.grad(loss(stencil_cnn), argnums=(0, 1)))(params, x)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
 
@@ -135,8 +135,8 @@ def test_stencil_cnn_under_vmap_equals_the_flax_cnn(shape):
             return batch
 
         for p, axis in ((params, None), (stacked, 0)):
-            want = jax.value_and_grad(loss(flax_cnn, axis), argnums=(0, 1))(p, states)
-            got = jax.value_and_grad(loss(stencil_cnn, axis), argnums=(0, 1))(p, states)
+            want = jax.jit(jax.value_and_grad(loss(flax_cnn, axis), argnums=(0, 1)))(p, states)
+            got = jax.jit(jax.value_and_grad(loss(stencil_cnn, axis), argnums=(0, 1)))(p, states)
             # same arithmetic up to summation order: float64 round-off
             for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
                 np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
