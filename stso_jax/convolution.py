@@ -2,9 +2,10 @@
 
 XLA's CPU convolution is slow for the policies' shapes (one to a few channels on a 25 x 25
 field, a batch of rollouts from ``vmap``): measured on heat2d, the flax ``nn.Conv`` CNN with
-``(2, 4)`` features made an update 2.3x slower than the same network written as sums of shifted
-slices. With many channels on a tiny grid the op count (``9 c_in`` terms per layer) dominates
-instead and XLA's convolution is faster.
+``(2, 4)`` features made an update 2.3x slower than the same network written as sums of
+shifted slices, before the rollouts-minor batching below. With many channels on a tiny grid
+the op count (``9 c_in c_out`` terms per layer) dominates instead and XLA's convolution is
+faster.
 
 Shapes: a field is ``(channels, *spatial, *batch)``: no batch axes for one state, trailing ones
 for a batch; a kernel is ``(3,) * d + (c_in, c_out)`` as in ``flax.linen.Conv`` (so parameters
@@ -15,7 +16,7 @@ states (the rollouts) it does not let vmap put the batch axis first: it moves th
 last and runs the same arithmetic on ``(channels, *spatial, rollouts)``, forward and backward,
 so every shift and pool acts on major axes and every op is vectorised over the rollouts.
 Measured on heat2d (``benchmarks/bench_cnn_layout.py --update``), that made the update
-1.3-1.4x faster than the default layout.
+1.4x faster than the default layout.
 """
 
 from __future__ import annotations

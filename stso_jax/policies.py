@@ -78,8 +78,8 @@ class CNN(nn.Module):
         use_time: append ``t / T`` to the flattened features before the dense layers.
         stencil: evaluate the convolutions and pools with
             :func:`stso_jax.convolution.conv_pool_stack` (sums of shifted slices,
-            rollouts-minor under ``vmap``): same values and parameters, ~3x faster on a CPU
-            for few channels on a large grid (heat2d), slower for many on a tiny one.
+            rollouts-minor under ``vmap``): same values and parameters, faster on a CPU for
+            few channels on a large grid (heat2d), slower for many on a tiny one.
     """
 
     n_outputs: int

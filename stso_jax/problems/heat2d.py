@@ -27,11 +27,11 @@ Parameter choices the paper leaves open:
 * actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
 * CNN features ``(2, 4)``, evaluated as shifted-slice sums (``CNN(stencil=True)``, which runs
   rollouts-minor under ``vmap``): on this CPU the convolutions are most of an update's time,
-  and these counts solve the task (held-out cost ratio 0.07 after 1000 iterations;
-  docs/results_2d.md has the timings).
+  and these counts solve the task (held-out cost ratios 0.05-0.08 over three seeds after 1000
+  iterations; docs/results_2d.md has the timings).
 * ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
-  2.5x cheaper than the CNN's. Trained with ``--estimator direct`` and ``policy_lr=3e-3`` it
+  about half the CNN's cost. Trained with ``--estimator direct`` and ``policy_lr=3e-3`` it
   reaches a held-out ratio of 0.11 in 1000 iterations (docs/results_2d.md).
 """
 
