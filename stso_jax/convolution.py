@@ -156,6 +156,8 @@ def _stack_batched(axis_size, in_batched, x, layers):
     return _minor(features, x, layers), True
 
 
+# The backward pass is a custom_vmap too: vmap batches a custom_vjp's backward like any other
+# function, and without its own rule that would run rollouts-first again.
 @custom_vmap
 def _stack_vjp(x, layers, cotangent):
     return jax.vjp(features, x, layers)[1](cotangent)
@@ -169,9 +171,9 @@ def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
         grads = jax.vmap(lambda *a: jax.vjp(features, *a[:2])[1](a[2]))(*args)
         return grads, jax.tree.map(lambda _: True, grads)
     x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
-    last = (jnp.moveaxis(x, 0, -1), jnp.moveaxis(cotangent, 0, -1))
-    grad_x, grad_layers = jax.vjp(features, last[0], layers)[1](last[1])
-    # the layers' cotangent is summed over the rollouts: one, unbatched
+    pullback = jax.vjp(features, jnp.moveaxis(x, 0, -1), layers)[1]
+    grad_x, grad_layers = pullback(jnp.moveaxis(cotangent, 0, -1))
+    # the layers' cotangent comes out summed over the rollouts: one, unbatched
     grads = (jnp.moveaxis(grad_x, -1, 0), grad_layers)
     return grads, (True, jax.tree.map(lambda _: False, grad_layers))
 
