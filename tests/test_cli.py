@@ -1,6 +1,7 @@
 """The ``stso`` command's contract: commands, files, CSV columns, JSON keys, exit statuses."""
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -244,6 +245,8 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # on a hang, SIGABRT below makes the child print every thread's Python stack
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
     )
     metrics = out / "metrics.csv"
     deadline = time.monotonic() + 120
@@ -252,7 +255,13 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
             break
         time.sleep(0.2)
     process.send_signal(signal.SIGINT)
-    stdout, stderr = process.communicate(timeout=60)
+    try:
+        stdout, stderr = process.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        # seen once in a full clean-clone suite run (2026-12-15), never reproduced alone
+        process.send_signal(signal.SIGABRT)
+        stdout, stderr = process.communicate(timeout=30)
+        pytest.fail(f"stso train still ran 60 s after SIGINT; its stacks:\n{stderr}\n{stdout}")
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr
     done = len(RunDirectory(out).read_metrics()["iteration"])
