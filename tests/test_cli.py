@@ -237,11 +237,22 @@ def test_the_installed_command_exits_2_without_a_traceback(tmp_path):
     assert done.stderr.strip() == ("stso train: error: kappa must be a finite number > 0, got -1.0")
 
 
+# Runs a command with SIGINT at its default. A child inherits an *ignored* SIGINT (bash ignores
+# it for `cmd &` without job control, so CI launched that way passes it on) and Python then
+# installs no KeyboardInterrupt handler: the run would never see the test's Ctrl-C.
+DEFAULT_SIGINT = [
+    sys.executable,
+    "-c",
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+    "os.execv(sys.argv[1], sys.argv[1:])",
+]
+
+
 def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     out = tmp_path / "run"
     argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
     process = subprocess.Popen(
-        [*argv, "--set", *TINY, "checkpoint_every=100000"],
+        [*DEFAULT_SIGINT, *argv, "--set", *TINY, "checkpoint_every=100000"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -258,7 +269,6 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     try:
         stdout, stderr = process.communicate(timeout=60)
     except subprocess.TimeoutExpired:
-        # seen once in a full clean-clone suite run (2026-12-15), never reproduced alone
         process.send_signal(signal.SIGABRT)
         stdout, stderr = process.communicate(timeout=30)
         pytest.fail(f"stso train still ran 60 s after SIGINT; its stacks:\n{stderr}\n{stdout}")
