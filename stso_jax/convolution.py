@@ -129,11 +129,6 @@ def _broadcast(tree, batched, size: int):
     )
 
 
-def _minor(fn, x, *rest):
-    """``fn`` on ``x`` with its leading batch axis moved last; the result's moved back."""
-    return jnp.moveaxis(fn(jnp.moveaxis(x, 0, -1), *rest), -1, 0)
-
-
 @jax.custom_vjp
 @custom_vmap
 def conv_pool_stack(x: jax.Array, layers: Layers) -> jax.Array:
@@ -153,14 +148,17 @@ def _stack_batched(axis_size, in_batched, x, layers):
         return jax.vmap(features)(x, layers), True
     if not x_batched:
         return features(x, layers), False
-    return _minor(features, x, layers), True
+    return jnp.moveaxis(features(jnp.moveaxis(x, 0, -1), layers), -1, 0), True
+
+
+def _features_vjp(x, layers, cotangent):
+    """The cotangents of ``(x, layers)`` of :func:`features` for an output cotangent."""
+    return jax.vjp(features, x, layers)[1](cotangent)
 
 
 # The backward pass is a custom_vmap too: vmap batches a custom_vjp's backward like any other
 # function, and without its own rule that would run rollouts-first again.
-@custom_vmap
-def _stack_vjp(x, layers, cotangent):
-    return jax.vjp(features, x, layers)[1](cotangent)
+_stack_vjp = custom_vmap(_features_vjp)
 
 
 @_stack_vjp.def_vmap
@@ -168,11 +166,12 @@ def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
     x_batched, layers_batched, _ = in_batched
     if any(jax.tree.leaves(layers_batched)):
         args = _broadcast((x, layers, cotangent), in_batched, axis_size)
-        grads = jax.vmap(lambda *a: jax.vjp(features, *a[:2])[1](a[2]))(*args)
+        grads = jax.vmap(_features_vjp)(*args)
         return grads, jax.tree.map(lambda _: True, grads)
     x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
-    pullback = jax.vjp(features, jnp.moveaxis(x, 0, -1), layers)[1]
-    grad_x, grad_layers = pullback(jnp.moveaxis(cotangent, 0, -1))
+    grad_x, grad_layers = _features_vjp(
+        jnp.moveaxis(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
+    )
     # the layers' cotangent comes out summed over the rollouts: one, unbatched
     grads = (jnp.moveaxis(grad_x, -1, 0), grad_layers)
     return grads, (True, jax.tree.map(lambda _: False, grad_layers))

@@ -73,17 +73,18 @@ class SeparableImplicitSolver:
         self.field_shape = tuple(b.shape[0] for b in self.bases)
         self.n_channels = n_channels
         self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
-
-    def _transform(self, field: jax.Array, transpose: bool) -> jax.Array:
-        """``field[.., i, ..] <- sum_j Q_k[i, j] field[.., j, ..]`` along every axis ``k``
-        (``Q_k^T`` if ``transpose``); channels first, the field axes last."""
+        # The order of the solve (see _solve): the axes last to first, each swapped into the
+        # minor position if not there; (position swapped with the minor one or None, axis).
         n_axes = len(self.bases)
-        for k, basis in enumerate(self.bases):
-            q = jnp.asarray(basis if transpose else basis.T, dtype=field.dtype)
-            # a matmul on the minor axis: measured 2x faster on CPU than tensordot + moveaxis
-            axis = field.ndim - n_axes + k
-            field = jnp.swapaxes(jnp.swapaxes(field, axis, -1) @ q, axis, -1)
-        return field
+        order = list(range(n_axes))  # order[p]: the field axis at position p
+        self._plan = []
+        for k in reversed(range(n_axes)):
+            position = order.index(k)
+            swapped = None if position == n_axes - 1 else position
+            if swapped is not None:
+                order[position], order[-1] = order[-1], order[position]
+            self._plan.append((swapped, k))
+        self._swapped_symbol = np.transpose(self.inverse_symbol, order)
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
         return _symmetric_solve(self, rhs)
@@ -96,20 +97,13 @@ def _solve(solver: SeparableImplicitSolver, rhs: jax.Array) -> jax.Array:
     undoes the swaps (two transposes per solve in 2D instead of four; measured 6 % faster on
     the heat2d update). Channels first, the field axes last."""
     n_axes = len(solver.bases)
-    order = list(range(n_axes))  # order[p]: the field axis now at position p
-    done = []  # (position swapped with the minor one or None, axis) in the order applied
     field = rhs
-    for k in reversed(range(n_axes)):
-        position = order.index(k)
-        swapped = None
-        if position != n_axes - 1:
-            field = jnp.swapaxes(field, position - n_axes, -1)
-            order[position], order[-1] = order[-1], order[position]
-            swapped = position
+    for swapped, k in solver._plan:
+        if swapped is not None:
+            field = jnp.swapaxes(field, swapped - n_axes, -1)
         field = field @ jnp.asarray(solver.bases[k], dtype=rhs.dtype)  # Q_k^T along axis k
-        done.append((swapped, k))
-    field = jnp.asarray(np.transpose(solver.inverse_symbol, order), dtype=rhs.dtype) * field
-    for swapped, k in reversed(done):
+    field = jnp.asarray(solver._swapped_symbol, dtype=rhs.dtype) * field
+    for swapped, k in reversed(solver._plan):
         field = field @ jnp.asarray(solver.bases[k].T, dtype=rhs.dtype)  # Q_k along axis k
         if swapped is not None:
             field = jnp.swapaxes(field, swapped - n_axes, -1)
