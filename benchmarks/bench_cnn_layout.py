@@ -102,7 +102,7 @@ def main(argv=None):
     if args.update:  # first: it configures one CPU device per core
         import bench_update
 
-        bench = bench_update.setup(bench_update.make_parser().parse_args(["--workload", "heat2d"]))
+        bench = bench_update.setup(bench_update.parse_args(["--workload", "heat2d"]))
     else:
         from stso_jax.sharding import configure_cpu_devices
 
