@@ -126,7 +126,9 @@ def rollout(
         with jax.named_scope(DYNAMICS):
             x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
         with jax.named_scope(COST):
-            j = j + cost.running(t + dt, x_next) * dt
+            # the cost of X_n (n >= 1) at the start of step n, X_K's after the scan: the
+            # backward pass then needs only the saved carry, not X_{n+1} recomputed by the solve
+            j = j + jnp.where(n > 0, cost.running(t, x), 0.0) * dt
         with jax.named_scope(GIRSANOV):
             noise = noise + jnp.sum(phi_dynamics * dw) * dV
             energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
@@ -159,6 +161,7 @@ def rollout(
         states = jnp.concatenate([x0[None], saved], axis=0)
 
     j, noise, energy, surrogate = sums
+    j = j + cost.running(n_steps * dt, x_final) * dt
     return Trajectory(
         state_cost=j + cost.terminal(x_final),
         noise_term=noise,
