@@ -107,12 +107,16 @@ def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
 
 def features(x: jax.Array, layers: Layers) -> jax.Array:
     """``conv -> ReLU -> max-pool`` per layer: ``(c, *spatial, *batch)`` ->
-    ``(c_out, *pooled, *batch)``, the spatial sizes halved (rounded up) per layer."""
+    ``(c_out, *pooled, *batch)``, the spatial sizes halved (rounded up) per layer.
+
+    Computed as ``conv -> max-pool -> + bias -> ReLU``, the same function (the bias is
+    constant over a window and ReLU is monotone, so both commute with the maximum), with the
+    bias and ReLU on the pooled, 2^d times smaller field.
+    """
     for kernel, bias in layers:
         n_spatial = kernel.ndim - 2
-        h = correlate(x, kernel.astype(x.dtype))
-        h = h + bias.astype(x.dtype)[(slice(None),) + (None,) * (x.ndim - 1)]
-        x = max_pool2(jax.nn.relu(h), axes=tuple(range(1, 1 + n_spatial)))
+        h = max_pool2(correlate(x, kernel.astype(x.dtype)), axes=tuple(range(1, 1 + n_spatial)))
+        x = jax.nn.relu(h + bias.astype(x.dtype)[(slice(None),) + (None,) * (x.ndim - 1)])
     return x
 
 
@@ -148,7 +152,22 @@ def _stack_batched(axis_size, in_batched, x, layers):
         return jax.vmap(features)(x, layers), True
     if not x_batched:
         return features(x, layers), False
-    return jnp.moveaxis(features(jnp.moveaxis(x, 0, -1), layers), -1, 0), True
+    return jnp.moveaxis(features(_moveaxis_unfused(x, 0, -1), layers), -1, 0), True
+
+
+def _moveaxis_unfused(x: jax.Array, source: int, destination: int) -> jax.Array:
+    """``jnp.moveaxis`` as an op of its own, in a conditional whose two branches are the same.
+
+    XLA:CPU otherwise fuses the change of layout into the shifted-slice sums next to it, which
+    then read (or write) the field rollout by rollout with a stride: measured on the heat2d
+    update, the backward's first-layer ``grad_x`` fused with its transpose took 24-37 ms per
+    device, against ~4 + 4 ms for the two apart (``benchmarks/profile_update.py``).
+    ``optimization_barrier`` does not keep them apart on XLA:CPU; a conditional does. The
+    predicate is data (a comparison XLA cannot fold), so the conditional stays.
+    """
+    first = jnp.ravel(x)[0]
+    move = lambda a: jnp.moveaxis(a, source, destination)  # noqa: E731
+    return jax.lax.cond(first == first, move, move, x)
 
 
 def _features_vjp(x, layers, cotangent):
@@ -170,10 +189,10 @@ def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
         return grads, jax.tree.map(lambda _: True, grads)
     x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
     grad_x, grad_layers = _features_vjp(
-        jnp.moveaxis(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
+        _moveaxis_unfused(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
     )
     # the layers' cotangent comes out summed over the rollouts: one, unbatched
-    grads = (jnp.moveaxis(grad_x, -1, 0), grad_layers)
+    grads = (_moveaxis_unfused(grad_x, -1, 0), grad_layers)
     return grads, (True, jax.tree.map(lambda _: False, grad_layers))
 
 
