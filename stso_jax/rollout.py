@@ -11,6 +11,16 @@ Per step ``n`` (time ``t_n = n dt``), for one rollout:
 and ``J += terminal_cost(X_K)`` at the end. ``exp(-sqrt(rho) N - rho/2 P)`` is then exactly the
 density of the uncontrolled chain over the controlled one along the sampled path.
 
+Modal coordinates. When the SPDE has a :attr:`~stso_jax.spde.base.AbstractSPDE.modal_solver`
+(a semi-implicit step that is diagonal in an orthonormal basis ``Q``, e.g. the heat equation
+with the separable solve) and the actuation is a footprint, the carry is ``c_n = Q^T X_n``
+instead of ``X_n``: ``X_n = Q c_n`` is formed once per step for the policy and the cost, the
+footprints are changed to the basis once per rollout, ``dW_n`` is drawn as modal coefficients
+and ``c_{n+1} = s * (c_n + dt Q^T Phi_n + rho^{-1/2} dW_n)``. Because ``Q`` is orthogonal this
+is the same chain in law (white noise is white in any orthonormal basis) and the same
+``N``, ``P`` (inner products are kept), at one change of basis per step instead of the solve's
+two.
+
 Keys: a rollout splits its key into ``(key_init, key_noise)``; the increment of step ``n`` is a
 pure function of ``(key_noise, n)`` (:mod:`stso_jax.noise`), and the step index is the scan
 input. A batch splits its key into one key per rollout, so rollout ``r`` sees the same noise
@@ -28,6 +38,7 @@ from jax.ad_checkpoint import checkpoint_name
 from jax.sharding import Mesh
 
 from stso_jax import _checks
+from stso_jax.actuation import FootprintActuation
 from stso_jax.noise import cylindrical_increment
 from stso_jax.problem import Design, Problem
 from stso_jax.sharding import check_divisible, shard_rollouts
@@ -59,6 +70,69 @@ class Trajectory:
     surrogate: jax.Array
     controls: jax.Array
     states: jax.Array | None = None
+
+
+class _StateCoordinates:
+    """The rollout's carry is the state itself; the step is ``spde.step``."""
+
+    def __init__(self, problem: Problem):
+        self.spde, self.actuation = problem.spde, problem.actuation
+        self.noise_shape = self.spde.noise_shape
+
+    def encode(self, x):
+        return x
+
+    def decode(self, z):
+        return z
+
+    def prepare(self, params):
+        return self.actuation.prepare(params)
+
+    def force(self, prepared, u, x):
+        return self.actuation.force(prepared, u, x)
+
+    def advance(self, z, t, impulse):
+        return self.spde.step(z, t, impulse)
+
+
+class _ModalCoordinates(_StateCoordinates):
+    """The carry is ``c = Q^T X`` of the SPDE's modal solver (module docstring); forces, noise
+    and impulses are modal coefficients of shape ``solver.modal_shape``."""
+
+    def __init__(self, problem: Problem):
+        super().__init__(problem)
+        self.solver = self.spde.modal_solver
+        self.noise_shape = self.solver.modal_shape
+
+    def encode(self, x):
+        return self.solver.to_modal(x)
+
+    def decode(self, z):
+        # named, so that a rematerialised step keeps X_n rather than recomputing it
+        return checkpoint_name(self.solver.from_modal(z), "state")
+
+    def prepare(self, params):
+        return self.solver.to_modal(self.actuation.prepare(params))  # (N, *modal field)
+
+    def force(self, prepared, u, x):
+        return jnp.tensordot(u, prepared, axes=1)[None]
+
+    def advance(self, z, t, impulse):
+        return jnp.asarray(self.solver.modal_symbol, z.dtype) * (z + impulse)
+
+
+def state_coordinates(problem: Problem) -> _StateCoordinates:
+    """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
+    ``modal_solver`` and the actuation is a :class:`~stso_jax.actuation.FootprintActuation`
+    on its one channel, the state otherwise."""
+    spde = problem.spde
+    if (
+        spde.modal_solver is not None
+        and isinstance(problem.actuation, FootprintActuation)
+        and spde.noise_shape == spde.state_shape
+    ):
+        return _ModalCoordinates(problem)
+    return _StateCoordinates(problem)
 
 
 def rollout(
@@ -100,31 +174,34 @@ def rollout(
     dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
     sqrt_rho = math.sqrt(rho)
     sg = jax.lax.stop_gradient
+    coords = state_coordinates(problem)
 
     key_init, key_noise = jax.random.split(key)
     x0 = spde.initial_state(key_init)
     dtype = x0.dtype
-    prepared = actuation.prepare(design["actuators"]) if controlled else None
+    prepared = coords.prepare(design["actuators"]) if controlled else None
 
     def step(carry, n):
-        x, (j, noise, energy, surrogate) = carry
+        z, (j, noise, energy, surrogate) = carry
         t = n * dt
+        with jax.named_scope(DYNAMICS):
+            x = coords.decode(z)
         x_seen = sg(x) if score_function else x
         if controlled:
             with jax.named_scope(POLICY):
                 u = problem.controls(design["policy"], x_seen, t)
             with jax.named_scope(ACTUATION):
-                phi = actuation.force(prepared, u, x_seen).astype(dtype)
+                phi = coords.force(prepared, u, x_seen).astype(dtype)
         else:
             u = jnp.zeros((actuation.n_actuators,), dtype)
-            phi = jnp.zeros(spde.noise_shape, dtype)
+            phi = jnp.zeros(coords.noise_shape, dtype)
         with jax.named_scope(NOISE):
             dw = checkpoint_name(
-                cylindrical_increment(key_noise, n, spde.noise_shape, dt, dV, dtype), "noise"
+                cylindrical_increment(key_noise, n, coords.noise_shape, dt, dV, dtype), "noise"
             )
         phi_dynamics = sg(phi) if score_function else phi
         with jax.named_scope(DYNAMICS):
-            x_next = spde.step(x, t, dt * phi_dynamics + dw / sqrt_rho)
+            z_next = coords.advance(z, t, dt * phi_dynamics + dw / sqrt_rho)
         with jax.named_scope(COST):
             # the cost of X_n (n >= 1) at the start of step n, X_K's after the scan: the
             # backward pass then needs only the saved carry, not X_{n+1} recomputed by the solve
@@ -137,28 +214,32 @@ def rollout(
                 surrogate = surrogate + (
                     -sqrt_rho * jnp.sum(phi * shifted) * dV + 0.5 * rho * jnp.sum(phi**2) * dV * dt
                 )
-        return (x_next, (j, noise, energy, surrogate)), u
+        return (z_next, (j, noise, energy, surrogate)), u
 
     if remat:
-        # Saves the carry and the noise increment per step and recomputes the rest of the step
-        # backwards: memory O(n_steps * (state + noise)) and, on CPU, faster than storing every
-        # residual (and than regenerating the noise, the costliest part of a step).
-        step = jax.checkpoint(step, policy=jax.checkpoint_policies.save_only_these_names("noise"))
+        # Saves the carry, the noise increment and (in modal coordinates, where it is not the
+        # carry) the state per step and recomputes the rest of the step backwards: memory
+        # O(n_steps * (state + noise)) and, on CPU, faster than storing every residual (and
+        # than regenerating the noise, the costliest part of a step).
+        step = jax.checkpoint(
+            step, policy=jax.checkpoint_policies.save_only_these_names("noise", "state")
+        )
 
     def chunk(carry, steps):
         carry, u = jax.lax.scan(step, carry, steps, unroll=unroll)
-        return carry, (u, carry[0])
+        return carry, (u, coords.decode(carry[0]))
 
     zero = jnp.zeros((), dtype)
-    carry0 = (x0, (zero, zero, zero, zero))
+    carry0 = (coords.encode(x0), (zero, zero, zero, zero))
     if save_every is None:
-        (x_final, sums), controls = jax.lax.scan(step, carry0, jnp.arange(n_steps), unroll=unroll)
+        (z_final, sums), controls = jax.lax.scan(step, carry0, jnp.arange(n_steps), unroll=unroll)
         states = None
     else:
         steps = jnp.arange(n_steps).reshape(n_steps // save_every, save_every)
-        (x_final, sums), (controls, saved) = jax.lax.scan(chunk, carry0, steps)
+        (z_final, sums), (controls, saved) = jax.lax.scan(chunk, carry0, steps)
         controls = controls.reshape(n_steps, -1)
         states = jnp.concatenate([x0[None], saved], axis=0)
+    x_final = coords.decode(z_final)
 
     j, noise, energy, surrogate = sums
     j = j + cost.running(n_steps * dt, x_final) * dt

@@ -89,6 +89,42 @@ class SeparableImplicitSolver:
     def __call__(self, rhs: jax.Array) -> jax.Array:
         return _symmetric_solve(self, rhs)
 
+    # -- modal coordinates: c = Q^T x, in which the solve is a pointwise product -------------
+
+    @property
+    def modal_shape(self) -> tuple[int, ...]:
+        """Shape of the modal coefficients of one state: ``(n_channels, *field_shape)`` with
+        the field axes in the order the change of basis leaves them (see :meth:`to_modal`)."""
+        return (self.n_channels, *self._swapped_symbol.shape)
+
+    @property
+    def modal_symbol(self) -> np.ndarray:
+        """``1 / (1 - dt sum_k l_k)`` per mode, shape ``modal_shape[1:]``: the solve in modal
+        coordinates is ``c -> modal_symbol * c``."""
+        return self._swapped_symbol
+
+    def to_modal(self, x: jax.Array) -> jax.Array:
+        """``c = Q^T x``, ``(n_channels, *field_shape)`` -> ``modal_shape``. ``Q`` is orthogonal,
+        so inner products (and white noise) are the same in both coordinates; the field axes
+        of ``c`` come out in the order of the swaps that kept every matmul on the minor axis."""
+        n_axes = len(self.bases)
+        field = x
+        for swapped, k in self._plan:
+            if swapped is not None:
+                field = jnp.swapaxes(field, swapped - n_axes, -1)
+            field = field @ jnp.asarray(self.bases[k], dtype=x.dtype)  # Q_k^T along axis k
+        return field
+
+    def from_modal(self, c: jax.Array) -> jax.Array:
+        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`."""
+        n_axes = len(self.bases)
+        field = c
+        for swapped, k in reversed(self._plan):
+            field = field @ jnp.asarray(self.bases[k].T, dtype=c.dtype)  # Q_k along axis k
+            if swapped is not None:
+                field = jnp.swapaxes(field, swapped - n_axes, -1)
+        return field
+
 
 def _solve(solver: SeparableImplicitSolver, rhs: jax.Array) -> jax.Array:
     """``Q diag(symbol) Q^T rhs`` with ``Q = Q_0 x Q_1 x ...``, every change of basis a matmul
@@ -96,18 +132,8 @@ def _solve(solver: SeparableImplicitSolver, rhs: jax.Array) -> jax.Array:
     position in turn, and the division done in that swapped order, so that the way back
     undoes the swaps (two transposes per solve in 2D instead of four; measured 6 % faster on
     the heat2d update). Channels first, the field axes last."""
-    n_axes = len(solver.bases)
-    field = rhs
-    for swapped, k in solver._plan:
-        if swapped is not None:
-            field = jnp.swapaxes(field, swapped - n_axes, -1)
-        field = field @ jnp.asarray(solver.bases[k], dtype=rhs.dtype)  # Q_k^T along axis k
-    field = jnp.asarray(solver._swapped_symbol, dtype=rhs.dtype) * field
-    for swapped, k in reversed(solver._plan):
-        field = field @ jnp.asarray(solver.bases[k].T, dtype=rhs.dtype)  # Q_k along axis k
-        if swapped is not None:
-            field = jnp.swapaxes(field, swapped - n_axes, -1)
-    return field
+    symbol = jnp.asarray(solver.modal_symbol, dtype=rhs.dtype)
+    return solver.from_modal(symbol * solver.to_modal(rhs))
 
 
 # The solve is linear and symmetric, so its VJP is the solve itself: this keeps the backward

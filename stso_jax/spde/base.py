@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import dense_matrix
-from stso_jax.solvers import DenseImplicitSolver
+from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver
 
 SCHEMES = ("semi_implicit", "explicit")
 
@@ -106,6 +106,17 @@ class AbstractSPDE(abc.ABC):
 
     def max_stable_dt(self) -> float | None:
         """Largest stable ``dt`` of the explicit scheme on this grid, or None if not known."""
+        return None
+
+    @property
+    def modal_solver(self) -> SeparableImplicitSolver | None:
+        """A solver whose orthonormal modal coordinates ``c = Q^T X`` make the whole step
+        pointwise, ``c_{n+1} = s * (c_n + Q^T impulse_n)``, or None (the default).
+
+        Only a semi-implicit step with ``F = 0`` and ``G`` the identity on the one channel has
+        that form; the rollout then steps in modal coordinates, which takes one change of
+        basis per step (to give the policy and the cost ``X_n``) instead of the solve's two.
+        """
         return None
 
     def make_implicit_solver(self) -> Callable[[jax.Array], jax.Array]:

@@ -85,6 +85,13 @@ class HeatEquation(AbstractSPDE):
     def max_stable_dt(self):
         return min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity)
 
+    @property
+    def modal_solver(self):
+        solve = self.implicit_solve
+        if isinstance(solve, SeparableImplicitSolver) and not np.any(self.boundary_forcing):
+            return solve
+        return None
+
     def make_implicit_solver(self):
         use_separable = self.solver == "separable" or (self.solver == "auto" and self.grid.ndim > 1)
         if not use_separable:
