@@ -75,6 +75,8 @@ class Trajectory:
 class _StateCoordinates:
     """The rollout's carry is the state itself; the step is ``spde.step``."""
 
+    modal = False
+
     def __init__(self, problem: Problem):
         self.spde, self.actuation = problem.spde, problem.actuation
         self.noise_shape = self.spde.noise_shape
@@ -98,6 +100,8 @@ class _StateCoordinates:
 class _ModalCoordinates(_StateCoordinates):
     """The carry is ``c = Q^T X`` of the SPDE's modal solver (module docstring); forces, noise
     and impulses are modal coefficients of shape ``solver.modal_shape``."""
+
+    modal = True
 
     def __init__(self, problem: Problem):
         super().__init__(problem)
@@ -203,9 +207,12 @@ def rollout(
         with jax.named_scope(DYNAMICS):
             z_next = coords.advance(z, t, dt * phi_dynamics + dw / sqrt_rho)
         with jax.named_scope(COST):
-            # the cost of X_n (n >= 1) at the start of step n, X_K's after the scan: the
-            # backward pass then needs only the saved carry, not X_{n+1} recomputed by the solve
-            j = j + jnp.where(n > 0, cost.running(t, x), 0.0) * dt
+            if coords.modal:
+                # a modal step does not form X_{n+1}: the cost of X_n (n >= 1) here and X_K's
+                # after the scan, the same sum
+                j = j + jnp.where(n > 0, cost.running(t, x), 0.0) * dt
+            else:
+                j = j + cost.running(t + dt, z_next) * dt
         with jax.named_scope(GIRSANOV):
             noise = noise + jnp.sum(phi_dynamics * dw) * dV
             energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
@@ -242,7 +249,8 @@ def rollout(
     x_final = coords.decode(z_final)
 
     j, noise, energy, surrogate = sums
-    j = j + cost.running(n_steps * dt, x_final) * dt
+    if coords.modal:
+        j = j + cost.running(n_steps * dt, x_final) * dt
     return Trajectory(
         state_cost=j + cost.terminal(x_final),
         noise_term=noise,

@@ -5,9 +5,11 @@
 on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
 to ``T = 1``. The implicit solve is the separable eigen-solve of
 :class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
-inverse). Cost ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1``
-on the squares ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four
-quadrants, ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
+inverse); rollouts step in its orthonormal eigenbasis (the modal coordinates of
+:mod:`stso_jax.rollout`), one change of basis per step. Cost
+``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on the squares
+``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
+``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
 the square (snapped to the grid); the policy is the CNN of :class:`~stso_jax.policies.CNN`
 (two 3x3 convolutions, two 2x2 max-pools, a dense output; ReLU, Xavier).
 
