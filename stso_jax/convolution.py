@@ -152,6 +152,7 @@ def _stack_batched(axis_size, in_batched, x, layers):
         return jax.vmap(features)(x, layers), True
     if not x_batched:
         return features(x, layers), False
+    # the pooled output is 4^d times smaller than x: its plain moveaxis costs little
     return jnp.moveaxis(features(_moveaxis_unfused(x, 0, -1), layers), -1, 0), True
 
 
@@ -163,7 +164,8 @@ def _moveaxis_unfused(x: jax.Array, source: int, destination: int) -> jax.Array:
     update, the backward's first-layer ``grad_x`` fused with its transpose took 24-37 ms per
     device, against ~4 + 4 ms for the two apart (``benchmarks/profile_update.py``).
     ``optimization_barrier`` does not keep them apart on XLA:CPU; a conditional does. The
-    predicate is data (a comparison XLA cannot fold), so the conditional stays.
+    predicate is data (a comparison XLA cannot fold), so the conditional stays; under a
+    further ``vmap`` that batches it, it becomes a select of the two equal branches.
     """
     first = jnp.ravel(x)[0]
     move = lambda a: jnp.moveaxis(a, source, destination)  # noqa: E731
@@ -188,7 +190,7 @@ def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
         grads = jax.vmap(_features_vjp)(*args)
         return grads, jax.tree.map(lambda _: True, grads)
     x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
-    grad_x, grad_layers = _features_vjp(
+    grad_x, grad_layers = _features_vjp(  # the cotangent is the small pooled output's
         _moveaxis_unfused(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
     )
     # the layers' cotangent comes out summed over the rollouts: one, unbatched

@@ -19,7 +19,10 @@ footprints are changed to the basis once per rollout, ``dW_n`` is drawn as modal
 and ``c_{n+1} = s * (c_n + dt Q^T Phi_n + rho^{-1/2} dW_n)``. Because ``Q`` is orthogonal this
 is the same chain in law (white noise is white in any orthonormal basis) and the same
 ``N``, ``P`` (inner products are kept), at one change of basis per step instead of the solve's
-two.
+two. A modal step does not form ``X_{n+1}``, so there ``J`` adds the same terms in another
+order: ``running_cost(t_n, X_n) dt`` in step ``n >= 1`` and ``X_K``'s after the scan. A key
+gives another noise path in modal coordinates than in the state's (e.g. ``solver="dense"``):
+the same law, not common random numbers.
 
 Keys: a rollout splits its key into ``(key_init, key_noise)``; the increment of step ``n`` is a
 pure function of ``(key_noise, n)`` (:mod:`stso_jax.noise`), and the step index is the scan
@@ -129,10 +132,11 @@ def state_coordinates(problem: Problem) -> _StateCoordinates:
     """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
     ``modal_solver`` and the actuation is a :class:`~stso_jax.actuation.FootprintActuation`
     on its one channel, the state otherwise."""
-    spde = problem.spde
+    spde, actuation = problem.spde, problem.actuation
     if (
         spde.modal_solver is not None
-        and isinstance(problem.actuation, FootprintActuation)
+        and isinstance(actuation, FootprintActuation)
+        and type(actuation).force is FootprintActuation.force  # the linear m^T u
         and spde.noise_shape == spde.state_shape
     ):
         return _ModalCoordinates(problem)
@@ -163,8 +167,9 @@ def rollout(
             dynamics see ``stop_gradient(Phi)``, and ``surrogate`` accumulates
             ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``, whose
             gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
-        remat: rematerialise each step in the backward pass; only the state and the noise
-            increment of each step are kept (memory ~ n_steps x (state + noise) per rollout).
+        remat: rematerialise each step in the backward pass; only the carry and the noise
+            increment of each step are kept, and in modal coordinates ``X_n`` too (memory ~
+            n_steps x (state + noise), or 2 state + noise, per rollout).
         unroll: ``lax.scan`` unroll factor.
     """
     if score_function and not controlled:

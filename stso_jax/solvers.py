@@ -104,9 +104,10 @@ class SeparableImplicitSolver:
         return self._swapped_symbol
 
     def to_modal(self, x: jax.Array) -> jax.Array:
-        """``c = Q^T x``, ``(n_channels, *field_shape)`` -> ``modal_shape``. ``Q`` is orthogonal,
-        so inner products (and white noise) are the same in both coordinates; the field axes
-        of ``c`` come out in the order of the swaps that kept every matmul on the minor axis."""
+        """``c = Q^T x``, ``(..., *field_shape)`` -> ``(..., *modal_shape[1:])`` (any leading
+        axes: channels, or footprints). ``Q`` is orthogonal, so inner products (and white
+        noise) are the same in both coordinates; the field axes of ``c`` come out in the order
+        of the swaps that kept every matmul on the minor axis."""
         n_axes = len(self.bases)
         field = x
         for swapped, k in self._plan:
@@ -116,7 +117,7 @@ class SeparableImplicitSolver:
         return field
 
     def from_modal(self, c: jax.Array) -> jax.Array:
-        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`."""
+        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`; same leading axes."""
         n_axes = len(self.bases)
         field = c
         for swapped, k in reversed(self._plan):

@@ -88,7 +88,12 @@ class HeatEquation(AbstractSPDE):
     @property
     def modal_solver(self):
         solve = self.implicit_solve
-        if isinstance(solve, SeparableImplicitSolver) and not np.any(self.boundary_forcing):
+        if (
+            isinstance(solve, SeparableImplicitSolver)
+            and not np.any(self.boundary_forcing)
+            and type(self).nonlinear is HeatEquation.nonlinear  # F = 0, not a subclass's term
+            and self.noise_gain == 1.0
+        ):
             return solve
         return None
 
