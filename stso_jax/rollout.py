@@ -130,14 +130,14 @@ class _ModalCoordinates(_StateCoordinates):
 
 def state_coordinates(problem: Problem) -> _StateCoordinates:
     """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
-    ``modal_solver`` and the actuation is a :class:`~stso_jax.actuation.FootprintActuation`
-    on its one channel, the state otherwise."""
-    spde, actuation = problem.spde, problem.actuation
+    ``modal_solver`` (one channel, by its contract) and the actuation is a
+    :class:`~stso_jax.actuation.FootprintActuation` with its linear force ``m^T u``, the state
+    otherwise."""
+    actuation = problem.actuation
     if (
-        spde.modal_solver is not None
+        problem.spde.modal_solver is not None
         and isinstance(actuation, FootprintActuation)
-        and type(actuation).force is FootprintActuation.force  # the linear m^T u
-        and spde.noise_shape == spde.state_shape
+        and type(actuation).force is FootprintActuation.force
     ):
         return _ModalCoordinates(problem)
     return _StateCoordinates(problem)

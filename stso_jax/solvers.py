@@ -84,7 +84,9 @@ class SeparableImplicitSolver:
             if swapped is not None:
                 order[position], order[-1] = order[-1], order[position]
             self._plan.append((swapped, k))
-        self._swapped_symbol = np.transpose(self.inverse_symbol, order)
+        # 1 / (1 - dt sum_k l_k) per mode, in the axis order the change of basis leaves
+        # (modal_shape[1:]): the solve in modal coordinates is c -> modal_symbol * c
+        self.modal_symbol = np.transpose(self.inverse_symbol, order)
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
         return _symmetric_solve(self, rhs)
@@ -95,13 +97,7 @@ class SeparableImplicitSolver:
     def modal_shape(self) -> tuple[int, ...]:
         """Shape of the modal coefficients of one state: ``(n_channels, *field_shape)`` with
         the field axes in the order the change of basis leaves them (see :meth:`to_modal`)."""
-        return (self.n_channels, *self._swapped_symbol.shape)
-
-    @property
-    def modal_symbol(self) -> np.ndarray:
-        """``1 / (1 - dt sum_k l_k)`` per mode, shape ``modal_shape[1:]``: the solve in modal
-        coordinates is ``c -> modal_symbol * c``."""
-        return self._swapped_symbol
+        return (self.n_channels, *self.modal_symbol.shape)
 
     def to_modal(self, x: jax.Array) -> jax.Array:
         """``c = Q^T x``, ``(..., *field_shape)`` -> ``(..., *modal_shape[1:])`` (any leading

@@ -92,7 +92,6 @@ class HeatEquation(AbstractSPDE):
             isinstance(solve, SeparableImplicitSolver)
             and not np.any(self.boundary_forcing)
             and type(self).nonlinear is HeatEquation.nonlinear  # F = 0, not a subclass's term
-            and self.noise_gain == 1.0
         ):
             return solve
         return None
