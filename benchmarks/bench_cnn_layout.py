@@ -50,7 +50,7 @@ def median_us(fn, *args, repeats):
     return 1e6 * statistics.median(times)
 
 
-def default_layout_cnn(params, x):
+def default_layout_cnn(params, x, strides):
     """The heat2d CNN on one state ``x`` ``(1, H, W)`` without the batching rule: ``(N,)``."""
     import jax.numpy as jnp
 
@@ -58,7 +58,7 @@ def default_layout_cnn(params, x):
 
     p = params["params"]
     layers = tuple((p[name]["kernel"], p[name]["bias"]) for name in ("Conv_0", "Conv_1"))
-    h = jnp.ravel(jnp.moveaxis(features(x, layers), 0, -1))  # flax's (H, W, C) order
+    h = jnp.ravel(jnp.moveaxis(features(x, layers, strides), 0, -1))  # flax's (H, W, C) order
     return h @ p["Dense_0"]["kernel"] + p["Dense_0"]["bias"]
 
 
@@ -74,7 +74,8 @@ def time_updates(args, bench):
 
     class DefaultLayoutProblem(Problem):
         def controls(self, policy_params, x, t):
-            return self.actuation.gain * default_layout_cnn(policy_params, x)
+            strides = bench.config.strides
+            return self.actuation.gain * default_layout_cnn(policy_params, x, strides)
 
     default = DefaultLayoutProblem(
         base.spde, base.actuation, base.policy, base.cost, horizon=base.horizon, rho=base.rho
@@ -123,7 +124,8 @@ def main(argv=None):
         return jnp.sum(jax.vmap(lambda x: policy.apply(params, x, 0.0))(states) * weights)
 
     def loss_vmap(params, states):
-        return jnp.sum(jax.vmap(lambda x: default_layout_cnn(params, x))(states) * weights)
+        cnn = jax.vmap(lambda x: default_layout_cnn(params, x, config.strides))
+        return jnp.sum(cnn(states) * weights)
 
     grad_minor = jax.jit(jax.grad(loss_minor, argnums=(0, 1)))
     grad_vmap = jax.jit(jax.grad(loss_vmap, argnums=(0, 1)))
@@ -135,6 +137,7 @@ def main(argv=None):
     result = {
         "rollouts": args.rollouts,
         "features": list(config.features),
+        "strides": list(config.strides),
         "vmap_us": median_us(grad_vmap, params, states, repeats=args.repeats),
         "rollouts_minor_us": median_us(grad_minor, params, states, repeats=args.repeats),
         "jax": jax.__version__,

@@ -194,7 +194,9 @@ class RunConfig:
     """Everything that defines a run: the problem's name and config, and the TrainConfig.
 
     ``config.json`` of a run directory is :meth:`to_dict`; ``stso train --config FILE``
-    rebuilds the run from it with :meth:`load`.
+    rebuilds the run from it with :meth:`load`. A problem config field that a stored run
+    predates takes the value in the config type's ``LEGACY_VALUES`` (``{field: value}``, a
+    class attribute), the one the run was made with, and else its default.
 
     Attributes:
         problem: registered problem name.
@@ -259,9 +261,14 @@ class RunConfig:
         if missing:
             raise ValueError(f"run config lacks {', '.join(missing)}")
         entry = problems.get(data["problem"])
+        problem_config = data["problem_config"]
+        if isinstance(problem_config, dict):
+            # a field added after the run was written: the value that reproduces the run
+            legacy = getattr(entry.config_type, "LEGACY_VALUES", {})
+            problem_config = {**legacy, **problem_config}
         return cls(
             entry.name,
-            config_from_dict(entry.config_type, data["problem_config"]),
+            config_from_dict(entry.config_type, problem_config),
             config_from_dict(TrainConfig, data["train_config"]),
         )
 

@@ -9,7 +9,9 @@ faster.
 
 Shapes: a field is ``(channels, *spatial, *batch)``: no batch axes for one state, trailing ones
 for a batch; a kernel is ``(3,) * d + (c_in, c_out)`` as in ``flax.linen.Conv`` (so parameters
-are interchangeable with it), ``d`` the number of spatial axes.
+are interchangeable with it), ``d`` the number of spatial axes. A convolution may have a
+stride (the same on every spatial axis, "SAME" padding as ``flax.linen.Conv`` with
+``strides``): its windows are sampled every ``stride`` points.
 
 :func:`conv_pool_stack` is the per-state function a policy calls. Under ``jax.vmap`` over the
 states (the rollouts) it does not let vmap put the batch axis first: it moves the batch axis
@@ -21,6 +23,7 @@ Measured on heat2d (``benchmarks/bench_cnn_layout.py --update``), that made the 
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import jax
@@ -30,22 +33,33 @@ from jax.custom_batching import custom_vmap
 Layers = tuple[tuple[jax.Array, jax.Array], ...]  # ((kernel, bias), ...) per convolution
 
 
-def _windows(x: jax.Array, n_spatial: int):
-    """``(offset, window)`` for the ``3^d`` shifts of ``x`` (spatial axes ``1..d``) padded by
-    one zero on each side of each spatial axis."""
+def _same_padding(n: int, stride: int) -> tuple[int, int, int]:
+    """``(output size, low pad, high pad)`` of a 3-wide "SAME" window over ``n`` points with
+    ``stride``, as ``flax.linen.Conv`` (the odd pad goes to the high side)."""
+    out = -(-n // stride)
+    total = max((out - 1) * stride + 3 - n, 0)
+    return out, total // 2, total - total // 2
+
+
+def _windows(x: jax.Array, n_spatial: int, stride: int = 1):
+    """``(offset, window)`` for the ``3^d`` shifts of ``x`` (spatial axes ``1..d``), "SAME"
+    zero-padded, each window sampled every ``stride`` points: ``window[o][i, m] = x_pad[i,
+    stride m + o]``, of the output's spatial shape."""
     spatial = x.shape[1 : 1 + n_spatial]
     rest = x.ndim - 1 - n_spatial
-    padded = jnp.pad(x, [(0, 0)] + [(1, 1)] * n_spatial + [(0, 0)] * rest)
+    pads = [_same_padding(n, stride) for n in spatial]
+    padded = jnp.pad(x, [(0, 0)] + [(lo, hi) for _, lo, hi in pads] + [(0, 0)] * rest)
     for offset in itertools.product(range(3), repeat=n_spatial):
-        index = (slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, spatial))
+        index = (slice(None),) + tuple(
+            slice(o, o + stride * (out - 1) + 1, stride) for o, (out, _, _) in zip(offset, pads)
+        )
         yield offset, padded[index]
 
 
-def _correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
-    n_spatial = kernel.ndim - 2
+def _sum_windows(windows, kernel: jax.Array, c_in: int) -> jax.Array:
     out = [0.0] * kernel.shape[-1]
-    for offset, window in _windows(x, n_spatial):
-        for i in range(x.shape[0]):
+    for offset, window in windows:
+        for i in range(c_in):
             for o in range(kernel.shape[-1]):
                 # one scalar weight times one channel: a broadcast over the output
                 # channels instead measured 3x slower in the heat2d update
@@ -53,38 +67,58 @@ def _correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
     return jnp.stack(out)
 
 
-@jax.custom_vjp
-def correlate(x: jax.Array, kernel: jax.Array) -> jax.Array:
-    """ "SAME" cross-correlation with a 3^d kernel (zero padding), as ``flax.linen.Conv``:
-    ``out[o] = sum_{s, i} kernel[s][i, o] x_pad[i, . + s]``.
+def _correlate(x: jax.Array, kernel: jax.Array, stride: int = 1) -> jax.Array:
+    return _sum_windows(_windows(x, kernel.ndim - 2, stride), kernel, x.shape[0])
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def correlate(x: jax.Array, kernel: jax.Array, stride: int = 1) -> jax.Array:
+    """ "SAME" cross-correlation with a 3^d kernel (zero padding) and a stride, as
+    ``flax.linen.Conv``: ``out[o, m] = sum_{s, i} kernel[s][i, o] x_pad[i, stride m + s]``.
 
     Args:
         x: ``(c_in, *spatial, *batch)``.
         kernel: ``(3,) * d + (c_in, c_out)``.
+        stride: the same on every spatial axis (static, >= 1).
     Returns:
-        ``(c_out, *spatial, *batch)``.
+        ``(c_out, *ceil(spatial / stride), *batch)``.
     """
-    return _correlate(x, kernel)
+    return _correlate(x, kernel, stride)
 
 
-def _correlate_bwd(residuals, cotangent):
+def _correlate_bwd(stride, residuals, cotangent):
     x, kernel = residuals
     n_spatial = kernel.ndim - 2
-    # d/dx: the correlation of the cotangent with the flipped kernel, channels swapped
+    # d/dx: the cotangent spread back to the input's points (stride - 1 zeros between its
+    # values, placed by the forward's padding), correlated with the flipped kernel, channels
+    # swapped; for stride 1 this is the "SAME" correlation of the cotangent itself
     flipped = jnp.swapaxes(jnp.flip(kernel, tuple(range(n_spatial))), -1, -2)
-    grad_x = _correlate(cotangent, flipped)
+    config = [(0, 0, 0)]
+    for n, m in zip(x.shape[1 : 1 + n_spatial], cotangent.shape[1 : 1 + n_spatial]):
+        _, lo, _ = _same_padding(n, stride)
+        config.append((2 - lo, n + lo - 1 - stride * (m - 1), stride - 1))
+    config += [(0, 0, 0)] * (x.ndim - 1 - n_spatial)
+    spread = jax.lax.pad(cotangent, jnp.zeros((), cotangent.dtype), config)
+    spatial = x.shape[1 : 1 + n_spatial]
+    windows = (
+        (offset, spread[(slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, spatial))])
+        for offset in itertools.product(range(3), repeat=n_spatial)
+    )
+    grad_x = _sum_windows(windows, flipped, cotangent.shape[0])
     # d/dkernel: one matmul of the shifted windows with the cotangent. Autodiff of the sum
     # above gives one reduction per weight instead (90 for heat2d's CNN), and on a CPU the
     # update is then dominated by launching those small ops.
     patches = jnp.stack(
-        [window[i] for _, window in _windows(x, n_spatial) for i in range(x.shape[0])]
+        [window[i] for _, window in _windows(x, n_spatial, stride) for i in range(x.shape[0])]
     )
     flat = patches.reshape(patches.shape[0], -1)
     grad_kernel = flat @ cotangent.reshape(cotangent.shape[0], -1).T
     return grad_x, grad_kernel.reshape(kernel.shape).astype(kernel.dtype)
 
 
-correlate.defvjp(lambda x, kernel: (correlate(x, kernel), (x, kernel)), _correlate_bwd)
+correlate.defvjp(
+    lambda x, kernel, stride: (correlate(x, kernel, stride), (x, kernel)), _correlate_bwd
+)
 
 
 def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
@@ -105,17 +139,21 @@ def max_pool2(x: jax.Array, axes: tuple[int, ...] | None = None) -> jax.Array:
     return x
 
 
-def features(x: jax.Array, layers: Layers) -> jax.Array:
+def features(x: jax.Array, layers: Layers, strides: tuple[int, ...] | None = None) -> jax.Array:
     """``conv -> ReLU -> max-pool`` per layer: ``(c, *spatial, *batch)`` ->
-    ``(c_out, *pooled, *batch)``, the spatial sizes halved (rounded up) per layer.
+    ``(c_out, *pooled, *batch)``; a layer divides the spatial sizes by its stride and then by
+    the pool's 2 (each rounded up).
 
     Computed as ``conv -> max-pool -> + bias -> ReLU``, the same function (the bias is
     constant over a window and ReLU is monotone, so both commute with the maximum), with the
-    bias and ReLU on the pooled, 2^d times smaller field.
+    bias and ReLU on the pooled, 2^d times smaller field. ``strides``: one per layer (default
+    all 1).
     """
-    for kernel, bias in layers:
+    strides = (1,) * len(layers) if strides is None else strides
+    for (kernel, bias), stride in zip(layers, strides, strict=True):
         n_spatial = kernel.ndim - 2
-        h = max_pool2(correlate(x, kernel.astype(x.dtype)), axes=tuple(range(1, 1 + n_spatial)))
+        h = correlate(x, kernel.astype(x.dtype), stride)
+        h = max_pool2(h, axes=tuple(range(1, 1 + n_spatial)))
         x = jax.nn.relu(h + bias.astype(x.dtype)[(slice(None),) + (None,) * (x.ndim - 1)])
     return x
 
@@ -133,27 +171,68 @@ def _broadcast(tree, batched, size: int):
     )
 
 
-@jax.custom_vjp
-@custom_vmap
-def conv_pool_stack(x: jax.Array, layers: Layers) -> jax.Array:
+def conv_pool_stack(x: jax.Array, layers: Layers, strides: tuple[int, ...] | None = None):
     """:func:`features` of one state ``x`` ``(c, *spatial)``; rollouts-minor under ``vmap``.
 
     Differentiable in reverse mode (its VJP is :func:`features`' VJP, rollouts-minor under
-    ``vmap`` too), not in forward mode.
+    ``vmap`` too), not in forward mode. ``strides``: one int >= 1 per layer (default all 1).
     """
-    return features(x, layers)
+    strides = (1,) * len(layers) if strides is None else tuple(int(s) for s in strides)
+    if len(strides) != len(layers) or min(strides, default=1) < 1:
+        raise ValueError(f"strides must be one int >= 1 per layer ({len(layers)}), got {strides}")
+    return _stack(strides)(x, layers)
 
 
-@conv_pool_stack.def_vmap
-def _stack_batched(axis_size, in_batched, x, layers):
-    x_batched, layers_batched = in_batched
-    if any(jax.tree.leaves(layers_batched)):  # e.g. vmap over designs: the default batching
-        x, layers = _broadcast((x, layers), in_batched, axis_size)
-        return jax.vmap(features)(x, layers), True
-    if not x_batched:
-        return features(x, layers), False
-    # the pooled output is 4^d times smaller than x: its plain moveaxis costs little
-    return jnp.moveaxis(features(_moveaxis_unfused(x, 0, -1), layers), -1, 0), True
+@functools.cache
+def _stack(strides: tuple[int, ...]):
+    """:func:`conv_pool_stack` for static ``strides``: a ``custom_vjp`` of a ``custom_vmap``,
+    whose backward is a ``custom_vmap`` too (vmap batches a custom_vjp's backward like any
+    other function, and without its own rule that would run rollouts-first again)."""
+    layer_features = functools.partial(features, strides=strides)
+
+    def features_vjp(x, layers, cotangent):
+        """The cotangents of ``(x, layers)`` for an output cotangent."""
+        return jax.vjp(layer_features, x, layers)[1](cotangent)
+
+    @jax.custom_vjp
+    @custom_vmap
+    def stack(x, layers):
+        return layer_features(x, layers)
+
+    @stack.def_vmap
+    def stack_batched(axis_size, in_batched, x, layers):
+        x_batched, layers_batched = in_batched
+        if any(jax.tree.leaves(layers_batched)):  # e.g. vmap over designs: the default batching
+            x, layers = _broadcast((x, layers), in_batched, axis_size)
+            return jax.vmap(layer_features)(x, layers), True
+        if not x_batched:
+            return layer_features(x, layers), False
+        # the pooled output is 4^d times smaller than x: its plain moveaxis costs little
+        out = layer_features(_moveaxis_unfused(x, 0, -1), layers)
+        return jnp.moveaxis(out, -1, 0), True
+
+    stack_vjp = custom_vmap(features_vjp)
+
+    @stack_vjp.def_vmap
+    def stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
+        x_batched, layers_batched, _ = in_batched
+        if any(jax.tree.leaves(layers_batched)):
+            args = _broadcast((x, layers, cotangent), in_batched, axis_size)
+            grads = jax.vmap(features_vjp)(*args)
+            return grads, jax.tree.map(lambda _: True, grads)
+        x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
+        grad_x, grad_layers = features_vjp(  # the cotangent is the small pooled output's
+            _moveaxis_unfused(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
+        )
+        # the layers' cotangent comes out summed over the rollouts: one, unbatched
+        grads = (_moveaxis_unfused(grad_x, -1, 0), grad_layers)
+        return grads, (True, jax.tree.map(lambda _: False, grad_layers))
+
+    stack.defvjp(
+        lambda x, layers: (stack(x, layers), (x, layers)),
+        lambda residuals, cotangent: stack_vjp(*residuals, cotangent),
+    )
+    return stack
 
 
 def _moveaxis_unfused(x: jax.Array, source: int, destination: int) -> jax.Array:
@@ -170,35 +249,3 @@ def _moveaxis_unfused(x: jax.Array, source: int, destination: int) -> jax.Array:
     first = jnp.ravel(x)[0]
     move = lambda a: jnp.moveaxis(a, source, destination)  # noqa: E731
     return jax.lax.cond(first == first, move, move, x)
-
-
-def _features_vjp(x, layers, cotangent):
-    """The cotangents of ``(x, layers)`` of :func:`features` for an output cotangent."""
-    return jax.vjp(features, x, layers)[1](cotangent)
-
-
-# The backward pass is a custom_vmap too: vmap batches a custom_vjp's backward like any other
-# function, and without its own rule that would run rollouts-first again.
-_stack_vjp = custom_vmap(_features_vjp)
-
-
-@_stack_vjp.def_vmap
-def _stack_vjp_batched(axis_size, in_batched, x, layers, cotangent):
-    x_batched, layers_batched, _ = in_batched
-    if any(jax.tree.leaves(layers_batched)):
-        args = _broadcast((x, layers, cotangent), in_batched, axis_size)
-        grads = jax.vmap(_features_vjp)(*args)
-        return grads, jax.tree.map(lambda _: True, grads)
-    x, cotangent = _broadcast((x, cotangent), (x_batched, in_batched[2]), axis_size)
-    grad_x, grad_layers = _features_vjp(  # the cotangent is the small pooled output's
-        _moveaxis_unfused(x, 0, -1), layers, jnp.moveaxis(cotangent, 0, -1)
-    )
-    # the layers' cotangent comes out summed over the rollouts: one, unbatched
-    grads = (_moveaxis_unfused(grad_x, -1, 0), grad_layers)
-    return grads, (True, jax.tree.map(lambda _: False, grad_layers))
-
-
-conv_pool_stack.defvjp(
-    lambda x, layers: (conv_pool_stack(x, layers), (x, layers)),
-    lambda residuals, cotangent: _stack_vjp(*residuals, cotangent),
-)

@@ -67,12 +67,14 @@ class CNN(nn.Module):
 
     ``conv -> relu -> max-pool -> conv -> relu -> max-pool -> [dense -> relu]* -> dense``,
     with 3-wide kernels and 2-wide pools ("SAME" padding, so small grids such as a 3 x 9
-    particle lattice still pool twice). Works on 1D and 2D grids; the channels of the state
-    become the input feature maps.
+    particle lattice still pool twice); a convolution may be strided. Works on 1D and 2D
+    grids; the channels of the state become the input feature maps.
 
     Attributes:
         n_outputs: number of actuators N.
         features: channels of the two convolutions.
+        strides: stride of each convolution, on every spatial axis (default: all 1); a
+            stride ``s`` divides the field's size by ``s`` before the pool halves it.
         hidden: widths of dense layers between the last pool and the output (default none).
         zero_init_output: start with a zero output layer (the soft limb does).
         use_time: append ``t / T`` to the flattened features before the dense layers.
@@ -84,6 +86,7 @@ class CNN(nn.Module):
 
     n_outputs: int
     features: Sequence[int] = (8, 16)
+    strides: Sequence[int] = ()
     hidden: Sequence[int] = ()
     zero_init_output: bool = False
     use_time: bool = False
@@ -92,20 +95,31 @@ class CNN(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
+        strides = tuple(self.strides) or (1,) * len(self.features)
+        if len(strides) != len(self.features) or min(strides) < 1:
+            raise ValueError(
+                f"strides must be one int >= 1 per convolution ({len(self.features)}), "
+                f"got {tuple(self.strides)}"
+            )
         if self.stencil:
             layers, c_in = [], x.shape[0]
             for k, width in enumerate(self.features):
                 layers.append(_ConvParams((3,) * ndim + (c_in, width), name=f"Conv_{k}")())
                 c_in = width
-            h = jnp.moveaxis(conv_pool_stack(x, tuple(layers)), 0, -1)  # (*pooled, channels)
+            pooled = conv_pool_stack(x, tuple(layers), strides)
+            h = jnp.moveaxis(pooled, 0, -1)  # (*pooled, channels)
         else:
             h = jnp.moveaxis(x, 0, -1)[None]  # (1, *grid, channels)
-            for width in self.features:
-                h = nn.relu(
-                    nn.Conv(
-                        width, (3,) * ndim, padding="SAME", kernel_init=xavier, param_dtype=_float()
-                    )(h)
+            for width, stride in zip(self.features, strides):
+                conv = nn.Conv(
+                    width,
+                    (3,) * ndim,
+                    strides=stride,
+                    padding="SAME",
+                    kernel_init=xavier,
+                    param_dtype=_float(),
                 )
+                h = nn.relu(conv(h))
                 h = nn.max_pool(h, (2,) * ndim, strides=(2,) * ndim, padding="SAME")
         h = jnp.ravel(h)
         if self.use_time:

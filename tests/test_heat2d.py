@@ -5,6 +5,7 @@ are in tests/test_heat.py; here the problem's own SPDE is checked at its scale.
 """
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -86,13 +87,24 @@ def test_cost_weighs_the_five_regions_with_their_targets():
     np.testing.assert_allclose(float(cost.running(0.0, zero)), expected, rtol=1e-6)
 
 
-@pytest.mark.parametrize("shape", [(2, 11, 7), (2, 15)])
-def test_stencil_cnn_equals_the_flax_cnn(shape):
+# heat2d's strides on an odd and an even grid (the "SAME" padding of a strided convolution
+# differs: one zero on each side, or one on the high side only), and on a 1D field a stride
+# that skips inputs
+STENCIL_CASES = [
+    ((2, 11, 7), (1, 1)),
+    ((2, 11, 7), (2, 1)),
+    ((1, 10, 12), (2, 2)),
+    ((2, 15), (3, 1)),
+]
+
+
+@pytest.mark.parametrize("shape, strides", STENCIL_CASES)
+def test_stencil_cnn_equals_the_flax_cnn(shape, strides):
     """heat2d's CNN evaluates its convolutions as shifted-slice sums (stso_jax.convolution);
     with the same parameters it must give the flax network's outputs and gradients."""
     with jax.enable_x64(True):
-        flax_cnn = stso.CNN(3, features=(2, 3))
-        stencil_cnn = stso.CNN(3, features=(2, 3), stencil=True)
+        flax_cnn = stso.CNN(3, features=(2, 3), strides=strides)
+        stencil_cnn = stso.CNN(3, features=(2, 3), strides=strides, stencil=True)
         x = jax.random.normal(jax.random.key(0), shape)
         params = flax_cnn.init(jax.random.key(1), x, 0.0)
         assert jax.tree.structure(params) == jax.tree.structure(
@@ -112,14 +124,14 @@ def test_stencil_cnn_equals_the_flax_cnn(shape):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
 
 
-@pytest.mark.parametrize("shape", [(1, 11, 7), (2, 15)])
-def test_stencil_cnn_under_vmap_equals_the_flax_cnn(shape):
+@pytest.mark.parametrize("shape, strides", STENCIL_CASES)
+def test_stencil_cnn_under_vmap_equals_the_flax_cnn(shape, strides):
     """Under vmap the stencil CNN runs rollouts-minor (its own batching rule, forward and
     backward); over a batch of states, and over a batch of parameter sets (the default
     batching), values and gradients must be the flax network's."""
     with jax.enable_x64(True):
-        flax_cnn = stso.CNN(3, features=(2, 3))
-        stencil_cnn = stso.CNN(3, features=(2, 3), stencil=True)
+        flax_cnn = stso.CNN(3, features=(2, 3), strides=strides)
+        stencil_cnn = stso.CNN(3, features=(2, 3), strides=strides, stencil=True)
         states = jax.random.normal(jax.random.key(0), (4, *shape))
         params = flax_cnn.init(jax.random.key(1), states[0], 0.0)
         stacked = jax.vmap(lambda k: flax_cnn.init(k, states[0], 0.0))(
@@ -160,10 +172,29 @@ def test_affine_policy_is_affine_in_the_whole_field():
         Heat2DConfig(policy="mlp")
 
 
+def test_cnn_strides_set_the_policy_and_a_run_from_before_them_keeps_its_own(tmp_path):
+    # default (2, 1): 25 -> conv 13 -> pool 7 -> conv 7 -> pool 4, so 4 x 4 x 4 features;
+    # stride 1 twice (the runs before the field): 25 -> 25 -> 13 -> 13 -> 7
+    for strides, n_features in (((2, 1), 4 * 4 * 4), ((1, 1), 7 * 7 * 4)):
+        problem = problems.build("heat2d", Heat2DConfig(strides=strides))
+        design = problem.init_design(jax.random.key(0))
+        assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (n_features, 5)
+    stored = stso.RunConfig.default("heat2d").to_dict()
+    del stored["problem_config"]["strides"]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(stored))
+    assert stso.RunConfig.load(path).problem_config.strides == (1, 1)
+    assert stso.RunConfig.default("heat2d").problem_config.strides == (2, 1)
+    with pytest.raises(ValueError, match="strides must be an integer >= 1, got 0"):
+        Heat2DConfig(strides=(0, 1))
+    with pytest.raises(ValueError, match=r"strides must be two ints >= 1, got \(2,\)"):
+        Heat2DConfig(strides=(2,))
+
+
 def test_shortened_default_run_lowers_the_state_cost():
-    # the default problem and its registered estimator (pathwise), shortened: T = 0.5, 32
-    # rollouts, 40 iterations at a policy rate of 3e-3 instead of 1e-3 (measured: 116 -> 35,
-    # the drop starting after ~20 iterations)
+    # the default problem and its registered estimator (direct), shortened: T = 0.5, 32
+    # rollouts, 40 iterations at a policy rate of 3e-3 instead of 1e-3 (measured: 114 -> 42;
+    # at 1e-3 only to 87)
     problem = problems.build("heat2d", Heat2DConfig(horizon=0.5))
     train = stso.RunConfig.default("heat2d").train
     key_design, key_train = jax.random.split(jax.random.key(0))

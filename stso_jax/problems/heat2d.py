@@ -11,7 +11,8 @@ inverse); rollouts step in its orthonormal eigenbasis (the modal coordinates of
 ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
 ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
 the square (snapped to the grid); the policy is the CNN of :class:`~stso_jax.policies.CNN`
-(two 3x3 convolutions, two 2x2 max-pools, a dense output; ReLU, Xavier).
+(two 3x3 convolutions, the first with stride 2, two 2x2 max-pools, a dense output; ReLU,
+Xavier).
 
 Parameter choices the paper leaves open:
 
@@ -27,10 +28,17 @@ Parameter choices the paper leaves open:
   about 0.15 at ``T`` on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 230)
   dominate the control energy of the steady solution (``P ~ 10``).
 * actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
-* CNN features ``(2, 4)``, evaluated as shifted-slice sums (``CNN(stencil=True)``, which runs
-  rollouts-minor under ``vmap``): on this CPU the convolutions are most of an update's time,
-  and these counts solve the task (held-out cost ratios 0.05-0.08 over three seeds after 1000
-  iterations; docs/results_2d.md has the timings).
+* CNN features ``(2, 4)`` and strides ``(2, 1)`` (the paper gives neither), evaluated as
+  shifted-slice sums (``CNN(stencil=True)``, which runs rollouts-minor under ``vmap``): on
+  this CPU the convolutions were most of an update's time. The first convolution samples
+  the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
+  4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
+  and under half a region's side (0.2 a, 5 nodes). It makes an update ~1.6x faster than
+  strides ``(1, 1)`` at the same held-out cost (docs/results_2d.md). Runs written before
+  the ``strides`` field existed load with ``(1, 1)``, the network they were trained with.
+* trained with the ``direct`` estimator (the library default): with this CNN it reached the
+  same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075) at two thirds of the cost
+  per update, and it is the update ``benchmarks/bench_update.py --workload heat2d`` times.
 * ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
   about half the CNN's cost. Trained with ``--estimator direct`` and ``policy_lr=3e-3`` it
@@ -40,6 +48,7 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -83,12 +92,16 @@ class Heat2DConfig:
         policy: ``"cnn"`` (the paper's) or ``"affine"``, a feedback ``u = K h + b`` on the whole
             field (:class:`~stso_jax.policies.MLP` without hidden layers).
         features: channels of the CNN's two convolutions (each >= 1).
+        strides: strides of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
         solver: implicit solve, ``"separable"`` (eigen-solve per axis) or ``"dense"`` (the
             ``(n^2, n^2)`` inverse; for benchmarks).
         cnn_stencil: evaluate the CNN's convolutions as shifted-slice sums (``CNN(stencil=
             True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
+
+    # runs written before a field existed were made with these values (RunConfig.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"strides": (1, 1)}
 
     n: int = 25
     length: float = 1.0
@@ -107,6 +120,7 @@ class Heat2DConfig:
     init_high: float = 1.0
     policy: str = "cnn"
     features: tuple[int, int] = (2, 4)
+    strides: tuple[int, int] = (2, 1)
     use_time: bool = False
     solver: str = "separable"
     cnn_stencil: bool = True
@@ -144,6 +158,10 @@ class Heat2DConfig:
             raise ValueError(f"features must be two channel counts, got {self.features!r}")
         for width in self.features:
             _checks.positive_int("features", width)
+        if len(self.strides) != 2:
+            raise ValueError(f"strides must be two ints >= 1, got {self.strides!r}")
+        for stride in self.strides:
+            _checks.positive_int("strides", stride)
         _checks.one_of("policy", self.policy, POLICIES)
         _checks.one_of("solver", self.solver, ("separable", "dense"))
         if not isinstance(self.cnn_stencil, bool):
@@ -196,6 +214,7 @@ def build(config: Heat2DConfig) -> Problem:
         policy = CNN(
             config.n_actuators,
             features=tuple(config.features),
+            strides=tuple(config.strides),
             use_time=config.use_time,
             stencil=config.cnn_stencil,
         )
@@ -237,7 +256,7 @@ register(
     train_defaults={
         "iterations": 1000,
         "rollouts": 100,
-        "estimator": "pathwise",
+        "estimator": "direct",
     },
     plot=plot,
     metrics=region_metrics,
