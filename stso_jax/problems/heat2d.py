@@ -33,7 +33,7 @@ Parameter choices the paper leaves open:
   this CPU the convolutions were most of an update's time. The first convolution samples
   the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
   4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
-  and under half a region's side (0.2 a, 5 nodes). It makes an update ~1.6x faster than
+  and under half a region's side (0.2 a, 5 nodes). It makes an update 1.6-2.3x faster than
   strides ``(1, 1)`` at the same held-out cost (docs/results_2d.md). Runs written before
   the ``strides`` field existed load with ``(1, 1)``, the network they were trained with.
 * trained with the ``direct`` estimator (the library default): with this CNN it reached the
@@ -41,8 +41,9 @@ Parameter choices the paper leaves open:
   per update, and it is the update ``benchmarks/bench_update.py --workload heat2d`` times.
 * ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
-  about half the CNN's cost. Trained with ``--estimator direct`` and ``policy_lr=3e-3`` it
-  reaches a held-out ratio of 0.11 in 1000 iterations (docs/results_2d.md).
+  about three quarters of the strided CNN's cost. Trained with ``--estimator direct`` and
+  ``policy_lr=3e-3`` it reaches a held-out ratio of 0.11 in 1000 iterations
+  (docs/results_2d.md).
 """
 
 from __future__ import annotations
