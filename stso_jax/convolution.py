@@ -18,7 +18,8 @@ states (the rollouts) it does not let vmap put the batch axis first: it moves th
 last and runs the same arithmetic on ``(channels, *spatial, rollouts)``, forward and backward,
 so every shift and pool acts on major axes and every op is vectorised over the rollouts.
 Measured on heat2d (``benchmarks/bench_cnn_layout.py --update``), that made the update
-1.4x faster than the default layout.
+1.4x faster than the default layout with stride-1 convolutions, 1.7x with heat2d's strided
+first convolution.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ import itertools
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
+
+from stso_jax import _checks
 
 Layers = tuple[tuple[jax.Array, jax.Array], ...]  # ((kernel, bias), ...) per convolution
 
@@ -41,7 +44,7 @@ def _same_padding(n: int, stride: int) -> tuple[int, int, int]:
     return out, total // 2, total - total // 2
 
 
-def _windows(x: jax.Array, n_spatial: int, stride: int = 1):
+def _windows(x: jax.Array, n_spatial: int, stride: int):
     """``(offset, window)`` for the ``3^d`` shifts of ``x`` (spatial axes ``1..d``), "SAME"
     zero-padded, each window sampled every ``stride`` points: ``window[o][i, m] = x_pad[i,
     stride m + o]``, of the output's spatial shape."""
@@ -67,7 +70,7 @@ def _sum_windows(windows, kernel: jax.Array, c_in: int) -> jax.Array:
     return jnp.stack(out)
 
 
-def _correlate(x: jax.Array, kernel: jax.Array, stride: int = 1) -> jax.Array:
+def _correlate(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
     return _sum_windows(_windows(x, kernel.ndim - 2, stride), kernel, x.shape[0])
 
 
@@ -149,8 +152,8 @@ def features(x: jax.Array, layers: Layers, strides: tuple[int, ...] | None = Non
     bias and ReLU on the pooled, 2^d times smaller field. ``strides``: one per layer (default
     all 1).
     """
-    strides = (1,) * len(layers) if strides is None else strides
-    for (kernel, bias), stride in zip(layers, strides, strict=True):
+    strides = check_strides(strides, len(layers))
+    for (kernel, bias), stride in zip(layers, strides):
         n_spatial = kernel.ndim - 2
         h = correlate(x, kernel.astype(x.dtype), stride)
         h = max_pool2(h, axes=tuple(range(1, 1 + n_spatial)))
@@ -171,16 +174,31 @@ def _broadcast(tree, batched, size: int):
     )
 
 
-def conv_pool_stack(x: jax.Array, layers: Layers, strides: tuple[int, ...] | None = None):
+def check_strides(strides, n_layers: int) -> tuple[int, ...]:
+    """``strides`` as a tuple of ``n_layers`` ints >= 1 (None: all 1), else ``ValueError``."""
+    if strides is None:
+        return (1,) * n_layers
+    if not isinstance(strides, (tuple, list)) or len(strides) != n_layers:
+        raise ValueError(f"strides must be one int >= 1 per layer ({n_layers}), got {strides!r}")
+    return tuple(_checks.positive_int("strides", stride) for stride in strides)
+
+
+def conv_pool_stack(
+    x: jax.Array, layers: Layers, strides: tuple[int, ...] | None = None
+) -> jax.Array:
     """:func:`features` of one state ``x`` ``(c, *spatial)``; rollouts-minor under ``vmap``.
 
     Differentiable in reverse mode (its VJP is :func:`features`' VJP, rollouts-minor under
     ``vmap`` too), not in forward mode. ``strides``: one int >= 1 per layer (default all 1).
+
+    Under ``vmap`` over states with shared layers, the VJP returns the layers' cotangent
+    summed over the batch, as the gradient of a batched loss needs (``grad(vmap(...))``, how
+    the library differentiates rollouts). Per-example parameter gradients
+    (``vmap(grad(...), in_axes=(None, 0))``) therefore come out as that sum for every
+    example: take those with the flax network (``CNN(stencil=False)``). Returning them per
+    example instead made the heat2d update's kernel gradients 1.6-4x slower.
     """
-    strides = (1,) * len(layers) if strides is None else tuple(int(s) for s in strides)
-    if len(strides) != len(layers) or min(strides, default=1) < 1:
-        raise ValueError(f"strides must be one int >= 1 per layer ({len(layers)}), got {strides}")
-    return _stack(strides)(x, layers)
+    return _stack(check_strides(strides, len(layers)))(x, layers)
 
 
 @functools.cache

@@ -15,7 +15,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from stso_jax.convolution import conv_pool_stack
+from stso_jax.convolution import check_strides, conv_pool_stack
 
 xavier = nn.initializers.xavier_uniform()
 
@@ -81,7 +81,9 @@ class CNN(nn.Module):
         stencil: evaluate the convolutions and pools with
             :func:`stso_jax.convolution.conv_pool_stack` (sums of shifted slices,
             rollouts-minor under ``vmap``): same values and parameters, faster on a CPU for
-            few channels on a large grid (heat2d), slower for many on a tiny one.
+            few channels on a large grid (heat2d), slower for many on a tiny one. Its
+            per-example parameter gradients under ``vmap(grad(...))`` come out summed over
+            the batch (see :func:`~stso_jax.convolution.conv_pool_stack`).
     """
 
     n_outputs: int
@@ -95,12 +97,9 @@ class CNN(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
-        strides = tuple(self.strides) or (1,) * len(self.features)
-        if len(strides) != len(self.features) or min(strides) < 1:
-            raise ValueError(
-                f"strides must be one int >= 1 per convolution ({len(self.features)}), "
-                f"got {tuple(self.strides)}"
-            )
+        given = self.strides
+        default = isinstance(given, (tuple, list)) and not given
+        strides = check_strides(None if default else given, len(self.features))
         if self.stencil:
             layers, c_in = [], x.shape[0]
             for k, width in enumerate(self.features):

@@ -175,9 +175,10 @@ def test_affine_policy_is_affine_in_the_whole_field():
 def test_cnn_strides_set_the_policy_and_a_run_from_before_them_keeps_its_own(tmp_path):
     # default (2, 1): 25 -> conv 13 -> pool 7 -> conv 7 -> pool 4, so 4 x 4 x 4 features;
     # stride 1 twice (the runs before the field): 25 -> 25 -> 13 -> 13 -> 7
+    key = jax.random.key(0)
     for strides, n_features in (((2, 1), 4 * 4 * 4), ((1, 1), 7 * 7 * 4)):
         problem = problems.build("heat2d", Heat2DConfig(strides=strides))
-        design = problem.init_design(jax.random.key(0))
+        design = problem.init_design(key)
         assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (n_features, 5)
     stored = stso.RunConfig.default("heat2d").to_dict()
     del stored["problem_config"]["strides"]
@@ -189,6 +190,14 @@ def test_cnn_strides_set_the_policy_and_a_run_from_before_them_keeps_its_own(tmp
         Heat2DConfig(strides=(0, 1))
     with pytest.raises(ValueError, match=r"strides must be two ints >= 1, got \(2,\)"):
         Heat2DConfig(strides=(2,))
+    with pytest.raises(ValueError, match="strides must be two ints >= 1, got 2"):
+        Heat2DConfig(strides=2)
+    x = jnp.ones((1, 9, 9))
+    for stencil in (True, False):
+        with pytest.raises(ValueError, match="strides must be an integer >= 1, got 1.5"):
+            stso.CNN(3, features=(2, 3), strides=(1.5, 1), stencil=stencil).init(key, x, 0.0)
+        with pytest.raises(ValueError, match=r"one int >= 1 per layer \(2\), got 2"):
+            stso.CNN(3, features=(2, 3), strides=2, stencil=stencil).init(key, x, 0.0)
 
 
 def test_shortened_default_run_lowers_the_state_cost():

@@ -34,11 +34,13 @@ Parameter choices the paper leaves open:
   the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
   4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
   and under half a region's side (0.2 a, 5 nodes). It makes an update 1.6-2.3x faster than
-  strides ``(1, 1)`` at the same held-out cost (docs/results_2d.md). Runs written before
-  the ``strides`` field existed load with ``(1, 1)``, the network they were trained with.
+  strides ``(1, 1)`` at a similar held-out cost (ratios 0.054-0.076 over three seeds, against
+  0.049-0.073 for the stride-1 network trained with ``pathwise``; docs/results_2d.md). Runs
+  written before the ``strides`` field existed load with ``(1, 1)``, the network they were
+  trained with.
 * trained with the ``direct`` estimator (the library default): with this CNN it reached the
-  same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075) at two thirds of the cost
-  per update, and it is the update ``benchmarks/bench_update.py --workload heat2d`` times.
+  same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075), and it is the update
+  ``benchmarks/bench_update.py --workload heat2d`` times.
 * ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
   about three quarters of the strided CNN's cost. Trained with ``--estimator direct`` and
@@ -155,11 +157,11 @@ class Heat2DConfig:
                     "regions must be (x0, x1, y0, y1, target) with 0 <= x0 <= x1 <= 1 and "
                     f"0 <= y0 <= y1 <= 1, got {region!r}"
                 )
-        if len(self.features) != 2:
+        if not isinstance(self.features, (tuple, list)) or len(self.features) != 2:
             raise ValueError(f"features must be two channel counts, got {self.features!r}")
         for width in self.features:
             _checks.positive_int("features", width)
-        if len(self.strides) != 2:
+        if not isinstance(self.strides, (tuple, list)) or len(self.strides) != 2:
             raise ValueError(f"strides must be two ints >= 1, got {self.strides!r}")
         for stride in self.strides:
             _checks.positive_int("strides", stride)
