@@ -44,25 +44,31 @@ def _same_padding(n: int, stride: int) -> tuple[int, int, int]:
     return out, total // 2, total - total // 2
 
 
-def _windows(x: jax.Array, n_spatial: int, stride: int):
-    """``(offset, window)`` for the ``3^d`` shifts of ``x`` (spatial axes ``1..d``), "SAME"
-    zero-padded, each window sampled every ``stride`` points: ``window[o][i, m] = x_pad[i,
-    stride m + o]``, of the output's spatial shape."""
-    spatial = x.shape[1 : 1 + n_spatial]
-    rest = x.ndim - 1 - n_spatial
-    pads = [_same_padding(n, stride) for n in spatial]
-    padded = jnp.pad(x, [(0, 0)] + [(lo, hi) for _, lo, hi in pads] + [(0, 0)] * rest)
-    for offset in itertools.product(range(3), repeat=n_spatial):
+def _shifts(padded: jax.Array, out: tuple[int, ...], stride: int):
+    """``(offset, window)`` for the ``3^d`` shifts over the spatial axes ``1..d`` of an
+    already padded field, each sampled every ``stride`` points to the spatial shape ``out``:
+    ``window[o][i, m] = padded[i, stride m + o]``."""
+    for offset in itertools.product(range(3), repeat=len(out)):
         index = (slice(None),) + tuple(
-            slice(o, o + stride * (out - 1) + 1, stride) for o, (out, _, _) in zip(offset, pads)
+            slice(o, o + stride * (m - 1) + 1, stride) for o, m in zip(offset, out)
         )
         yield offset, padded[index]
 
 
-def _sum_windows(windows, kernel: jax.Array, c_in: int) -> jax.Array:
+def _windows(x: jax.Array, n_spatial: int, stride: int):
+    """:func:`_shifts` of ``x`` (spatial axes ``1..d``) "SAME" zero-padded: the windows of
+    the strided correlation, of the output's spatial shape."""
+    pads = [_same_padding(n, stride) for n in x.shape[1 : 1 + n_spatial]]
+    rest = x.ndim - 1 - n_spatial
+    padded = jnp.pad(x, [(0, 0)] + [(lo, hi) for _, lo, hi in pads] + [(0, 0)] * rest)
+    return _shifts(padded, tuple(out for out, _, _ in pads), stride)
+
+
+def _sum_windows(windows, kernel: jax.Array) -> jax.Array:
+    """``out[o] = sum_{s, i} kernel[s][i, o] window[s][i]``: ``(c_out, *window shape[1:])``."""
     out = [0.0] * kernel.shape[-1]
     for offset, window in windows:
-        for i in range(c_in):
+        for i in range(kernel.shape[-2]):
             for o in range(kernel.shape[-1]):
                 # one scalar weight times one channel: a broadcast over the output
                 # channels instead measured 3x slower in the heat2d update
@@ -71,7 +77,7 @@ def _sum_windows(windows, kernel: jax.Array, c_in: int) -> jax.Array:
 
 
 def _correlate(x: jax.Array, kernel: jax.Array, stride: int) -> jax.Array:
-    return _sum_windows(_windows(x, kernel.ndim - 2, stride), kernel, x.shape[0])
+    return _sum_windows(_windows(x, kernel.ndim - 2, stride), kernel)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
@@ -102,12 +108,7 @@ def _correlate_bwd(stride, residuals, cotangent):
         config.append((2 - lo, n + lo - 1 - stride * (m - 1), stride - 1))
     config += [(0, 0, 0)] * (x.ndim - 1 - n_spatial)
     spread = jax.lax.pad(cotangent, jnp.zeros((), cotangent.dtype), config)
-    spatial = x.shape[1 : 1 + n_spatial]
-    windows = (
-        (offset, spread[(slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, spatial))])
-        for offset in itertools.product(range(3), repeat=n_spatial)
-    )
-    grad_x = _sum_windows(windows, flipped, cotangent.shape[0])
+    grad_x = _sum_windows(_shifts(spread, x.shape[1 : 1 + n_spatial], 1), flipped)
     # d/dkernel: one matmul of the shifted windows with the cotangent. Autodiff of the sum
     # above gives one reduction per weight instead (90 for heat2d's CNN), and on a CPU the
     # update is then dominated by launching those small ops.

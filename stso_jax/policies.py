@@ -73,7 +73,7 @@ class CNN(nn.Module):
     Attributes:
         n_outputs: number of actuators N.
         features: channels of the two convolutions.
-        strides: stride of each convolution, on every spatial axis (default: all 1); a
+        strides: stride of each convolution, on every spatial axis (None: all 1); a
             stride ``s`` divides the field's size by ``s`` before the pool halves it.
         hidden: widths of dense layers between the last pool and the output (default none).
         zero_init_output: start with a zero output layer (the soft limb does).
@@ -88,7 +88,7 @@ class CNN(nn.Module):
 
     n_outputs: int
     features: Sequence[int] = (8, 16)
-    strides: Sequence[int] = ()
+    strides: Sequence[int] | None = None
     hidden: Sequence[int] = ()
     zero_init_output: bool = False
     use_time: bool = False
@@ -97,9 +97,7 @@ class CNN(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
-        given = self.strides
-        default = isinstance(given, (tuple, list)) and not given
-        strides = check_strides(None if default else given, len(self.features))
+        strides = check_strides(self.strides, len(self.features))
         if self.stencil:
             layers, c_in = [], x.shape[0]
             for k, width in enumerate(self.features):
