@@ -1,6 +1,6 @@
 """Soft robotic limb co-design from Python: the ``stso train softlimb2d`` run (paper §8.2).
 
-    python examples/softlimb2d.py [OUT]    # default OUT: runs/softlimb2d-example (~4 min, 2 cores)
+    python examples/softlimb2d.py [OUT]    # default OUT: runs/softlimb2d-example (~5 min, 2 cores)
 
 Ten muscular-hydrostat actuators on a 9 x 3 particle lattice and a CNN policy learn to lift
 the tip by one unit against 100x gravity; the final design is evaluated on 1000 held-out

@@ -78,6 +78,9 @@ class CNN(nn.Module):
         hidden: widths of dense layers between the last pool and the output (default none).
         zero_init_output: start with a zero output layer (the soft limb does).
         use_time: append ``t / T`` to the flattened features before the dense layers.
+        input_scale: one factor per channel of the state, applied before the first
+            convolution (None: the state as it is), e.g. to bring velocities to the scale of
+            displacements.
         stencil: evaluate the convolutions and pools with
             :func:`stso_jax.convolution.conv_pool_stack` (sums of shifted slices,
             rollouts-minor under ``vmap``): same values and parameters, faster on a CPU for
@@ -92,12 +95,21 @@ class CNN(nn.Module):
     hidden: Sequence[int] = ()
     zero_init_output: bool = False
     use_time: bool = False
+    input_scale: Sequence[float] | None = None
     stencil: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
         ndim = x.ndim - 1
         strides = check_strides(self.strides, len(self.features))
+        if self.input_scale is not None:
+            if len(self.input_scale) != x.shape[0]:
+                raise ValueError(
+                    f"input_scale must have one factor per channel ({x.shape[0]}), "
+                    f"got {self.input_scale!r}"
+                )
+            scale = jnp.asarray(self.input_scale, x.dtype)
+            x = x * scale.reshape((-1,) + (1,) * ndim)
         if self.stencil:
             layers, c_in = [], x.shape[0]
             for k, width in enumerate(self.features):

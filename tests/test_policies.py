@@ -41,3 +41,17 @@ def test_cnn_on_a_2d_field_with_channels_and_on_a_small_particle_lattice():
     zero = stso.CNN(5, zero_init_output=True)
     x = jnp.ones((4, 3, 9))
     np.testing.assert_array_equal(zero.apply(zero.init(jax.random.key(0), x, 0.0), x, 0.0), 0.0)
+
+
+def test_cnn_input_scale_multiplies_each_channel_before_the_network():
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 9, 3)))
+    scale = (1.0, 2.0, 0.02, -0.5)
+    for stencil in (False, True):
+        plain = stso.CNN(3, features=(2, 2), stencil=stencil)
+        scaled = stso.CNN(3, features=(2, 2), stencil=stencil, input_scale=scale)
+        params = plain.init(jax.random.key(1), x, 0.0)  # the same parameters for both
+        expected = plain.apply(params, x * jnp.asarray(scale)[:, None, None], 0.0)
+        np.testing.assert_allclose(scaled.apply(params, x, 0.0), expected, rtol=1e-6)
+        assert not np.allclose(expected, plain.apply(params, x, 0.0))
+    with np.testing.assert_raises_regex(ValueError, "input_scale must have one factor"):
+        stso.CNN(3, input_scale=(1.0, 2.0)).init(jax.random.key(0), x, 0.0)
