@@ -28,17 +28,6 @@ The force field enters the velocity channels as a force density,
 
 ``A_p`` the particle's tributary area, so ``G Phi dt = (Delta F / m_p) dt`` and the engine's
 Girsanov quadratures ``N = <Phi, dW> dV``, ``P = |Phi|^2 dV dt`` apply unchanged.
-
-Stability. A member of rest length ``L`` at length ``ell`` has the axial stiffness
-``k (3 ell^2 / L^2 - 1) / (2 L^2)`` per unit weight, ``k / l^2`` at rest: a member shortened
-by the muscles and held near ``l`` by its neighbours is stiffer than any member at rest
-(2.9x for ``L = 0.8 l``, ``ell = l``), which raises the lattice's highest frequency (by
-``sqrt(3.3)`` with every member so) and lowers the explicit step's limit.
-:class:`HydrostatActuation` therefore refuses a limb whose step is beyond the limit of
-:meth:`~stso_jax.spde.soft_limb.SoftLimb.max_stable_dt` for rest lengths down to
-``l (1 - 2 a_max)`` and members stretched up to ``stretch_margin``. (softlimb2d's first
-default, ten substeps, was within the rest-state limit but beyond this one; two of three
-training seeds went to NaN.)
 """
 
 from __future__ import annotations
@@ -72,10 +61,6 @@ class HydrostatActuation(AbstractActuation):
         gain: scale from policy output to strain command ``u`` (> 0).
         width: footprint width ``s`` (> 0, length units); default half the spacing.
         max_activation: saturation ``a_max`` of the particle activation, in (0, 0.25).
-        stretch_margin: the stretch ``s >= 0`` of the envelope the explicit step must be stable
-            in: rest lengths down to ``l (1 - 2 a_max)``, members up to ``(1 + s) l`` long; the
-            limb's ``dt`` must be at most ``limb.max_stable_dt(2 a_max, s)``. None checks only
-            the limb's rest-state limit.
     """
 
     def __init__(
@@ -86,7 +71,6 @@ class HydrostatActuation(AbstractActuation):
         gain: float = 1.0,
         width: float | None = None,
         max_activation: float = 0.1,
-        stretch_margin: float | None = 0.15,
     ):
         if not isinstance(limb, SoftLimb):
             raise ValueError(f"limb must be a SoftLimb, got {type(limb).__name__}")
@@ -95,16 +79,6 @@ class HydrostatActuation(AbstractActuation):
                 f"max_activation must be in (0, 0.25) (rest lengths l (1 +- 2 a_max) stay "
                 f"positive and within the stability margin), got {max_activation!r}"
             )
-        if stretch_margin is not None:
-            _checks.non_negative("stretch_margin", stretch_margin)
-            limit = limb.max_stable_dt(2.0 * max_activation, stretch_margin)
-            if limb.dt > limit:
-                raise ValueError(
-                    f"dt must be <= {limit:.6g} for the actuated limb ({limb.substeps} substeps, "
-                    f"max_activation {max_activation}, stretch_margin {stretch_margin}), got "
-                    f"{limb.dt}: members shortened by the muscles are stiffer than at rest; "
-                    "raise substeps, or lower dt, max_activation or stretch_margin"
-                )
         width = 0.5 * limb.spacing if width is None else width
         super().__init__(
             limb.grid,

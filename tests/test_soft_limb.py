@@ -190,83 +190,6 @@ def test_mechanical_energy_never_increases_with_damping_and_no_forcing():
         assert energy[-1] < 0.1 * energy[0]
 
 
-def test_actuated_limit_is_that_of_the_stiffest_state_of_its_envelope():
-    # rest lengths in l (1 +- 0.2) (a_max = 0.1) and the lattice stretched by up to 10 %: the
-    # highest frequency is largest with every member shortened and the most stretch, which
-    # max_stable_dt(0.2, 0.1) linearises about
-    with jax.enable_x64(True):
-        nx, ny, spacing = 9, 3, 1.0
-        limb = SoftLimb(limb_grid(nx, ny, spacing), 1e-5, **PHYSICS)
-        weights = {k: jnp.asarray(w) for k, w in soft_limb.quadrature_weights(nx, ny, 1.0).items()}
-        inv_sqrt_mass = 1.0 / np.sqrt(np.repeat(limb.mass.reshape(-1), 2))
-
-        @jax.jit
-        def omega_max(stretch, rest_h, rest_v):
-            base = (1.0 + stretch) * jnp.asarray(soft_limb.rest_positions(nx, ny, spacing))
-
-            def potential(flat):
-                positions = base.at[1:].add(flat.reshape(nx, ny, 2))
-                return soft_limb.elastic_energy(
-                    positions, rest_h, rest_v, spacing, weights, 3e6, 1.5e6
-                )
-
-            stiffness = jax.hessian(potential)(jnp.zeros(2 * nx * ny))
-            scaled = inv_sqrt_mass[:, None] * stiffness * inv_sqrt_mass[None]
-            return jnp.sqrt(jnp.linalg.eigvalsh(scaled)[-1])
-
-        extreme = soft_limb.lattice_frequencies(nx, ny, spacing, 3e6, 1.5e6, 1.0, 0.2, 0.1)[-1]
-        np.testing.assert_allclose(
-            extreme,
-            omega_max(0.1, jnp.full((nx, ny), 0.8), jnp.full((nx + 1, ny - 1), 0.8)),
-            rtol=1e-10,
-        )
-        rng = np.random.default_rng(7)
-        for _ in range(10):
-            rest_h = 1.0 - 0.2 * rng.uniform(-1, 1, (nx, ny))
-            rest_v = 1.0 - 0.2 * rng.uniform(-1, 1, (nx + 1, ny - 1))
-            assert omega_max(rng.uniform(0.0, 0.1), rest_h, rest_v) <= extreme
-        # shortened members are much stiffer than at rest: omega^2 4.3x, the limit 3.2x lower
-        tau = PHYSICS["retardation"]
-        assert (extreme / limb.frequencies[-1]) ** 2 > 4.0
-        np.testing.assert_allclose(
-            limb.max_stable_dt(0.2, 0.1), 2 * tau / (1 + (tau * extreme) ** 2), rtol=1e-12
-        )
-        assert limb.max_stable_dt(0.2, 0.1) < limb.max_stable_dt() / 3
-
-
-def test_hydrostat_refuses_a_step_beyond_the_actuated_limit():
-    grid = limb_grid()
-    probe = SoftLimb(grid, 1e-6, **PHYSICS)
-    limit = probe.max_stable_dt(0.2, 0.15)  # a_max = 0.1, the default stretch margin
-    HydrostatActuation(SoftLimb(grid, 0.99 * limit, **PHYSICS), 2)
-    beyond = SoftLimb(grid, 1.01 * limit, **PHYSICS)  # within the rest-state limit
-    with pytest.raises(ValueError, match="dt must be <=.*actuated limb.*raise substeps"):
-        HydrostatActuation(beyond, 2)
-    HydrostatActuation(beyond, 2, stretch_margin=None)  # the rest-state limit only
-    HydrostatActuation(beyond, 2, max_activation=0.05)  # a smaller envelope
-    with pytest.raises(ValueError, match="stretch_margin"):
-        HydrostatActuation(beyond, 2, stretch_margin=-0.1)
-    # the default problem is within its envelope; ten substeps (the first default) were not
-    problems.build("softlimb2d", SoftLimb2DConfig())
-    with pytest.raises(ValueError, match="actuated limb"):
-        problems.build("softlimb2d", SoftLimb2DConfig(substeps=10))
-    with pytest.raises(ValueError, match="stretch_margin"):
-        SoftLimb2DConfig(stretch_margin=-1.0)
-    with pytest.raises(ValueError, match="velocity_scale"):
-        SoftLimb2DConfig(velocity_scale=0.0)
-
-
-def test_runs_written_before_the_stability_envelope_load_as_they_were_made():
-    stored = stso.RunConfig.default("softlimb2d").to_dict()
-    del stored["problem_config"]["stretch_margin"], stored["problem_config"]["velocity_scale"]
-    stored["problem_config"]["substeps"] = 10
-    config = stso.RunConfig.from_dict(stored).problem_config
-    assert config.stretch_margin is None and config.substeps == 10
-    assert config.velocity_scale is None
-    problem = problems.build("softlimb2d", config)  # only the rest-state limit is checked
-    assert problem.policy.input_scale is None  # the raw state, as the policy was trained
-
-
 # -- the hydrostat: volume at first order ---------------------------------------------------
 
 
@@ -377,7 +300,7 @@ def test_static_sag_agrees_with_the_cantilever_formula():
 
 def test_hydrostat_force_is_the_change_of_elastic_force_density():
     with jax.enable_x64(True):
-        limb = make_limb(0.25)  # within the actuated limit (about 0.3 of the rest-state one)
+        limb = make_limb(0.5)
         act = HydrostatActuation(limb, 3, gain=1.0)
         params = act.init_params(jax.random.key(0))
         params = {**params, "position": limb.grid.snap(params["position"])}
@@ -399,7 +322,7 @@ def test_hydrostat_force_is_the_change_of_elastic_force_density():
 
 
 def test_actuators_start_uniformly_over_the_particles():
-    limb = SoftLimb(limb_grid(), 5e-5, **PHYSICS)
+    limb = SoftLimb(limb_grid(), 1e-4, **PHYSICS)
     act = HydrostatActuation(limb, 27000)
     snapped = np.asarray(limb.grid.snap(act.init_params(jax.random.key(5))["position"]))
     index = np.round(snapped / limb.spacing).astype(int) - 1
@@ -433,6 +356,20 @@ def test_bad_soft_limb_inputs_raise_before_compiling():
         SoftLimb2DConfig(substeps=0)
     with pytest.raises(ValueError, match="dt must be <="):
         problems.build("softlimb2d", SoftLimb2DConfig(substeps=2))
+    with pytest.raises(ValueError, match="velocity_scale"):
+        SoftLimb2DConfig(velocity_scale=0.0)
+
+
+def test_the_policy_sees_scaled_velocities_and_old_runs_the_raw_state():
+    problem = problems.build("softlimb2d", SoftLimb2DConfig())
+    assert problem.policy.input_scale == (1.0, 1.0, 1 / 50, 1 / 50)
+    # a run directory written before velocity_scale existed: its policy was trained on the
+    # raw state, and loads so
+    stored = stso.RunConfig.default("softlimb2d").to_dict()
+    del stored["problem_config"]["velocity_scale"]
+    config = stso.RunConfig.from_dict(stored).problem_config
+    assert config.velocity_scale is None
+    assert problems.build("softlimb2d", config).policy.input_scale is None
 
 
 def test_shortened_default_run_lowers_the_state_cost():

@@ -22,33 +22,30 @@ Parameter choices the paper leaves open, in SI-like units (length ``l``, time s)
   ``2 tau / (1 + tau^2 omega_max^2) = 2.74e-4`` near its largest possible value
   ``1 / omega_max``; the bending mode is then lightly damped (``zeta_1 = 0.01``), so the
   uncontrolled limb swings between level and twice its static sag.
-* substep ``h = 7.5e-5``, twenty substeps per control step ``dt = 1.5e-3``, horizon
-  ``T = 0.3`` (2.4 bending periods, 200 control steps). Members the muscles shorten are
-  stiffer than at rest, so the step must be stable for the actuated lattice, not only the
-  rest state (0.27 of the rest-state limit): ``h`` is 0.97 of the limit for rest lengths down
-  to ``l (1 - 2 a_max)`` and members stretched up to ``stretch_margin = 0.15``
-  (:class:`~stso_jax.hydrostat.HydrostatActuation` checks it). Trained policies stretch
-  members by at most 12 %, early training by up to 21 %. With ten substeps
-  (``h = 1.5e-4``, 0.55 of the rest-state limit; runs before the envelope check) training
-  seeds 1 and 2 blew up (NaN at iterations 51 and 177) when the policy saturated the muscles.
+* substep ``h = 7.5e-5`` (0.27 of the limit, a margin for members stiffening under stretch),
+  twenty substeps per control step ``dt = 1.5e-3``, horizon ``T = 0.3`` (2.4 bending periods,
+  200 control steps). Measured, not derived: with the scaled velocities below, ten substeps
+  let training seed 1 diverge (NaN at iteration 130), twenty none of three seeds
+  (docs/results_2d.md). The actuation's force is held over a control step (as the noise
+  increment is), so the substeps integrate the passive lattice.
 * ``rho = 0.01``: the noise moves the uncontrolled tip by about 0.025 (standard deviation).
 * ``kappa = 1e12``, ``kappa_T = 1e11``: muscle forces are of order ``1e5`` (force density)
   against a noise scale ``rho^{-1/2} (dt dV)^{-1/2} ~ 260``, so the control energy of a lift
   is ``P ~ 1e11``; the state cost (``~2.6 kappa`` uncontrolled) must dominate it.
 * actuator gain 0.05 (strain per unit policy output), saturation ``a_max = 0.1``, footprint
-  width ``l / 2``; CNN features ``(8, 8)`` (``(4, 4)`` plateaued with the tip at 0.87).
+  width ``l / 2``; CNN features ``(8, 8)`` (``(4, 4)`` plateaued with the tip at 0.87, with
+  the raw state).
 * the policy sees the velocities divided by ``velocity_scale = 50`` (about ``omega_1 l``), so
   that they are of the order of the displacements: velocities of a few hundred ``l / s`` occur
   under control, and with the raw state a single policy update could turn a working feedback
   into one that shook the lattice until members were compressed to a tenth of their rest
-  length and the rollout went to NaN (training seeds 0 and 2 at iterations 38 and 31, with
-  twenty substeps).
+  length and the rollout went to NaN (training seeds 1 and 2 at iterations 51 and 177).
 
 Training defaults (measured, docs/results_2d.md): the ``direct`` estimator (backpropagation of
 ``mean(J + P / 2)``, the same minimiser), policy learning rate ``5e-4``, 400 iterations. The
-learned feedback sits near a stability boundary of the lattice's fast modes: at ``1e-3`` one
-update of seed 0 (iteration 103) turned a working policy into one that shook the limb
-(state cost 30x higher, then NaN), while seed 2 reached the target that ``5e-4`` misses. With
+learned feedback sits near a stability boundary of the lattice's fast modes: at ``1e-3`` (and
+twenty substeps) one update of seed 0 (iteration 103) turned a working policy into one that
+shook the limb (state cost 30x higher, then NaN), while seed 2 reached a tip 2.3 % off. With
 ``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and the ``pathwise`` gradient scales
 like ``(rho Jt)^2``: its norm was ``3e18`` after one iteration and overflowed float32 (inf)
 after eleven. With the raw state, a policy rate of ``3e-3`` sent the backpropagated gradient
@@ -95,9 +92,6 @@ class SoftLimb2DConfig:
         actuator_width: footprint width, fraction of ``l`` (> 0).
         actuator_gain: strain command per unit policy output (> 0).
         max_activation: saturation of a particle's activation, in (0, 0.25).
-        stretch_margin: stretch envelope ``s >= 0`` of the stability check of
-            :class:`~stso_jax.hydrostat.HydrostatActuation` (None: the rest-state limit only;
-            runs written before this field existed load with None).
         features: channels of the CNN's two convolutions (each >= 1).
         velocity_scale: the policy sees the velocities divided by this (> 0, length per
             time), the displacements as they are (None: the raw state; runs written before
@@ -106,7 +100,7 @@ class SoftLimb2DConfig:
     """
 
     # runs written before a field existed were made with these values (RunConfig.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"stretch_margin": None, "velocity_scale": None}
+    LEGACY_VALUES: ClassVar[dict] = {"velocity_scale": None}
 
     n_columns: int = 9
     n_rows: int = 3
@@ -127,7 +121,6 @@ class SoftLimb2DConfig:
     actuator_width: float = 0.5
     actuator_gain: float = 0.05
     max_activation: float = 0.1
-    stretch_margin: float | None = 0.15
     features: tuple[int, int] = (8, 8)
     velocity_scale: float | None = 50.0
     use_time: bool = False
@@ -157,8 +150,6 @@ class SoftLimb2DConfig:
             raise ValueError(f"lift must be a finite number, got {self.lift!r}")
         if not 0.0 < self.max_activation < 0.25:
             raise ValueError(f"max_activation must be in (0, 0.25), got {self.max_activation!r}")
-        if self.stretch_margin is not None:
-            _checks.non_negative("stretch_margin", self.stretch_margin)
         if self.velocity_scale is not None:
             _checks.positive("velocity_scale", self.velocity_scale)
         if len(self.features) != 2:
@@ -196,7 +187,6 @@ def build(config: SoftLimb2DConfig) -> Problem:
         gain=config.actuator_gain,
         width=config.actuator_width * config.spacing,
         max_activation=config.max_activation,
-        stretch_margin=config.stretch_margin,
     )
     policy = CNN(
         config.n_actuators,

@@ -46,9 +46,7 @@ frequency ``omega_max`` (rest-state stiffness, lumped masses) sets the limit, an
 :meth:`SoftLimb.max_stable_dt` returns ``substeps`` times it. Spectral stability alone would
 allow ``h <= sqrt(tau^2 + 4 / omega_max^2) - tau``; the energy bound is the stricter one and is
 the one enforced. Stretched members stiffen (``d sigma / d lambda = k (3 lambda^2 - 1) / 2``),
-and members shortened by an actuator and held near their nominal length stiffen more:
-``max_stable_dt(shortening, stretch)`` is the limit for such an envelope, which
-:class:`~stso_jax.hydrostat.HydrostatActuation` enforces for its activations.
+so stay below the limit by a margin for large deformations.
 """
 
 from __future__ import annotations
@@ -189,34 +187,21 @@ def outline_area(positions: jax.Array) -> jax.Array:
 
 @functools.lru_cache(maxsize=32)
 def lattice_frequencies(
-    nx: int,
-    ny: int,
-    spacing: float,
-    tensile: float,
-    shear: float,
-    density: float,
-    shortening: float = 0.0,
-    stretch: float = 0.0,
+    nx: int, ny: int, spacing: float, tensile: float, shear: float, density: float
 ) -> np.ndarray:
-    """Angular frequencies of the clamped lattice, linearised about a configuration, ascending,
-    ``(2 nx ny,)``.
+    """Angular frequencies of the clamped lattice about rest, ascending, ``(2 nx ny,)``.
 
     ``omega^2`` are the eigenvalues of ``M^{-1/2} K M^{-1/2}`` with ``K`` the Hessian of the
-    elastic energy in the free particles' coordinates and ``M`` the lumped masses, at the
-    lattice stretched uniformly by ``1 + stretch`` with every member's rest length
-    ``l (1 - shortening)`` (default: the rest state). Shortened, stretched members are stiffer.
+    elastic energy in the free particles' coordinates and ``M`` the lumped masses.
     """
     weights = quadrature_weights(nx, ny, spacing)
-    base = (1.0 + stretch) * rest_positions(nx, ny, spacing)
-    rest_length = spacing * (1.0 - shortening)
+    rest = rest_positions(nx, ny, spacing)
     with jax.enable_x64(True):
         jnp_weights = {k: jnp.asarray(w) for k, w in weights.items()}
 
         def potential(flat):
-            positions = jnp.asarray(base).at[1:].add(flat.reshape(nx, ny, 2))
-            return elastic_energy(
-                positions, rest_length, rest_length, spacing, jnp_weights, tensile, shear
-            )
+            positions = jnp.asarray(rest).at[1:].add(flat.reshape(nx, ny, 2))
+            return elastic_energy(positions, spacing, spacing, spacing, jnp_weights, tensile, shear)
 
         stiffness = np.asarray(jax.jit(jax.hessian(potential))(jnp.zeros(2 * nx * ny)))
     inv_sqrt_mass = 1.0 / np.sqrt(np.repeat(density * weights["particle"][1:].reshape(-1), 2))
@@ -357,24 +342,9 @@ class SoftLimb(AbstractSPDE):
         """Straight, level and at rest (the paper's initial condition)."""
         return jnp.zeros(self.state_shape)
 
-    def max_stable_dt(self, shortening: float = 0.0, stretch: float = 0.0):
-        """``substeps * 2 tau / (1 + tau^2 omega_max^2)``: every mode loses energy each step.
-
-        ``omega_max`` is the lattice's highest frequency at rest by default (the limit the
-        constructor enforces), else linearised with every member's rest length shortened to
-        ``l (1 - shortening)`` and the lattice stretched by ``1 + stretch``
-        (:func:`lattice_frequencies`): the stiffest state of an envelope in which rest lengths
-        are at least ``l (1 - shortening)`` and members at most ``(1 + stretch) l`` long
-        (tested against random rest lengths in that range).
-        """
-        if not 0.0 <= shortening < 1.0:
-            raise ValueError(f"shortening must be in [0, 1), got {shortening!r}")
-        _checks.non_negative("stretch", stretch)
-        nx, ny = self.grid.shape
-        frequencies = lattice_frequencies(
-            nx, ny, self.spacing, self.tensile, self.shear, self.density, shortening, stretch
-        )
-        tau, omega = self.retardation, float(frequencies[-1])
+    def max_stable_dt(self):
+        """``substeps * 2 tau / (1 + tau^2 omega_max^2)``: every mode loses energy each step."""
+        tau, omega = self.retardation, float(self.frequencies[-1])
         return self.substeps * 2.0 * tau / (1.0 + (tau * omega) ** 2)
 
     def step(self, x, t, impulse):
