@@ -9,6 +9,7 @@ or float64 under ``jax.enable_x64``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import flax.linen as nn
@@ -103,12 +104,17 @@ class CNN(nn.Module):
         ndim = x.ndim - 1
         strides = check_strides(self.strides, len(self.features))
         if self.input_scale is not None:
-            if len(self.input_scale) != x.shape[0]:
+            scale = self.input_scale
+            if (
+                not isinstance(scale, (tuple, list))
+                or len(scale) != x.shape[0]
+                or not all(isinstance(f, (int, float)) and math.isfinite(f) for f in scale)
+            ):
                 raise ValueError(
-                    f"input_scale must have one factor per channel ({x.shape[0]}), "
-                    f"got {self.input_scale!r}"
+                    f"input_scale must have one finite factor per channel ({x.shape[0]}), "
+                    f"got {scale!r}"
                 )
-            scale = jnp.asarray(self.input_scale, x.dtype)
+            scale = jnp.asarray(scale, x.dtype)
             x = x * scale.reshape((-1,) + (1,) * ndim)
         if self.stencil:
             layers, c_in = [], x.shape[0]

@@ -53,5 +53,6 @@ def test_cnn_input_scale_multiplies_each_channel_before_the_network():
         expected = plain.apply(params, x * jnp.asarray(scale)[:, None, None], 0.0)
         np.testing.assert_allclose(scaled.apply(params, x, 0.0), expected, rtol=1e-6)
         assert not np.allclose(expected, plain.apply(params, x, 0.0))
-    with np.testing.assert_raises_regex(ValueError, "input_scale must have one factor"):
-        stso.CNN(3, input_scale=(1.0, 2.0)).init(jax.random.key(0), x, 0.0)
+    for bad in ((1.0, 2.0), 0.5, (1.0, 1.0, float("nan"), 1.0)):
+        with np.testing.assert_raises_regex(ValueError, "input_scale must have one finite"):
+            stso.CNN(3, input_scale=bad).init(jax.random.key(0), x, 0.0)
