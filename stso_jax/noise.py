@@ -66,9 +66,25 @@ def standard_normal(key: jax.Array, step, shape: tuple[int, ...], dtype=None) ->
     half = (size + 1) // 2
     counter = jax.lax.iota(jnp.uint32, half)
     step_word = jnp.full((half,), step, jnp.uint32)
-    a, b = threefry2x32(key_words(key), counter, step_word)
+    a, b = _one_kernel(*threefry2x32(key_words(key), counter, step_word))
     words = jnp.concatenate([a, b])[:size]
     return words_to_normal(words, dtype).reshape(shape)
+
+
+def _one_kernel(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(a, b)`` unchanged, as the two outputs of one reduction (of ``(word, 0)`` pairs).
+
+    XLA:CPU fuses each output word of the hash into its own kernel, each then computing all
+    20 rounds; a two-output reduction is one kernel that computes both. Measured on the heat2d
+    update: 3-6 % faster, the same bits.
+    """
+    zero = jnp.zeros_like(a)
+    return jax.lax.reduce(
+        (jnp.stack([a, zero], -1), jnp.stack([b, zero], -1)),
+        (jnp.uint32(0), jnp.uint32(0)),
+        lambda x, y: (x[0] + y[0], x[1] + y[1]),
+        (a.ndim,),
+    )
 
 
 def words_to_normal(words: jax.Array, dtype=None) -> jax.Array:
