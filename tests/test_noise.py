@@ -7,7 +7,7 @@ import pytest
 from jax.extend.random import threefry_2x32
 
 import stso_jax as stso
-from stso_jax.noise import standard_normal, threefry2x32
+from stso_jax.noise import key_words, standard_normal, threefry2x32, words_to_normal
 
 
 def test_threefry_matches_the_random123_known_answers_and_jax():
@@ -27,6 +27,22 @@ def test_threefry_matches_the_random123_known_answers_and_jax():
     x = jnp.asarray(rng.integers(0, 2**32, 200, dtype=np.uint64).astype(np.uint32))
     ours = threefry2x32(key, x[:100], x[100:])
     np.testing.assert_array_equal(np.concatenate(ours), threefry_2x32(key, x))
+
+
+def test_standard_normal_uses_the_hash_words_unchanged():
+    """standard_normal passes the hash's two words through a two-output reduction (one kernel
+    on XLA:CPU); compiled, node pair (2i, 2i+1)'s normals must still be those of the words of
+    counter (i, step), every bit."""
+    key, step, shape = jax.random.key(5), 11, (3, 7)  # 21 nodes: an odd count
+    got = jax.jit(lambda k: standard_normal(k, step, shape))(key)
+
+    @jax.jit
+    def plain(key):
+        counter = jnp.arange(11, dtype=jnp.uint32)
+        a, b = threefry2x32(key_words(key), counter, jnp.full((11,), step, jnp.uint32))
+        return words_to_normal(jnp.concatenate([a, b])[:21]).reshape(shape)
+
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(plain(key)))
 
 
 def test_standard_normal_moments_and_independence_across_steps_and_keys():
