@@ -157,6 +157,7 @@ def main(argv=None):
         "devices": work.n_devices,
         "cores": work.cores,
         "machine": f"{platform.processor() or platform.machine()} ({work.cores} cores)",
+        "cpu": cpu_model(),
         "jax": jax.__version__,
         "dtype": str(jax.numpy.zeros(()).dtype),
     }
@@ -167,6 +168,19 @@ def main(argv=None):
 
         result["baseline_median_ms"] = time_plain_update(work.config, work.n_rollouts, args.repeats)
     print(json.dumps(result))
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``), else ``platform.processor()``: timings of
+    different CPU models are not comparable."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def count_flops(entry, config, build_update, key):
