@@ -170,9 +170,9 @@ def main(argv=None):
     print(json.dumps(result))
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux ``/proc/cpuinfo``), else ``platform.processor()``: timings of
-    different CPU models are not comparable."""
+def cpu_model() -> str | None:
+    """The CPU's model name from Linux's ``/proc/cpuinfo`` (None elsewhere; ``machine`` still
+    names the architecture): timings of different CPU models are not comparable."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -180,7 +180,7 @@ def cpu_model() -> str:
                     return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
 
 
 def count_flops(entry, config, build_update, key):

@@ -5,14 +5,14 @@ Wiener increment on cell ``j`` over a step ``dt`` is ``dW_n(j) ~ Normal(0, dt / 
 independent over nodes, channels and steps (DESIGN.md §2). Refining the grid therefore raises
 the pointwise noise variance, as it must for space-time white noise.
 
-The increments of one rollout are a pure function of ``(key, step, node)``: the node pair
-``(2i, 2i+1)`` of step ``n`` is Threefry-2x32 (20 rounds; Salmon et al., SC'11 — the generator
-behind ``jax.random``) of the counter ``(i, n)`` under the rollout's key, mapped to two standard
-normals by a sign bit and ``sqrt(2) erfinv(m)`` of a 23-bit uniform ``m``
-(:func:`words_to_normal`). Hashing a counter needs no key splitting per step, and the unrolled
-hash fuses into one kernel: a step regenerates its noise (under ``jax.checkpoint``) for about a
-fifth of what ``jax.random.normal`` costs on a CPU, where noise generation would otherwise be
-the largest single cost of an update.
+The increments of one rollout are a pure function of ``(key, step, node)``: of ``M`` nodes
+(flattened), nodes ``i`` and ``ceil(M / 2) + i`` of step ``n`` get the two output words of
+Threefry-2x32 (20 rounds; Salmon et al., SC'11 — the generator behind ``jax.random``) of the
+counter ``(i, n)`` under the rollout's key, each mapped to a standard normal by a sign bit and
+``sqrt(2) erfinv(m)`` of a 23-bit uniform ``m`` (:func:`words_to_normal`). Hashing a counter
+needs no key splitting per step, and the unrolled hash runs as one kernel (:func:`_one_kernel`):
+a step draws its noise for about a fifth of what ``jax.random.normal`` costs on a CPU, where
+noise generation would otherwise be the largest single cost of an update.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def test_threefry_matches_the_random123_known_answers_and_jax():
 
 def test_standard_normal_uses_the_hash_words_unchanged():
     """standard_normal passes the hash's two words through a two-output reduction (one kernel
-    on XLA:CPU); compiled, node pair (2i, 2i+1)'s normals must still be those of the words of
+    on XLA:CPU); compiled, nodes i and 11 + i must still get the normals of the two words of
     counter (i, step), every bit."""
     key, step, shape = jax.random.key(5), 11, (3, 7)  # 21 nodes: an odd count
     got = jax.jit(lambda k: standard_normal(k, step, shape))(key)
