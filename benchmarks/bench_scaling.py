@@ -22,7 +22,7 @@ import statistics
 import subprocess
 import sys
 
-from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
+from stso_jax.config import DEFAULT_ESTIMATOR, ESTIMATORS
 
 BENCH_UPDATE = pathlib.Path(__file__).with_name("bench_update.py")
 

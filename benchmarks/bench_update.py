@@ -23,8 +23,7 @@ import statistics
 import time
 import types
 
-from stso_jax.config import parse_assignment
-from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
+from stso_jax.config import DEFAULT_ESTIMATOR, ESTIMATORS, parse_assignment
 
 
 def make_parser(description: str = __doc__.splitlines()[0]) -> argparse.ArgumentParser:

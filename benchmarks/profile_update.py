@@ -31,7 +31,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 
 from bench_update import make_parser, setup  # noqa: E402
 
-from stso_jax.rollout import STEP_SCOPES as PARTS  # noqa: E402
+from stso_jax.rollouts import STEP_SCOPES as PARTS  # noqa: E402
 
 # instructions whose time is that of the ops they contain (a while loop's is its body's)
 _CONTAINERS = re.compile(r"^(while|conditional|call)(\.\d+)?$")

@@ -1,127 +1,183 @@
 """stso_jax — stochastic spatio-temporal optimisation of policies and actuators for SPDEs.
 
-The public API, in the order data flows (DESIGN.md §1): grid and operators, SPDE kernels,
-noise, actuation, policies, costs, the problem, rollouts, the loss, the optimiser and the
-jitted update, and training (Trainer, train, evaluation).
+The public API, in the order data flows: grid and operators, SPDE kernels, noise, actuation,
+policies, costs, the problem, rollouts, the loss, the optimiser and the jitted update, and
+training, evaluation and runs. Every name is loaded on first use, so that ``import stso_jax``
+and the command line's ``--help``, ``stso list`` and ``stso show`` do not start JAX.
 """
 
-from stso_jax.actuation import (
-    AbstractActuation,
-    FootprintActuation,
-    GaussianActuation,
-    IndicatorActuation,
-    gram_matrix,
-    project,
-)
-from stso_jax.config import RunConfig, TrainConfig
-from stso_jax.cost import AbstractCost, TrackingCost, region_mask, region_tracking_cost
-from stso_jax.evaluation import Evaluation, evaluate
-from stso_jax.grid import Grid, Grid1D, Grid2D
-from stso_jax.hydrostat import HydrostatActuation
-from stso_jax.loss import ESTIMATORS, effective_sample_size, log_weights, objective
-from stso_jax.noise import cylindrical_increment
-from stso_jax.operators import (
-    biharmonic_simply_supported,
-    dense_matrix,
-    derivative,
-    laplacian,
-    second_derivative,
-)
-from stso_jax.optim import (
-    SNAP_MODES,
-    GridSnapState,
-    OptimizerConfig,
-    grid_snap,
-    keep_at_least,
-    make_optimizer,
-)
-from stso_jax.policies import CNN, MLP
-from stso_jax.problem import Design, Problem
-from stso_jax.rollout import Trajectory, batch_rollout, integrate, rollout
-from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver
-from stso_jax.spde import (
-    AbstractSPDE,
-    BurgersEquation,
-    EulerBernoulliBeam,
-    HeatEquation,
-    NagumoEquation,
-    SemilinearSPDE,
-    SoftLimb,
-    limb_grid,
-)
-from stso_jax.training import (
-    Trainer,
-    TrainResult,
-    TrainState,
-    configure_devices,
-    evaluate_run,
-    make_train,
-    train,
-)
-from stso_jax.update import make_loss, make_update
+from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib
+import typing
 
-__all__ = [
-    "Evaluation",
-    "RunConfig",
-    "TrainConfig",
-    "TrainResult",
-    "TrainState",
-    "Trainer",
-    "configure_devices",
-    "evaluate",
-    "evaluate_run",
-    "make_train",
-    "train",
-    "AbstractActuation",
-    "AbstractCost",
-    "AbstractSPDE",
-    "BurgersEquation",
-    "CNN",
-    "DenseImplicitSolver",
-    "Design",
-    "ESTIMATORS",
-    "EulerBernoulliBeam",
-    "FootprintActuation",
-    "GaussianActuation",
-    "Grid",
-    "Grid1D",
-    "Grid2D",
-    "GridSnapState",
-    "HeatEquation",
-    "HydrostatActuation",
-    "IndicatorActuation",
-    "MLP",
-    "NagumoEquation",
-    "OptimizerConfig",
-    "Problem",
-    "SNAP_MODES",
-    "SemilinearSPDE",
-    "SoftLimb",
-    "SeparableImplicitSolver",
-    "TrackingCost",
-    "Trajectory",
-    "batch_rollout",
-    "biharmonic_simply_supported",
-    "cylindrical_increment",
-    "dense_matrix",
-    "derivative",
-    "effective_sample_size",
-    "grid_snap",
-    "gram_matrix",
-    "integrate",
-    "keep_at_least",
-    "laplacian",
-    "limb_grid",
-    "log_weights",
-    "make_loss",
-    "make_optimizer",
-    "make_update",
-    "objective",
-    "project",
-    "region_mask",
-    "region_tracking_cost",
-    "rollout",
-    "second_derivative",
-]
+__version__ = "0.2.0"
+
+# public name -> the module that defines it
+_EXPORTS = {
+    # grids and finite differences
+    "Grid": "stso_jax.grid",
+    "Grid1D": "stso_jax.grid",
+    "Grid2D": "stso_jax.grid",
+    "biharmonic_simply_supported": "stso_jax.operators",
+    "dense_matrix": "stso_jax.operators",
+    "derivative": "stso_jax.operators",
+    "laplacian": "stso_jax.operators",
+    "second_derivative": "stso_jax.operators",
+    "DenseImplicitSolver": "stso_jax.solvers",
+    "SeparableImplicitSolver": "stso_jax.solvers",
+    # SPDEs
+    "AbstractSPDE": "stso_jax.spde",
+    "BurgersEquation": "stso_jax.spde",
+    "EulerBernoulliBeam": "stso_jax.spde",
+    "HeatEquation": "stso_jax.spde",
+    "NagumoEquation": "stso_jax.spde",
+    "SemilinearSPDE": "stso_jax.spde",
+    "SoftLimb": "stso_jax.spde",
+    "limb_grid": "stso_jax.spde",
+    "cylindrical_increment": "stso_jax.noise",
+    # actuation, policies, costs, the problem
+    "AbstractActuation": "stso_jax.actuation",
+    "FootprintActuation": "stso_jax.actuation",
+    "GaussianActuation": "stso_jax.actuation",
+    "IndicatorActuation": "stso_jax.actuation",
+    "gram_matrix": "stso_jax.actuation",
+    "project": "stso_jax.actuation",
+    "HydrostatActuation": "stso_jax.hydrostat",
+    "CNN": "stso_jax.policies",
+    "MLP": "stso_jax.policies",
+    "AbstractCost": "stso_jax.cost",
+    "TrackingCost": "stso_jax.cost",
+    "region_mask": "stso_jax.cost",
+    "region_tracking_cost": "stso_jax.cost",
+    "Design": "stso_jax.problem",
+    "Problem": "stso_jax.problem",
+    # rollouts, loss, optimiser, update
+    "Trajectory": "stso_jax.rollouts",
+    "batch_rollout": "stso_jax.rollouts",
+    "integrate": "stso_jax.rollouts",
+    "rollout": "stso_jax.rollouts",
+    "effective_sample_size": "stso_jax.loss",
+    "log_weights": "stso_jax.loss",
+    "objective": "stso_jax.loss",
+    "ESTIMATORS": "stso_jax.config",
+    "SNAP_MODES": "stso_jax.config",
+    "OptimizerConfig": "stso_jax.config",
+    "TrainConfig": "stso_jax.config",
+    "GridSnapState": "stso_jax.optim",
+    "grid_snap": "stso_jax.optim",
+    "keep_at_least": "stso_jax.optim",
+    "make_optimizer": "stso_jax.optim",
+    "make_loss": "stso_jax.update",
+    "make_update": "stso_jax.update",
+    # problems, training, evaluation, runs
+    "ProblemEntry": "stso_jax.problems.registry",
+    "register_problem": "stso_jax.problems.registry",
+    "Evaluation": "stso_jax.evaluation",
+    "evaluate": "stso_jax.evaluation",
+    "RunConfig": "stso_jax.training.run_config",
+    "TrainState": "stso_jax.training.core",
+    "make_train": "stso_jax.training.core",
+    "Trainer": "stso_jax.training.trainer",
+    "TrainResult": "stso_jax.training.trainer",
+    "configure_devices": "stso_jax.training.devices",
+    "Run": "stso_jax.training.run",
+    "evaluate_run": "stso_jax.training.run",
+    "load_run": "stso_jax.training.run",
+    "plot_run": "stso_jax.training.run",
+    "train": "stso_jax.training.run",
+}
+_SUBMODULES = (
+    "actuation",
+    "config",
+    "cost",
+    "evaluation",
+    "grid",
+    "hydrostat",
+    "loss",
+    "noise",
+    "operators",
+    "optim",
+    "plotting",
+    "policies",
+    "problem",
+    "problems",
+    "rollouts",
+    "sharding",
+    "solvers",
+    "spde",
+    "training",
+    "update",
+)
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    if name in _SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module 'stso_jax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__, *_SUBMODULES})
+
+
+if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names load on use
+    from stso_jax.actuation import (  # noqa: F401
+        AbstractActuation,
+        FootprintActuation,
+        GaussianActuation,
+        IndicatorActuation,
+        gram_matrix,
+        project,
+    )
+    from stso_jax.config import (  # noqa: F401
+        ESTIMATORS,
+        SNAP_MODES,
+        OptimizerConfig,
+        TrainConfig,
+    )
+    from stso_jax.cost import (  # noqa: F401
+        AbstractCost,
+        TrackingCost,
+        region_mask,
+        region_tracking_cost,
+    )
+    from stso_jax.evaluation import Evaluation, evaluate  # noqa: F401
+    from stso_jax.grid import Grid, Grid1D, Grid2D  # noqa: F401
+    from stso_jax.hydrostat import HydrostatActuation  # noqa: F401
+    from stso_jax.loss import effective_sample_size, log_weights, objective  # noqa: F401
+    from stso_jax.noise import cylindrical_increment  # noqa: F401
+    from stso_jax.operators import (  # noqa: F401
+        biharmonic_simply_supported,
+        dense_matrix,
+        derivative,
+        laplacian,
+        second_derivative,
+    )
+    from stso_jax.optim import GridSnapState, grid_snap, keep_at_least, make_optimizer  # noqa: F401
+    from stso_jax.policies import CNN, MLP  # noqa: F401
+    from stso_jax.problem import Design, Problem  # noqa: F401
+    from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
+    from stso_jax.rollouts import Trajectory, batch_rollout, integrate, rollout  # noqa: F401
+    from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver  # noqa: F401
+    from stso_jax.spde import (  # noqa: F401
+        AbstractSPDE,
+        BurgersEquation,
+        EulerBernoulliBeam,
+        HeatEquation,
+        NagumoEquation,
+        SemilinearSPDE,
+        SoftLimb,
+        limb_grid,
+    )
+    from stso_jax.training.core import TrainState, make_train  # noqa: F401
+    from stso_jax.training.devices import configure_devices  # noqa: F401
+    from stso_jax.training.run import Run, evaluate_run, load_run, plot_run, train  # noqa: F401
+    from stso_jax.training.run_config import RunConfig  # noqa: F401
+    from stso_jax.training.trainer import Trainer, TrainResult  # noqa: F401

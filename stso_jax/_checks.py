@@ -11,16 +11,25 @@ import numbers
 from collections.abc import Iterable
 
 
+class InputError(ValueError):
+    """Bad input to a command or a run (a config value, a path, a problem that does not
+    build): the command line prints it as one line and exits with status 2."""
+
+
+class NumericalError(RuntimeError):
+    """A run or an evaluation went numerically bad (NaN/Inf): exit status 1."""
+
+
 def positive(name: str, value: float) -> float:
     """Return ``value`` if it is a finite number > 0, else raise naming ``name``."""
-    if not _is_real(value) or not math.isfinite(value) or value <= 0:
+    if not is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return value
 
 
 def non_negative(name: str, value: float) -> float:
     """Return ``value`` if it is a finite number >= 0, else raise naming ``name``."""
-    if not _is_real(value) or not math.isfinite(value) or value < 0:
+    if not is_real(value) or not math.isfinite(value) or value < 0:
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     return value
 
@@ -29,6 +38,17 @@ def positive_int(name: str, value: int, minimum: int = 1) -> int:
     """Return ``value`` if it is an integer >= ``minimum``, else raise naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def bounded_int(name: str, value: int, low: int, high: int) -> int:
+    """Return ``value`` if it is an integer in ``[low, high]``, else raise naming ``name``."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Integral)
+        or not low <= value <= high
+    ):
+        raise ValueError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
     return int(value)
 
 
@@ -50,11 +70,12 @@ def init_box(low: float, high: float) -> None:
     """Raise unless ``0 <= init_low <= init_high <= 1`` (an initial-position box as fractions
     of the domain), naming the offending field."""
     for name, value in (("init_low", low), ("init_high", high)):
-        if not _is_real(value) or not 0.0 <= value <= 1.0:
+        if not is_real(value) or not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be in [0, 1], got {value!r}")
     if low > high:
         raise ValueError(f"init_low must be <= init_high, got {low} > {high}")
 
 
-def _is_real(value: object) -> bool:
+def is_real(value: object) -> bool:
+    """A real number that is not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool)

@@ -1,46 +1,104 @@
-"""The ``stso`` command: list problems, train, evaluate and plot runs.
+"""The ``stso`` command: list and show problems, train, evaluate and plot runs.
 
     stso list
-    stso train PROBLEM [--iterations N] [--rollouts R] [--seed S] [--out DIR]
-                       [--estimator pathwise|likelihood_ratio|naive|direct]
-                       [--snap virtual|round|none] [--set FIELD=VALUE ...] [--devices N]
-                       [--config FILE] [--resume DIR] [--force] [--no-eval] [--no-plot] [--quiet]
-    stso eval DIR [--rollouts R] [--seed S] [--checkpoint latest|best|STEP]
+    stso show PROBLEM
+    stso train PROBLEM [--out DIR] [--iterations N] [--rollouts R] [--seed S]
+                       [--estimator direct|pathwise|likelihood_ratio|naive]
+                       [--snap virtual|round|none] [--devices N] [--set FIELD=VALUE ...]
+                       [--force] [--no-eval] [--no-plot] [--quiet]
+    stso train --config FILE [--out DIR] [...]
+    stso train --resume DIR [--iterations N]
+    stso eval DIR [--rollouts R] [--seed S] [--checkpoint latest|best|STEP] [--overwrite]
     stso plot DIR
 
-Every field of the problem's config and of TrainConfig is settable with ``--set FIELD=VALUE``
-(VALUE is read as JSON, else taken as a string; lists become tuples). An invalid value exits
-with status 2 and one line naming the field and its allowed range. Exit status: 0 done,
-1 stopped on a NaN/Inf, 2 bad input, 130 interrupted by Ctrl-C or SIGTERM (a checkpoint is
-saved; continue with ``--resume DIR``).
+PROBLEM is a registered name (``stso list``) or a reference to a factory of one's own,
+``module:attr`` or ``path/to/file.py:attr``. ``--set FIELD=VALUE`` reaches every field of the
+problem's config and of the training config (``stso show PROBLEM`` lists them; VALUE is read
+as JSON, else taken as a string).
+
+Exit status: 0 done; 1 a numerical failure (training stopped on non-finite updates, or a
+non-finite evaluation); 2 bad input (one line names the field or file and what is allowed);
+74 an I/O failure (disk full, permission denied); 130 interrupted by SIGINT, SIGTERM or SIGHUP
+(a checkpoint is saved: continue with ``stso train --resume DIR``).
+
+``--help``, ``list`` and ``show`` do not start JAX.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
-import signal
 import sys
+import warnings
 
-EXIT_OK, EXIT_NON_FINITE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from stso_jax import _checks
+from stso_jax.config import ESTIMATORS, SNAP_MODES, describe_fields, parse_assignment
+
+EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
+FLAGS = ("iterations", "rollouts", "seed", "estimator", "snap", "devices")
 
 
 class UsageError(Exception):
-    """Bad input: printed as one line, exit status 2."""
+    """Bad input found by the command line itself: one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line (``stso train: error: ...``), exit status 2."""
+
+    def error(self, message):
+        text = " ".join(message.split())
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="stso", description="Stochastic spatio-temporal optimisation of SPDE control."
+    parser = _Parser(
+        prog="stso",
+        description="Stochastic spatio-temporal optimisation: co-design a feedback policy and "
+        "its actuators for a stochastic PDE.",
+        epilog="Exit status: 0 done, 1 numerical failure, 2 bad input, 74 I/O failure, 130 "
+        "interrupted (a checkpoint is saved).",
     )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    commands.add_parser("list", help="the registered problems")
+    commands = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=_Parser
+    )
+    commands.add_parser("list", help="the registered problems, with their descriptions")
+    show = commands.add_parser(
+        "show", help="a problem's config and training fields: type, default, meaning"
+    )
+    show.add_argument("problem", metavar="PROBLEM", help="a name (stso list) or module:attr")
 
-    train = commands.add_parser("train", help="train a problem into a run directory")
-    train.add_argument("problem", nargs="?", help="registered problem name (see stso list)")
-    for flag in ("iterations", "rollouts", "seed", "estimator", "snap", "devices"):
-        train.add_argument(f"--{flag}", metavar=flag.upper(), help=f"sets {flag}")
-    train.add_argument("--out", metavar="DIR", help="run directory (default runs/PROBLEM)")
+    train = commands.add_parser(
+        "train",
+        help="train a problem into a run directory",
+        description="Train a problem into a run directory, evaluate the final design on "
+        "held-out noise and draw the figures. Defaults are the problem's (stso show PROBLEM).",
+    )
+    train.add_argument(
+        "problem",
+        nargs="?",
+        metavar="PROBLEM",
+        help="a registered name (stso list), module:attr or path/to/file.py:attr",
+    )
+    train.add_argument("--out", metavar="DIR", help="run directory (default: runs/PROBLEM)")
+    train.add_argument(
+        "--iterations", metavar="N", help="optimisation steps (default: the problem's)"
+    )
+    train.add_argument("--rollouts", metavar="R", help="rollouts per step (default: the problem's)")
+    train.add_argument("--seed", metavar="S", help="seed of the run (default: 0)")
+    train.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        help="gradient estimator (default: the problem's, usually direct)",
+    )
+    train.add_argument(
+        "--snap", choices=SNAP_MODES, help="grid snap of actuator positions (default: virtual)"
+    )
+    train.add_argument(
+        "--devices",
+        metavar="N",
+        help="devices to split the rollouts over (default: as many cores as divide ROLLOUTS)",
+    )
     train.add_argument(
         "--set",
         dest="assignments",
@@ -48,20 +106,29 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[],
         metavar="FIELD=VALUE",
-        help="set any problem or training config field (VALUE as JSON)",
+        help="set any problem or training field (VALUE as JSON); stso show PROBLEM lists them",
     )
-    train.add_argument("--config", metavar="FILE", help="a run's config.json to start from")
+    train.add_argument("--config", metavar="FILE", help="start from a run's config.json")
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
-    train.add_argument("--force", action="store_true", help="overwrite an existing run")
+    train.add_argument("--force", action="store_true", help="overwrite the run in DIR")
     train.add_argument("--no-eval", action="store_true", help="skip evaluation and figures")
     train.add_argument("--no-plot", action="store_true", help="skip the figures")
-    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--quiet", action="store_true", help="no progress output")
 
-    evaluate = commands.add_parser("eval", help="evaluate a run on fresh noise")
+    evaluate = commands.add_parser(
+        "eval",
+        help="evaluate a run on fresh noise",
+        description="Evaluate a run's design on an evaluation noise stream of its seed and "
+        "write DIR/eval-seedS[...].json and .npz beside the training's results.",
+    )
     evaluate.add_argument("dir", metavar="DIR")
     evaluate.add_argument("--rollouts", metavar="R", help="default: the run's eval_rollouts")
-    evaluate.add_argument("--seed", metavar="S", default="0", help="evaluation noise stream")
-    evaluate.add_argument("--checkpoint", default="latest", help="latest, best or a step")
+    evaluate.add_argument("--seed", metavar="S", default="0", help="evaluation stream (default: 0)")
+    evaluate.add_argument(
+        "--checkpoint", default="latest", help="latest, best or a step (default: latest)"
+    )
+    evaluate.add_argument("--overwrite", action="store_true", help="replace an earlier result")
+    evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 
     plot = commands.add_parser("plot", help="draw a run's figures into DIR/figures")
     plot.add_argument("dir", metavar="DIR")
@@ -69,44 +136,77 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
     try:
-        return {"list": cmd_list, "train": cmd_train, "eval": cmd_eval, "plot": cmd_plot}[
-            args.command
-        ](args)
-    except (UsageError, ValueError) as error:
-        print(f"stso {args.command}: error: {_one_line(error)}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"stso {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        args = build_parser().parse_args(argv)
+    except SystemExit as done:  # --help (0) or a usage error (2), already printed
+        return done.code if isinstance(done.code, int) else EXIT_USAGE
+    command = {
+        "list": cmd_list,
+        "show": cmd_show,
+        "train": cmd_train,
+        "eval": cmd_eval,
+        "plot": cmd_plot,
+    }[args.command]
+    with warnings.catch_warnings():
+        warnings.showwarning = _warning_line
+        try:
+            return command(args)
+        except BrokenPipeError:  # stdout closed early (``stso show x | head``): not an error
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+            return EXIT_OK
+        except (UsageError, _checks.InputError) as error:
+            return _fail(args, error, EXIT_USAGE)
+        except OSError as error:
+            return _fail(args, error, EXIT_IO, "I/O error: ")
+        except KeyboardInterrupt:
+            return _fail(args, "interrupted", EXIT_INTERRUPTED)
+        except _checks.NumericalError as error:
+            return _fail(args, error, EXIT_NUMERICAL)
 
 
 def cmd_list(args) -> int:
-    from stso_jax import problems
+    from stso_jax.problems import registry
 
-    names = problems.names()
+    names = registry.names()
     width = max((len(n) for n in names), default=0)
     for name in names:
-        print(f"{name:<{width}}  {problems.get(name).description}")
+        print(f"{name:<{width}}  {registry.get(name).description}")
+    return EXIT_OK
+
+
+def cmd_show(args) -> int:
+    from stso_jax.training.run_config import RunConfig
+
+    run_config = _inputs(lambda: RunConfig.default(args.problem))
+    entry = run_config.entry
+    print(f"{entry.name}: {entry.description}")
+    for title, config in (
+        (f"problem fields ({entry.config_type.__name__})", run_config.problem_config),
+        ("training fields", run_config.train),
+    ):
+        fields = describe_fields(config)
+        print(f"\n{title}:")
+        width = max(len(f.name) for f in fields)
+        for f in fields:
+            default = _show_value(f.default)
+            print(f"  {f.name:<{width}}  {f.type} = {default}")
+            if f.doc:
+                print(f"  {'':<{width}}    {f.doc}")
     return EXIT_OK
 
 
 def cmd_train(args) -> int:
-    from stso_jax.config import RunConfig, parse_assignment
-    from stso_jax.training.devices import configure_devices
-    from stso_jax.training.run import resumed_config
+    from stso_jax.training.run_config import RunConfig
 
     overrides = {}
-    for flag in ("iterations", "rollouts", "seed", "estimator", "snap", "devices"):
+    for flag in FLAGS:
         value = getattr(args, flag)
         if value is not None:
             overrides[flag] = parse_assignment(f"{flag}={value}")[1]
     for group in args.assignments:
         for item in group:
-            field, value = parse_assignment(item)
+            field, value = _inputs(lambda item=item: parse_assignment(item))
             overrides[field] = value
-
     if args.resume is not None:
         if args.force:
             raise UsageError("--resume and --force exclude each other")
@@ -116,12 +216,17 @@ def cmd_train(args) -> int:
             raise UsageError("--config cannot be combined with --resume (the run has its own)")
         out = pathlib.Path(args.resume)
         stored = out / "config.json"
-        if not stored.exists():
+        if not stored.is_file():
             raise UsageError(f"cannot resume: {stored} does not exist")
-        run_config = resumed_config(RunConfig.load(stored), args.problem, overrides)
+        run_config = _inputs(lambda: RunConfig.load(stored))
+        if run_config.problem is None:
+            raise UsageError(_object_run(out))
+        options = dict(problem=args.problem or run_config.problem, resume=True, **overrides)
     else:
         if args.config is not None:
-            run_config = RunConfig.load(args.config)
+            run_config = _inputs(lambda: RunConfig.load(args.config))
+            if run_config.problem is None:
+                raise UsageError(_object_run(args.config))
             if args.problem is not None and args.problem != run_config.problem:
                 raise UsageError(
                     f"problem {args.problem!r} differs from {run_config.problem!r} in {args.config}"
@@ -129,89 +234,134 @@ def cmd_train(args) -> int:
         elif args.problem is None:
             raise UsageError("train needs a PROBLEM (see stso list) or --config FILE")
         else:
-            run_config = RunConfig.default(args.problem)
-        run_config = run_config.with_overrides(overrides)
-        out = pathlib.Path(args.out or f"runs/{run_config.problem}")
-        from stso_jax.training.run_dir import RunDirectory
-
-        RunDirectory(out).prepare(force=args.force)  # refuse before any compilation
-
-    configure_devices(run_config.train.rollouts, run_config.train.devices)
+            run_config = _inputs(lambda: RunConfig.default(args.problem))
+        run_config = _inputs(lambda: run_config.with_overrides(overrides))
+        out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
+        options = dict(
+            problem=run_config.problem,
+            config=run_config.train,
+            problem_config=run_config.problem_config,
+            force=args.force,
+        )
+    # the engine loads here, so that --help, list and show never start JAX
     from stso_jax.training.run import train
 
-    # SIGTERM (a scheduler's preemption, `kill`) is handled like Ctrl-C: checkpoint, exit 130
-    signal.signal(signal.SIGTERM, _interrupt)
-
-    options = dict(
+    result = train(
         out=out,
         progress=not args.quiet,
         evaluate_after=not args.no_eval,
         plot=not (args.no_plot or args.no_eval),
+        **options,
     )
-    if args.resume is not None:
-        result = train(
-            run_config.problem, resume=True, iterations=run_config.train.iterations, **options
-        )
-    else:
-        result = train(
-            run_config.problem,
-            run_config.train,
-            problem_config=run_config.problem_config,
-            force=args.force,
-            **options,
-        )
     if result.status == "interrupted":
         print(f"stso train: {result.message}; continue with: stso train --resume {out}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":
         print(f"stso train: error: {result.message}", file=sys.stderr)
-        return EXIT_NON_FINITE
+        return EXIT_NUMERICAL
     print(f"stso train: {result.message}; run directory {out}")
-    if result.summary is not None:
+    if result.summary is not None and "state_cost_controlled_mean" in result.summary:
         _print_summary(result.summary)
     return EXIT_OK
 
 
 def cmd_eval(args) -> int:
-    from stso_jax import _checks
-    from stso_jax.config import parse_assignment
-    from stso_jax.training.devices import configure_devices
-    from stso_jax.training.run import evaluate_run
-
     rollouts = None
     if args.rollouts is not None:
         rollouts = _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1])
-    seed = _checks.positive_int("seed", parse_assignment(f"s={args.seed}")[1], minimum=0)
+    seed = _inputs(
+        lambda: _checks.bounded_int("seed", parse_assignment(f"s={args.seed}")[1], 0, 2**32 - 1)
+    )
     checkpoint = args.checkpoint
     if checkpoint not in ("latest", "best"):
-        checkpoint = _checks.positive_int("checkpoint", parse_assignment(f"c={checkpoint}")[1], 0)
-    from stso_jax.config import RunConfig
+        checkpoint = _inputs(
+            lambda: _checks.positive_int("checkpoint", parse_assignment(f"c={checkpoint}")[1], 0)
+        )
+    _check_run_dir(args.dir)
+    # the engine loads here, so that --help, list and show never start JAX
+    from stso_jax.training.run import evaluate_run
 
-    run_config = _load_config(args.dir, RunConfig)
-    configure_devices(rollouts or run_config.train.eval_rollouts, run_config.train.devices)
-    summary = evaluate_run(args.dir, rollouts=rollouts, seed=seed, checkpoint=checkpoint)
+    summary = evaluate_run(
+        args.dir,
+        rollouts=rollouts,
+        seed=seed,
+        checkpoint=checkpoint,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
     _print_summary(summary)
+    print(f"written to {summary['path']} (training results unchanged)")
     return EXIT_OK
 
 
 def cmd_plot(args) -> int:
-    from stso_jax.config import RunConfig
-    from stso_jax.training.devices import configure_devices
-
-    run_config = _load_config(args.dir, RunConfig)
-    configure_devices(run_config.train.eval_rollouts, run_config.train.devices)
-    from stso_jax.plotting import plot_run
+    _check_run_dir(args.dir)
+    # the engine loads here, so that --help, list and show never start JAX
+    from stso_jax.training.run import plot_run
 
     for path in plot_run(args.dir):
         print(path)
     return EXIT_OK
 
 
-def _load_config(directory, run_config_type):
+# -- helpers --------------------------------------------------------------------------------
+
+
+def _check_run_dir(directory) -> None:
+    from stso_jax.training.run_config import RunConfig
+
     path = pathlib.Path(directory) / "config.json"
-    if not path.exists():
+    if not path.is_file():
         raise UsageError(f"{directory} is not a run directory (no config.json)")
-    return run_config_type.load(path)
+    if _inputs(lambda: RunConfig.load(path)).problem is None:
+        raise UsageError(_object_run(directory))
+
+
+def _object_run(where) -> str:
+    return (
+        f"{where} is a run of a Problem object made in Python, which the command line cannot "
+        "rebuild: use stso_jax.evaluate_run / plot_run / train(..., resume=True) with the same "
+        "object, or train from a factory (stso train my_file.py:build)"
+    )
+
+
+def _default_dir(problem: str) -> str:
+    tail = problem.rpartition(":")[2] if ":" in problem else problem
+    stem = pathlib.Path(problem.rpartition(":")[0]).stem if ":" in problem else ""
+    return f"{stem}-{tail}" if stem else tail
+
+
+def _inputs(thunk):
+    try:
+        return thunk()
+    except ValueError as error:
+        raise _checks.InputError(str(error)) from error
+
+
+def _fail(args, error, status: int, prefix: str = "") -> int:
+    text = " ".join(str(error).split())
+    if status == EXIT_INTERRUPTED:
+        print(f"stso {args.command}: {text}", file=sys.stderr)
+    else:
+        print(f"stso {args.command}: error: {prefix}{text}", file=sys.stderr)
+    return status
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    text = " ".join(str(message).split())
+    try:
+        print(f"stso: warning: {text}", file=sys.stderr)
+    except OSError:
+        pass
+
+
+def _show_value(value) -> str:
+    import json
+
+    try:
+        return json.dumps(value)
+    except TypeError:
+        return repr(value)
 
 
 def _print_summary(summary: dict) -> None:
@@ -232,14 +382,6 @@ def _print_summary(summary: dict) -> None:
         f"control effort {summary['control_effort_mean']:.4g}; actuators at {positions} "
         f"after {summary['iterations']} iterations ({summary['estimator']})"
     )
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def _one_line(error: Exception) -> str:
-    return " ".join(str(error).split())
 
 
 if __name__ == "__main__":

@@ -1,56 +1,105 @@
-"""The training configuration: how long, how many rollouts, which estimator, which rates.
+"""Configs as frozen dataclasses: the training config, and the machinery every config shares.
 
-A problem's physical and task parameters live in its own config dataclass
-(:mod:`stso_jax.problems`); this one is shared by every problem, and each registered problem
-overrides its defaults (``ProblemEntry.train_defaults``). :class:`RunConfig` is the two
-together with the problem's name — a run's ``config.json`` — and the helpers below turn config
-dataclasses into JSON and back and apply ``--set FIELD=VALUE`` overrides by field name.
+A config is a frozen dataclass whose fields are typed and have defaults; it validates itself in
+``__post_init__`` with a ``ValueError`` that names the field and its allowed range. The
+functions here turn such dataclasses into JSON and back (:func:`to_dict`, :func:`from_dict`),
+set fields by name from ``--set FIELD=VALUE`` (:func:`with_overrides`, dotted names reach nested
+configs: ``optimizer.b2``), and list the fields with their types, defaults and one-line docs
+(:func:`describe_fields`, what ``stso show`` prints).
+
+This module and :class:`TrainConfig` import no JAX, so the command line can read and check a
+config, and answer ``--help``, ``stso list`` and ``stso show``, without starting it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import pathlib
+import math
+import re
 import types
 import typing
 from typing import Any
 
 from stso_jax import _checks
-from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS
-from stso_jax.optim import SNAP_MODES, OptimizerConfig
+
+ESTIMATORS = ("direct", "pathwise", "likelihood_ratio", "naive")
+DEFAULT_ESTIMATOR = "direct"
+SNAP_MODES = ("virtual", "round", "none")
+# Training keys fold in the iteration (a uint32) and the rollout index; seeds go to
+# jax.random.key (a signed 64-bit integer).
+MAX_SEED = 2**63 - 1
+MAX_ITERATIONS = 2**31 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerConfig:
+    """Adam per parameter group of the design, the grid snap of positions, the width floor.
+
+    Attributes:
+        policy_lr: policy learning rate (>= 0; 0 freezes the policy).
+        position_lr: actuator position learning rate, length units per step (>= 0; 0 freezes).
+        width_lr: actuator width learning rate (>= 0; 0 freezes the widths).
+        snap: grid snap of positions: ``virtual`` (a continuous shadow position, the paper's
+            §6.3), ``round`` (round after each step) or ``none``.
+        min_width: smallest actuator width (> 0), null for half the smallest grid spacing.
+        b1: Adam's first-moment decay rate, in [0, 1).
+        b2: Adam's second-moment decay rate, in [0, 1).
+    """
+
+    policy_lr: float = 1e-3
+    position_lr: float = 1e-2
+    width_lr: float = 0.0
+    snap: str = "virtual"
+    min_width: float | None = None
+    b1: float = 0.9
+    b2: float = 0.999
+
+    def __post_init__(self):
+        for name in ("policy_lr", "position_lr", "width_lr"):
+            _checks.non_negative(name, getattr(self, name))
+        _checks.one_of("snap", self.snap, SNAP_MODES)
+        if self.min_width is not None:
+            _checks.positive("min_width", self.min_width)
+        for name in ("b1", "b2"):
+            value = getattr(self, name)
+            if not _checks.is_real(value) or not 0.0 <= value < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Training hyper-parameters, validated at construction.
+    """Training hyper-parameters shared by every problem (each problem overrides defaults).
 
     Attributes:
-        iterations: optimisation steps K (>= 1).
-        rollouts: rollouts per step R (>= 1; a multiple of the device count).
-        seed: integer seed of the run; training, evaluation and initialisation keys are
-            disjoint streams derived from it.
-        estimator: ``pathwise``, ``likelihood_ratio``, ``naive`` or ``direct``.
-        snap: ``virtual``, ``round`` or ``none`` (grid snap of actuator positions).
-        policy_lr, position_lr, width_lr: Adam learning rates (>= 0; 0 freezes the group).
-        min_width: smallest actuator width (> 0), None for half the grid spacing.
-        remat: rematerialise each time step in the backward pass.
-        devices: devices to split the rollouts over, None for all.
-        eval_every: iterations between evaluations on held-out noise (0: only at the end).
-        eval_rollouts: rollouts of each evaluation (>= 1).
+        iterations: optimisation steps (>= 1).
+        rollouts: rollouts per step (>= 1; split over the devices, so a multiple of their
+            count).
+        seed: integer seed of the run (0 to 2^63 - 1); the keys of initialisation, training,
+            validation and evaluation are disjoint streams derived from it.
+        estimator: gradient estimator: ``direct`` (backpropagation of mean(J + P/2)),
+            ``pathwise`` or ``likelihood_ratio`` (the paper's), ``naive`` (diverges; kept to
+            show why).
+        optimizer: learning rates, Adam's decay rates, grid snap and width floor.
+        max_skips: consecutive updates with a non-finite loss or gradient that are skipped
+            (each halving the learning rates) before the run stops (>= 0; 0 stops at the
+            first).
+        remat: recompute each time step in the backward pass (memory O(steps x state)).
+        devices: devices to split the rollouts over (>= 1), null for the largest count the
+            machine has that divides ``rollouts``.
+        eval_every: iterations between validation evaluations during training (>= 0; 0 for
+            none).
+        eval_rollouts: rollouts of each held-out evaluation (>= 1).
         checkpoint_every: iterations between checkpoints (>= 1).
-        keep_checkpoints: how many recent checkpoints to keep besides the best (>= 1).
+        keep_checkpoints: recent checkpoints kept besides the best (>= 1).
     """
 
     iterations: int = 400
     rollouts: int = 200
     seed: int = 0
     estimator: str = DEFAULT_ESTIMATOR
-    snap: str = "virtual"
-    policy_lr: float = 1e-3
-    position_lr: float = 1e-2
-    width_lr: float = 0.0
-    min_width: float | None = None
+    optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    max_skips: int = 5
     remat: bool = True
     devices: int | None = None
     eval_every: int = 0
@@ -59,50 +108,38 @@ class TrainConfig:
     keep_checkpoints: int = 3
 
     def __post_init__(self):
-        _checks.positive_int("iterations", self.iterations)
+        _checks.bounded_int("iterations", self.iterations, 1, MAX_ITERATIONS)
         _checks.positive_int("rollouts", self.rollouts)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        _checks.bounded_int("seed", self.seed, 0, MAX_SEED)
         _checks.one_of("estimator", self.estimator, ESTIMATORS)
-        _checks.one_of("snap", self.snap, SNAP_MODES)
+        if not isinstance(self.optimizer, OptimizerConfig):
+            raise ValueError(f"optimizer must be an OptimizerConfig, got {self.optimizer!r}")
+        _checks.positive_int("max_skips", self.max_skips, minimum=0)
+        if not isinstance(self.remat, bool):
+            raise ValueError(f"remat must be true or false, got {self.remat!r}")
         if self.devices is not None:
             _checks.positive_int("devices", self.devices)
-        if (
-            isinstance(self.eval_every, bool)
-            or not isinstance(self.eval_every, int)
-            or (self.eval_every < 0)
-        ):
-            raise ValueError(f"eval_every must be an integer >= 0, got {self.eval_every!r}")
+        _checks.positive_int("eval_every", self.eval_every, minimum=0)
         _checks.positive_int("eval_rollouts", self.eval_rollouts)
         _checks.positive_int("checkpoint_every", self.checkpoint_every)
         _checks.positive_int("keep_checkpoints", self.keep_checkpoints)
-        _ = self.optimizer  # validates the learning rates and min_width
-
-    @property
-    def optimizer(self) -> OptimizerConfig:
-        """The optimiser part of this config."""
-        return OptimizerConfig(
-            policy_lr=self.policy_lr,
-            position_lr=self.position_lr,
-            width_lr=self.width_lr,
-            snap=self.snap,
-            min_width=self.min_width,
-        )
 
 
-# -- JSON round trip and overrides ----------------------------------------------------------
+# -- JSON round trip ------------------------------------------------------------------------
 
 
-def config_to_dict(config) -> dict:
-    """A config dataclass as a JSON-ready dict (tuples become lists when dumped)."""
+def to_dict(config) -> dict:
+    """A config dataclass as a JSON-ready dict (nested configs become dicts, tuples lists when
+    dumped)."""
     return dataclasses.asdict(config)
 
 
-def config_from_dict(config_type: type, data: dict):
-    """Rebuild ``config_type`` from :func:`config_to_dict` output (JSON lists become tuples).
+def from_dict(config_type: type, data: dict):
+    """Rebuild ``config_type`` from :func:`to_dict` output (JSON lists become tuples).
 
-    Values are checked against the field annotations (see :func:`coerce_field`), then the
-    dataclass validates ranges itself; both raise ``ValueError`` naming the field.
+    Values are checked against the field annotations (:func:`coerce_field`), then the dataclass
+    validates ranges itself; both raise ``ValueError`` naming the field. Fields left out take
+    their defaults.
     """
     if not isinstance(data, dict):
         raise ValueError(f"{config_type.__name__} must be a JSON object, got {data!r}")
@@ -110,7 +147,7 @@ def config_from_dict(config_type: type, data: dict):
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(
-            f"unknown {config_type.__name__} field(s) {', '.join(unknown)}; "
+            f"unknown {config_type.__name__} field(s) {', '.join(map(str, unknown))}; "
             f"known: {', '.join(sorted(known))}"
         )
     hints = typing.get_type_hints(config_type)
@@ -120,12 +157,24 @@ def config_from_dict(config_type: type, data: dict):
 def coerce_field(name: str, hint, value):
     """``value`` (parsed from JSON) as the annotated type ``hint`` of field ``name``.
 
-    Lists become tuples, an integer becomes a float where a float is expected; a value of the
-    wrong kind raises ``ValueError`` naming the field. Annotations other than ``bool``, ``int``,
-    ``float``, ``str``, ``None``, unions and ``tuple[...]`` pass the value through unchecked.
+    Lists become tuples, an integer becomes a float where a float is expected, a dict becomes
+    a nested config dataclass; a value of the wrong kind raises ``ValueError`` naming the
+    field. Annotations other than ``bool``, ``int``, ``float``, ``str``, ``None``, unions,
+    ``tuple[...]``, ``dict[...]`` and dataclasses pass the value through unchecked.
     """
     if hint is Any:
         return _tuples(value)
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        if isinstance(value, hint):
+            return value
+        if not isinstance(value, dict):
+            raise ValueError(
+                f"{name} must be a JSON object of {hint.__name__} fields, got {value!r}"
+            )
+        try:
+            return from_dict(hint, value)
+        except ValueError as error:
+            raise ValueError(f"{name}.{error}") from None
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(hint)
@@ -142,7 +191,7 @@ def coerce_field(name: str, hint, value):
         raise (
             errors[0]
             if len(errors) == 1
-            else ValueError(f"{name} must be {_describe(hint)}, got {value!r}")
+            else ValueError(f"{name} must be {describe_type(hint)}, got {value!r}")
         )
     if hint is type(None):
         if value is not None:
@@ -159,6 +208,8 @@ def coerce_field(name: str, hint, value):
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ValueError(f"{name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -166,14 +217,38 @@ def coerce_field(name: str, hint, value):
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ValueError(f"{name} must be a list ({_describe(hint)}), got {value!r}")
+            raise ValueError(f"{name} must be a list ({describe_type(hint)}), got {value!r}")
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(coerce_field(name, args[0], v) for v in value)
         if args and len(args) != len(value):
             raise ValueError(f"{name} must have {len(args)} entries, got {value!r}")
         return tuple(coerce_field(name, a, v) for a, v in zip(args or [Any] * len(value), value))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{name} must be a JSON object ({describe_type(hint)}), got {value!r}")
+        key_type, value_type = typing.get_args(hint) or (Any, Any)
+        return {
+            coerce_field(name, key_type, k): coerce_field(f"{name}.{k}", value_type, v)
+            for k, v in value.items()
+        }
     return _tuples(value)
+
+
+def load_json_object(path, what: str = "config") -> dict:
+    """The JSON object in file ``path``; ``ValueError`` naming the file if it cannot be read,
+    is not JSON or is not an object."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{what} {path} cannot be read as JSON: {error}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{what} {path} must hold a JSON object, got {type(data).__name__}")
+    return data
+
+
+# -- overrides by field name ----------------------------------------------------------------
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -189,104 +264,139 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return field, _tuples(value)
 
 
-@dataclasses.dataclass(frozen=True)
-class RunConfig:
-    """Everything that defines a run: the problem's name and config, and the TrainConfig.
+def field_paths(config_type: type, prefix: str = "") -> list[str]:
+    """Dotted names of every leaf field of a (nested) config dataclass, in declaration order."""
+    hints = typing.get_type_hints(config_type)
+    paths = []
+    for field in dataclasses.fields(config_type):
+        hint = hints.get(field.name)
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            paths += field_paths(hint, f"{prefix}{field.name}.")
+        else:
+            paths.append(prefix + field.name)
+    return paths
 
-    ``config.json`` of a run directory is :meth:`to_dict`; ``stso train --config FILE``
-    rebuilds the run from it with :meth:`load`. A problem config field that a stored run
-    predates takes the value in the config type's ``LEGACY_VALUES`` (``{field: value}``, a
-    class attribute), the one the run was made with, and else its default.
 
-    Attributes:
-        problem: registered problem name.
-        problem_config: an instance of the problem's config dataclass.
-        train: the training config.
+def resolve_path(config_type: type, name: str) -> str | None:
+    """The dotted field path ``name`` means in ``config_type``: itself if it is one, else the
+    one leaf whose last part is ``name`` (``policy_lr`` -> ``optimizer.policy_lr``); None if
+    there is none or more than one."""
+    paths = field_paths(config_type)
+    if name in paths:
+        return name
+    matches = [p for p in paths if p.rsplit(".", 1)[-1] == name]
+    return matches[0] if len(matches) == 1 else None
+
+
+def with_overrides(config, overrides: dict[str, Any]):
+    """``config`` with fields set by dotted path (as :func:`resolve_path` reads them).
+
+    Raises ``ValueError`` naming the field for an unknown name, a value of the wrong kind or
+    one out of range.
     """
+    values = to_dict(config)
+    for name, value in overrides.items():
+        path = resolve_path(type(config), name)
+        if path is None:
+            raise ValueError(
+                f"unknown field {name!r}; {type(config).__name__} fields: "
+                f"{', '.join(field_paths(type(config)))}"
+            )
+        *parents, leaf = path.split(".")
+        target = values
+        for part in parents:
+            target = target[part]
+        target[leaf] = value
+    return from_dict(type(config), values)
 
-    problem: str
-    problem_config: Any
-    train: TrainConfig
 
-    @classmethod
-    def default(cls, problem: str) -> RunConfig:
-        """The problem's default config and its registered training defaults."""
-        from stso_jax import problems
+# -- descriptions (stso show) ---------------------------------------------------------------
 
-        entry = problems.get(problem)
-        train = config_from_dict(TrainConfig, entry.train_defaults)
-        return cls(problem, entry.config_type(), train)
 
-    def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
-        """Set fields by name; each name is a field of the problem config or of TrainConfig.
+@dataclasses.dataclass(frozen=True)
+class FieldInfo:
+    """One leaf field of a config: dotted ``name``, ``type`` as text, ``default`` value and the
+    one-line ``doc`` from the class docstring's ``Attributes:`` section."""
 
-        Raises ``ValueError`` naming the field for an unknown name, a value of the wrong kind
-        or one out of range.
-        """
-        problem_fields = {f.name for f in dataclasses.fields(self.problem_config)}
-        train_fields = {f.name for f in dataclasses.fields(TrainConfig)}
-        problem_values = config_to_dict(self.problem_config)
-        train_values = config_to_dict(self.train)
-        for name, value in overrides.items():
-            if name in problem_fields and name in train_fields:
-                raise ValueError(f"{name} is a field of both {self.problem} and TrainConfig")
-            if name in problem_fields:
-                problem_values[name] = value
-            elif name in train_fields:
-                train_values[name] = value
-            else:
-                raise ValueError(
-                    f"unknown field {name!r}; {self.problem} fields: "
-                    f"{', '.join(sorted(problem_fields))}; training fields: "
-                    f"{', '.join(sorted(train_fields))}"
-                )
-        return RunConfig(
-            self.problem,
-            config_from_dict(type(self.problem_config), problem_values),
-            config_from_dict(TrainConfig, train_values),
+    name: str
+    type: str
+    default: Any
+    doc: str
+
+
+def describe_fields(config, prefix: str = "") -> list[FieldInfo]:
+    """Every leaf field of the config instance ``config`` with its current value as default."""
+    config_type = type(config)
+    hints = typing.get_type_hints(config_type)
+    docs = attribute_docs(config_type)
+    out = []
+    for field in dataclasses.fields(config_type):
+        hint = hints.get(field.name, Any)
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            out += describe_fields(value, f"{prefix}{field.name}.")
+        else:
+            out.append(
+                FieldInfo(prefix + field.name, describe_type(hint), value, docs.get(field.name, ""))
+            )
+    return out
+
+
+def attribute_docs(config_type: type) -> dict[str, str]:
+    """``{field: text}`` from the ``Attributes:`` sections of the class's docstring and its
+    bases' (Google style; ``a, b: text`` documents both; continuation lines are joined; a
+    class's own text wins over its bases')."""
+    out: dict[str, str] = {}
+    for cls in reversed(config_type.__mro__):
+        if "__doc__" in cls.__dict__ and dataclasses.is_dataclass(cls):
+            out.update(_attribute_section(cls.__doc__ or ""))
+    return out
+
+
+def _attribute_section(doc: str) -> dict[str, str]:
+    lines = doc.splitlines()
+    out: dict[str, str] = {}
+    inside, current, indent = False, None, None
+    for line in lines:
+        stripped = line.strip()
+        if stripped == "Attributes:":
+            inside, current, indent = True, None, None
+            continue
+        if not inside:
+            continue
+        if not stripped:
+            current = None
+            continue
+        this_indent = len(line) - len(line.lstrip())
+        if indent is None:
+            indent = this_indent
+        if this_indent < indent:
+            break
+        match = re.match(r"^([\w, ]+):\s*(.*)$", stripped)
+        if this_indent == indent and match:
+            names = [n.strip() for n in match.group(1).split(",")]
+            current = names
+            for n in names:
+                out[n] = match.group(2)
+        elif current is not None:
+            for n in current:
+                out[n] = f"{out[n]} {stripped}".strip()
+    return out
+
+
+def describe_type(hint) -> str:
+    """A short text for a type annotation (``int``, ``float | None``, ``tuple[int, ...]``)."""
+    if hint is type(None):
+        return "null"
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(describe_type(a) for a in typing.get_args(hint))
+    if origin is not None:
+        args = ", ".join(
+            "..." if a is Ellipsis else describe_type(a) for a in typing.get_args(hint)
         )
-
-    def to_dict(self) -> dict:
-        return {
-            "problem": self.problem,
-            "problem_config": config_to_dict(self.problem_config),
-            "train_config": config_to_dict(self.train),
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict) -> RunConfig:
-        from stso_jax import problems
-
-        missing = [k for k in ("problem", "problem_config", "train_config") if k not in data]
-        if missing:
-            raise ValueError(f"run config lacks {', '.join(missing)}")
-        entry = problems.get(data["problem"])
-        problem_config = data["problem_config"]
-        if isinstance(problem_config, dict):
-            # a field added after the run was written: the value that reproduces the run
-            legacy = getattr(entry.config_type, "LEGACY_VALUES", {})
-            problem_config = {**legacy, **problem_config}
-        return cls(
-            entry.name,
-            config_from_dict(entry.config_type, problem_config),
-            config_from_dict(TrainConfig, data["train_config"]),
-        )
-
-    def save(self, path) -> None:
-        """Write as JSON (``config.json``)."""
-        text = json.dumps({**self.to_dict(), "stso_jax_version": _version()}, indent=2)
-        pathlib.Path(path).write_text(text + "\n")
-
-    @classmethod
-    def load(cls, path) -> RunConfig:
-        """Read a file written by :meth:`save`; ``ValueError`` if it is not a run config."""
-        path = pathlib.Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"config {path} cannot be read as JSON: {error}") from None
-        data.pop("stso_jax_version", None)
-        return cls.from_dict(data)
+        return f"{getattr(origin, '__name__', str(origin))}[{args}]"
+    return getattr(hint, "__name__", None) or str(hint)
 
 
 def _tuples(value):
@@ -295,13 +405,3 @@ def _tuples(value):
     if isinstance(value, dict):
         return {k: _tuples(v) for k, v in value.items()}
     return value
-
-
-def _describe(hint) -> str:
-    return getattr(hint, "__name__", None) or str(hint)
-
-
-def _version() -> str:
-    from stso_jax import __version__
-
-    return __version__

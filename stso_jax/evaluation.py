@@ -1,8 +1,14 @@
 """Held-out evaluation: the controlled and the uncontrolled system on the same fresh noise.
 
-Rollout ``r`` of an evaluation with key ``key`` uses ``fold_in(key, r)`` in both systems (common
-random numbers: the uncontrolled run sees the very noise the controlled one sees), so results
-do not depend on how the rollouts are chunked or spread over devices. The rollouts run in
+:func:`evaluate` is the one call a user needs: the design's held-out state cost, controlled and
+uncontrolled on the same noise, and their ratio. Its key is the library's evaluation stream
+of the run's seed (:func:`stso_jax.keys.evaluation_key`), never a training key, so
+the numbers equal what ``stso train`` and ``stso eval`` report for the same seeds.
+
+Rollout ``r`` of an evaluation with key ``key`` has the key of rollout ``r`` of a batch
+(:func:`~stso_jax.rollouts.rollout_keys`) in both systems (common random numbers: the
+uncontrolled run sees the very noise the controlled one sees), so results do not depend on
+how the rollouts are chunked or spread over devices. The rollouts run in
 chunks whose saved states stay under a memory budget; per chunk only reductions leave the
 device: per-rollout scalars, the per-time mean and M2 of the state field (combined over chunks
 with Chan's update in float64), and the first few trajectories as samples. Memory is therefore
@@ -20,17 +26,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import math
 import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from stso_jax import _checks
+from stso_jax import keys as key_streams
+from stso_jax._files import write_bytes
 from stso_jax.actuation import FootprintActuation, gram_matrix
 from stso_jax.problem import Design, Problem
-from stso_jax.rollout import rollout
+from stso_jax.rollouts import rollout, rollout_keys
 from stso_jax.sharding import rollout_mesh, shard_rollouts
 
 
@@ -79,6 +89,20 @@ class Evaluation:
     def n_rollouts(self) -> int:
         return int(self.controlled.state_cost.shape[0])
 
+    @property
+    def ratio(self) -> float:
+        """Mean controlled over mean uncontrolled state cost on the same noise."""
+        return float(np.mean(self.controlled.state_cost) / np.mean(self.uncontrolled.state_cost))
+
+    @property
+    def finite(self) -> bool:
+        """Whether every rollout's state cost and control effort is finite."""
+        return all(
+            bool(np.all(np.isfinite(getattr(system, name))))
+            for system in (self.controlled, self.uncontrolled)
+            for name in ("state_cost", "control_effort")
+        )
+
     def summary(self) -> dict:
         """Scalars and short lists for ``summary.json``."""
         c, u = self.controlled, self.uncontrolled
@@ -87,7 +111,7 @@ class Evaluation:
             "state_cost_controlled_std": float(np.std(c.state_cost)),
             "state_cost_uncontrolled_mean": float(np.mean(u.state_cost)),
             "state_cost_uncontrolled_std": float(np.std(u.state_cost)),
-            "state_cost_ratio": float(np.mean(c.state_cost) / np.mean(u.state_cost)),
+            "state_cost_ratio": self.ratio,
             "control_effort_mean": float(np.mean(c.control_effort)),
             "control_effort_std": float(np.std(c.control_effort)),
             "control_effort_per_actuator": np.mean(c.effort_per_actuator, axis=0).tolist(),
@@ -97,14 +121,25 @@ class Evaluation:
         }
 
     def save(self, path) -> None:
+        """Write as a compressed ``.npz``, atomically (a failed write leaves no file)."""
         arrays = {"times": self.times, "position": self.position, "width": self.width}
         for name in ("controlled", "uncontrolled"):
             for field in dataclasses.fields(RolloutStatistics):
                 arrays[f"{name}.{field.name}"] = getattr(getattr(self, name), field.name)
-        np.savez_compressed(pathlib.Path(path), **arrays)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        write_bytes(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path) -> Evaluation:
+        """Read a file written by :meth:`save`; ``ValueError`` if it is not one."""
+        try:
+            return cls._load(path)
+        except (OSError, ValueError, KeyError, EOFError) as error:
+            raise ValueError(f"{path} is not a readable evaluation: {error}") from None
+
+    @classmethod
+    def _load(cls, path) -> Evaluation:
         with np.load(pathlib.Path(path)) as data:
             systems = {
                 name: RolloutStatistics(
@@ -121,58 +156,83 @@ class Evaluation:
 def evaluate(
     problem: Problem,
     design: Design,
-    key: jax.Array,
-    n_rollouts: int = 1000,
     *,
+    rollouts: int = 1000,
+    seed: int = 0,
+    eval_seed: int = 0,
+    key: jax.Array | None = None,
     devices=None,
     n_samples: int = 4,
     max_frames: int = 200,
     chunk_bytes: int = 64 * 2**20,
+    progress: bool = False,
 ) -> Evaluation:
-    """Controlled and uncontrolled statistics of ``design`` over ``n_rollouts`` rollouts.
+    """Controlled and uncontrolled statistics of ``design`` over ``rollouts`` held-out rollouts.
+
+    Example::
+
+        evaluation = stso.evaluate(problem, result.design, rollouts=1000, seed=0)
+        print(evaluation.ratio, evaluation.summary()["state_cost_controlled_mean"])
 
     Args:
         problem: the problem.
         design: the design to evaluate (concrete).
-        key: evaluation key (:func:`~stso_jax.training.keys.evaluation_key`), never a training
-            key.
-        n_rollouts: R (>= 1).
-        devices: as :func:`~stso_jax.sharding.rollout_mesh`; each chunk is split over them.
+        rollouts: R (>= 1).
+        seed: the seed of the run the design comes from (``TrainConfig.seed``): the noise is
+            that seed's evaluation stream, disjoint from all of its training keys.
+        eval_seed: which evaluation stream of that seed (``stso eval --seed``; 0 is the one
+            ``stso train`` evaluates on).
+        key: an explicit evaluation key instead of ``(seed, eval_seed)``.
+        devices: a device count or devices (:func:`~stso_jax.sharding.rollout_mesh`; None:
+            all); each chunk of rollouts is split over them (the last one padded).
         n_samples: trajectories kept whole (>= 0; at most R).
         max_frames: at most this many saved times after t = 0 (>= 1): states are saved every
             ``s`` steps, ``s`` the smallest divisor of the step count that keeps within it.
         chunk_bytes: budget for the saved states of one chunk (> 0).
+        progress: show a progress bar over the chunks.
     """
-    _checks.positive_int("n_rollouts", n_rollouts)
+    _checks.positive_int("rollouts", rollouts)
+    _checks.bounded_int("seed", seed, 0, 2**63 - 1)
+    _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
     _checks.positive_int("n_samples", n_samples, minimum=0)
     _checks.positive_int("max_frames", max_frames)
     _checks.positive_int("chunk_bytes", chunk_bytes)
     problem.check_design(jax.device_get(design))
+    if key is None:
+        key = key_streams.evaluation_key(seed, eval_seed)
     n_steps = problem.n_steps
     save_every = next(
         s for s in range(1, n_steps + 1) if n_steps % s == 0 and n_steps // s <= max_frames
     )
     n_frames = n_steps // save_every + 1
-    mesh = rollout_mesh(devices)
     itemsize = jnp.dtype(jnp.result_type(float)).itemsize
     per_rollout = 3 * n_frames * math.prod(problem.spde.state_shape) * itemsize
-    chunk = min(n_rollouts, max(1, chunk_bytes // per_rollout))
+    chunk = min(rollouts, max(1, chunk_bytes // per_rollout))
+    mesh = rollout_mesh(devices)
     chunk = max(mesh.size, chunk // mesh.size * mesh.size)
-    n_chunks = -(-n_rollouts // chunk)
-    n_samples = min(n_samples, n_rollouts, chunk)
+    n_chunks = -(-rollouts // chunk)
+    n_samples = min(n_samples, rollouts, chunk)
     run_chunk = _chunk_function(problem, save_every, n_samples, mesh)
+    all_keys = rollout_keys(key, n_chunks * chunk)
 
+    bar = tqdm(
+        total=2 * n_chunks, desc=f"{problem.name}: evaluating", disable=not progress, leave=False
+    )
     systems = {}
-    for controlled in (True, False):
-        parts = []
-        for c in range(n_chunks):
-            index = jnp.arange(c * chunk, (c + 1) * chunk)
-            keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(index)
-            mask = (index < n_rollouts).astype(jnp.result_type(float))
-            # block on every device's share before the next dispatch (see Trainer.fit)
-            chunk_out = jax.block_until_ready(run_chunk(design, keys, mask, controlled))
-            parts.append(jax.device_get(chunk_out))
-        systems["controlled" if controlled else "uncontrolled"] = _combine(parts, n_rollouts)
+    try:
+        for controlled in (True, False):
+            parts = []
+            for c in range(n_chunks):
+                index = jnp.arange(c * chunk, (c + 1) * chunk)
+                mask = (index < rollouts).astype(jnp.result_type(float))
+                chunk_keys = all_keys[c * chunk : (c + 1) * chunk]
+                # block on every device's share before the next dispatch (see Trainer.fit)
+                out = jax.block_until_ready(run_chunk(design, chunk_keys, mask, controlled))
+                parts.append(jax.device_get(out))
+                bar.update(1)
+            systems["controlled" if controlled else "uncontrolled"] = _combine(parts, rollouts)
+    finally:
+        bar.close()
     times = np.arange(n_frames) * save_every * problem.dt
     actuators = jax.device_get(design["actuators"])
     return Evaluation(

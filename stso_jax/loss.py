@@ -39,10 +39,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
-from stso_jax.rollout import Trajectory
-
-ESTIMATORS = ("pathwise", "likelihood_ratio", "naive", "direct")
-DEFAULT_ESTIMATOR = "direct"
+from stso_jax.config import ESTIMATORS
+from stso_jax.rollouts import Trajectory
 
 
 def log_weights(trajectories: Trajectory, rho: float) -> jax.Array:
@@ -94,7 +92,7 @@ def objective(trajectories: Trajectory, rho: float, estimator: str) -> tuple[jax
     """The scalar whose gradient is ``estimator``'s, and the batch statistics.
 
     Args:
-        trajectories: a batch (leading axis R) from :func:`~stso_jax.rollout.batch_rollout`,
+        trajectories: a batch (leading axis R) from :func:`~stso_jax.rollouts.batch_rollout`,
             made with ``score_function=True`` for ``likelihood_ratio``.
         rho: inverse temperature.
         estimator: one of :data:`ESTIMATORS`.

@@ -2,7 +2,7 @@
 
 With the one-hot basis ``e_j = 1_{cell j} / sqrt(dV)`` of L², the projection of a cylindrical
 Wiener increment on cell ``j`` over a step ``dt`` is ``dW_n(j) ~ Normal(0, dt / dV)``,
-independent over nodes, channels and steps (DESIGN.md §2). Refining the grid therefore raises
+independent over nodes, channels and steps (docs/concepts.md §2). Refining the grid therefore raises
 the pointwise noise variance, as it must for space-time white noise.
 
 The increments of one rollout are a pure function of ``(key, step, node)``: of ``M`` nodes

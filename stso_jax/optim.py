@@ -4,7 +4,7 @@
 positions, actuator widths — each with its own Adam learning rate. Positions then pass through
 :func:`grid_snap`, widths through :func:`keep_at_least`.
 
-Grid snap (paper §6.3, DESIGN.md §2). The system only sees positions on grid nodes. With
+Grid snap (paper §6.3, docs/concepts.md §7). The system only sees positions on grid nodes. With
 ``mode="virtual"`` the transform keeps a continuous virtual position ``v`` in its state:
 ``v <- clip(v + update)``, applied position ``x_p = snap(v)``, and it returns
 ``x_p_new - x_p_old``, so ``optax.apply_updates`` keeps the design on the grid while ``v``
@@ -13,25 +13,21 @@ accumulates sub-cell progress. ``mode="round"`` is the older rule the paper impr
 ``mode="none"`` only clips to the node range.
 """
 
-from __future__ import annotations
-
-import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
+from stso_jax.config import SNAP_MODES, OptimizerConfig
 from stso_jax.grid import Grid
-
-SNAP_MODES = ("virtual", "round", "none")
 
 
 class GridSnapState(NamedTuple):
     """State of :func:`grid_snap` with ``mode="virtual"``: ``v``, same tree as the positions."""
 
-    virtual: optax.Params
+    virtual: Any  # a pytree shaped like the positions
 
 
 def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation:
@@ -82,39 +78,6 @@ def keep_at_least(minimum: float) -> optax.GradientTransformation:
     return optax.GradientTransformation(lambda params: optax.EmptyState(), update_fn)
 
 
-@dataclasses.dataclass(frozen=True)
-class OptimizerConfig:
-    """Adam learning rates per parameter group and the grid-snap rule.
-
-    Attributes:
-        policy_lr: policy learning rate (>= 0; 0 freezes the policy).
-        position_lr: actuator position learning rate, length units per step (>= 0; 0 freezes).
-        width_lr: actuator width learning rate (>= 0; 0 freezes the widths).
-        snap: ``"virtual"``, ``"round"`` or ``"none"``.
-        min_width: smallest width (> 0); None means half the smallest grid spacing.
-        b1, b2: Adam moment decay rates, in [0, 1).
-    """
-
-    policy_lr: float = 1e-3
-    position_lr: float = 1e-2
-    width_lr: float = 0.0
-    snap: str = "virtual"
-    min_width: float | None = None
-    b1: float = 0.9
-    b2: float = 0.999
-
-    def __post_init__(self):
-        for name in ("policy_lr", "position_lr", "width_lr"):
-            _checks.non_negative(name, getattr(self, name))
-        _checks.one_of("snap", self.snap, SNAP_MODES)
-        if self.min_width is not None:
-            _checks.positive("min_width", self.min_width)
-        for name in ("b1", "b2"):
-            value = getattr(self, name)
-            if not 0.0 <= value < 1.0:
-                raise ValueError(f"{name} must be in [0, 1), got {value!r}")
-
-
 def design_labels(design) -> dict:
     """Group label per leaf: ``"policy"``, ``"position"`` or ``"width"``."""
     return {
@@ -123,18 +86,23 @@ def design_labels(design) -> dict:
     }
 
 
-def make_optimizer(grid: Grid, config: OptimizerConfig = OptimizerConfig()):
+def make_optimizer(grid: Grid, config: OptimizerConfig | None = None, *, lr_scale=1.0):
     """The design optimiser: Adam per group, grid snap on positions, a floor on widths.
 
     Args:
         grid: the grid actuator positions snap to.
-        config: learning rates and snap rule.
+        config: learning rates and snap rule (default: :class:`OptimizerConfig`'s defaults).
+        lr_scale: a factor on every learning rate (a float or a traced scalar: the training
+            loop halves it after an update it had to skip); the optimiser's state does not
+            depend on it.
     """
+
+    config = OptimizerConfig() if config is None else config
 
     def adam(lr):
         if lr == 0:
             return optax.set_to_zero()
-        return optax.adam(lr, b1=config.b1, b2=config.b2)
+        return optax.adam(lr * lr_scale, b1=config.b1, b2=config.b2)
 
     min_width = config.min_width if config.min_width is not None else 0.5 * min(grid.spacing)
     transforms = {

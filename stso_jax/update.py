@@ -7,15 +7,17 @@ rollouts -> estimator objective -> ``jax.value_and_grad`` -> optax update, all i
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
-from stso_jax.loss import DEFAULT_ESTIMATOR, ESTIMATORS, objective
+from stso_jax.config import DEFAULT_ESTIMATOR, ESTIMATORS
+from stso_jax.loss import objective
 from stso_jax.problem import Design, Problem
-from stso_jax.rollout import batch_rollout
+from stso_jax.rollouts import batch_rollout
 from stso_jax.sharding import check_divisible, replicated, rollout_mesh
 
 Metrics = dict
@@ -67,7 +69,7 @@ def make_update(
     unroll: int = 1,
     devices=None,
     jit: bool = True,
-) -> Callable[[Design, optax.OptState, jax.Array], tuple[Design, optax.OptState, Metrics]]:
+) -> Callable[[Design, Any, jax.Array], tuple[Design, Any, Metrics]]:
     """The STSO update ``(design, opt_state, key) -> (design, opt_state, metrics)``.
 
     Options as :func:`make_loss`. ``remat`` (default on) recomputes each step in the backward
@@ -93,15 +95,21 @@ def make_update(
     )
 
     def update(design, opt_state, key):
-        (value, stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(design, key)
-        updates, opt_state = optimizer.update(grads, opt_state, design)
-        design = optax.apply_updates(design, updates)
-        grad_norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads)))
-        metrics = {"loss": value, **stats, "grad_norm": grad_norm}
-        return design, opt_state, metrics
+        return apply_update(loss_fn, optimizer, design, opt_state, key)
 
     if not jit:
         return update
     # Replicated in and out: inputs equal on every process become global arrays when the mesh
     # spans processes, and every process can read the returned design and metrics.
     return jax.jit(update, in_shardings=replicated(mesh), out_shardings=replicated(mesh))
+
+
+def apply_update(loss_fn, optimizer, design, opt_state, key):
+    """One optimiser step on ``loss_fn(design, key) -> (objective, stats)``:
+    ``(design, opt_state, metrics)`` with the metrics of :func:`make_update`."""
+    (value, stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(design, key)
+    updates, opt_state = optimizer.update(grads, opt_state, design)
+    design = optax.apply_updates(design, updates)
+    grad_norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads)))
+    metrics = {"loss": value, **stats, "grad_norm": grad_norm}
+    return design, opt_state, metrics

@@ -22,7 +22,7 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import problems
-from stso_jax.loss import DEFAULT_ESTIMATOR
+from stso_jax.config import DEFAULT_ESTIMATOR
 
 EVAL_SEED = 10_000
 RESULTS = pathlib.Path(__file__).parent / "results"

@@ -20,7 +20,7 @@ from figures import contours, convergence, final_snapshot
 
 import stso_jax as stso
 from stso_jax import problems
-from stso_jax.loss import DEFAULT_ESTIMATOR
+from stso_jax.config import DEFAULT_ESTIMATOR
 
 PROBLEMS = ("burgers1d", "nagumo1d", "eb1d")
 SEEDS = (0, 1, 2)

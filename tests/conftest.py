@@ -50,12 +50,10 @@ def short_default_run(name, config, *, iterations, rollouts=32, eval_rollouts=20
     import jax
 
     from stso_jax import problems
-    from stso_jax.config import TrainConfig
 
     entry = problems.get(name)
     problem = entry.build(config)
-    rates = {k: v for k, v in entry.train_defaults.items() if k.endswith("_lr") or k == "estimator"}
-    train = TrainConfig(rollouts=rollouts, **rates)
+    train = stso.RunConfig.default(name).train
     key_design, key_train, key_eval = jax.random.split(jax.random.key(seed), 3)
     design = problem.init_design(key_design)
     optimizer = stso.make_optimizer(problem.grid, train.optimizer)

@@ -1,5 +1,6 @@
 """The ``stso`` command's contract: commands, files, CSV columns, JSON keys, exit statuses."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -13,12 +14,11 @@ import jax
 import numpy as np
 import pytest
 
-from stso_jax import cli, problems
+from stso_jax import cli, keys, problems
+from stso_jax.config import DEFAULT_ESTIMATOR
 from stso_jax.evaluation import evaluate
-from stso_jax.loss import DEFAULT_ESTIMATOR
 from stso_jax.problems import registry
-from stso_jax.training import keys
-from stso_jax.training.run import load_design
+from stso_jax.training.run import load_run
 from stso_jax.training.run_dir import RunDirectory
 
 # A heat1d that compiles in about a second (8 nodes, 5 steps); one device, as in the rest of
@@ -118,8 +118,7 @@ def test_config_json_reproduces_the_run(run_dir, tmp_path):
     for column in a:
         if column != "seconds":
             assert a[column] == b[column], column
-    state_a, *_ = load_design(run_dir)
-    state_b, *_ = load_design(again)
+    state_a, state_b = load_run(run_dir).state, load_run(again).state
     for x, y in zip(jax.tree.leaves(state_a), jax.tree.leaves(state_b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -135,11 +134,12 @@ def test_an_existing_run_is_never_overwritten(run_dir, capsys):
 def test_force_deletes_only_the_run_files(tmp_path):
     run = RunDirectory(tmp_path / "run")
     run.path.mkdir()
-    for name in ("config.json", "metrics.csv", "summary.json", "notes.txt"):
+    for name in ("config.json", "metrics.csv", "summary.json", "eval-seed2.json", "notes.txt"):
         (run.path / name).write_text("x")
     (run.path / "checkpoints" / "3").mkdir(parents=True)
-    run.prepare(force=True)
-    assert sorted(p.name for p in run.path.iterdir()) == ["notes.txt"]
+    with run.open("force"):
+        pass
+    assert sorted(p.name for p in run.path.iterdir()) == [".lock", "notes.txt"]
 
 
 @pytest.mark.parametrize(
@@ -169,6 +169,9 @@ def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
 def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert cli.main(["train", "no_such_problem", "--out", str(tmp_path / "x")]) == 2
     assert "problem must be one of" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(run_dir), "--iterations", "2"]) == 2
+    assert "iterations must be >= 4 to resume this run" in capsys.readouterr().err
+    assert json.loads((run_dir / "config.json").read_text())["train_config"]["iterations"] == 4
     assert cli.main(["train", "--resume", str(run_dir), "--set", "kappa=5"]) == 2
     assert "kappa cannot change when resuming" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
@@ -176,20 +179,32 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert "config.json does not exist" in capsys.readouterr().err
 
 
-def test_eval_uses_fresh_noise_from_its_own_stream(run_copy):
-    assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1"]) == 0
-    summary = json.loads((run_copy / "summary.json").read_text())
+def test_eval_uses_fresh_noise_from_its_own_stream_and_keeps_the_training_results(run_copy, capsys):
+    before = {name: (run_copy / name).read_bytes() for name in ("summary.json", "evaluation.npz")}
+    assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 0
+    assert "ratio" in capsys.readouterr().out
+    summary = json.loads((run_copy / "eval-seed1-r32.json").read_text())
+    assert (run_copy / "eval-seed1-r32.npz").is_file()
     assert summary["eval_rollouts"] == 32 and summary["eval_seed"] == 1
-    state, run_config, problem = load_design(run_copy)
-    seed = run_config.train.seed
-    mine = evaluate(problem, state.design, keys.evaluation_key(seed, 1), 32).summary()
+    assert summary["checkpoint"] == 4
+    for name, data in before.items():
+        assert (run_copy / name).read_bytes() == data, name
+    run = load_run(run_copy)
+    seed = run.config.train.seed
+    mine = evaluate(run.problem, run.design, rollouts=32, seed=seed, eval_seed=1).summary()
     np.testing.assert_allclose(
         summary["state_cost_controlled_mean"], mine["state_cost_controlled_mean"], rtol=1e-6
     )
     # ... and not the noise of any training iteration
     for i in range(4):
-        other = evaluate(problem, state.design, keys.train_key(seed, i), 32).summary()
+        key = keys.train_key(seed, i)
+        other = evaluate(run.problem, run.design, key=key, rollouts=32).summary()
         assert other["state_cost_uncontrolled_mean"] != summary["state_cost_uncontrolled_mean"]
+    # a second evaluation with the same settings is refused, unless told to overwrite
+    assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    argv = ["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet", "--overwrite"]
+    assert cli.main(argv) == 0
 
 
 def test_plot_draws_the_figures_and_calls_the_problem_hook(run_copy, monkeypatch, capsys):
@@ -202,18 +217,7 @@ def test_plot_draws_the_figures_and_calls_the_problem_hook(run_copy, monkeypatch
         return [path]
 
     entry = registry.get("heat1d")
-    monkeypatch.setitem(
-        registry._REGISTRY,
-        "heat1d",
-        registry.ProblemEntry(
-            entry.name,
-            entry.description,
-            entry.config_type,
-            entry.build,
-            entry.train_defaults,
-            plot=hook,
-        ),
-    )
+    monkeypatch.setitem(registry._REGISTRY, "heat1d", dataclasses.replace(entry, plot=hook))
     shutil.rmtree(run_copy / "figures")
     assert cli.main(["plot", str(run_copy)]) == 0
     printed = capsys.readouterr().out.split()
@@ -275,7 +279,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr
     done = len(RunDirectory(out).read_metrics()["iteration"])
-    assert f"interrupted after {done} iterations" in stdout
+    assert f"interrupted (SIGINT) after {done} iterations" in stdout
     assert done >= 3 and (out / "checkpoints" / str(done)).is_dir()
     assert (
         cli.main(

@@ -8,6 +8,7 @@ from conftest import small_heat_problem
 
 import stso_jax as stso
 from stso_jax.evaluation import evaluate
+from stso_jax.rollouts import rollout_keys
 
 
 def _setup(width=0.1):
@@ -26,10 +27,10 @@ def test_chunked_statistics_equal_the_unchunked_ones():
     n = 10
     # one state is 12 floats x 6 saved times x 3 (budget factor) x 4 bytes = 864 bytes, so a
     # 3000-byte budget gives chunks of 3 rollouts: 4 chunks, the last one padded by 2
-    ev = evaluate(problem, design, key, n, chunk_bytes=3000, n_samples=2)
-    direct = jax.vmap(
-        lambda r: stso.rollout(problem, design, jax.random.fold_in(key, r), save_every=1)
-    )(jnp.arange(n))
+    ev = evaluate(problem, design, key=key, rollouts=n, chunk_bytes=3000, n_samples=2)
+    direct = jax.vmap(lambda k: stso.rollout(problem, design, k, save_every=1))(
+        rollout_keys(key, n)
+    )
     states = np.asarray(direct.states, np.float64)
     # float32 sums over 10 rollouts: relative rounding ~1e-6
     np.testing.assert_allclose(ev.controlled.state_cost, direct.state_cost, rtol=1e-5)
@@ -44,7 +45,7 @@ def test_effort_per_actuator_and_common_noise():
     # actuators 0.6 apart with width 0.05: the footprints' overlap exp(-0.36 / (4 * 0.0025))
     # ~ e^-36 is far below float32 resolution, so M is diagonal and sum_i P_i = P
     problem, design = _setup(width=0.05)
-    ev = evaluate(problem, design, jax.random.key(2), 6, n_samples=6)
+    ev = evaluate(problem, design, key=jax.random.key(2), rollouts=6, n_samples=6)
     c = ev.controlled
     np.testing.assert_allclose(c.effort_per_actuator.sum(1), c.control_effort, rtol=1e-5)
     footprints = problem.actuation.footprints(design["actuators"])
@@ -56,6 +57,6 @@ def test_effort_per_actuator_and_common_noise():
     # equal results (up to float32 rounding of two compiled programs, ~1e-7 relative) only if
     # both saw the same noise; other noise would change each cost by O(its spread, ~30%)
     silent = jax.tree.map(jnp.zeros_like, design["policy"])
-    ev = evaluate(problem, {**design, "policy": silent}, jax.random.key(2), 6)
+    ev = evaluate(problem, {**design, "policy": silent}, key=jax.random.key(2), rollouts=6)
     np.testing.assert_allclose(ev.controlled.state_cost, ev.uncontrolled.state_cost, rtol=1e-6)
     assert np.std(ev.controlled.state_cost) > 0.1 * np.mean(ev.controlled.state_cost)

@@ -20,7 +20,7 @@ def _evaluation(name, config):
     problem = problems.build(name, config)
     design = problem.init_design(jax.random.key(0))
     evaluation = evaluate(
-        problem, design, jax.random.key(1), N_ROLLOUTS, n_samples=N_ROLLOUTS, devices=1
+        problem, design, key=jax.random.key(1), rollouts=N_ROLLOUTS, n_samples=N_ROLLOUTS, devices=1
     )
     return problem, evaluation
 

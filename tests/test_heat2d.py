@@ -5,7 +5,6 @@ are in tests/test_heat.py; here the problem's own SPDE is checked at its scale.
 """
 
 import dataclasses
-import json
 
 import jax
 import jax.numpy as jnp
@@ -172,25 +171,20 @@ def test_affine_policy_is_affine_in_the_whole_field():
         Heat2DConfig(policy="mlp")
 
 
-def test_cnn_strides_set_the_policy_and_a_run_from_before_them_keeps_its_own(tmp_path):
+def test_cnn_strides_set_the_policy():
     # default (2, 1): 25 -> conv 13 -> pool 7 -> conv 7 -> pool 4, so 4 x 4 x 4 features;
-    # stride 1 twice (the runs before the field): 25 -> 25 -> 13 -> 13 -> 7
+    # stride 1 twice: 25 -> 25 -> 13 -> 13 -> 7
     key = jax.random.key(0)
     for strides, n_features in (((2, 1), 4 * 4 * 4), ((1, 1), 7 * 7 * 4)):
         problem = problems.build("heat2d", Heat2DConfig(strides=strides))
         design = problem.init_design(key)
         assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (n_features, 5)
-    stored = stso.RunConfig.default("heat2d").to_dict()
-    del stored["problem_config"]["strides"]
-    path = tmp_path / "config.json"
-    path.write_text(json.dumps(stored))
-    assert stso.RunConfig.load(path).problem_config.strides == (1, 1)
     assert stso.RunConfig.default("heat2d").problem_config.strides == (2, 1)
     with pytest.raises(ValueError, match="strides must be an integer >= 1, got 0"):
         Heat2DConfig(strides=(0, 1))
-    with pytest.raises(ValueError, match=r"strides must be two ints >= 1, got \(2,\)"):
+    with pytest.raises(ValueError, match=r"strides must be two integers >= 1, got \(2,\)"):
         Heat2DConfig(strides=(2,))
-    with pytest.raises(ValueError, match="strides must be two ints >= 1, got 2"):
+    with pytest.raises(ValueError, match="strides must be two integers >= 1, got 2"):
         Heat2DConfig(strides=2)
     x = jnp.ones((1, 9, 9))
     for stencil in (True, False):

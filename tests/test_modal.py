@@ -2,7 +2,7 @@
 
 Where the SPDE's step is diagonal in an orthonormal basis (the heat equation with the separable
 solve) the rollout carries ``c = Q^T X`` and draws the noise as modal coefficients
-(stso_jax/rollout.py). These checks are exact identities: ``Q`` is orthogonal, and the modal
+(stso_jax/rollouts.py). These checks are exact identities: ``Q`` is orthogonal, and the modal
 chain is the physical chain driven by the rotated increments ``Q dW``.
 """
 
@@ -17,7 +17,7 @@ import stso_jax as stso
 from stso_jax import problems
 from stso_jax.noise import cylindrical_increment
 from stso_jax.problems.heat2d import Heat2DConfig
-from stso_jax.rollout import state_coordinates
+from stso_jax.rollouts import state_coordinates
 
 
 def non_square_heat_problem(boundary_values=0.0):

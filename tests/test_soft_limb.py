@@ -360,16 +360,11 @@ def test_bad_soft_limb_inputs_raise_before_compiling():
         SoftLimb2DConfig(velocity_scale=0.0)
 
 
-def test_the_policy_sees_scaled_velocities_and_old_runs_the_raw_state():
+def test_the_policy_sees_scaled_velocities_unless_told_otherwise():
     problem = problems.build("softlimb2d", SoftLimb2DConfig())
     assert problem.policy.input_scale == (1.0, 1.0, 1 / 50, 1 / 50)
-    # a run directory written before velocity_scale existed: its policy was trained on the
-    # raw state, and loads so
-    stored = stso.RunConfig.default("softlimb2d").to_dict()
-    del stored["problem_config"]["velocity_scale"]
-    config = stso.RunConfig.from_dict(stored).problem_config
-    assert config.velocity_scale is None
-    assert problems.build("softlimb2d", config).policy.input_scale is None
+    raw = SoftLimb2DConfig(velocity_scale=None)
+    assert problems.build("softlimb2d", raw).policy.input_scale is None
 
 
 def test_shortened_default_run_lowers_the_state_cost():

@@ -1,7 +1,6 @@
 """Trainer: resume is bit-identical, the NaN guard stops and keeps the last good state, key
 streams are disjoint, and configs survive a JSON round trip."""
 
-import dataclasses
 import math
 
 import jax
@@ -10,9 +9,11 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
-from stso_jax import problems
-from stso_jax.config import RunConfig, parse_assignment
-from stso_jax.training import core, keys
+from stso_jax import keys, problems
+from stso_jax.config import field_paths, parse_assignment
+from stso_jax.training import core
+from stso_jax.training.checkpoints import Checkpoints
+from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 
 # A heat1d small enough to compile in about a second: 8 nodes, 5 steps, 8 rollouts.
@@ -37,12 +38,7 @@ def tiny_run_config(**overrides):
 def trainer(run_config, run_dir=None, callback=None):
     problem = problems.build(run_config.problem, run_config.problem_config)
     return stso.Trainer(
-        problem,
-        run_config.train,
-        run_dir=run_dir,
-        run_config=run_config,
-        progress=False,
-        callback=callback,
+        problem, run_config.train, run_dir=run_dir, progress=False, callback=callback
     )
 
 
@@ -81,45 +77,105 @@ def test_interrupted_and_resumed_run_ends_bit_identical(tmp_path):
     }
 
 
-@pytest.mark.parametrize("poison", ["loss", "design"])
-def test_nan_guard_stops_and_keeps_the_last_good_state(tmp_path, monkeypatch, poison):
-    bad_iteration = 6
-    real_make_update = core.make_update
+def poison_from(monkeypatch, first, what, last=None):
+    """Make the core's update non-finite from iteration ``first`` (to ``last``) on: its loss
+    (the design's rollouts went bad) or the updated design (the step itself did)."""
+    real = core.apply_update
 
-    def poisoned_make_update(*args, **kwargs):
-        update = real_make_update(*args, **kwargs)
+    def poisoned(loss_fn, optimizer, design, opt_state, key):
+        design_new, opt_state, metrics = real(loss_fn, optimizer, design, opt_state, key)
+        # the key says which iteration this is
+        hit = jnp.zeros((), bool)
+        for i in range(first, last or 40):
+            hit |= jnp.all(jax.random.key_data(key) == jax.random.key_data(keys.train_key(0, i)))
+        if what == "loss":
+            metrics = {**metrics, "loss": jnp.where(hit, jnp.nan, metrics["loss"])}
+        else:
+            design_new = jax.tree.map(lambda x: jnp.where(hit, jnp.inf, x), design_new)
+        return design_new, opt_state, metrics
 
-        def update_fn(design, opt_state, key):
-            design, opt_state, metrics = update(design, opt_state, key)
-            # the key says which iteration this is: poison exactly iteration 6
-            hit = jnp.all(
-                jax.random.key_data(key) == jax.random.key_data(keys.train_key(0, bad_iteration))
-            )
-            if poison == "loss":
-                metrics = {**metrics, "loss": jnp.where(hit, jnp.nan, metrics["loss"])}
-            else:
-                design = jax.tree.map(lambda x: jnp.where(hit, jnp.inf, x), design)
-            return design, opt_state, metrics
+    monkeypatch.setattr(core, "apply_update", poisoned)
 
-        return update_fn
 
-    monkeypatch.setattr(core, "make_update", poisoned_make_update)
+def steps_in(run_dir):
+    return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+
+
+def test_a_non_finite_loss_stops_the_run_and_keeps_the_design_before_it(tmp_path, monkeypatch):
+    # iterations 6, 7, 8 give NaN losses: design_6 (made by update 5) is bad, so the last
+    # design with a finite loss is design_5, which checkpoint 5 holds
+    poison_from(monkeypatch, 6, "loss")
     run_dir = tmp_path / "run"
-    t = trainer(tiny_run_config(), run_dir)
+    t = trainer(tiny_run_config(max_skips=2), run_dir)
     result = t.fit()
     assert result.status == "non_finite"
-    assert f"iteration {bad_iteration}" in result.message
-    assert ("loss is nan" if poison == "loss" else "design has NaN/Inf") in result.message
-    assert result.iterations == bad_iteration
-    # the last good state is the latest checkpoint, and the regular checkpoint 5 survives
+    assert "stopped at iteration 8: the loss was not finite in 3 update(s)" in result.message
+    assert "kept as checkpoint 5" in result.message
+    assert result.iterations == 5 and result.checkpoint == 5
     restored, history = t.restore()
-    assert int(restored.iteration) == bad_iteration
+    assert int(restored.iteration) == 5
     assert_trees_equal(restored.design, result.design)
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(restored.design))
-    assert len(history["loss"]) == bad_iteration
-    steps = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
-    assert steps == [5, bad_iteration]
-    assert len(RunDirectory(run_dir).read_metrics()["loss"]) == bad_iteration
+    assert len(history["loss"]) == 5 and np.all(np.isfinite(history["loss"]))
+    assert steps_in(run_dir) == [5]
+    assert len(RunDirectory(run_dir).read_metrics()["loss"]) == 5
+
+
+def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, monkeypatch):
+    # the update of iterations 6, 7, 8 gives an infinite design: each is skipped (design_6
+    # stays, its loss was finite) and halves the learning rates; the run stops after the third
+    poison_from(monkeypatch, 6, "design")
+    run_dir = tmp_path / "run"
+    t = trainer(tiny_run_config(max_skips=2), run_dir)
+    result = t.fit()
+    assert result.status == "non_finite"
+    assert "the gradient or the updated design was not finite" in result.message
+    assert result.iterations == 9 and steps_in(run_dir) == [5, 9]
+    assert float(result.state.lr_scale) == 0.125
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(result.design))
+    np.testing.assert_array_equal(result.history["skipped"], [0] * 6 + [1] * 3)
+    restored, _ = t.restore()
+    assert_trees_equal(restored.design, result.design)
+
+
+def test_one_bad_update_is_skipped_and_the_run_goes_on(tmp_path, monkeypatch):
+    poison_from(monkeypatch, 6, "loss", last=7)
+    result = trainer(tiny_run_config(), tmp_path / "run").fit()
+    assert result.status == "completed" and result.iterations == 12
+    np.testing.assert_array_equal(result.history["skipped"], [0] * 6 + [1] + [0] * 5)
+    np.testing.assert_array_equal(result.history["lr_scale"], [1.0] * 6 + [0.5] * 6)
+
+
+def test_a_run_whose_first_design_is_bad_keeps_no_checkpoint(tmp_path, monkeypatch):
+    poison_from(monkeypatch, 0, "loss")
+    run_dir = tmp_path / "run"
+    result = trainer(tiny_run_config(max_skips=1), run_dir).fit()
+    assert result.status == "non_finite" and result.state is None
+    assert "none is kept" in result.message and "checkpoint" not in result.message
+    assert steps_in(run_dir) == []
+    assert RunDirectory(run_dir).read_metrics()["loss"] == []
+
+
+def test_a_resume_may_not_lower_the_iterations(tmp_path):
+    run_config = tiny_run_config(iterations=6)
+    trainer(run_config, tmp_path / "run").fit()
+    fewer = run_config.with_overrides({"iterations": 4})
+    with pytest.raises(ValueError, match="iterations must be >= 6 to resume"):
+        trainer(fewer, tmp_path / "run").fit(resume=True)
+
+
+def test_the_best_checkpoint_of_a_resumed_run_is_the_uninterrupted_runs(tmp_path):
+    run_config = tiny_run_config(iterations=20, checkpoint_every=4, keep_checkpoints=1)
+    trainer(run_config, tmp_path / "straight").fit()
+
+    def stop_after_9(iteration, row, state):
+        if iteration == 9:
+            raise KeyboardInterrupt
+
+    trainer(run_config, tmp_path / "cut", callback=stop_after_9).fit()
+    trainer(run_config, tmp_path / "cut").fit(resume=True)
+    with Checkpoints(tmp_path / "straight" / "checkpoints") as a:
+        with Checkpoints(tmp_path / "cut" / "checkpoints") as b:
+            assert a.best_step() == b.best_step() and a.best_step() is not None
 
 
 def test_key_streams_are_disjoint():
@@ -170,13 +226,20 @@ def test_overrides_reach_every_field():
         ("problem_config", run_config.problem_config),
         ("train", run_config.train),
     ):
-        for field in dataclasses.fields(config):
-            value = getattr(config, field.name)
-            updated = run_config.with_overrides({field.name: value})
-            assert getattr(getattr(updated, section), field.name) == value
-    updated = run_config.with_overrides({"n_points": 32, "iterations": 7, "snap": "round"})
+        for path in field_paths(type(config)):
+            value = config
+            for part in path.split("."):
+                value = getattr(value, part)
+            updated = getattr(run_config.with_overrides({path: value}), section)
+            for part in path.split("."):
+                updated = getattr(updated, part)
+            assert updated == value, path
+    updated = run_config.with_overrides(
+        {"n_points": 32, "iterations": 7, "snap": "round", "optimizer.b2": 0.99}
+    )
     assert updated.problem_config.n_points == 32
-    assert updated.train.iterations == 7 and updated.train.snap == "round"
+    assert updated.train.iterations == 7 and updated.train.optimizer.snap == "round"
+    assert updated.train.optimizer.b2 == 0.99
 
 
 @pytest.mark.parametrize(

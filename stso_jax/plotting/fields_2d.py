@@ -18,9 +18,9 @@ import pathlib
 import numpy as np
 from matplotlib.animation import FuncAnimation, PillowWriter
 
+from stso_jax._files import atomic_path
 from stso_jax.evaluation import Evaluation
-from stso_jax.plotting import new_figure
-from stso_jax.plotting.style import CONTROLLED, TARGET, UNCONTROLLED, save
+from stso_jax.plotting.style import CONTROLLED, TARGET, UNCONTROLLED, new_figure, save
 
 ACTUATOR = "magenta"
 
@@ -205,5 +205,6 @@ def softlimb_animation(
 
     animation = FuncAnimation(figure, draw, frames=frames)
     path = pathlib.Path(path)
-    animation.save(path, writer=PillowWriter(fps=12), dpi=72)  # ~0.5 MB
+    with atomic_path(path) as temporary:  # the temporary name ends in .gif, as Pillow needs
+        animation.save(temporary, writer=PillowWriter(fps=12), dpi=72)  # ~0.5 MB
     return path

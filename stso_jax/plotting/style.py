@@ -14,6 +14,7 @@ from matplotlib import ticker
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from stso_jax._files import atomic_path
 from stso_jax.cost import TrackingCost
 
 X_LABEL = "position x [length unit]"
@@ -28,9 +29,11 @@ def new_figure(width: float = 6.4, height: float = 4.0) -> Figure:
     return figure
 
 
-def save(figure: Figure, path) -> pathlib.Path:
+def save(figure: Figure, path, **options) -> pathlib.Path:
+    """Write ``figure`` to ``path`` atomically (format from the suffix)."""
     path = pathlib.Path(path)
-    figure.savefig(path)
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, format=path.suffix.lstrip(".") or None, **options)
     return path
 
 

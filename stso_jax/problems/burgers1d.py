@@ -34,39 +34,30 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
-import math
 
+import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.actuation import GaussianActuation
-from stso_jax.cost import region_tracking_cost
-from stso_jax.grid import Grid1D
-from stso_jax.policies import MLP
-from stso_jax.problem import Problem
-from stso_jax.problems.registry import register
-from stso_jax.spde.burgers import BurgersEquation
+from stso_jax.problems.common import (
+    ActuatorFields,
+    MLPFields,
+    TaskFields,
+    check_finite,
+    check_regions,
+)
+from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class Burgers1DConfig:
+class Burgers1DConfig(ActuatorFields, MLPFields, TaskFields):
     """Physical and task parameters of burgers1d (lengths in units of the domain length ``a``).
 
     Attributes:
         n_points: interior grid nodes (>= 4).
         length: domain length ``a`` (> 0).
         viscosity: ``eps`` (> 0).
-        boundary_value: ``h`` at both ends.
+        boundary_value: ``h`` at both ends (finite).
         max_speed: bound on ``|h|`` for the CFL and Péclet checks (> 0).
-        horizon: ``T`` (> 0), a whole number of steps.
-        dt: time step (> 0), within the limits of :class:`BurgersEquation`.
-        rho: inverse temperature (> 0).
-        kappa: state cost weight (> 0).
         regions: ``(start, end, target)`` triples, start/end as fractions of ``a``.
-        n_actuators: N (>= 1).
-        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
-        actuator_gain: scale on the policy output (> 0).
-        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
-        hidden: MLP hidden widths.
-        use_time: give the policy ``t / T`` as an extra input.
     """
 
     n_points: int = 64
@@ -74,57 +65,31 @@ class Burgers1DConfig:
     viscosity: float = 0.1
     boundary_value: float = 1.0
     max_speed: float = 3.0
-    horizon: float = 1.0
+    regions: tuple[tuple[float, float, float], ...] = ((0.45, 0.55, 2.0), (0.75, 0.85, 2.0))
     dt: float = 0.005
     rho: float = 10.0
     kappa: float = 100.0
-    regions: tuple[tuple[float, float, float], ...] = ((0.45, 0.55, 2.0), (0.75, 0.85, 2.0))
-    n_actuators: int = 4
-    actuator_width: float = 0.05
-    actuator_gain: float = 10.0
-    init_low: float = 0.4
-    init_high: float = 0.6
-    hidden: tuple[int, ...] = (64, 64)
-    use_time: bool = False
 
     def __post_init__(self):
+        super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in (
-            "length",
-            "viscosity",
-            "max_speed",
-            "horizon",
-            "dt",
-            "rho",
-            "kappa",
-            "actuator_width",
-            "actuator_gain",
-        ):
+        for name in ("length", "viscosity", "max_speed"):
             _checks.positive(name, getattr(self, name))
-        if not math.isfinite(self.boundary_value):
-            raise ValueError(f"boundary_value must be a finite number, got {self.boundary_value!r}")
-        _checks.positive_int("n_actuators", self.n_actuators)
-        _checks.init_box(self.init_low, self.init_high)
-        _check_regions(self.regions)
-        for width in self.hidden:
-            _checks.positive_int("hidden", width)
+        check_finite("boundary_value", self.boundary_value)
+        check_regions(self.regions)
 
 
-def _check_regions(regions):
-    if not regions:
-        raise ValueError("regions must hold at least one (start, end, target) triple")
-    for region in regions:
-        if len(region) != 3 or not 0.0 <= region[0] <= region[1] <= 1.0:
-            raise ValueError(
-                f"regions must be (start, end, target) with 0 <= start <= end <= 1, got {region!r}"
-            )
-
-
-def build(config: Burgers1DConfig) -> Problem:
+@register_problem(
+    "burgers1d",
+    description="1D stochastic viscous Burgers equation, h = 1 at both ends: reach h = 2 on a "
+    "central and a right region",
+    train_defaults={"iterations": 400, "rollouts": 100},
+)
+def build(config: Burgers1DConfig) -> stso.Problem:
     """The burgers1d :class:`~stso_jax.problem.Problem` for ``config``."""
     a = config.length
-    grid = Grid1D(config.n_points, a, "dirichlet")
-    spde = BurgersEquation(
+    grid = stso.Grid1D(config.n_points, a, "dirichlet")
+    spde = stso.BurgersEquation(
         grid,
         config.dt,
         viscosity=config.viscosity,
@@ -132,26 +97,13 @@ def build(config: Burgers1DConfig) -> Problem:
         max_speed=config.max_speed,
     )
     regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
-    cost = region_tracking_cost(grid, regions, kappa=config.kappa)
-    actuation = GaussianActuation(
-        grid,
-        config.n_actuators,
-        gain=config.actuator_gain,
-        width=config.actuator_width * a,
-        init_low=config.init_low,
-        init_high=config.init_high,
+    cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
+    return stso.Problem(
+        spde,
+        config.gaussian_actuation(grid, a),
+        config.mlp(config.n_actuators),
+        cost,
+        horizon=config.horizon,
+        rho=config.rho,
+        name="burgers1d",
     )
-    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
-    return Problem(
-        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="burgers1d"
-    )
-
-
-register(
-    "burgers1d",
-    "1D stochastic viscous Burgers equation, h = 1 at both ends: reach h = 2 on a central and "
-    "a right region",
-    Burgers1DConfig,
-    build,
-    train_defaults={"iterations": 400, "rollouts": 100},
-)

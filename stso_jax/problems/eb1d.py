@@ -41,22 +41,25 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
+import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.actuation import GaussianActuation
-from stso_jax.cost import region_tracking_cost
-from stso_jax.grid import Grid1D
-from stso_jax.policies import MLP
-from stso_jax.problem import Problem
-from stso_jax.problems.registry import register
-from stso_jax.spde.euler_bernoulli import BEAM_SCHEMES, EulerBernoulliBeam
+from stso_jax.problems.common import (
+    ActuatorFields,
+    MLPFields,
+    TaskFields,
+    check_finite,
+    check_interval,
+)
+from stso_jax.problems.registry import register_problem
+
+SCHEMES = ("exponential", "semi_implicit", "explicit")
 
 
 @dataclasses.dataclass(frozen=True)
-class EB1DConfig:
+class EB1DConfig(ActuatorFields, MLPFields, TaskFields):
     """Physical and task parameters of eb1d (region bounds as fractions of ``a``).
 
     Attributes:
@@ -66,18 +69,8 @@ class EB1DConfig:
         viscous_damping: ``mu`` (>= 0).
         mode: ``k_0`` of the initial shape ``A sin(k_0 pi x / a)`` (>= 1).
         amplitude: ``A`` (finite).
-        horizon: ``T`` (> 0), a whole number of steps.
-        dt: time step (> 0).
         scheme: ``"exponential"``, ``"semi_implicit"`` or ``"explicit"``.
-        rho: inverse temperature (> 0).
-        kappa: state cost weight (> 0).
         region: ``(start, end)`` of the scored region ``S``, fractions of ``a``.
-        n_actuators: N (>= 1).
-        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
-        actuator_gain: scale on the policy output (> 0).
-        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
-        hidden: MLP hidden widths.
-        use_time: give the policy ``t / T`` as an extra input.
     """
 
     n_points: int = 64
@@ -86,54 +79,45 @@ class EB1DConfig:
     viscous_damping: float = 0.1
     mode: int = 3
     amplitude: float = 0.5
-    horizon: float = 1.0
-    dt: float = 0.01
     scheme: str = "exponential"
-    rho: float = 1.0
-    kappa: float = 1e6
     region: tuple[float, float] = (0.0, 1.0)
-    n_actuators: int = 4
-    actuator_width: float = 0.05
-    actuator_gain: float = 10.0
-    init_low: float = 0.4
-    init_high: float = 0.6
-    hidden: tuple[int, ...] = (64, 64)
-    use_time: bool = False
+    kappa: float = 1e6
 
     def __post_init__(self):
+        super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in (
-            "length",
-            "horizon",
-            "dt",
-            "rho",
-            "kappa",
-            "actuator_width",
-            "actuator_gain",
-        ):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive("length", self.length)
         for name in ("kelvin_voigt", "viscous_damping"):
             _checks.non_negative(name, getattr(self, name))
         _checks.positive_int("mode", self.mode)
-        if not math.isfinite(self.amplitude):
-            raise ValueError(f"amplitude must be a finite number, got {self.amplitude!r}")
-        _checks.one_of("scheme", self.scheme, BEAM_SCHEMES)
-        if len(self.region) != 2 or not 0.0 <= self.region[0] < self.region[1] <= 1.0:
-            raise ValueError(
-                f"region must be (start, end) with 0 <= start < end <= 1, got {self.region!r}"
-            )
-        _checks.positive_int("n_actuators", self.n_actuators)
-        _checks.init_box(self.init_low, self.init_high)
-        for width in self.hidden:
-            _checks.positive_int("hidden", width)
+        check_finite("amplitude", self.amplitude)
+        _checks.one_of("scheme", self.scheme, SCHEMES)
+        check_interval("region", self.region)
 
 
-def build(config: EB1DConfig) -> Problem:
+def plot(problem, evaluation, figures_dir) -> list:
+    """The velocity channel's space-time contours (``stso plot`` draws the deflection's):
+    with the deflection figure this is the paper's fig. EB, deflection on top, velocity below."""
+    return [
+        stso.plotting.space_time(
+            problem, evaluation, figures_dir / "spacetime_velocity.png", channel=1
+        )
+    ]
+
+
+@register_problem(
+    "eb1d",
+    description="1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous "
+    "damping: suppress the initial oscillation",
+    train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.02},
+    plot=plot,
+)
+def build(config: EB1DConfig) -> stso.Problem:
     """The eb1d :class:`~stso_jax.problem.Problem` for ``config``."""
     a = config.length
-    grid = Grid1D(config.n_points, a, "dirichlet")
+    grid = stso.Grid1D(config.n_points, a, "dirichlet")
     displacement = config.amplitude * np.sin(config.mode * np.pi * grid.x / a)
-    spde = EulerBernoulliBeam(
+    spde = stso.EulerBernoulliBeam(
         grid,
         config.dt,
         kelvin_voigt=config.kelvin_voigt,
@@ -142,37 +126,15 @@ def build(config: EB1DConfig) -> Problem:
         scheme=config.scheme,
     )
     low, high = config.region
-    cost = region_tracking_cost(
+    cost = stso.region_tracking_cost(
         grid, [((low * a, high * a), 0.0)], kappa=config.kappa, n_channels=2, channel=0
     )
-    actuation = GaussianActuation(
-        grid,
-        config.n_actuators,
-        gain=config.actuator_gain,
-        width=config.actuator_width * a,
-        init_low=config.init_low,
-        init_high=config.init_high,
+    return stso.Problem(
+        spde,
+        config.gaussian_actuation(grid, a),
+        config.mlp(config.n_actuators),
+        cost,
+        horizon=config.horizon,
+        rho=config.rho,
+        name="eb1d",
     )
-    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
-    return Problem(
-        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="eb1d"
-    )
-
-
-def plot(problem: Problem, evaluation, figures_dir) -> list:
-    """The velocity channel's space-time contours (``stso plot`` draws the deflection's):
-    with the deflection figure this is the paper's fig. EB, deflection on top, velocity below."""
-    from stso_jax.plotting.fields import space_time
-
-    return [space_time(problem, evaluation, figures_dir / "spacetime_velocity.png", channel=1)]
-
-
-register(
-    "eb1d",
-    "1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous damping: "
-    "suppress the initial oscillation",
-    EB1DConfig,
-    build,
-    train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.02},
-    plot=plot,
-)

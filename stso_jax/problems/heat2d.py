@@ -6,7 +6,7 @@ on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with
 to ``T = 1``. The implicit solve is the separable eigen-solve of
 :class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
 inverse); rollouts step in its orthonormal eigenbasis (the modal coordinates of
-:mod:`stso_jax.rollout`), one change of basis per step. Cost
+:mod:`stso_jax.rollouts`), one change of basis per step. Cost
 ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on the squares
 ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
 ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
@@ -35,9 +35,7 @@ Parameter choices the paper leaves open:
   4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
   and under half a region's side (0.2 a, 5 nodes). It makes an update 1.6-2.3x faster than
   strides ``(1, 1)`` at a similar held-out cost (ratios 0.054-0.076 over three seeds, against
-  0.049-0.073 for the stride-1 network trained with ``pathwise``; docs/results_2d.md). Runs
-  written before the ``strides`` field existed load with ``(1, 1)``, the network they were
-  trained with.
+  0.049-0.073 for the stride-1 network trained with ``pathwise``; docs/results_2d.md).
 * trained with the ``direct`` estimator (the library default): with this CNN it reached the
   same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075), and it is the update
   ``benchmarks/bench_update.py --workload heat2d`` times.
@@ -51,22 +49,16 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.actuation import GaussianActuation
-from stso_jax.cost import region_tracking_cost
-from stso_jax.grid import Grid2D
-from stso_jax.policies import CNN, MLP
-from stso_jax.problem import Problem
-from stso_jax.problems.registry import register
-from stso_jax.spde.heat import HeatEquation
+from stso_jax.problems.common import ActuatorFields, TaskFields, check_regions
+from stso_jax.problems.registry import register_problem
 
 POLICIES = ("cnn", "affine")
+SOLVERS = ("separable", "dense")
 OUTER = ((0.15, 0.35), (0.65, 0.85))
 DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in OUTER) + (
     (0.4, 0.6, 0.4, 0.6, 0.5),
@@ -74,24 +66,16 @@ DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in 
 
 
 @dataclasses.dataclass(frozen=True)
-class Heat2DConfig:
+class Heat2DConfig(ActuatorFields, TaskFields):
     """Physical and task parameters of heat2d (lengths in units of the side ``a``).
 
     Attributes:
         n: interior nodes per axis (>= 8).
         length: side ``a`` (> 0).
         diffusivity: ``eps`` (> 0).
-        horizon: ``T`` (> 0), a whole number of steps.
-        dt: time step (> 0).
-        rho: inverse temperature (> 0).
-        kappa: state cost weight (> 0).
         regions: ``(x0, x1, y0, y1, target)`` boxes, bounds as fractions of ``a``.
         init_amplitude: ``A >= 0`` of the random initial field (0: start from zero).
         init_modes: ``K >= 1`` sine modes per axis in the initial field.
-        n_actuators: N (>= 1).
-        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
-        actuator_gain: scale on the policy output (> 0).
-        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]^2``.
         policy: ``"cnn"`` (the paper's) or ``"affine"``, a feedback ``u = K h + b`` on the whole
             field (:class:`~stso_jax.policies.MLP` without hidden layers).
         features: channels of the CNN's two convolutions (each >= 1).
@@ -103,77 +87,52 @@ class Heat2DConfig:
             True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
 
-    # runs written before a field existed were made with these values (RunConfig.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"strides": (1, 1)}
-
     n: int = 25
     length: float = 1.0
     diffusivity: float = 0.1
-    horizon: float = 1.0
-    dt: float = 0.01
-    rho: float = 100.0
-    kappa: float = 1000.0
     regions: tuple[tuple[float, float, float, float, float], ...] = DEFAULT_REGIONS
     init_amplitude: float = 0.3
     init_modes: int = 3
-    n_actuators: int = 5
-    actuator_width: float = 0.08
-    actuator_gain: float = 10.0
-    init_low: float = 0.0
-    init_high: float = 1.0
     policy: str = "cnn"
     features: tuple[int, int] = (2, 4)
     strides: tuple[int, int] = (2, 1)
     use_time: bool = False
     solver: str = "separable"
     cnn_stencil: bool = True
+    rho: float = 100.0
+    n_actuators: int = 5
+    actuator_width: float = 0.08
+    init_low: float = 0.0
+    init_high: float = 1.0
 
     def __post_init__(self):
+        super().__post_init__()
         _checks.positive_int("n", self.n, minimum=8)
-        for name in (
-            "length",
-            "diffusivity",
-            "horizon",
-            "dt",
-            "rho",
-            "kappa",
-            "actuator_width",
-            "actuator_gain",
-        ):
+        for name in ("length", "diffusivity"):
             _checks.positive(name, getattr(self, name))
         _checks.non_negative("init_amplitude", self.init_amplitude)
         _checks.positive_int("init_modes", self.init_modes)
-        _checks.positive_int("n_actuators", self.n_actuators)
-        _checks.init_box(self.init_low, self.init_high)
-        if not self.regions:
-            raise ValueError("regions must hold at least one (x0, x1, y0, y1, target) box")
-        for region in self.regions:
-            if (
-                len(region) != 5
-                or not 0.0 <= region[0] <= region[1] <= 1.0
-                or not 0.0 <= region[2] <= region[3] <= 1.0
-            ):
-                raise ValueError(
-                    "regions must be (x0, x1, y0, y1, target) with 0 <= x0 <= x1 <= 1 and "
-                    f"0 <= y0 <= y1 <= 1, got {region!r}"
-                )
-        if not isinstance(self.features, (tuple, list)) or len(self.features) != 2:
-            raise ValueError(f"features must be two channel counts, got {self.features!r}")
-        for width in self.features:
-            _checks.positive_int("features", width)
-        if not isinstance(self.strides, (tuple, list)) or len(self.strides) != 2:
-            raise ValueError(f"strides must be two ints >= 1, got {self.strides!r}")
-        for stride in self.strides:
-            _checks.positive_int("strides", stride)
+        check_regions(self.regions, n_axes=2)
+        for name in ("features", "strides"):
+            values = getattr(self, name)
+            if not isinstance(values, tuple) or len(values) != 2:
+                raise ValueError(f"{name} must be two integers >= 1, got {values!r}")
+            for value in values:
+                _checks.positive_int(name, value)
         _checks.one_of("policy", self.policy, POLICIES)
-        _checks.one_of("solver", self.solver, ("separable", "dense"))
-        if not isinstance(self.cnn_stencil, bool):
-            raise ValueError(f"cnn_stencil must be true or false, got {self.cnn_stencil!r}")
+        _checks.one_of("solver", self.solver, SOLVERS)
+        for name in ("use_time", "cnn_stencil"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
 
 def random_sine_field(grid, amplitude: float, modes: int):
     """``key -> h_0``: ``(A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``,
     ``c_kl ~ N(0, 1)``; a field of shape ``grid.shape`` that vanishes on the boundary."""
+    # JAX on use only: `stso list` and `stso show` import this module without starting it
+    import jax
+    import jax.numpy as jnp
+
     k = np.arange(1, modes + 1)
     basis = [
         np.sin(np.pi * np.outer(axis, k) / length) for axis, length in zip(grid.axes, grid.lengths)
@@ -187,50 +146,9 @@ def random_sine_field(grid, amplitude: float, modes: int):
     return initial
 
 
-def build(config: Heat2DConfig) -> Problem:
-    """The heat2d :class:`~stso_jax.problem.Problem` for ``config``."""
-    a = config.length
-    grid = Grid2D(config.n, config.n, a, a, "dirichlet")
-    initial = (
-        random_sine_field(grid, config.init_amplitude, config.init_modes)
-        if config.init_amplitude > 0
-        else None
-    )
-    spde = HeatEquation(
-        grid, config.dt, diffusivity=config.diffusivity, initial=initial, solver=config.solver
-    )
-    regions = [
-        (((x0 * a, x1 * a), (y0 * a, y1 * a)), target) for x0, x1, y0, y1, target in config.regions
-    ]
-    cost = region_tracking_cost(grid, regions, kappa=config.kappa)
-    actuation = GaussianActuation(
-        grid,
-        config.n_actuators,
-        gain=config.actuator_gain,
-        width=config.actuator_width * a,
-        init_low=config.init_low,
-        init_high=config.init_high,
-    )
-    if config.policy == "affine":
-        policy = MLP(config.n_actuators, hidden=(), use_time=config.use_time)
-    else:
-        policy = CNN(
-            config.n_actuators,
-            features=tuple(config.features),
-            strides=tuple(config.strides),
-            use_time=config.use_time,
-            stencil=config.cnn_stencil,
-        )
-    return Problem(
-        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="heat2d"
-    )
-
-
 def plot(problem, evaluation, figures_dir):
     """``stso plot`` hook: contours at t = 0, T/2, T (:mod:`stso_jax.plotting.fields_2d`)."""
-    from stso_jax.plotting.fields_2d import heat2d_figures
-
-    return heat2d_figures(problem, evaluation, figures_dir)
+    return stso.plotting.heat2d_figures(problem, evaluation, figures_dir)
 
 
 def region_metrics(problem, evaluation) -> dict:
@@ -251,16 +169,46 @@ def region_metrics(problem, evaluation) -> dict:
     return out
 
 
-register(
+@register_problem(
     "heat2d",
-    "2D stochastic heat equation: four outer regions to 1, the centre to 0.5 (paper §8.1)",
-    Heat2DConfig,
-    build,
-    train_defaults={
-        "iterations": 1000,
-        "rollouts": 100,
-        "estimator": "direct",
-    },
+    description="2D stochastic heat equation: four outer regions to 1, the centre to 0.5 "
+    "(paper §8.1)",
+    train_defaults={"iterations": 1000, "rollouts": 100, "estimator": "direct"},
     plot=plot,
     metrics=region_metrics,
 )
+def build(config: Heat2DConfig) -> stso.Problem:
+    """The heat2d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = stso.Grid2D(config.n, config.n, a, a, "dirichlet")
+    initial = (
+        random_sine_field(grid, config.init_amplitude, config.init_modes)
+        if config.init_amplitude > 0
+        else None
+    )
+    spde = stso.HeatEquation(
+        grid, config.dt, diffusivity=config.diffusivity, initial=initial, solver=config.solver
+    )
+    regions = [
+        (((x0 * a, x1 * a), (y0 * a, y1 * a)), target) for x0, x1, y0, y1, target in config.regions
+    ]
+    cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
+    if config.policy == "affine":
+        policy = stso.MLP(config.n_actuators, hidden=(), use_time=config.use_time)
+    else:
+        policy = stso.CNN(
+            config.n_actuators,
+            features=tuple(config.features),
+            strides=tuple(config.strides),
+            use_time=config.use_time,
+            stencil=config.cnn_stencil,
+        )
+    return stso.Problem(
+        spde,
+        config.gaussian_actuation(grid, a),
+        policy,
+        cost,
+        horizon=config.horizon,
+        rho=config.rho,
+        name="heat2d",
+    )

@@ -39,20 +39,21 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
-import math
 
+import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.actuation import GaussianActuation
-from stso_jax.cost import region_tracking_cost
-from stso_jax.grid import Grid1D
-from stso_jax.policies import MLP
-from stso_jax.problem import Problem
-from stso_jax.problems.registry import register
-from stso_jax.spde.nagumo import NagumoEquation, travelling_wave
+from stso_jax.problems.common import (
+    ActuatorFields,
+    MLPFields,
+    TaskFields,
+    check_finite,
+    check_interval,
+)
+from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class Nagumo1DConfig:
+class Nagumo1DConfig(ActuatorFields, MLPFields, TaskFields):
     """Physical and task parameters of nagumo1d (region bounds as fractions of ``a``).
 
     Attributes:
@@ -61,17 +62,7 @@ class Nagumo1DConfig:
         diffusivity: ``eps`` (> 0).
         alpha: the unstable middle zero of the cubic (finite).
         front_position: ``x_0``, where ``h_0 = 1/2``, in length units, inside ``[0, a]``.
-        horizon: ``T`` (> 0), a whole number of steps.
-        dt: time step (> 0).
-        rho: inverse temperature (> 0).
-        kappa: state cost weight (> 0).
         region: ``(start, end)`` of the suppressed region ``S``, fractions of ``a``.
-        n_actuators: N (>= 1).
-        actuator_width: initial Gaussian width, fraction of ``a`` (> 0).
-        actuator_gain: scale on the policy output (> 0).
-        init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
-        hidden: MLP hidden widths.
-        use_time: give the policy ``t / T`` as an extra input.
     """
 
     n_points: int = 64
@@ -79,86 +70,56 @@ class Nagumo1DConfig:
     diffusivity: float = 1.0
     alpha: float = -0.5
     front_position: float = 2.0
+    region: tuple[float, float] = (0.2, 1.0)
     horizon: float = 3.5
     dt: float = 0.05
     rho: float = 1000.0
     kappa: float = 100.0
-    region: tuple[float, float] = (0.2, 1.0)
-    n_actuators: int = 4
-    actuator_width: float = 0.05
     actuator_gain: float = 2.0
-    init_low: float = 0.4
-    init_high: float = 0.6
-    hidden: tuple[int, ...] = (64, 64)
-    use_time: bool = False
 
     def __post_init__(self):
+        super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in (
-            "length",
-            "diffusivity",
-            "horizon",
-            "dt",
-            "rho",
-            "kappa",
-            "actuator_width",
-            "actuator_gain",
-        ):
+        for name in ("length", "diffusivity"):
             _checks.positive(name, getattr(self, name))
-        if not math.isfinite(self.alpha):
-            raise ValueError(f"alpha must be a finite number, got {self.alpha!r}")
-        if not 0.0 <= self.front_position <= self.length:
+        check_finite("alpha", self.alpha)
+        if not _checks.is_real(self.front_position) or not (
+            0.0 <= self.front_position <= self.length
+        ):
             raise ValueError(
                 f"front_position must be in [0, length={self.length}], got {self.front_position!r}"
             )
-        if len(self.region) != 2 or not 0.0 <= self.region[0] < self.region[1] <= 1.0:
-            raise ValueError(
-                f"region must be (start, end) with 0 <= start < end <= 1, got {self.region!r}"
-            )
-        _checks.positive_int("n_actuators", self.n_actuators)
-        _checks.init_box(self.init_low, self.init_high)
-        for width in self.hidden:
-            _checks.positive_int("hidden", width)
+        check_interval("region", self.region)
 
 
-def build(config: Nagumo1DConfig) -> Problem:
+@register_problem(
+    "nagumo1d",
+    description="1D stochastic Nagumo equation, zero-flux ends: stop the front invading h = 0 "
+    "on the right",
+    train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.1},
+)
+def build(config: Nagumo1DConfig) -> stso.Problem:
     """The nagumo1d :class:`~stso_jax.problem.Problem` for ``config``."""
     a = config.length
-    grid = Grid1D(config.n_points, a, "neumann")
-    front = travelling_wave(
+    grid = stso.Grid1D(config.n_points, a, "neumann")
+    front = stso.spde.nagumo.travelling_wave(
         grid.x,
         0.0,
         diffusivity=config.diffusivity,
         alpha=config.alpha,
         position=config.front_position,
     )
-    spde = NagumoEquation(
+    spde = stso.NagumoEquation(
         grid, config.dt, diffusivity=config.diffusivity, alpha=config.alpha, initial=front
     )
     low, high = config.region
-    cost = region_tracking_cost(grid, [((low * a, high * a), 0.0)], kappa=config.kappa)
-    actuation = GaussianActuation(
-        grid,
-        config.n_actuators,
-        gain=config.actuator_gain,
-        width=config.actuator_width * a,
-        init_low=config.init_low,
-        init_high=config.init_high,
+    cost = stso.region_tracking_cost(grid, [((low * a, high * a), 0.0)], kappa=config.kappa)
+    return stso.Problem(
+        spde,
+        config.gaussian_actuation(grid, a),
+        config.mlp(config.n_actuators),
+        cost,
+        horizon=config.horizon,
+        rho=config.rho,
+        name="nagumo1d",
     )
-    policy = MLP(config.n_actuators, hidden=tuple(config.hidden), use_time=config.use_time)
-    return Problem(
-        spde, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="nagumo1d"
-    )
-
-
-register(
-    "nagumo1d",
-    "1D stochastic Nagumo equation, zero-flux ends: stop the front invading h = 0 on the right",
-    Nagumo1DConfig,
-    build,
-    train_defaults={
-        "iterations": 400,
-        "rollouts": 100,
-        "position_lr": 0.1,
-    },
-)

@@ -1,100 +1,319 @@
-"""Problems registered by name, each with a one-line description and a default config.
+"""Problems by name or by reference: a frozen config dataclass plus ``build(config) -> Problem``.
 
-A problem module defines a frozen config dataclass (every field typed, with a default that
-solves the task, validated in ``__post_init__``) and a ``build(config) -> Problem``; it calls
-:func:`register` at import. :mod:`stso_jax.problems` imports every module in the package, so a
-new problem is one new file.
+A problem is a factory ``build(config: MyConfig) -> Problem`` whose one parameter is annotated
+with a frozen dataclass that gives every field a default (the annotation is how ``--set`` and
+``stso show`` find the fields). Everywhere a problem is named — ``stso train``, ``stso show``,
+:func:`stso_jax.train`, a run's ``config.json`` — it may be
+
+* a registered name (``heat1d``; :func:`register_problem` registers one),
+* ``module:attr`` (``my_lab.problems:build_ac``, an importable module), or
+* ``path/to/file.py:attr`` (a file; it is imported as a module, so code at its top level runs).
+
+``attr`` is the factory (or anything :func:`register_problem` returned). A run directory
+records the reference and, for a file, its absolute path, so that ``stso eval``, ``stso plot``
+and ``stso train --resume`` find the problem again from a fresh process and another working
+directory. This module imports no JAX.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import hashlib
+import importlib
+import importlib.util
+import inspect
+import os
+import pathlib
+import sys
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from stso_jax.problem import Problem
+_REGISTRY: dict[str, ProblemEntry] = {}
+_ENTRY_ATTRIBUTE = "__stso_problem__"
 
 
 @dataclasses.dataclass(frozen=True)
 class ProblemEntry:
-    """A registered problem.
+    """A problem the library can build, train, evaluate and plot.
 
     Attributes:
-        name: registry key, e.g. ``"heat1d"``.
-        description: one line for ``stso list``.
-        config_type: frozen dataclass of the physical and task parameters.
+        name: what ``config.json`` records and ``stso list`` prints: the registered name, or
+            the reference the problem was found by (``file.py:build``).
+        description: one line for ``stso list`` (default: the factory's docstring's first line).
+        config_type: the frozen dataclass of the problem's parameters.
         build: ``config -> Problem``.
-        train_defaults: overrides of the training config defaults (iterations, rollouts, lrs).
-        plot: optional figures of the problem's own, drawn by ``stso plot`` after the generic
-            ones: ``plot(problem, evaluation, figures_dir) -> list[pathlib.Path]`` with the
-            built :class:`~stso_jax.problem.Problem`, the held-out
-            :class:`~stso_jax.evaluation.Evaluation` (per-time state mean/std fields, sample
-            trajectories and their controls, final actuator positions and widths) and the
-            run's ``figures/`` directory; it returns the files it wrote. Draw on
-            :func:`stso_jax.plotting.new_figure` (Agg canvas, no pyplot).
-        metrics: optional task measures of the problem's own, added to ``summary.json`` by
-            ``stso train`` and ``stso eval``: ``metrics(problem, evaluation) -> dict`` of
-            JSON-serialisable values (e.g. the soft limb's final tip displacement).
+        train_defaults: overrides of :class:`~stso_jax.config.TrainConfig` defaults by field
+            name (``{"iterations": 1000, "policy_lr": 5e-4}``).
+        plot: optional figures of the problem's own, drawn after the generic ones:
+            ``plot(problem, evaluation, figures_dir) -> list[pathlib.Path]`` with the built
+            :class:`~stso_jax.problem.Problem`, the held-out
+            :class:`~stso_jax.evaluation.Evaluation` and the run's ``figures/`` directory; it
+            returns the files it wrote (draw on :func:`stso_jax.plotting.new_figure`).
+        metrics: optional task measures added to the run's summary:
+            ``metrics(problem, evaluation) -> dict`` of JSON-serialisable values.
+        source: where a fresh process imports the problem from: ``module:attr`` or
+            ``/absolute/path/file.py:attr``; None for the library's own problems.
     """
 
     name: str
     description: str
     config_type: type
-    build: Callable[[Any], Problem]
-    train_defaults: dict = dataclasses.field(default_factory=dict)
+    build: Callable[[Any], Any]
+    train_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     plot: Callable[..., Any] | None = None
     metrics: Callable[..., dict] | None = None
+    source: str | None = None
+
+    def default_config(self):
+        """The config dataclass at its defaults."""
+        return self.config_type()
 
 
-_REGISTRY: dict[str, ProblemEntry] = {}
-
-
-def register(
+def register_problem(
     name: str,
-    description: str,
-    config_type: type,
-    build: Callable[[Any], Problem],
-    train_defaults: dict | None = None,
+    build: Callable | None = None,
     *,
+    description: str | None = None,
+    train_defaults: Mapping[str, Any] | None = None,
     plot: Callable[..., Any] | None = None,
     metrics: Callable[..., dict] | None = None,
-) -> ProblemEntry:
-    """Add a problem to the registry (raises if ``name`` is taken by another definition).
+):
+    """Register ``build`` as problem ``name``; as a decorator, ``@register_problem("name")``.
 
-    ``plot``, ``metrics``: the problem's own figures and summary measures (see
-    :class:`ProblemEntry`), or None.
+    ``build(config: MyConfig) -> Problem`` takes one parameter annotated with a frozen config
+    dataclass whose fields all have defaults. ``description`` defaults to the first line of
+    ``build``'s docstring; ``train_defaults``, ``plot`` and ``metrics`` are as in
+    :class:`ProblemEntry`. Returns ``build`` (so the decorated function stays callable), with
+    its entry attached; registering another factory under a taken name raises ``ValueError``.
     """
-    if not dataclasses.is_dataclass(config_type):
-        raise ValueError(f"config_type of {name!r} must be a dataclass")
-    entry = ProblemEntry(
+    if not isinstance(name, str) or not name or ":" in name:
+        raise ValueError(f"problem name must be a non-empty string without ':', got {name!r}")
+
+    def decorate(factory):
+        entry = entry_from_factory(
+            factory,
+            name=name,
+            description=description,
+            train_defaults=train_defaults,
+            plot=plot,
+            metrics=metrics,
+            source=_source_of(factory),
+        )
+        existing = _REGISTRY.get(name)
+        if existing is not None and _qualified(existing.build) != _qualified(factory):
+            raise ValueError(f"a problem named {name!r} is already registered")
+        _REGISTRY[name] = entry
+        setattr(factory, _ENTRY_ATTRIBUTE, entry)
+        return factory
+
+    return decorate if build is None else decorate(build)
+
+
+def entry_from_factory(
+    factory: Callable,
+    *,
+    name: str,
+    description: str | None = None,
+    train_defaults: Mapping[str, Any] | None = None,
+    plot=None,
+    metrics=None,
+    source: str | None = None,
+) -> ProblemEntry:
+    """A :class:`ProblemEntry` for ``factory``, its config type read from the annotation of its
+    one parameter; ``ValueError`` naming ``name`` if the factory does not have that form."""
+    if not callable(factory):
+        raise ValueError(f"problem {name!r} must be a function build(config) -> Problem")
+    try:
+        parameters = list(inspect.signature(factory).parameters.values())
+    except (TypeError, ValueError):
+        parameters = []
+    if len(parameters) != 1:
+        raise ValueError(
+            f"problem {name!r}: the factory must take exactly one parameter, the config "
+            f"(build(config: MyConfig) -> Problem), got {len(parameters)}"
+        )
+    config_type = parameters[0].annotation
+    if isinstance(config_type, str):
+        # only this annotation: evaluating the return annotation (``-> stso.Problem``) would
+        # import the engine, and ``stso show`` reads configs without it
+        try:
+            config_type = eval(config_type, getattr(factory, "__globals__", {}))  # noqa: S307
+        except Exception as error:  # a bad annotation in user code: say which
+            raise ValueError(
+                f"problem {name!r}: cannot read the annotation of the factory's parameter: {error}"
+            ) from None
+    check_config_type(name, config_type)
+    if description is None:
+        description = (inspect.getdoc(factory) or "").strip().splitlines()[:1]
+        description = description[0] if description else ""
+    return ProblemEntry(
         name,
         description,
         config_type,
-        build,
+        factory,
         dict(train_defaults or {}),
         plot=plot,
         metrics=metrics,
+        source=source,
     )
-    existing = _REGISTRY.get(name)
-    if existing is not None and existing.config_type is not config_type:
-        raise ValueError(f"a problem named {name!r} is already registered")
-    _REGISTRY[name] = entry
-    return entry
+
+
+def check_config_type(name: str, config_type) -> None:
+    """``ValueError`` unless ``config_type`` is a frozen dataclass whose fields have defaults."""
+    if not (isinstance(config_type, type) and dataclasses.is_dataclass(config_type)):
+        raise ValueError(
+            f"problem {name!r}: the factory's parameter must be annotated with a config "
+            f"dataclass (build(config: MyConfig) -> Problem), got {config_type!r}"
+        )
+    if not config_type.__dataclass_params__.frozen:
+        raise ValueError(
+            f"problem {name!r}: config {config_type.__name__} must be a frozen dataclass "
+            "(@dataclasses.dataclass(frozen=True))"
+        )
+    missing = [
+        f.name
+        for f in dataclasses.fields(config_type)
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        raise ValueError(
+            f"problem {name!r}: every field of {config_type.__name__} needs a default "
+            f"(missing: {', '.join(missing)})"
+        )
+
+
+def resolve(reference, *, source: str | None = None) -> ProblemEntry:
+    """The problem ``reference`` names: a registered name, ``module:attr``, ``file.py:attr``,
+    a factory function or a :class:`ProblemEntry`.
+
+    ``source`` (what a run directory recorded) is tried first for a file reference, and when a
+    name is not registered in this process. Raises ``ValueError`` saying what was tried.
+    """
+    if isinstance(reference, ProblemEntry):
+        return reference
+    if callable(reference):
+        entry = getattr(reference, _ENTRY_ATTRIBUTE, None)
+        if entry is not None:
+            return entry
+        name = getattr(reference, "__name__", repr(reference))
+        return entry_from_factory(reference, name=name, source=_source_of(reference))
+    if not isinstance(reference, str) or not reference:
+        raise ValueError(f"problem must be a name or a reference 'module:attr', got {reference!r}")
+    if ":" not in reference:
+        _load_builtin()
+        if reference not in _REGISTRY and source is not None:
+            _from_reference(source)  # the module that registers it
+        if reference in _REGISTRY:
+            return _REGISTRY[reference]
+        raise ValueError(
+            f"problem must be one of {', '.join(names())}, or a reference 'module:attr' or "
+            f"'file.py:attr'; got {reference!r}"
+        )
+    if source is not None and _is_file_reference(source) and _file_of(source).is_file():
+        return dataclasses.replace(_from_reference(source), name=reference)
+    return _from_reference(reference)
 
 
 def get(name: str) -> ProblemEntry:
-    """The entry for ``name``; ``ValueError`` listing the known names otherwise."""
+    """The registered problem ``name``; ``ValueError`` listing the known names otherwise."""
+    _load_builtin()
     if name not in _REGISTRY:
-        raise ValueError(f"problem must be one of {', '.join(sorted(_REGISTRY))}; got {name!r}")
+        raise ValueError(f"problem must be one of {', '.join(names())}; got {name!r}")
     return _REGISTRY[name]
 
 
 def names() -> list[str]:
     """Registered problem names, sorted."""
+    _load_builtin()
     return sorted(_REGISTRY)
 
 
-def build(name: str, config=None) -> Problem:
-    """Build problem ``name`` from ``config`` (default: the registered default config)."""
-    entry = get(name)
-    return entry.build(config if config is not None else entry.config_type())
+def build(reference, config=None):
+    """Build problem ``reference`` from ``config`` (default: its default config)."""
+    entry = resolve(reference)
+    return entry.build(config if config is not None else entry.default_config())
+
+
+# -- references -------------------------------------------------------------------------------
+
+
+def _from_reference(reference: str) -> ProblemEntry:
+    target, _, attr = reference.rpartition(":")
+    if not target or not attr.isidentifier():
+        raise ValueError(
+            f"problem reference must be 'module:attr' or 'path/file.py:attr', got {reference!r}"
+        )
+    if _is_file_reference(reference):
+        path = _file_of(reference)
+        if not path.is_file():
+            raise ValueError(f"problem file {target} does not exist (reference {reference!r})")
+        module = _import_file(path)
+        source = f"{path.resolve()}:{attr}"
+    else:
+        try:
+            module = importlib.import_module(target)
+        except ImportError as error:
+            raise ValueError(
+                f"cannot import module {target!r} of problem {reference!r}: {error}"
+            ) from None
+        source = reference
+    if not hasattr(module, attr):
+        raise ValueError(f"{target} has no attribute {attr!r} (problem reference {reference!r})")
+    value = getattr(module, attr)
+    entry = value if isinstance(value, ProblemEntry) else getattr(value, _ENTRY_ATTRIBUTE, None)
+    if entry is not None:
+        return dataclasses.replace(entry, name=reference, source=source)
+    return entry_from_factory(value, name=reference, source=source)
+
+
+def _is_file_reference(reference: str) -> bool:
+    target = reference.rpartition(":")[0]
+    return target.endswith(".py") or "/" in target or os.sep in target
+
+
+def _file_of(reference: str) -> pathlib.Path:
+    return pathlib.Path(reference.rpartition(":")[0]).expanduser().absolute()
+
+
+def _import_file(path: pathlib.Path):
+    """Import ``path`` as a module of its own (once per file and process)."""
+    digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
+    name = f"stso_problem_{''.join(c if c.isalnum() else '_' for c in path.stem)}_{digest}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"problem file {path} cannot be imported")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # before running it: dataclasses look their module up
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def _source_of(factory: Callable) -> str | None:
+    """Where a fresh process imports ``factory`` from: the absolute file of a script or a
+    top-level module (``/lab/my_ac.py:build``), ``package.module:attr`` for a module of a
+    package (its relative imports need the package); None for the library's own problems."""
+    module_name = getattr(factory, "__module__", None)
+    qualname = getattr(factory, "__qualname__", "")
+    if not module_name or "." in qualname or "<" in qualname:
+        return None
+    if module_name.startswith("stso_jax."):
+        return None
+    file = getattr(sys.modules.get(module_name), "__file__", None)
+    if "." not in module_name and file:
+        return f"{pathlib.Path(file).resolve()}:{qualname}"
+    return f"{module_name}:{qualname}"
+
+
+def _qualified(factory) -> str:
+    return f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', '')}"
+
+
+def _load_builtin() -> None:
+    # the library's problems register themselves when their package is imported
+    importlib.import_module("stso_jax.problems")

@@ -55,17 +55,13 @@ to inf as well.
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
 
 import numpy as np
 
+import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.cost import TrackingCost
-from stso_jax.hydrostat import HydrostatActuation
-from stso_jax.policies import CNN
-from stso_jax.problem import Problem
-from stso_jax.problems.registry import register
-from stso_jax.spde.soft_limb import GRAVITY, SoftLimb, limb_grid
+from stso_jax.problems.common import check_finite
+from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,13 +90,9 @@ class SoftLimb2DConfig:
         max_activation: saturation of a particle's activation, in (0, 0.25).
         features: channels of the CNN's two convolutions (each >= 1).
         velocity_scale: the policy sees the velocities divided by this (> 0, length per
-            time), the displacements as they are (None: the raw state; runs written before
-            this field existed load with None).
+            time), the displacements as they are (null: the raw state).
         use_time: give the policy ``t / T`` as an extra input.
     """
-
-    # runs written before a field existed were made with these values (RunConfig.from_dict)
-    LEGACY_VALUES: ClassVar[dict] = {"velocity_scale": None}
 
     n_columns: int = 9
     n_rows: int = 3
@@ -109,7 +101,7 @@ class SoftLimb2DConfig:
     tensile: float = 3e6
     shear: float = 1.5e6
     retardation: float = 4e-4
-    gravity: float = GRAVITY
+    gravity: float = 9.81 * 100.0  # the paper's gravity, 100x normal
     dt: float = 1.5e-3
     substeps: int = 20
     horizon: float = 0.3
@@ -146,68 +138,30 @@ class SoftLimb2DConfig:
             _checks.non_negative(name, getattr(self, name))
         _checks.positive_int("substeps", self.substeps)
         _checks.positive_int("n_actuators", self.n_actuators)
-        if not isinstance(self.lift, int | float) or not np.isfinite(self.lift):
-            raise ValueError(f"lift must be a finite number, got {self.lift!r}")
+        check_finite("lift", self.lift)
         if not 0.0 < self.max_activation < 0.25:
             raise ValueError(f"max_activation must be in (0, 0.25), got {self.max_activation!r}")
         if self.velocity_scale is not None:
             _checks.positive("velocity_scale", self.velocity_scale)
-        if len(self.features) != 2:
+        if not isinstance(self.features, tuple) or len(self.features) != 2:
             raise ValueError(f"features must be two channel counts, got {self.features!r}")
         for width in self.features:
             _checks.positive_int("features", width)
 
 
-def tip_cost(grid, lift: float, kappa: float, terminal_kappa: float) -> TrackingCost:
+def tip_cost(grid, lift: float, kappa: float, terminal_kappa: float):
     """Tracking of the tip column: ``d_x -> 0``, ``d_y -> lift`` on every tip particle."""
     weight = np.zeros((4, *grid.shape))
     weight[0:2, -1, :] = 1.0
     target = np.zeros((4, *grid.shape))
     target[1, -1, :] = lift
     terminal = terminal_kappa * weight if terminal_kappa > 0 else None
-    return TrackingCost(grid, target, kappa * weight, terminal_weight=terminal)
-
-
-def build(config: SoftLimb2DConfig) -> Problem:
-    """The softlimb2d :class:`~stso_jax.problem.Problem` for ``config``."""
-    grid = limb_grid(config.n_columns, config.n_rows, config.spacing)
-    limb = SoftLimb(
-        grid,
-        config.dt,
-        tensile=config.tensile,
-        shear=config.shear,
-        retardation=config.retardation,
-        density=config.density,
-        gravity=config.gravity,
-        substeps=config.substeps,
-    )
-    actuation = HydrostatActuation(
-        limb,
-        config.n_actuators,
-        gain=config.actuator_gain,
-        width=config.actuator_width * config.spacing,
-        max_activation=config.max_activation,
-    )
-    policy = CNN(
-        config.n_actuators,
-        features=tuple(config.features),
-        zero_init_output=True,
-        use_time=config.use_time,
-        input_scale=None
-        if config.velocity_scale is None
-        else (1.0, 1.0, 1.0 / config.velocity_scale, 1.0 / config.velocity_scale),
-    )
-    cost = tip_cost(grid, config.lift, config.kappa, config.terminal_kappa)
-    return Problem(
-        limb, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="softlimb2d"
-    )
+    return stso.TrackingCost(grid, target, kappa * weight, terminal_weight=terminal)
 
 
 def plot(problem, evaluation, figures_dir):
     """``stso plot`` hook: final shapes and a rollout GIF (:mod:`stso_jax.plotting.fields_2d`)."""
-    from stso_jax.plotting.fields_2d import softlimb_figures
-
-    return softlimb_figures(problem, evaluation, figures_dir)
+    return stso.plotting.softlimb_figures(problem, evaluation, figures_dir)
 
 
 def tip_metrics(problem, evaluation) -> dict:
@@ -233,11 +187,10 @@ def tip_metrics(problem, evaluation) -> dict:
     return out
 
 
-register(
+@register_problem(
     "softlimb2d",
-    "2D soft robotic limb (particle lattice, muscular hydrostat): tip up one unit (paper §8.2)",
-    SoftLimb2DConfig,
-    build,
+    description="2D soft robotic limb (particle lattice, muscular hydrostat): tip up one unit "
+    "(paper §8.2)",
     train_defaults={
         "iterations": 400,
         "rollouts": 50,
@@ -248,3 +201,36 @@ register(
     plot=plot,
     metrics=tip_metrics,
 )
+def build(config: SoftLimb2DConfig) -> stso.Problem:
+    """The softlimb2d :class:`~stso_jax.problem.Problem` for ``config``."""
+    grid = stso.limb_grid(config.n_columns, config.n_rows, config.spacing)
+    limb = stso.SoftLimb(
+        grid,
+        config.dt,
+        tensile=config.tensile,
+        shear=config.shear,
+        retardation=config.retardation,
+        density=config.density,
+        gravity=config.gravity,
+        substeps=config.substeps,
+    )
+    actuation = stso.HydrostatActuation(
+        limb,
+        config.n_actuators,
+        gain=config.actuator_gain,
+        width=config.actuator_width * config.spacing,
+        max_activation=config.max_activation,
+    )
+    policy = stso.CNN(
+        config.n_actuators,
+        features=tuple(config.features),
+        zero_init_output=True,
+        use_time=config.use_time,
+        input_scale=None
+        if config.velocity_scale is None
+        else (1.0, 1.0, 1.0 / config.velocity_scale, 1.0 / config.velocity_scale),
+    )
+    cost = tip_cost(grid, config.lift, config.kappa, config.terminal_kappa)
+    return stso.Problem(
+        limb, actuation, policy, cost, horizon=config.horizon, rho=config.rho, name="softlimb2d"
+    )

@@ -18,7 +18,7 @@ Step kernels (one state, no batch axis; ``jax.vmap`` over rollouts):
 with ``impulse_n = dt Phi_n + rho^{-1/2} dW_n``. The step never sees ``rho``: the rollout forms
 the impulse, so one kernel serves controlled, uncontrolled and noise-free runs. Since the map
 from ``impulse_n`` to ``X_{n+1}`` is affine and injective, the Girsanov density of the discrete
-chain is exactly ``exp(-sqrt(rho) N - rho/2 P)`` (DESIGN.md §2).
+chain is exactly ``exp(-sqrt(rho) N - rho/2 P)`` (docs/concepts.md §4).
 """
 
 from __future__ import annotations

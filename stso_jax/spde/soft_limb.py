@@ -7,7 +7,7 @@ Continuum (paper eq. continuumPDE, SM_Hilbert_form), per unit thickness in the p
 with Green's strain ``eps = (F^T F - I) / 2``, ``F = [s_x, s_y]``, i.e.
 ``eps_xx = (|s_x|^2 - 1) / 2``, ``eps_yy = (|s_y|^2 - 1) / 2``, ``eps_xy = <s_x, s_y> / 2``
 (the paper's eq. greenstrain drops the 1/2 and repeats ``|s_x|^2`` in the lower-right entry;
-DESIGN.md §3). The isotropic stiffness of eq. stiffnesstensor, ``C_iiii = k``,
+Etzmuss et al. 2003). The isotropic stiffness of eq. stiffnesstensor, ``C_iiii = k``,
 ``C_ijij = C_jiij = mu / 2``, gives ``sigma_xx = k eps_xx``, ``sigma_yy = k eps_yy``,
 ``sigma_xy = mu eps_xy`` and the energy density ``W = k/2 (eps_xx^2 + eps_yy^2) + mu eps_xy^2``
 (no Poisson coupling; the engineering shear modulus is ``mu / 2``). Kelvin–Voigt damping

@@ -1,25 +1,41 @@
 """Training: a pure jitted core, an impure outer loop, and runs in directories.
 
-* :mod:`~stso_jax.training.keys` — the disjoint key streams of a run;
 * :mod:`~stso_jax.training.core` — ``make_train -> (init_fn, step_fn)``, the pure core;
 * :mod:`~stso_jax.training.trainer` — :class:`Trainer`, the outer loop (progress, history,
-  evaluation, checkpoints, NaN guard, Ctrl-C);
-* :mod:`~stso_jax.training.run_dir` — the files of a run directory;
-* :mod:`~stso_jax.training.run` — :func:`train` and :func:`evaluate_run`, what ``stso`` calls;
-* :mod:`~stso_jax.training.devices` — CPU device count before JAX starts.
+  validation, checkpoints, the guard against non-finite updates, interrupts);
+* :mod:`~stso_jax.training.checkpoints` — orbax checkpoints, the latest few and the best;
+* :mod:`~stso_jax.training.run_config` — :class:`RunConfig`, what a run's ``config.json`` holds;
+* :mod:`~stso_jax.training.run_dir` — the run directory: its files, its lock, atomic writes;
+* :mod:`~stso_jax.training.signals` — SIGINT, SIGTERM and SIGHUP as requests to stop;
+* :mod:`~stso_jax.training.run` — :func:`train`, :func:`evaluate_run`, :func:`plot_run`,
+  :func:`load_run`: what ``stso`` calls;
+* :mod:`~stso_jax.training.devices` — how many devices, decided before JAX starts.
+
+Names load on first use (the run directory and config modules import no JAX).
 """
 
-from stso_jax.training.core import TrainState, make_train
-from stso_jax.training.devices import configure_devices
-from stso_jax.training.run import evaluate_run, train
-from stso_jax.training.trainer import Trainer, TrainResult
+import importlib
 
-__all__ = [
-    "TrainResult",
-    "TrainState",
-    "Trainer",
-    "configure_devices",
-    "evaluate_run",
-    "make_train",
-    "train",
-]
+_EXPORTS = {
+    "TrainState": "core",
+    "make_train": "core",
+    "Trainer": "trainer",
+    "TrainResult": "trainer",
+    "RunConfig": "run_config",
+    "configure_devices": "devices",
+    "Run": "run",
+    "evaluate_run": "run",
+    "load_run": "run",
+    "plot_run": "run",
+    "train": "run",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -2,27 +2,26 @@
 metrics)`` (purejaxrl / brax ``make_train`` style).
 
 ``step_fn`` is one jitted pure function: it derives the iteration's key from the seed and
-``state.iteration`` (:mod:`stso_jax.training.keys`), applies the STSO update
-(:func:`stso_jax.update.make_update`) and reports whether the new design is finite.
-Everything stateful — progress, history, evaluation, checkpoints — is in
-:class:`~stso_jax.training.trainer.Trainer`.
+``state.iteration`` (:mod:`stso_jax.keys`), applies the STSO update with the learning
+rates scaled by ``state.lr_scale``, and guards against a bad update: if the loss, the gradient
+or the new design is not finite, the update is skipped (design and optimizer state stay as
+they were) and the learning-rate scale is halved. Everything stateful — progress, history,
+validation, checkpoints, when to give up — is in :class:`~stso_jax.training.trainer.Trainer`.
 """
 
-from __future__ import annotations
-
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
+from stso_jax import keys
 from stso_jax.config import TrainConfig
 from stso_jax.optim import make_optimizer
-from stso_jax.problem import Design, Problem
+from stso_jax.problem import Problem
 from stso_jax.sharding import replicated, rollout_mesh
-from stso_jax.training import keys
-from stso_jax.update import make_update
+from stso_jax.training.devices import rollout_device_count
+from stso_jax.update import apply_update, make_loss
 
 
 class TrainState(NamedTuple):
@@ -31,12 +30,17 @@ class TrainState(NamedTuple):
     Attributes:
         design: ``{"policy", "actuators"}`` pytree.
         opt_state: the optax state of :func:`~stso_jax.optim.make_optimizer`.
-        iteration: int32 scalar, the number of updates applied so far (the next iteration).
+        iteration: int32 scalar, the number of iterations done (the next iteration's index).
+        lr_scale: float32 scalar, the factor on every learning rate (1, halved by each
+            skipped update).
+        skips: int32 scalar, how many iterations in a row ended with a skipped update.
     """
 
-    design: Design
-    opt_state: optax.OptState
+    design: dict
+    opt_state: Any
     iteration: jax.Array
+    lr_scale: jax.Array
+    skips: jax.Array
 
 
 def make_train(
@@ -47,21 +51,22 @@ def make_train(
     ``init_fn()`` draws the initial design from the init key; ``step_fn(state)`` runs iteration
     ``state.iteration`` with key ``train_key(seed, state.iteration)`` and returns the new state
     and the metrics of :func:`~stso_jax.update.make_update` (measured on the design *before*
-    the step) plus ``position`` and ``width`` (that design's actuators) and ``design_finite``
-    (the new design is free of NaN/Inf). Both place their outputs replicated on the rollout
-    devices, so a fresh and a restored state run the same compiled program.
+    the step) plus ``skipped`` (the update was not applied), ``lr_scale`` (after the step) and
+    the actuator parameters of that design (``position``, ``width``, ...). Both place their
+    outputs replicated on the rollout devices, so a fresh and a restored state run the same
+    compiled program.
     """
-    optimizer = make_optimizer(problem.grid, config.optimizer)
-    update = make_update(
+    n_devices = rollout_device_count(config.rollouts, config.devices)
+    mesh = rollout_mesh(n_devices)
+    loss_fn = make_loss(
         problem,
-        optimizer,
         n_rollouts=config.rollouts,
         estimator=config.estimator,
         remat=config.remat,
-        devices=config.devices,
-        jit=False,
+        devices=list(mesh.devices.flat),
     )
-    sharding = replicated(rollout_mesh(config.devices))
+    optimizer = make_optimizer(problem.grid, config.optimizer)
+    sharding = replicated(mesh)
 
     def init_fn() -> TrainState:
         # Strong dtypes (an actuator init may be weakly typed), so that the state going in
@@ -69,19 +74,39 @@ def make_train(
         design = jax.tree.map(
             lambda x: jnp.asarray(x, x.dtype), problem.init_design(keys.init_key(config.seed))
         )
-        state = TrainState(design, optimizer.init(design), jnp.zeros((), jnp.int32))
+        state = TrainState(
+            design,
+            optimizer.init(design),
+            jnp.zeros((), jnp.int32),
+            jnp.ones((), jnp.float32),
+            jnp.zeros((), jnp.int32),
+        )
         return jax.device_put(state, sharding)
 
     def step_fn(state: TrainState) -> tuple[TrainState, dict]:
         key = keys.train_key(config.seed, state.iteration)
-        design, opt_state, metrics = update(state.design, state.opt_state, key)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(design)]))
+        scaled = make_optimizer(problem.grid, config.optimizer, lr_scale=state.lr_scale)
+        design, opt_state, metrics = apply_update(
+            loss_fn, scaled, state.design, state.opt_state, key
+        )
+        finite = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(design)]
+        ok = jnp.isfinite(metrics["loss"]) & jnp.isfinite(metrics["grad_norm"])
+        ok = ok & jnp.all(jnp.stack(finite))
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+        lr_scale = jnp.where(ok, state.lr_scale, 0.5 * state.lr_scale)
         metrics = {
             **metrics,
-            "position": state.design["actuators"]["position"],
-            "width": state.design["actuators"]["width"],
-            "design_finite": finite,
+            "skipped": ~ok,
+            "lr_scale": lr_scale,
+            **{f"actuator_{name}": value for name, value in state.design["actuators"].items()},
         }
-        return TrainState(design, opt_state, state.iteration + 1), metrics
+        new_state = TrainState(
+            keep(design, state.design),
+            keep(opt_state, state.opt_state),
+            state.iteration + 1,
+            lr_scale,
+            jnp.where(ok, 0, state.skips + 1),
+        )
+        return new_state, metrics
 
     return init_fn, jax.jit(step_fn, in_shardings=sharding, out_shardings=sharding)

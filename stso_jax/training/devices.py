@@ -13,6 +13,8 @@ import importlib.util
 import os
 import pkgutil
 
+import jax
+
 from stso_jax.sharding import configure_cpu_devices
 
 
@@ -45,6 +47,22 @@ def cpu_device_count(rollouts: int, cores: int | None = None) -> int:
     return max(n for n in range(1, max(cores, 1) + 1) if rollouts % n == 0)
 
 
+def rollout_device_count(rollouts: int, devices: int | None = None) -> int:
+    """How many devices a run of ``rollouts`` rollouts splits them over: ``devices`` (between 1
+    and the devices JAX has), or by default the largest count of the available devices that
+    divides ``rollouts`` (all of them across several processes). Starts JAX's backend."""
+    available = jax.device_count()
+    if devices is not None:
+        if not 1 <= devices <= available:
+            raise ValueError(
+                f"devices must be between 1 and the {available} available device(s), got {devices}"
+            )
+        return devices
+    if jax.process_count() > 1:
+        return available
+    return cpu_device_count(rollouts, available)
+
+
 def configure_devices(rollouts: int, devices: int | None = None) -> int | None:
     """On a CPU-only machine, expose ``devices`` CPU devices (default
     :func:`cpu_device_count`) to JAX; call before any JAX operation.
@@ -54,7 +72,10 @@ def configure_devices(rollouts: int, devices: int | None = None) -> int | None:
     """
     if not cpu_only():
         return None
-    n = devices if devices is not None else cpu_device_count(rollouts)
+    cores = available_cores()
+    if devices is not None and not 1 <= devices <= cores:
+        raise ValueError(f"devices must be between 1 and the {cores} CPU core(s), got {devices}")
+    n = devices if devices is not None else cpu_device_count(rollouts, cores)
     try:
         return configure_cpu_devices(n)
     except RuntimeError:

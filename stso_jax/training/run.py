@@ -1,24 +1,47 @@
-"""Runs by name: :func:`train` (``stso train``) and :func:`evaluate_run` (``stso eval``).
+"""Runs: :func:`train`, :func:`evaluate_run`, :func:`plot_run` and :func:`load_run`.
 
-A run is a :class:`~stso_jax.config.RunConfig` trained into a run directory
-(:mod:`stso_jax.training.run_dir`); after training, the final design is evaluated on held-out
-noise, ``summary.json`` written and the figures drawn.
+A run is a problem (a registered name, a reference ``module:attr`` / ``file.py:attr``, a
+factory, or a :class:`~stso_jax.problem.Problem` object), a
+:class:`~stso_jax.training.run_config.RunConfig`, and optionally a run directory
+(:mod:`stso_jax.training.run_dir`) that holds its config, metrics, checkpoints, evaluations
+and figures. These functions are the run directory's life cycle: each opens it (taking its
+lock) before it reads or writes anything, and everything ``stso`` does goes through them.
+
+A run of a registered or referenced problem can be evaluated, plotted and resumed from a
+fresh process (``stso eval``, ``stso plot``, ``stso train --resume``); a run of a Problem
+object only from Python, by passing the same object again (``problem=``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
 import pathlib
+import platform
+import sys
+import warnings
 
 import jax
 
-from stso_jax.checkpoint import Checkpoints
-from stso_jax.config import RunConfig, TrainConfig, config_from_dict, config_to_dict
+from stso_jax import _checks
+from stso_jax import config as configs
+from stso_jax._files import write_json
+from stso_jax.config import TrainConfig
 from stso_jax.evaluation import Evaluation, evaluate
+from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
-from stso_jax.sharding import rollout_mesh
-from stso_jax.training import keys
-from stso_jax.training.core import make_train
+from stso_jax.problems import registry
+from stso_jax.training import signals
+from stso_jax.training.checkpoints import Checkpoints
+from stso_jax.training.core import TrainState, make_train
+from stso_jax.training.devices import (
+    available_cores,
+    configure_devices,
+    cpu_only,
+    rollout_device_count,
+)
+from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.trainer import Trainer, TrainResult
 
@@ -27,8 +50,42 @@ from stso_jax.training.trainer import Trainer, TrainResult
 RESUMABLE_FIELDS = ("iterations",)
 
 
+class NonFiniteResult(_checks.NumericalError):
+    """An evaluation gave a non-finite state cost or control effort."""
+
+
+@dataclasses.dataclass
+class Run:
+    """A run directory read back (:func:`load_run`).
+
+    Attributes:
+        path: the run directory.
+        config: its :class:`~stso_jax.training.run_config.RunConfig`.
+        problem: the built :class:`~stso_jax.problem.Problem`.
+        state: the :class:`~stso_jax.training.core.TrainState` of the loaded checkpoint.
+        checkpoint: that checkpoint's step.
+        history: ``metrics.csv`` as column -> list of floats.
+        summary: ``summary.json`` ({} if absent).
+    """
+
+    path: pathlib.Path
+    config: RunConfig
+    problem: Problem
+    state: TrainState
+    checkpoint: int
+    history: dict
+    summary: dict
+
+    @property
+    def design(self):
+        return self.state.design
+
+
+# -- train ----------------------------------------------------------------------------------
+
+
 def train(
-    problem: str | Problem = "heat1d",
+    problem="heat1d",
     config: TrainConfig | None = None,
     *,
     problem_config=None,
@@ -41,182 +98,485 @@ def train(
     callback=None,
     **overrides,
 ) -> TrainResult:
-    """Train a registered problem by name (or a :class:`~stso_jax.problem.Problem`).
+    """Train a problem; with ``out``, into a run directory that is then evaluated on held-out
+    noise and plotted.
 
     Args:
-        problem: registered name or a Problem object (then no ``config.json`` is written and
-            ``problem_config`` must be None).
-        config: training config; default: the problem's registered training defaults.
+        problem: a registered name (``"heat1d"``), a reference (``"my_ac.py:build"``,
+            ``"my_lab.problems:build"``), a factory ``build(config) -> Problem``, or a
+            :class:`~stso_jax.problem.Problem` object (then ``problem_config`` must be None;
+            resume, evaluate and plot its run by passing the same object again).
+        config: training config; default: the problem's training defaults.
         problem_config: the problem's config dataclass; default: its default config.
         out: run directory (None: train in memory, no evaluation or figures).
-        resume: continue the run in ``out`` from its latest checkpoint (its ``config.json``
-            is the config; only ``iterations`` may be raised).
-        force: overwrite an existing run in ``out``.
-        progress: show a progress bar.
+        resume: continue the run in ``out`` from its latest checkpoint (its ``config.json`` is
+            the config; only ``iterations`` may change, and only upwards).
+        force: overwrite an existing run in ``out`` (only the run's own files are deleted).
+        progress: show progress (compiling, iterations, evaluation).
         evaluate_after, plot: with ``out``, evaluate the final design and draw the figures.
         callback: as :class:`~stso_jax.training.trainer.Trainer`.
-        **overrides: any field of the problem config or TrainConfig by name, e.g.
-            ``iterations=200, kappa=500.0``.
+        **overrides: any field of the problem config or the training config by name, e.g.
+            ``iterations=200, kappa=500.0, policy_lr=3e-4`` (``optimizer.b2`` as
+            ``**{"optimizer.b2": 0.99}``).
     Returns:
-        the :class:`~stso_jax.training.trainer.TrainResult` (``summary`` set when evaluated).
+        the :class:`~stso_jax.training.trainer.TrainResult` (``summary`` set with ``out``).
+    Raises:
+        stso_jax._checks.InputError: (a ``ValueError``) for bad input, before anything is
+            compiled.
     """
+    if resume and force:
+        raise _checks.InputError("resume and force exclude each other")
     run_dir = None if out is None else RunDirectory(out)
+    with _inputs():
+        if resume and run_dir is None:
+            raise ValueError("resume needs out (the run directory)")
+        run_config, built = _run_config(problem, config, problem_config, run_dir, resume, overrides)
+        _use_devices(run_config.train)
+    mode = "resume" if resume else ("force" if force else "new")
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(signals.handled())
+        with _inputs():
+            if run_dir is not None:
+                stack.enter_context(run_dir.open(mode))
+                if resume:  # the lock is ours: read the stored config again
+                    run_config = _resumed_config(run_dir, problem, overrides)
+            if built is None:
+                built = run_config.entry.build(run_config.problem_config)
+                _check_problem(built, "problem")
+            stamp = fingerprint(built)
+            if resume and run_config.fingerprint not in (None, stamp):
+                raise ValueError(_mismatch(run_config.fingerprint, stamp, "resume"))
+            run_config = dataclasses.replace(run_config, fingerprint=stamp)
+            check_memory(built, run_config.train)
+            trainer = Trainer(
+                built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
+            )
+            if run_dir is not None:
+                run_config.save(run_dir.config)
+        result = trainer.fit(resume=resume)
+        if run_dir is None:
+            return result
+        evaluation = None
+        try:
+            if result.status == "completed" and evaluate_after:
+                evaluation = _evaluate_trained(run_dir, built, run_config, result, progress)
+            result.summary = _summary(run_dir, built, run_config, result, evaluation)
+            run_dir.write_summary(result.summary)
+            if plot and evaluation is not None and result.status == "completed":
+                if progress:
+                    print(f"{built.name}: drawing the figures", file=sys.stderr, flush=True)
+                _draw(run_dir, built, run_config, evaluation, result.summary)
+        except KeyboardInterrupt:
+            result.status = "interrupted"
+            result.message += (
+                f" ({signals.signal_name()} during the held-out evaluation or the figures; "
+                f"finish them with: stso eval {run_dir.path} / stso plot {run_dir.path})"
+            )
+            result.summary = _summary(run_dir, built, run_config, result, evaluation)
+            run_dir.write_summary(result.summary)
+        return result
+
+
+def _run_config(problem, config, problem_config, run_dir, resume, overrides):
+    """``(run_config, built problem or None)`` before the run directory is opened."""
     if isinstance(problem, Problem):
-        if problem_config is not None or resume:
-            raise ValueError("problem_config and resume need a registered problem name")
-        run_config = None
-        values = {**config_to_dict(config or TrainConfig()), **overrides}
-        train_config = config_from_dict(TrainConfig, values)
-        built = problem
-    else:
+        _check_problem(problem, "problem")
+        if problem_config is not None:
+            raise ValueError("problem_config needs a problem name, reference or factory")
         if resume:
-            if run_dir is None:
-                raise ValueError("resume needs out (the run directory)")
-            if config is not None or problem_config is not None:
-                raise ValueError("a resumed run uses its own config.json; pass overrides only")
-            run_config = resumed_config(RunConfig.load(run_dir.config), problem, overrides)
-        else:
-            run_config = RunConfig.default(problem)
-            if problem_config is not None:
-                run_config = dataclasses.replace(run_config, problem_config=problem_config)
-            if config is not None:
-                run_config = dataclasses.replace(run_config, train=config)
-            run_config = run_config.with_overrides(overrides)
-        train_config = run_config.train
-        built = _registry().get(run_config.problem).build(run_config.problem_config)
-    if run_dir is not None:
-        run_dir.prepare(resume=resume, force=force)
-        if resume:
-            run_config.save(run_dir.config)
-    trainer = Trainer(
-        built,
-        train_config,
-        run_dir=None if run_dir is None else run_dir.path,
-        run_config=run_config,
-        progress=progress,
-        callback=callback,
-    )
-    result = trainer.fit(resume=resume)
-    if run_dir is not None and result.status == "completed" and evaluate_after:
-        evaluation = evaluate(
-            built,
-            result.design,
-            keys.evaluation_key(train_config.seed),
-            train_config.eval_rollouts,
-            devices=train_config.devices,
+            return _resumed_config(run_dir, problem, overrides), problem
+        train_config = configs.with_overrides(config or TrainConfig(), overrides)
+        return RunConfig(None, None, train_config), problem
+    if resume:
+        if config is not None or problem_config is not None:
+            raise ValueError("a resumed run uses its own config.json; pass overrides only")
+        return _resumed_config(run_dir, problem, overrides), None
+    run_config = RunConfig.default(problem)
+    if problem_config is not None:
+        if not isinstance(problem_config, run_config.entry.config_type):
+            raise ValueError(
+                f"problem_config must be a {run_config.entry.config_type.__name__}, got "
+                f"{type(problem_config).__name__}"
+            )
+        run_config = dataclasses.replace(run_config, problem_config=problem_config)
+    if config is not None:
+        run_config = dataclasses.replace(run_config, train=config)
+    return run_config.with_overrides(overrides), None
+
+
+def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfig:
+    if not run_dir.config.is_file():
+        raise ValueError(f"cannot resume: {run_dir.config} does not exist")
+    stored = RunConfig.load(run_dir.config)
+    if isinstance(problem, Problem):
+        if stored.problem is not None:
+            raise ValueError(
+                f"{run_dir.path} is a run of problem {stored.problem!r}: resume it by that name "
+                "(or its reference), not with a Problem object"
+            )
+    elif problem is not None and stored.problem is not None:
+        if registry.resolve(problem).name != stored.problem and problem != stored.problem:
+            raise ValueError(
+                f"problem must be {stored.problem!r} to resume this run, got {problem!r}"
+            )
+    elif problem is not None and stored.problem is None:
+        raise ValueError(
+            f"{run_dir.path} is a run of a Problem object: resume it from Python with the same "
+            "object (stso_jax.train(problem, out=..., resume=True))"
         )
-        result.summary = write_evaluation(
-            run_dir, built, train_config, result, evaluation, 0, train_config.devices
-        )
-        if plot:
-            from stso_jax.plotting import plot_run
-
-            plot_run(run_dir.path, problem=built, evaluation=evaluation, run_config=run_config)
-    return result
+    return resumed_config(stored, overrides, run_dir)
 
 
-def resumed_config(stored: RunConfig, problem: str | None, overrides: dict) -> RunConfig:
+def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | None = None):
     """The stored config of a run with ``overrides``; ``ValueError`` if they change anything
-    but :data:`RESUMABLE_FIELDS` (or name another problem)."""
-    if problem is not None and problem != stored.problem:
-        raise ValueError(f"problem must be {stored.problem!r} to resume this run, got {problem!r}")
-    updated = stored.with_overrides(overrides)
+    but :data:`RESUMABLE_FIELDS`, or lower ``iterations`` below what the run has done."""
+    updated = stored.with_overrides(overrides) if overrides else stored
     before, after = stored.to_dict(), updated.to_dict()
     for section in ("problem_config", "train_config"):
-        for name, value in after[section].items():
+        for name, value in (after[section] or {}).items():
             if value != before[section][name] and name not in RESUMABLE_FIELDS:
                 raise ValueError(
                     f"{name} cannot change when resuming (the run has {before[section][name]!r}, "
                     f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may"
                 )
+    done = _iterations_done(run_dir) if run_dir is not None else None
+    if done is not None and updated.train.iterations < done:
+        raise ValueError(
+            f"iterations must be >= {done} to resume this run (it has done {done}), got "
+            f"{updated.train.iterations}"
+        )
     return updated
 
 
-def open_run(path) -> tuple[RunConfig, Problem]:
-    """The config and the built problem of the run directory ``path``."""
-    run_dir = RunDirectory(path)
-    if not run_dir.config.exists():
-        raise ValueError(f"{run_dir.path} is not a run directory (no {run_dir.config.name})")
-    run_config = RunConfig.load(run_dir.config)
-    return run_config, _registry().get(run_config.problem).build(run_config.problem_config)
+def _iterations_done(run_dir: RunDirectory) -> int | None:
+    if not run_dir.has_checkpoint():
+        return None
+    steps = [int(p.name) for p in run_dir.checkpoints.iterdir() if p.name.isdigit()]
+    return max(steps) if steps else None
 
 
-def load_design(path, checkpoint: str | int = "latest"):
-    """``(state, run_config, problem)`` of checkpoint ``"latest"``, ``"best"`` or a step."""
-    run_config, problem = open_run(path)
-    config = run_config.train
-    # the state's structure does not depend on the devices; this process may have fewer
-    init_fn, _ = make_train(problem, dataclasses.replace(config, devices=None))
-    with Checkpoints(RunDirectory(path).checkpoints, keep=config.keep_checkpoints) as ckpt:
-        if checkpoint == "latest":
-            step = ckpt.latest_step()
-        elif checkpoint == "best":
-            step = ckpt.best_step()
-        else:
-            step = int(checkpoint)
-            if step not in ckpt.all_steps():
-                raise ValueError(f"checkpoint must be one of {ckpt.all_steps()}, got {step}")
-        state, _ = ckpt.restore(init_fn(), step)
-    return state, run_config, problem
-
-
-def evaluate_run(
-    path, *, rollouts: int | None = None, seed: int = 0, checkpoint: str | int = "latest"
-) -> dict:
-    """``stso eval``: evaluate a run's design on the evaluation stream ``seed``; writes
-    ``evaluation.npz`` and ``summary.json`` and returns the summary.
-
-    Uses every device of this process: evaluation results do not depend on the device count
-    (rollout ``r`` has its own key), so a run trained on 2 devices evaluates anywhere.
-    """
-    state, run_config, problem = load_design(path, checkpoint)
-    config = run_config.train
-    n = config.eval_rollouts if rollouts is None else rollouts
-    evaluation = evaluate(problem, state.design, keys.evaluation_key(config.seed, seed), n)
-    history = RunDirectory(path).read_metrics() if RunDirectory(path).metrics.exists() else None
-    result = TrainResult(state, history or {}, "completed", "", pathlib.Path(path))
-    return write_evaluation(RunDirectory(path), problem, config, result, evaluation, seed)
-
-
-def write_evaluation(
-    run_dir: RunDirectory,
-    problem: Problem,
-    config: TrainConfig,
-    result: TrainResult,
-    evaluation: Evaluation,
-    eval_seed: int,
-    devices=None,
-) -> dict:
-    """Save ``evaluation.npz`` and ``summary.json`` (run facts + evaluation summary);
-    ``devices`` as given to the evaluation (recorded as a count)."""
+def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluation:
+    """The final design on held-out noise, saved as ``evaluation.npz``; a non-finite result
+    turns the run's status to ``non_finite``."""
+    train = run_config.train
+    evaluation = evaluate(
+        problem,
+        result.design,
+        rollouts=train.eval_rollouts,
+        seed=train.seed,
+        devices=rollout_device_count(train.eval_rollouts, train.devices),
+        progress=progress,
+    )
     evaluation.save(run_dir.evaluation)
-    history = result.history
+    if not evaluation.finite:
+        result.status = "non_finite"
+        result.message += (
+            "; the held-out evaluation of the final design is not finite (the design diverges "
+            "on noise it was not trained on)"
+        )
+    return evaluation
+
+
+def _summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
+    """``summary.json``: how the run ended, run facts, and the trained design's evaluation."""
+    train = run_config.train
     summary = {
+        "status": result.status,
+        "message": result.message,
         "problem": problem.name,
         "iterations": result.iterations,
-        "estimator": config.estimator,
-        "seed": config.seed,
-        "eval_seed": eval_seed,
-        "rollouts": config.rollouts,
-        "devices": rollout_mesh(devices).size,
+        "estimator": train.estimator,
+        "seed": train.seed,
+        "rollouts": train.rollouts,
+        "devices": rollout_device_count(train.rollouts, train.devices),
         "platform": jax.devices()[0].platform,
-        **evaluation.summary(),
+        "host": platform.node(),
     }
-    entry = _registry().get(problem.name) if problem.name in _registry().names() else None
-    if entry is not None and entry.metrics is not None:
-        summary.update(entry.metrics(problem, evaluation))
+    history = result.history
     if len(history.get("seconds", [])):
         summary["train_seconds"] = float(history["seconds"][-1])
         summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
-    with Checkpoints(run_dir.checkpoints, keep=config.keep_checkpoints) as ckpt:
+        summary["skipped_updates"] = int(sum(history.get("skipped", [])))
+    with Checkpoints(run_dir.checkpoints, keep=train.keep_checkpoints) as ckpt:
         summary["checkpoint_latest"] = ckpt.latest_step()
         summary["checkpoint_best"] = ckpt.best_step()
-    run_dir.write_summary(summary)
+    if evaluation is not None:
+        summary.update(_evaluation_summary(problem, run_config, evaluation, 0))
     return summary
 
 
-def _registry():
-    # Imported on use: problem modules may import the top-level package, which imports this.
-    from stso_jax import problems
+def _evaluation_summary(problem, run_config, evaluation: Evaluation, eval_seed: int) -> dict:
+    out = {"eval_seed": eval_seed, **evaluation.summary()}
+    entry = None if run_config.problem is None else run_config.entry
+    if entry is not None and entry.metrics is not None:
+        out.update(entry.metrics(problem, evaluation))
+    return out
 
-    return problems
+
+# -- evaluate, plot, load --------------------------------------------------------------------
+
+
+def load_run(path, *, problem: Problem | None = None, checkpoint="latest") -> Run:
+    """Read the run directory ``path``: config, built problem, the state of ``checkpoint``
+    (``"latest"``, ``"best"`` or a step), history and summary. ``problem``: the Problem object
+    a run of one was trained with."""
+    run_dir = RunDirectory(path)
+    with _inputs():
+        run_config, built = _open_problem(run_dir, problem)
+    return _load(run_dir, run_config, built, checkpoint)
+
+
+def _load(run_dir, run_config, problem, checkpoint) -> Run:
+    state, step = _restore(run_dir, run_config, problem, checkpoint)
+    history = run_dir.read_metrics() if run_dir.metrics.exists() else {}
+    return Run(run_dir.path, run_config, problem, state, step, history, run_dir.read_summary())
+
+
+def evaluate_run(
+    path,
+    *,
+    problem: Problem | None = None,
+    rollouts: int | None = None,
+    seed: int = 0,
+    checkpoint="latest",
+    overwrite: bool = False,
+    progress: bool = False,
+) -> dict:
+    """``stso eval``: evaluate a run's design on evaluation stream ``seed`` of its seed.
+
+    Writes ``eval-seed{seed}[-best|-stepK][-rR].json`` and ``.npz`` beside the training's
+    results (which stay as they are); refuses to replace such a file unless ``overwrite``.
+    Returns the summary. Raises :class:`NonFiniteResult` if the evaluation is not finite
+    (nothing is written then). Uses every device of this process: results do not depend on
+    the device count.
+    """
+    run_dir = RunDirectory(path)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(signals.handled())
+        with _inputs():
+            if rollouts is not None:
+                _checks.positive_int("rollouts", rollouts)
+            _checks.bounded_int("seed", seed, 0, 2**32 - 1)
+            stack.enter_context(run_dir.open("update"))
+            run_config, built = _open_problem(run_dir, problem)
+            json_path, npz_path = run_dir.evaluation_paths(seed, checkpoint, rollouts)
+            if json_path.exists() and not overwrite:
+                raise ValueError(f"{json_path} exists; pass --overwrite to replace it")
+            state, step = _restore(run_dir, run_config, built, checkpoint)
+        train = run_config.train
+        n = train.eval_rollouts if rollouts is None else rollouts
+        evaluation = evaluate(
+            built, state.design, rollouts=n, seed=train.seed, eval_seed=seed, progress=progress
+        )
+        if not evaluation.finite:
+            raise NonFiniteResult(
+                f"the held-out evaluation of checkpoint {step} is not finite (state cost "
+                f"{evaluation.summary()['state_cost_controlled_mean']}): the design diverges "
+                "on this noise"
+            )
+        summary = {
+            "problem": built.name,
+            "checkpoint": step,
+            "iterations": int(state.iteration),
+            "estimator": train.estimator,
+            "seed": train.seed,
+            **_evaluation_summary(built, run_config, evaluation, seed),
+        }
+        evaluation.save(npz_path)
+        write_json(json_path, summary)
+        summary["path"] = str(json_path)
+        return summary
+
+
+def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
+    """``stso plot``: draw every figure of the run directory ``path`` into ``path/figures``;
+    returns the files written. A run without ``evaluation.npz`` is evaluated first (as
+    ``stso train`` would have)."""
+    run_dir = RunDirectory(path)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(signals.handled())
+        with _inputs():
+            stack.enter_context(run_dir.open("update"))
+            run_config, built = _open_problem(run_dir, problem)
+            evaluation = None
+            if run_dir.evaluation.exists():
+                try:
+                    evaluation = Evaluation.load(run_dir.evaluation)
+                except ValueError as error:
+                    warnings.warn(f"{error}; evaluating the run again", stacklevel=2)
+        if evaluation is None:
+            train = run_config.train
+            state, _ = _restore(run_dir, run_config, built, "latest")
+            evaluation = evaluate(
+                built, state.design, rollouts=train.eval_rollouts, seed=train.seed
+            )
+            evaluation.save(run_dir.evaluation)
+        return _draw(run_dir, built, run_config, evaluation, run_dir.read_summary())
+
+
+def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Path]:
+    try:
+        history = run_dir.read_metrics()
+    except ValueError as error:  # a missing or damaged metrics.csv: draw what needs no history
+        warnings.warn(f"{error}; drawing no history figures", stacklevel=2)
+        history = {}
+    entry = None if run_config.problem is None else run_config.entry
+    return draw_run_figures(
+        problem,
+        evaluation,
+        history,
+        summary,
+        run_dir.figures,
+        extra=None if entry is None else entry.plot,
+    )
+
+
+def _open_problem(run_dir: RunDirectory, problem: Problem | None):
+    if not run_dir.config.is_file():
+        raise ValueError(f"{run_dir.path} is not a run directory (no config.json)")
+    run_config = RunConfig.load(run_dir.config)
+    if problem is not None:
+        _check_problem(problem, "problem")
+        if run_config.problem is not None:
+            raise ValueError(
+                f"{run_dir.path} is a run of {run_config.problem!r}; it is rebuilt from that, "
+                "leave problem out"
+            )
+        built = problem
+    else:
+        built = run_config.entry.build(run_config.problem_config)
+        _check_problem(built, "the problem's build()")
+    stamp = fingerprint(built)
+    if run_config.fingerprint not in (None, stamp):
+        raise ValueError(_mismatch(run_config.fingerprint, stamp, "evaluate"))
+    return run_config, built
+
+
+def _restore(run_dir, run_config, problem, checkpoint):
+    """``(state, step)`` of ``checkpoint``: ``"latest"`` (the newest intact), ``"best"`` or a
+    step."""
+    config = dataclasses.replace(run_config.train, devices=None)
+    # the state's structure does not depend on the devices; this process may have fewer
+    init_fn, _ = make_train(problem, config)
+    with Checkpoints(run_dir.checkpoints, keep=config.keep_checkpoints) as ckpt:
+        steps = ckpt.all_steps()
+        if not steps:
+            raise ValueError(f"{run_dir.path} holds no checkpoint")
+        if checkpoint == "latest":
+            step = None
+        elif checkpoint == "best":
+            step = ckpt.best_step()
+        else:
+            step = _checks.positive_int("checkpoint", checkpoint, minimum=0)
+            if step not in steps:
+                raise ValueError(f"checkpoint must be latest, best or one of {steps}, got {step}")
+        state, _ = ckpt.restore(init_fn(), step)
+    return state, int(state.iteration)
+
+
+# -- checks ---------------------------------------------------------------------------------
+
+
+def fingerprint(problem: Problem) -> dict:
+    """What must not change between the sessions of one run: the problem's name, grid, state
+    and noise shapes, actuators, steps, ``dt``, ``rho`` and its policy's parameter shapes."""
+    params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
+    grid = problem.grid
+    return {
+        "name": problem.name,
+        "grid": {
+            "shape": list(grid.shape),
+            "lengths": list(grid.lengths),
+            "boundary": grid.boundary,
+        },
+        "state_shape": list(problem.spde.state_shape),
+        "n_actuators": problem.actuation.n_actuators,
+        "n_steps": problem.n_steps,
+        "dt": problem.dt,
+        "rho": problem.rho,
+        "policy": type(problem.policy).__name__,
+        "policy_shapes": [list(x.shape) for x in jax.tree.leaves(params)],
+    }
+
+
+def _mismatch(stored: dict, now: dict, what: str) -> str:
+    changed = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
+    details = "; ".join(f"{k}: {stored.get(k)!r} then, {now.get(k)!r} now" for k in changed[:3])
+    return (
+        f"cannot {what} this run: the problem built now differs from the one it was trained "
+        f"with ({details})"
+    )
+
+
+def _check_problem(problem, what: str) -> None:
+    if not isinstance(problem, Problem):
+        raise ValueError(f"{what} must return a stso_jax.Problem, got {type(problem).__name__}")
+
+
+def check_memory(problem: Problem, config: TrainConfig, *, rollouts: int | None = None) -> None:
+    """``ValueError`` if the states a training step keeps for its backward pass (with remat:
+    the state and the noise increment of every step of every rollout; without it several
+    times more) clearly exceed the memory this machine has free."""
+    available = _available_memory()
+    if available is None:
+        return
+    n = config.rollouts if rollouts is None else rollouts
+    per_step = math.prod(problem.spde.state_shape) + math.prod(problem.spde.noise_shape)
+    factor = 1 if config.remat else 4
+    needed = factor * n * problem.n_steps * per_step * 4  # float32 bytes
+    if needed > 0.9 * available:
+        raise ValueError(
+            f"rollouts={n} needs about {needed / 2**30:.1f} GiB for the states a training step "
+            f"keeps ({problem.n_steps} steps x {per_step} numbers per rollout), more than the "
+            f"{available / 2**30:.1f} GiB this machine has free: lower rollouts or the horizon"
+        )
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _use_devices(train: TrainConfig) -> None:
+    """Split the rollouts over as many CPU devices as the command line would, if JAX's
+    backend has not started yet; warn once if it has and uses fewer cores."""
+    configure_devices(train.rollouts, train.devices)
+    if train.devices is None and cpu_only():
+        wanted = min(available_cores(), train.rollouts)
+        have = rollout_device_count(train.rollouts, None)
+        if have < wanted and jax.device_count() < available_cores():
+            _warn_devices_once(have, available_cores())
+
+
+_warned_devices = False
+
+
+def _warn_devices_once(have: int, cores: int) -> None:
+    global _warned_devices
+    if _warned_devices:
+        return
+    _warned_devices = True
+    warnings.warn(
+        f"training on {have} CPU device(s) although this machine has {cores} cores: JAX was "
+        "started before stso_jax could split the rollouts over them; call "
+        "stso_jax.configure_devices(rollouts) before any other JAX operation",
+        stacklevel=3,
+    )
+
+
+@contextlib.contextmanager
+def _inputs():
+    """Errors of this block are bad input: ``ValueError`` becomes
+    :class:`~stso_jax._checks.InputError` (the command line's exit status 2)."""
+    try:
+        yield
+    except _checks.InputError:
+        raise
+    except ValueError as error:
+        raise _checks.InputError(str(error)) from error

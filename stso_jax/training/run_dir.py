@@ -1,20 +1,52 @@
-"""The files of a run directory and the refusal to overwrite one.
+"""The run directory: its files, the lock of its one writer, and atomic writes.
 
-DIR/config.json      RunConfig (problem name and config, TrainConfig): reproduces the run
-DIR/metrics.csv      one row per iteration (columns: :func:`metric_columns`)
-DIR/checkpoints/     orbax checkpoints, the latest few and the best (stso_jax.checkpoint)
-DIR/evaluation.npz   held-out evaluation data (stso_jax.evaluation.Evaluation)
-DIR/summary.json     evaluation summary and run facts
-DIR/figures/*.png    stso plot
+    DIR/config.json        RunConfig: the problem, its config and the training config
+    DIR/metrics.csv        one row per iteration (columns: :func:`metric_columns`)
+    DIR/checkpoints/       orbax checkpoints, the latest few and the best
+    DIR/evaluation.npz     the held-out evaluation of the trained design (and summary.json)
+    DIR/summary.json       how the run ended, run facts and that evaluation's summary
+    DIR/eval-*.json|npz    further evaluations (``stso eval``), one pair per seed/checkpoint
+    DIR/figures/*.png      ``stso plot``
+    DIR/.lock              held by the one process writing the run (pid and host inside)
+
+Guarantees (``docs/reliability.md``):
+
+* one writer: every command that writes a run (train, resume, eval, plot) first takes an
+  exclusive lock on ``DIR/.lock`` (``fcntl.flock``; the kernel drops it when the process dies,
+  so a killed run never leaves a stale lock). A second writer is refused with the pid and host
+  of the first, *before* anything is deleted or written;
+* atomic files: every file is written to a temporary file in the same directory and renamed
+  over the old one, so a crash or a full disk leaves the previous version or nothing, never a
+  partial file; ``metrics.csv`` is rewritten whole (at most every few seconds, and at every
+  checkpoint and at the end);
+* no JSON file holds NaN or Infinity: a non-finite number is written as ``null``;
+* nothing a user made is deleted: ``--force`` deletes only the run's own files listed above.
+
+Failures of the file system (disk full, permission denied) raise
+:class:`~stso_jax._files.RunIOError`, an ``OSError`` whose message names the file. This module
+imports no JAX.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
-import json
+import io
 import math
+import os
 import pathlib
 import shutil
+import socket
+import sys
+import time
+
+from stso_jax._files import io_error, write_json, write_text
+from stso_jax.config import load_json_object
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: runs are not locked
+    fcntl = None
 
 CONFIG = "config.json"
 METRICS = "metrics.csv"
@@ -22,7 +54,10 @@ CHECKPOINTS = "checkpoints"
 EVALUATION = "evaluation.npz"
 SUMMARY = "summary.json"
 FIGURES = "figures"
+LOCK = ".lock"
+EVAL_PREFIX = "eval-"
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, FIGURES)
+MODES = ("new", "force", "resume", "update")
 
 LEADING_COLUMNS = (
     "iteration",
@@ -39,37 +74,87 @@ class RunExistsError(ValueError):
     """The output directory already holds a run and neither resume nor force was asked for."""
 
 
-def metric_columns(
-    scalar_metrics, n_actuators: int, ndim: int, validation: bool = False
-) -> list[str]:
-    """Column order of ``metrics.csv``.
+class RunBusyError(ValueError):
+    """Another live process holds the run directory's lock."""
 
-    ``iteration`` (0-based; the row describes the design *before* update ``iteration`` and the
-    update's metrics), ``loss``, ``state_cost_mean``, ``state_cost_std``, ``control_effort``,
-    ``ess``, ``seconds`` (wall-clock seconds of training so far, compilation included, summed
-    over resumed sessions), then the update's other scalar metrics in alphabetical order,
-    ``validation_state_cost_mean`` / ``_std`` when periodic evaluation is on (empty on rows
-    without one), and the actuators: ``position_i`` (``position_i_x``, ``position_i_y`` in 2D)
-    and ``width_i``.
-    """
+
+# -- metrics.csv ----------------------------------------------------------------------------
+
+
+def metric_columns(scalar_metrics, actuator_columns, validation: bool) -> list[str]:
+    """``metrics.csv`` columns: :data:`LEADING_COLUMNS`, the update's other scalar metrics in
+    alphabetical order, ``validation_state_cost_mean`` / ``_std`` when periodic evaluation is
+    on (empty on rows without one), then the actuator parameters ``actuator_columns``
+    (``position_0``, ``position_0_y``, ``width_0``, ...)."""
     others = sorted(set(scalar_metrics) - set(LEADING_COLUMNS))
     columns = [*LEADING_COLUMNS, *others]
     if validation:
         columns += ["validation_state_cost_mean", "validation_state_cost_std"]
-    for i in range(n_actuators):
-        if ndim == 1:
-            columns.append(f"position_{i}")
-        else:
-            columns += [f"position_{i}_{'xyz'[axis]}" for axis in range(ndim)]
-    columns += [f"width_{i}" for i in range(n_actuators)]
-    return columns
+    return columns + list(actuator_columns)
 
 
-class RunDirectory:
-    """Paths and files of a run directory ``path``."""
+def _cell(value) -> str:
+    if value is None or (isinstance(value, float) and value != value):
+        return ""  # no value (a row without validation) or NaN
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+# -- the lock -------------------------------------------------------------------------------
+
+
+class RunLock:
+    """An exclusive, non-blocking lock on ``DIR/.lock`` for one process.
+
+    The file holds the holder's pid, host and command; it is never deleted (deleting a lock
+    file that another process has opened lets two processes lock two files).
+    """
 
     def __init__(self, path):
         self.path = pathlib.Path(path)
+        self._file = None
+
+    def acquire(self, directory) -> None:
+        if fcntl is None:
+            return
+        try:
+            self._file = open(self.path, "a+")
+        except OSError as error:
+            raise io_error(error, self.path) from None
+        try:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._file.seek(0)
+            holder = self._file.read().strip() or "another process"
+            self._file.close()
+            self._file = None
+            raise RunBusyError(
+                f"{directory} is in use by {holder}; wait for it to finish or stop it "
+                "(Ctrl-C or kill PID: it saves a checkpoint), or choose another --out"
+            ) from None
+        self._file.seek(0)
+        self._file.truncate()
+        command = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))
+        self._file.write(f"pid {os.getpid()} on host {socket.gethostname()} ({command[:200]})\n")
+        self._file.flush()
+
+    def release(self) -> None:
+        if self._file is not None:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+
+
+# -- the directory ----------------------------------------------------------------------------
+
+
+class RunDirectory:
+    """Paths and files of the run directory ``path``; :meth:`open` is its life cycle."""
+
+    def __init__(self, path):
+        self.path = pathlib.Path(path)
+        self._lock = RunLock(self.path / LOCK)
+        self._metrics_written = -math.inf
+        self.held = False  # inside open(): this process holds the lock
 
     config = property(lambda self: self.path / CONFIG)
     metrics = property(lambda self: self.path / METRICS)
@@ -79,66 +164,141 @@ class RunDirectory:
     figures = property(lambda self: self.path / FIGURES)
 
     def holds_run(self) -> bool:
+        """Whether any of the run's files is present."""
         return any((self.path / entry).exists() for entry in RUN_ENTRIES)
 
-    def prepare(self, *, resume: bool = False, force: bool = False) -> None:
-        """Make the directory ready: refuse to overwrite a run unless ``force`` (which deletes
-        the run's files, nothing else), and for ``resume`` require a checkpoint."""
-        if resume and force:
-            raise ValueError("--resume and --force exclude each other")
-        if resume:
-            if not self.checkpoints.is_dir() or not any(self.checkpoints.iterdir()):
-                raise ValueError(f"cannot resume: {self.checkpoints} holds no checkpoint")
-            return
-        if self.holds_run():
-            if not force:
+    def check_path(self) -> None:
+        """``ValueError`` if the path is a file or lies below one."""
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"out must be a directory, but {self.path} is a file")
+        for parent in self.path.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise ValueError(f"out {self.path} lies below {parent}, which is a file")
+                break
+
+    @contextlib.contextmanager
+    def open(self, mode: str):
+        """Hold the run directory for writing; ``mode``:
+
+        * ``"new"`` — create it; refuse (:class:`RunExistsError`) if it holds a run;
+        * ``"force"`` — create it; delete the run's own files (nothing else) if it holds one;
+        * ``"resume"`` — it must hold a run with a checkpoint;
+        * ``"update"`` — it must hold a run (evaluation, figures).
+
+        The lock is taken before anything is deleted or written and released on exit;
+        :class:`RunBusyError` if another live process holds it.
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.check_path()
+        if mode == "update" and not self.config.is_file():
+            raise ValueError(f"{self.path} is not a run directory (no {CONFIG})")
+        if mode == "resume" and not self.has_checkpoint():
+            raise ValueError(f"cannot resume: {self.checkpoints} holds no checkpoint")
+        else:
+            try:
+                self.path.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise io_error(error, self.path) from None
+        if self.held:
+            raise ValueError(f"{self.path} is already open in this process")
+        self._lock.acquire(self.path)
+        self.held = True
+        try:
+            if mode == "new" and self.holds_run():
                 raise RunExistsError(
                     f"{self.path} already holds a run; pass --resume {self.path} to continue "
                     "it, --force to overwrite it, or choose another --out"
                 )
-            for entry in RUN_ENTRIES:
-                target = self.path / entry
+            if mode == "force":
+                self.delete_run_files()
+            yield self
+        finally:
+            self.held = False
+            self._lock.release()
+
+    def delete_run_files(self) -> None:
+        """Delete the run's own files (:data:`RUN_ENTRIES` and ``eval-*``), nothing else."""
+        targets = [self.path / entry for entry in RUN_ENTRIES]
+        targets += sorted(self.path.glob(f"{EVAL_PREFIX}*"))
+        try:
+            for target in targets:
                 if target.is_dir():
                     shutil.rmtree(target)
                 elif target.exists():
                     target.unlink()
-        self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise io_error(error, self.path) from None
 
-    def write_metrics(self, columns: list[str], history: dict) -> None:
-        """Rewrite ``metrics.csv`` with every row of ``history`` (column -> list)."""
-        with open(self.metrics, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(columns)
-            n_rows = len(history.get(columns[0], []))
-            for i in range(n_rows):
-                writer.writerow([_cell(history[c][i]) for c in columns])
+    def has_checkpoint(self) -> bool:
+        return self.checkpoints.is_dir() and any(
+            p.name.isdigit() for p in self.checkpoints.iterdir()
+        )
 
-    def append_metrics(self, columns: list[str], row: dict) -> None:
-        with open(self.metrics, "a", newline="") as f:
-            csv.writer(f).writerow([_cell(row[c]) for c in columns])
+    # -- metrics.csv ------------------------------------------------------------------------
+
+    def write_metrics(self, columns: list[str], history: dict, *, every: float = 0.0) -> None:
+        """Rewrite ``metrics.csv`` with every row of ``history`` (column -> list), atomically;
+        with ``every`` > 0, only if the last write is at least that many seconds ago."""
+        now = time.monotonic()
+        if every > 0 and now - self._metrics_written < every:
+            return
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(columns)
+        n_rows = len(history.get(columns[0], []))
+        for i in range(n_rows):
+            writer.writerow([_cell(history[c][i]) for c in columns])
+        write_text(self.metrics, buffer.getvalue())
+        self._metrics_written = now
 
     def read_metrics(self) -> dict:
-        """Columns of ``metrics.csv`` as lists of floats (empty cells become NaN)."""
-        with open(self.metrics, newline="") as f:
-            rows = list(csv.reader(f))
+        """Columns of ``metrics.csv`` as lists of floats (empty cells are NaN). A last line
+        without its newline, or with too few cells (a file cut by a crash of an older
+        version), is dropped."""
+        if not self.metrics.is_file():
+            raise ValueError(f"{self.path} has no {METRICS}")
+        try:
+            text = self.metrics.read_text(encoding="utf-8")
+            rows = list(csv.reader(io.StringIO(text)))
+        except (OSError, UnicodeDecodeError, csv.Error) as error:
+            raise ValueError(f"{self.metrics} cannot be read: {error}") from None
         if not rows:
-            raise ValueError(f"{self.metrics} is empty")
+            raise ValueError(f"{self.metrics} is empty (no header)")
         header, body = rows[0], rows[1:]
-        return {
-            name: [float(r[j]) if r[j] != "" else math.nan for r in body]
-            for j, name in enumerate(header)
-        }
+        if body and not text.endswith("\n"):
+            body = body[:-1]
+        parsed = []
+        for number, row in enumerate(body):
+            try:
+                if len(row) != len(header):
+                    raise ValueError
+                parsed.append([float(cell) if cell != "" else math.nan for cell in row])
+            except ValueError:
+                if number == len(body) - 1:
+                    break  # a cut last row
+                raise ValueError(f"{self.metrics} row {number + 2} is malformed") from None
+        return {name: [row[j] for row in parsed] for j, name in enumerate(header)}
+
+    # -- summaries and evaluations ---------------------------------------------------------
 
     def write_summary(self, summary: dict) -> None:
-        self.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(self.summary, summary)
 
     def read_summary(self) -> dict:
-        return json.loads(self.summary.read_text()) if self.summary.exists() else {}
+        """``summary.json`` as a dict ({} if there is none)."""
+        if not self.summary.exists():
+            return {}
+        return load_json_object(self.summary, "summary")
 
-
-def _cell(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
+    def evaluation_paths(self, seed: int, checkpoint, rollouts: int | None):
+        """``(json, npz)`` paths of ``stso eval`` with evaluation seed ``seed``, checkpoint
+        ``"latest"``, ``"best"`` or a step, and ``rollouts`` (None: the run's default), e.g.
+        ``eval-seed2.json``, ``eval-seed2-best-r4000.json``."""
+        name = f"{EVAL_PREFIX}seed{seed}"
+        if checkpoint != "latest":
+            name += f"-{checkpoint if checkpoint == 'best' else f'step{checkpoint}'}"
+        if rollouts is not None:
+            name += f"-r{rollouts}"
+        return self.path / f"{name}.json", self.path / f"{name}.npz"

@@ -1,16 +1,29 @@
 """The impure outer loop around the pure core of :mod:`stso_jax.training.core`.
 
-:class:`Trainer` feeds the jitted ``step_fn``, records one metrics row per iteration, shows a
-progress bar (loss, state cost, ESS), runs the periodic evaluation, writes checkpoints and the
-run directory, and stops on a NaN/Inf or Ctrl-C with a checkpoint of the last good state.
-:func:`train` is the Python equivalent of ``stso train``.
+:class:`Trainer` compiles the jitted ``step_fn`` (saying so), feeds it, records one metrics row
+per iteration, shows a progress bar (loss, state cost, ESS), runs the periodic validation,
+writes checkpoints and ``metrics.csv``, and ends in one of three ways:
+
+* ``completed`` — all iterations done, the final state checkpointed;
+* ``interrupted`` — SIGINT, SIGTERM or SIGHUP (:mod:`stso_jax.training.signals`) or Ctrl-C:
+  the last completed iteration is checkpointed;
+* ``non_finite`` — more than ``max_skips`` updates in a row were skipped because the loss, the
+  gradient or the new design was not finite (the core skips such an update and halves the
+  learning rates). The run keeps the last design whose loss was finite as its latest
+  checkpoint; checkpoints after it, which hold designs that gave no finite loss, are removed.
+
+The best checkpoint is chosen among those every ``checkpoint_every`` iterations and the final
+one, by the mean training state cost over the ``checkpoint_every`` iterations before it, so an
+interrupted and resumed run picks the same best checkpoint as an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import pathlib
+import sys
 import time
 from collections.abc import Callable
 
@@ -18,16 +31,19 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from stso_jax.checkpoint import Checkpoints
-from stso_jax.config import RunConfig, TrainConfig
+from stso_jax import keys
+from stso_jax.config import TrainConfig
 from stso_jax.problem import Design, Problem
-from stso_jax.rollout import batch_rollout
+from stso_jax.rollouts import batch_rollout
 from stso_jax.sharding import replicated, rollout_mesh
-from stso_jax.training import keys
+from stso_jax.training import signals
+from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
+from stso_jax.training.devices import rollout_device_count
 from stso_jax.training.run_dir import RunDirectory, metric_columns
 
 STATUSES = ("completed", "interrupted", "non_finite")
+METRICS_EVERY = 2.0  # seconds between rewrites of metrics.csv
 
 
 @dataclasses.dataclass
@@ -35,29 +51,60 @@ class TrainResult:
     """What a training session returns.
 
     Attributes:
-        state: the last good :class:`~stso_jax.training.core.TrainState`.
-        history: metrics history, column -> ``(iterations done,)`` float array (NaN where a
-            column has no value, e.g. rows without a periodic evaluation).
-        status: ``"completed"``, ``"interrupted"`` (Ctrl-C) or ``"non_finite"`` (NaN/Inf).
+        state: the last good :class:`~stso_jax.training.core.TrainState` (None when no design
+            of the run gave a finite loss).
+        history: metrics history, column -> ``(rows,)`` float array, one row per iteration of
+            ``state`` (NaN where a column has no value, e.g. rows without validation).
+        status: ``"completed"``, ``"interrupted"`` or ``"non_finite"``.
         message: one line saying how the session ended.
         run_dir: the run directory, or None.
-        summary: the contents of ``summary.json`` when :func:`train` evaluated the run.
+        summary: the run's ``summary.json`` contents, when :func:`~stso_jax.train` wrote it.
+        checkpoint: the step of the checkpoint that holds ``state`` (None without one).
     """
 
-    state: TrainState
+    state: TrainState | None
     history: dict
     status: str
     message: str
     run_dir: pathlib.Path | None = None
     summary: dict | None = None
+    checkpoint: int | None = None
 
     @property
-    def design(self) -> Design:
-        return self.state.design
+    def design(self) -> Design | None:
+        return None if self.state is None else self.state.design
 
     @property
     def iterations(self) -> int:
-        return int(self.state.iteration)
+        return 0 if self.state is None else int(self.state.iteration)
+
+
+def actuator_columns(problem: Problem) -> list[str]:
+    """One ``metrics.csv`` column per number of the actuator parameters, from the shapes of a
+    fresh design: ``name_i`` for ``(N,)`` and ``(N, 1)`` parameters, ``name_i_x``,
+    ``name_i_y``, ... for ``(N, d)``."""
+    shapes = jax.eval_shape(problem.init_design, jax.random.key(0))["actuators"]
+    columns = []
+    for name, shape in shapes.items():
+        columns += [label for label, _ in _parameter_cells(name, shape.shape)]
+    return columns
+
+
+def _parameter_cells(name: str, shape) -> list[tuple[str, tuple]]:
+    """``(column, index)`` of each number of an actuator parameter of ``shape``."""
+    if len(shape) == 1 or (len(shape) == 2 and shape[1] == 1):
+        return [(f"{name}_{i}", (i,) if len(shape) == 1 else (i, 0)) for i in range(shape[0])]
+    if len(shape) == 2:
+        return [
+            (f"{name}_{i}_{'xyz'[k] if shape[1] <= 3 else k}", (i, k))
+            for i in range(shape[0])
+            for k in range(shape[1])
+        ]
+    return [
+        (f"{name}_{i}_{'_'.join(map(str, index))}", (i, *index))
+        for i in range(shape[0])
+        for index in np.ndindex(*shape[1:])
+    ]
 
 
 class Trainer:
@@ -66,12 +113,12 @@ class Trainer:
     Args:
         problem: the problem.
         config: the training config.
-        run_dir: where to write ``metrics.csv`` and ``checkpoints/`` (and ``config.json`` if
-            ``run_config`` is given); None keeps everything in memory. A fresh ``fit`` refuses
-            a directory that already holds a run
-            (:class:`~stso_jax.training.run_dir.RunExistsError`).
-        run_config: the complete run config, written to ``config.json``.
-        progress: show a progress bar.
+        run_dir: a :class:`~stso_jax.training.run_dir.RunDirectory` (or path) for
+            ``metrics.csv`` and ``checkpoints/``; None keeps everything in memory. ``fit``
+            uses it as it is if the caller holds it open (:meth:`RunDirectory.open`, what
+            :func:`stso_jax.train` does), else opens it itself: a fresh ``fit`` refuses a
+            directory that holds a run, and every ``fit`` one that another process uses.
+        progress: show a progress bar and say when it compiles.
         callback: ``callback(iteration, row, state)`` after each iteration (row: that
             iteration's metrics; state: after its update). Raising ``KeyboardInterrupt`` in it
             acts as Ctrl-C.
@@ -83,20 +130,18 @@ class Trainer:
         config: TrainConfig,
         *,
         run_dir=None,
-        run_config: RunConfig | None = None,
         progress: bool = True,
         callback: Callable[[int, dict, TrainState], None] | None = None,
     ):
         self.problem, self.config = problem, config
-        self.run_dir = None if run_dir is None else RunDirectory(run_dir)
-        self.run_config = run_config
+        if run_dir is not None and not isinstance(run_dir, RunDirectory):
+            run_dir = RunDirectory(run_dir)
+        self.run_dir = run_dir
         self.progress, self.callback = progress, callback
         self.init_fn, self.step_fn = make_train(problem, config)
         shapes = jax.eval_shape(self.step_fn, jax.eval_shape(self.init_fn))[1]
-        scalars = [k for k, v in shapes.items() if v.shape == () and k != "design_finite"]
-        self.columns = metric_columns(
-            scalars, problem.actuation.n_actuators, problem.grid.ndim, config.eval_every > 0
-        )
+        scalars = [k for k, v in shapes.items() if v.shape == ()]
+        self.columns = metric_columns(scalars, actuator_columns(problem), config.eval_every > 0)
         self._validate = None
 
     # -- state ------------------------------------------------------------------------------
@@ -106,113 +151,52 @@ class Trainer:
         return self.init_fn()
 
     def restore(self, step: int | None = None) -> tuple[TrainState, dict]:
-        """``(state, history)`` from the run directory's checkpoint ``step`` (default latest)."""
+        """``(state, history)`` from the run directory's checkpoint ``step`` (default: the
+        latest intact one)."""
         if self.run_dir is None:
             raise ValueError("restore needs a run_dir")
         with Checkpoints(self.run_dir.checkpoints, keep=self.config.keep_checkpoints) as ckpt:
             state, history = ckpt.restore(self.init(), step)
-        return jax.device_put(state, replicated(rollout_mesh(self.config.devices))), history
+        missing = [c for c in self.columns if c not in history]
+        if missing:
+            raise ValueError(
+                f"checkpoint of {self.run_dir.path} lacks the metrics {', '.join(missing)}: it "
+                "was written by another problem or training config"
+            )
+        history = {c: list(history[c]) for c in self.columns}
+        mesh = rollout_mesh(rollout_device_count(self.config.rollouts, self.config.devices))
+        return jax.device_put(state, replicated(mesh)), history
 
     # -- the loop ---------------------------------------------------------------------------
 
     def fit(self, *, resume: bool = False) -> TrainResult:
         """Train up to ``config.iterations`` (from the latest checkpoint if ``resume``)."""
+        with contextlib.ExitStack() as stack:
+            if self.run_dir is not None and not self.run_dir.held:
+                stack.enter_context(self.run_dir.open("resume" if resume else "new"))
+            stack.enter_context(signals.handled())
+            return self._fit(resume, stack)
+
+    def _fit(self, resume: bool, stack: contextlib.ExitStack) -> TrainResult:
         config, run_dir = self.config, self.run_dir
         if resume:
             state, history = self.restore()
+            done = int(state.iteration)
+            if done > config.iterations:
+                raise ValueError(
+                    f"iterations must be >= {done} to resume this run (it has done {done}), got "
+                    f"{config.iterations}"
+                )
         else:
             state, history = self.init(), {c: [] for c in self.columns}
+        ckpt = None
         if run_dir is not None:
-            if not resume:
-                run_dir.prepare()  # refuses to overwrite a run
-            if self.run_config is not None and not resume:
-                self.run_config.save(run_dir.config)
+            ckpt = stack.enter_context(
+                Checkpoints(run_dir.checkpoints, keep=config.keep_checkpoints)
+            )
             run_dir.write_metrics(self.columns, history)
-        ckpt = (
-            None
-            if run_dir is None
-            else Checkpoints(run_dir.checkpoints, keep=config.keep_checkpoints)
-        )
-        start = int(state.iteration)
-        saved = start
-        offset = history["seconds"][-1] if history["seconds"] else 0.0
-        clock = time.perf_counter()
-        bar = tqdm(
-            total=config.iterations,
-            initial=start,
-            desc=self.problem.name,
-            disable=not self.progress,
-            dynamic_ncols=True,
-        )
-        status, message = "completed", f"completed {config.iterations} iterations"
-
-        def save(step):
-            nonlocal saved
-            if ckpt is None or step == saved:
-                return
-            window = history["state_cost_mean"][saved:step]
-            ckpt.save(step, state, history, float(np.mean(window)) if window else math.inf)
-            saved = step
-
-        try:
-            for i in range(start, config.iterations):
-                validation = self._validation(state.design, i)
-                # Wait for every device, not only the one metrics are read from: a program
-                # dispatched while another device still runs the previous one can deadlock
-                # XLA:CPU's in-process all-reduce (seen as a 40 s rendezvous abort under load).
-                new_state, metrics = jax.block_until_ready(self.step_fn(state))
-                metrics = jax.device_get(metrics)
-                loss = float(metrics["loss"])
-                if not math.isfinite(loss) or not bool(metrics["design_finite"]):
-                    what = f"loss is {loss}" if not math.isfinite(loss) else "design has NaN/Inf"
-                    save(i)
-                    where = f"; the last good state (iteration {i}) is kept"
-                    if ckpt is not None:
-                        where += f" as checkpoint {i} in {ckpt.directory}"
-                    status, message = "non_finite", f"stopped at iteration {i}: the {what}{where}"
-                    break
-                row = self._row(i, metrics, validation, offset + time.perf_counter() - clock)
-                for column in self.columns:
-                    history[column].append(row[column])
-                state = new_state
-                if run_dir is not None:
-                    run_dir.append_metrics(self.columns, row)
-                done = i + 1
-                if done % config.checkpoint_every == 0 or done == config.iterations:
-                    save(done)
-                bar.set_postfix(
-                    loss=f"{row['loss']:.3g}",
-                    J=f"{row['state_cost_mean']:.3g}",
-                    ess=f"{row['ess']:.1f}",
-                    refresh=False,
-                )
-                bar.update(1)
-                if self.callback is not None:
-                    self.callback(i, row, state)
-        except KeyboardInterrupt:
-            # The interrupt may fall anywhere in an iteration's bookkeeping (history row,
-            # state, CSV row): make history and metrics.csv hold exactly the state's rows.
-            done = int(state.iteration)
-            for column in history.values():
-                del column[done:]
-            if run_dir is not None:
-                run_dir.write_metrics(self.columns, history)
-            save(done)
-            status = "interrupted"
-            message = f"interrupted after {done} iterations"
-            if ckpt is not None:
-                message += f"; checkpoint {done} saved in {ckpt.directory}"
-        finally:
-            bar.close()
-            if ckpt is not None:
-                ckpt.close()
-        arrays = {
-            k: np.array([math.nan if v is None else v for v in vs], float)
-            for k, vs in history.items()
-        }
-        return TrainResult(
-            state, arrays, status, message, None if run_dir is None else run_dir.path
-        )
+        loop = _Loop(self, state, history, ckpt)
+        return loop.run()
 
     def _row(self, i: int, metrics: dict, validation, seconds: float) -> dict:
         row = {"iteration": i, "seconds": seconds}
@@ -220,17 +204,14 @@ class Trainer:
             if column in metrics:
                 row[column] = float(metrics[column])
         if self.config.eval_every > 0:
-            mean, std = validation if validation is not None else (None, None)
+            mean, std = validation if validation is not None else (math.nan, math.nan)
             row["validation_state_cost_mean"] = mean
             row["validation_state_cost_std"] = std
-        position = np.asarray(metrics["position"], float)
-        for a in range(position.shape[0]):
-            if position.shape[1] == 1:
-                row[f"position_{a}"] = float(position[a, 0])
-            else:
-                for axis in range(position.shape[1]):
-                    row[f"position_{a}_{'xyz'[axis]}"] = float(position[a, axis])
-            row[f"width_{a}"] = float(metrics["width"][a])
+        for key, value in metrics.items():
+            if key.startswith("actuator_"):
+                value = np.asarray(value, float)
+                for label, index in _parameter_cells(key.removeprefix("actuator_"), value.shape):
+                    row[label] = float(value[index])
         return row
 
     def _validation(self, design: Design, i: int):
@@ -240,11 +221,207 @@ class Trainer:
             return None
         if self._validate is None:
             n = self.config.eval_rollouts
-            mesh = rollout_mesh(self.config.devices)
-            mesh = mesh if n % mesh.size == 0 else None
+            count = rollout_device_count(n, None)
+            mesh = rollout_mesh(count)
             key = keys.validation_key(self.config.seed)
             self._validate = jax.jit(
                 lambda d: batch_rollout(self.problem, d, key, n, mesh=mesh).state_cost
             )
         costs = np.asarray(jax.device_get(jax.block_until_ready(self._validate(design))), float)
         return float(costs.mean()), float(costs.std())
+
+
+class _Loop:
+    """One session of :meth:`Trainer.fit`: the iterations, the saves and how it ends."""
+
+    def __init__(self, trainer: Trainer, state: TrainState, history: dict, ckpt):
+        self.trainer, self.config = trainer, trainer.config
+        self.state, self.history, self.ckpt = state, history, ckpt
+        self.start = int(state.iteration)
+        self.good: TrainState | None = None  # the latest state whose design gave a finite loss
+        self.bar = None
+
+    # -- saving -----------------------------------------------------------------------------
+
+    def score(self, step: int) -> float:
+        """Mean training state cost over the ``checkpoint_every`` iterations before ``step``,
+        for the checkpoints that take part in choosing the best one; +inf for the others."""
+        every = self.config.checkpoint_every
+        if step % every and step != self.config.iterations:
+            return math.inf
+        window = self.history["state_cost_mean"][max(0, step - every) : step]
+        return float(np.mean(window)) if window else math.inf
+
+    def save(self, state: TrainState) -> int | None:
+        """Checkpoint ``state`` with the history rows before it; returns its step."""
+        if self.ckpt is None:
+            return None
+        step = int(state.iteration)
+        rows = {c: v[:step] for c, v in self.history.items()}
+        self.ckpt.save(step, state, rows, self.score(step))
+        self.trainer.run_dir.write_metrics(self.trainer.columns, rows)
+        return step
+
+    # -- the iterations ---------------------------------------------------------------------
+
+    def run(self) -> TrainResult:
+        trainer, config = self.trainer, self.config
+        step_fn = self.compile()
+        offset = self.history["seconds"][-1] if self.history["seconds"] else 0.0
+        clock = time.perf_counter()
+        self.bar = tqdm(
+            total=config.iterations,
+            initial=self.start,
+            desc=trainer.problem.name,
+            disable=not trainer.progress,
+            dynamic_ncols=True,
+        )
+        status = "completed"
+        try:
+            with signals.soft():
+                for i in range(self.start, config.iterations):
+                    if signals.stop_requested():
+                        status = "interrupted"
+                        break
+                    validation = trainer._validation(self.state.design, i)
+                    # Wait for every device, not only the one metrics are read from: a program
+                    # dispatched while another device still runs the previous one can
+                    # deadlock XLA:CPU's in-process all-reduce.
+                    new_state, metrics = jax.block_until_ready(step_fn(self.state))
+                    metrics = jax.device_get(metrics)
+                    seconds = offset + time.perf_counter() - clock
+                    row = trainer._row(i, metrics, validation, seconds)
+                    self.advance(i, row, new_state, bool(metrics["skipped"]))
+                    if int(self.state.skips) > config.max_skips:
+                        status = "non_finite"
+                        break
+        except KeyboardInterrupt:
+            status = "interrupted"
+        finally:
+            self.close_bar()
+        return self.finish(status)
+
+    def advance(self, i: int, row: dict, new_state: TrainState, skipped: bool) -> None:
+        if not skipped or math.isfinite(row["loss"]):
+            self.good = self.state if not skipped else new_state
+        for column in self.trainer.columns:
+            self.history[column].append(row[column])
+        self.state = new_state
+        done = i + 1
+        run_dir = self.trainer.run_dir
+        if run_dir is not None:
+            if done % self.config.checkpoint_every == 0:
+                self.save(new_state)
+            else:
+                run_dir.write_metrics(self.trainer.columns, self.history, every=METRICS_EVERY)
+        self.update_bar(row)
+        if self.trainer.callback is not None:
+            self.trainer.callback(i, row, new_state)
+
+    def finish(self, status: str) -> TrainResult:
+        """Truncate the history to the kept state, checkpoint it, say how the run ended."""
+        config, run_dir = self.config, self.trainer.run_dir
+        where = f" in {self.ckpt.directory}" if self.ckpt is not None else ""
+        if status == "non_finite":
+            kept, message = self.keep_last_good()
+        else:
+            kept = self.state
+            done = int(kept.iteration)
+            for column in self.history.values():
+                del column[done:]
+            with signals.critical():
+                step = self.save(kept)
+            if status == "completed":
+                message = f"completed {config.iterations} iterations"
+            else:
+                message = f"interrupted ({signals.signal_name()}) after {done} iterations"
+                if step is not None:
+                    message += f"; checkpoint {step} saved{where}"
+        arrays = {k: np.array(v, float) for k, v in self.history.items()}
+        checkpoint = None if kept is None or self.ckpt is None else int(kept.iteration)
+        path = None if run_dir is None else run_dir.path
+        return TrainResult(kept, arrays, status, message, path, checkpoint=checkpoint)
+
+    def keep_last_good(self) -> tuple[TrainState | None, str]:
+        """After a non-finite stop: the last state whose design gave a finite loss, saved as
+        the latest checkpoint; later checkpoints removed."""
+        i = int(self.state.iteration) - 1
+        skips = int(self.state.skips)
+        last = self.history["loss"][-1] if self.history["loss"] else math.nan
+        what = "the loss" if not math.isfinite(last) else "the gradient or the updated design"
+        message = (
+            f"stopped at iteration {i}: {what} was not finite in {skips} update(s) in a row "
+            f"(max_skips={self.config.max_skips})"
+        )
+        good = self.good
+        with signals.critical():
+            if good is None and self.ckpt is not None:
+                earlier = [s for s in self.ckpt.all_steps() if s < self.start]
+                if earlier:
+                    good, _ = self.ckpt.restore(self.state, earlier[-1])
+            if good is None:
+                for column in self.history.values():
+                    column.clear()
+                if self.ckpt is not None:
+                    for step in self.ckpt.all_steps():
+                        self.ckpt.delete(step)
+                    self.trainer.run_dir.write_metrics(self.trainer.columns, self.history)
+                return None, message + "; no design of this run gave a finite loss, none is kept"
+            step = int(good.iteration)
+            for column in self.history.values():
+                del column[step:]
+            if self.ckpt is not None:
+                for later in [s for s in self.ckpt.all_steps() if s > step]:
+                    self.ckpt.delete(later)
+                self.save(good)
+                message += (
+                    f"; the last design with a finite loss (after {step} iterations) is kept as "
+                    f"checkpoint {step} in {self.ckpt.directory}"
+                )
+            else:
+                message += f"; the last design with a finite loss is kept (after {step} iterations)"
+        return good, message
+
+    # -- compiling and the progress bar -----------------------------------------------------
+
+    def compile(self):
+        """The compiled ``step_fn``, saying so on the terminal (compiling takes seconds)."""
+        trainer = self.trainer
+        say = trainer.progress and not signals.hung_up()
+        if say:
+            print(
+                f"{trainer.problem.name}: compiling the update ...",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
+        clock = time.perf_counter()
+        compiled = trainer.step_fn.lower(self.state).compile()
+        if say:
+            print(f" {time.perf_counter() - clock:.1f} s", file=sys.stderr, flush=True)
+        return compiled
+
+    def update_bar(self, row: dict) -> None:
+        if self.bar is None or self.bar.disable:
+            return
+        if signals.hung_up():
+            self.close_bar()
+            return
+        try:
+            self.bar.set_postfix(
+                loss=f"{row['loss']:.3g}",
+                J=f"{row['state_cost_mean']:.3g}",
+                ess=f"{row['ess']:.1f}",
+                refresh=False,
+            )
+            self.bar.update(1)
+        except OSError:  # the terminal went away
+            self.close_bar()
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            try:
+                self.bar.close()
+            except OSError:
+                pass
+            self.bar = None

@@ -5,14 +5,20 @@ import numpy as np
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.checkpoint import Checkpoints
+from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState
 
 
 def _state(problem, seed=0):
     design = problem.init_design(jax.random.key(seed))
     optimizer = stso.make_optimizer(problem.grid)
-    return TrainState(design, optimizer.init(design), np.asarray(seed, np.int32))
+    return TrainState(
+        design,
+        optimizer.init(design),
+        np.asarray(seed, np.int32),
+        np.asarray(1.0, np.float32),
+        np.asarray(0, np.int32),
+    )
 
 
 def test_keeps_the_latest_few_and_the_best(tmp_path):
@@ -42,8 +48,14 @@ def test_round_trip_is_exact(tmp_path):
     for _ in range(3):
         updates, opt_state = optimizer.update(grads, opt_state, design)
         design = jax.tree.map(lambda p, u: p + u, design, updates)
-    state = TrainState(design, opt_state, np.asarray(3, np.int32))
-    history = {"loss": [0.5, -1.25, 3.0e-8], "validation_state_cost_mean": [None, 2.0, None]}
+    state = TrainState(
+        design,
+        opt_state,
+        np.asarray(3, np.int32),
+        np.asarray(0.25, np.float32),
+        np.asarray(2, np.int32),
+    )
+    history = {"loss": [0.5, -1.25, 3.0e-8], "validation_state_cost_mean": [np.nan, 2.0, np.nan]}
     with Checkpoints(tmp_path / "ckpt") as ckpt:
         ckpt.save(3, state, history, 1.0)
     with Checkpoints(tmp_path / "ckpt") as ckpt:
@@ -52,4 +64,6 @@ def test_round_trip_is_exact(tmp_path):
     for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(state)):
         assert np.asarray(a).dtype == np.asarray(b).dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert restored_history == history
+    assert restored_history.keys() == history.keys()
+    for column, values in history.items():
+        np.testing.assert_array_equal(restored_history[column], values)

@@ -7,7 +7,7 @@ import pytest
 from conftest import small_heat_problem, tree_allclose
 
 import stso_jax as stso
-from stso_jax.rollout import STEP_SCOPES
+from stso_jax.rollouts import STEP_SCOPES
 
 
 def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):

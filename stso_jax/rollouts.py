@@ -26,8 +26,10 @@ the same law, not common random numbers.
 
 Keys: a rollout splits its key into ``(key_init, key_noise)``; the increment of step ``n`` is a
 pure function of ``(key_noise, n)`` (:mod:`stso_jax.noise`), and the step index is the scan
-input. A batch splits its key into one key per rollout, so rollout ``r`` sees the same noise
-however the batch is laid out over devices.
+input. Rollout ``r`` of a batch with key ``k`` has the key :func:`rollout_keys` gives it,
+``split(k, R)[r]``, which does not depend on ``R`` (JAX's partitionable Threefry): the same
+noise however many rollouts a batch has and however they are chunked (held-out evaluation)
+or laid out over devices.
 """
 
 from __future__ import annotations
@@ -266,6 +268,15 @@ def rollout(
     )
 
 
+def rollout_keys(key: jax.Array, count: int, start: int = 0) -> jax.Array:
+    """The keys of rollouts ``start .. start + count - 1`` of a batch with key ``key``, shape
+    ``(count,)``: the same keys whatever the batch size (needs ``jax_threefry_partitionable``,
+    JAX's default)."""
+    _checks.positive_int("count", count)
+    _checks.positive_int("start", start, minimum=0)
+    return jax.random.split(key, start + count)[start:]
+
+
 def batch_rollout(
     problem: Problem,
     design: Design,
@@ -289,7 +300,7 @@ def batch_rollout(
     """
     _checks.positive_int("n_rollouts", n_rollouts)
     check_divisible(n_rollouts, mesh)
-    keys = jax.random.split(key, n_rollouts)
+    keys = rollout_keys(key, n_rollouts)
 
     def local(design, keys):
         return jax.vmap(lambda k: rollout(problem, design, k, **kwargs))(keys)

@@ -1,0 +1,142 @@
+"""Config pieces the problems share: the task's time and temperature, the Gaussian actuators, the
+MLP policy, and the checks of target regions.
+
+A problem config inherits the pieces it has and redeclares a field to change its default::
+
+    @dataclasses.dataclass(frozen=True)
+    class MyConfig(ActuatorFields, MLPFields, TaskFields):
+        n_points: int = 64
+        dt: float = 0.005      # TaskFields' field with another default
+
+Each piece validates its own fields in ``__post_init__`` and calls the next one's, so a
+subclass that adds checks calls ``super().__post_init__()``. ``stso show`` reads the field docs
+from the ``Attributes:`` sections of the class and its bases.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import stso_jax as stso
+from stso_jax import _checks
+
+
+class _Validated:
+    def __post_init__(self):
+        pass
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskFields(_Validated):
+    """Horizon, time step, temperature and cost weight of a control task.
+
+    Attributes:
+        horizon: final time ``T`` (> 0), a whole number of steps.
+        dt: time step (> 0), the control and cost interval.
+        rho: inverse temperature (> 0); the noise enters as ``rho^{-1/2} dW``.
+        kappa: state cost weight (> 0).
+    """
+
+    horizon: float = 1.0
+    dt: float = 0.01
+    rho: float = 1.0
+    kappa: float = 1000.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("horizon", "dt", "rho", "kappa"):
+            _checks.positive(name, getattr(self, name))
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorFields(_Validated):
+    """Gaussian actuators, sizes as fractions of the domain.
+
+    Attributes:
+        n_actuators: number of actuators N (>= 1).
+        actuator_width: initial Gaussian width, fraction of the domain length (> 0).
+        actuator_gain: scale on the policy output, ``u = gain * policy(X)`` (> 0).
+        init_low, init_high: initial positions uniform in ``[init_low, init_high]`` times
+            the domain length, per axis (0 <= init_low <= init_high <= 1).
+    """
+
+    n_actuators: int = 4
+    actuator_width: float = 0.05
+    actuator_gain: float = 10.0
+    init_low: float = 0.4
+    init_high: float = 0.6
+
+    def __post_init__(self):
+        super().__post_init__()
+        _checks.positive_int("n_actuators", self.n_actuators)
+        for name in ("actuator_width", "actuator_gain"):
+            _checks.positive(name, getattr(self, name))
+        _checks.init_box(self.init_low, self.init_high)
+
+    def gaussian_actuation(self, grid, length: float, **options):
+        """The :class:`~stso_jax.actuation.GaussianActuation` these fields describe on
+        ``grid`` (domain length ``length``, the unit of ``actuator_width``)."""
+        return stso.GaussianActuation(
+            grid,
+            self.n_actuators,
+            gain=self.actuator_gain,
+            width=self.actuator_width * length,
+            init_low=self.init_low,
+            init_high=self.init_high,
+            **options,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class MLPFields(_Validated):
+    """An MLP feedback policy.
+
+    Attributes:
+        hidden: MLP hidden layer widths (each >= 1).
+        use_time: give the policy ``t / T`` as an extra input (a time-varying feedback).
+    """
+
+    hidden: tuple[int, ...] = (64, 64)
+    use_time: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not isinstance(self.hidden, tuple):
+            raise ValueError(f"hidden must be a list of layer widths, got {self.hidden!r}")
+        for width in self.hidden:
+            _checks.positive_int("hidden", width)
+        if not isinstance(self.use_time, bool):
+            raise ValueError(f"use_time must be true or false, got {self.use_time!r}")
+
+    def mlp(self, n_outputs: int):
+        """The :class:`~stso_jax.policies.MLP` these fields describe."""
+        return stso.MLP(n_outputs, hidden=tuple(self.hidden), use_time=self.use_time)
+
+
+def check_regions(regions, n_axes: int = 1) -> None:
+    """``regions``: one or more boxes with a target, each ``(lo_0, hi_0, ..., target)`` with
+    bounds as fractions of the domain, ``0 <= lo <= hi <= 1`` per axis."""
+    shape = ", ".join(f"lo{k}, hi{k}" for k in range(n_axes)) + ", target"
+    if not regions:
+        raise ValueError(f"regions must hold at least one ({shape}) entry")
+    for region in regions:
+        if len(region) != 2 * n_axes + 1 or not all(
+            0.0 <= region[2 * k] <= region[2 * k + 1] <= 1.0 for k in range(n_axes)
+        ):
+            raise ValueError(
+                f"regions must be ({shape}) with 0 <= lo <= hi <= 1 per axis, got {region!r}"
+            )
+
+
+def check_interval(name: str, interval) -> None:
+    """``interval``: ``(start, end)``, fractions of the domain, ``0 <= start < end <= 1``."""
+    if len(interval) != 2 or not 0.0 <= interval[0] < interval[1] <= 1.0:
+        raise ValueError(
+            f"{name} must be (start, end) with 0 <= start < end <= 1, got {interval!r}"
+        )
+
+
+def check_finite(name: str, value) -> None:
+    """``value`` is a finite real number."""
+    if not _checks.is_real(value) or value != value or value in (float("inf"), float("-inf")):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")

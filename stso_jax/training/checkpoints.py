@@ -1,0 +1,220 @@
+"""Checkpoints of a run with orbax-checkpoint: the latest few and the best.
+
+A checkpoint at step ``k`` (``k`` iterations done) holds two items:
+
+* ``state`` — the :class:`~stso_jax.training.core.TrainState` (design, optimizer state,
+  iteration, learning-rate scale), saved with ``StandardSave`` and restored into the
+  structure of a fresh state;
+* ``history`` — the metrics history (column name -> list, one entry per iteration
+  ``0..k-1``; a missing or non-finite value is ``null``) as JSON, so a resumed run continues
+  its ``metrics.csv`` exactly.
+
+Retention: the ``keep`` most recent steps and the one with the lowest ``score`` (a float the
+caller passes with each save, +inf for a checkpoint that must never count as the best). Saves
+are synchronous and run in a :func:`~stso_jax.training.signals.critical` section, so a
+checkpoint is complete when ``save`` returns, whatever signal arrives meanwhile. Restoring the
+latest checkpoint falls back to the newest intact one, with a warning, when it is damaged.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import pathlib
+import warnings
+
+import jax
+import orbax.checkpoint as ocp
+
+from stso_jax import _checks
+from stso_jax._files import RunIOError, finite_json
+from stso_jax.training import signals
+
+_SCORE = "score"
+
+
+class CheckpointWarning(UserWarning):
+    """A damaged checkpoint was skipped."""
+
+
+class Checkpoints:
+    """The checkpoints under ``directory`` (created on first save).
+
+    Args:
+        directory: e.g. ``DIR/checkpoints``.
+        keep: how many of the most recent checkpoints to keep (>= 1), besides the best.
+    """
+
+    def __init__(self, directory, *, keep: int = 3):
+        self.directory = pathlib.Path(directory).absolute()
+        self.keep = _checks.positive_int("keep", keep)
+        policies = ocp.checkpoint_managers
+        options = ocp.CheckpointManagerOptions(
+            best_fn=lambda metrics: metrics[_SCORE],
+            best_mode="min",
+            enable_async_checkpointing=False,
+            preservation_policy=policies.AnyPreservationPolicy(
+                [
+                    policies.LatestN(n=keep),
+                    policies.BestN(
+                        get_metric_fn=lambda metrics: metrics[_SCORE], reverse=True, n=1
+                    ),
+                ]
+            ),
+        )
+        # orbax logs every save and restore at INFO; a training loop needs none of that (and
+        # at ERROR about the damaged files this class reports itself).
+        logging.getLogger("absl").setLevel(logging.CRITICAL)
+        while True:
+            try:
+                self._manager = ocp.CheckpointManager(
+                    self.directory, options=options, item_names=("state", "history")
+                )
+                break
+            except Exception as error:  # orbax reads every checkpoint's metadata here
+                damaged = _unreadable_steps(self.directory)
+                if not damaged:
+                    raise
+                for step in damaged:
+                    self._set_aside(step, error)
+
+    def save(self, step: int, state, history: dict, score: float) -> bool:
+        """Save ``state`` and ``history`` as step ``step`` with quality ``score`` (lower is
+        better; non-finite: never the best). Returns False, saving nothing, if step ``step``
+        exists already. A failing file system raises :class:`RunIOError`."""
+        if step in self.all_steps():
+            return False
+        score = float(score)
+        if not math.isfinite(score):
+            score = math.inf
+        with signals.critical():
+            try:
+                self._manager.save(
+                    step,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardSave(state),
+                        history=ocp.args.JsonSave(finite_json(history)),
+                    ),
+                    metrics={_SCORE: score},
+                    force=True,
+                )
+            except Exception as error:
+                cause = _os_error(error)
+                if cause is None:
+                    raise
+                raise RunIOError(
+                    cause.errno,
+                    f"cannot write checkpoint {step} in {self.directory}: "
+                    f"{cause.strerror or cause}",
+                ) from None
+        return True
+
+    def restore(self, target, step: int | None = None):
+        """``(state, history)`` of ``step`` into the structure, dtypes and shardings of
+        ``target`` (a fresh state). Without ``step``: the latest checkpoint, or the newest one
+        that loads when later ones are damaged (a :class:`CheckpointWarning` each)."""
+        steps = self.all_steps()
+        if not steps:
+            raise ValueError(f"no checkpoint found in {self.directory}")
+        if step is not None:
+            if step not in steps:
+                raise ValueError(f"checkpoint must be one of {steps}, got {step}")
+            return self._restore(target, step)
+        for candidate in reversed(steps):
+            try:
+                return self._restore(target, candidate)
+            except Exception as error:  # damaged files: try the next older checkpoint
+                self._set_aside(candidate, error)
+                self._manager.reload()
+        raise ValueError(f"no checkpoint in {self.directory} can be read")
+
+    def _set_aside(self, step: int, error: BaseException) -> None:
+        """Rename the damaged checkpoint ``step`` to ``STEP.damaged`` (kept for inspection,
+        no longer a checkpoint, so a resumed run can save that step again), with a warning."""
+        source = self.directory / str(step)
+        target = self.directory / f"{step}.damaged"
+        n = 1
+        while target.exists():
+            n += 1
+            target = self.directory / f"{step}.damaged{n}"
+        source.rename(target)
+        older = [s for s in _step_dirs(self.directory) if s < step]
+        what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
+        reason = " ".join(str(error).split())[:160]
+        warnings.warn(
+            f"checkpoint {step} in {self.directory} is damaged ({type(error).__name__}: "
+            f"{reason}); set aside as {target.name}, {what}",
+            CheckpointWarning,
+            stacklevel=3,
+        )
+
+    def _restore(self, target, step: int):
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        restored = self._manager.restore(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), history=ocp.args.JsonRestore()
+            ),
+        )
+        history = {
+            k: [math.nan if v is None else v for v in values]
+            for k, values in restored["history"].items()
+        }
+        return restored["state"], history
+
+    def delete(self, step: int) -> None:
+        """Remove checkpoint ``step`` (one that holds a design known to be bad)."""
+        with signals.critical():
+            self._manager.delete(step)
+
+    def latest_step(self) -> int | None:
+        return self._manager.latest_step()
+
+    def best_step(self) -> int | None:
+        return self._manager.best_step()
+
+    def all_steps(self) -> list[int]:
+        return sorted(self._manager.all_steps())
+
+    def close(self) -> None:
+        self._manager.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _step_dirs(directory: pathlib.Path) -> list[int]:
+    if not directory.is_dir():
+        return []
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit() and p.is_dir())
+
+
+def _unreadable_steps(directory: pathlib.Path) -> list[int]:
+    """Steps whose metadata or metrics files are not JSON (what orbax reads on start)."""
+    damaged = []
+    for step in _step_dirs(directory):
+        for name in ("_CHECKPOINT_METADATA", "metrics/metrics"):
+            path = directory / str(step) / name
+            if not path.exists():
+                continue
+            try:
+                json.loads(path.read_text())
+            except (OSError, UnicodeDecodeError, ValueError):
+                damaged.append(step)
+                break
+    return damaged
+
+
+def _os_error(error: BaseException) -> OSError | None:
+    """The ``OSError`` behind ``error`` (itself or a cause), if any."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, OSError):
+            return error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None

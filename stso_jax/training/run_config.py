@@ -1,0 +1,192 @@
+"""What defines a run: the problem (by reference), its config and the training config.
+
+A run directory's ``config.json`` is :meth:`RunConfig.to_dict`; ``stso train --config FILE``
+rebuilds the run from it. It records the library version that wrote it: loading a run written
+by another version warns, and says so when the file no longer loads. This module imports no
+JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import Any
+
+from stso_jax import config as configs
+from stso_jax.config import TrainConfig
+from stso_jax.problems import registry
+from stso_jax.training.run_dir import write_json
+
+TRAIN_PREFIX, PROBLEM_PREFIX = "train.", "problem."
+
+
+class RunVersionWarning(UserWarning):
+    """A run directory was written by another version of stso_jax."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines a run.
+
+    Attributes:
+        problem: the problem's name or reference (``heat1d``, ``my_ac.py:build``,
+            :mod:`stso_jax.problems.registry`); None for a :class:`~stso_jax.problem.Problem`
+            object passed to :func:`stso_jax.train`, which only Python can pass again.
+        problem_config: the problem's config dataclass instance (None with ``problem``).
+        train: the training config.
+        problem_source: where a fresh process imports the problem from (a factory's module
+            or absolute file, :attr:`ProblemEntry.source`); None for the library's problems.
+        fingerprint: what the built problem looked like when the run started (name, shapes,
+            steps, ``dt``, ``rho``; :func:`stso_jax.training.run.fingerprint`), checked when the
+            run is resumed or evaluated.
+    """
+
+    problem: str | None
+    problem_config: Any
+    train: TrainConfig
+    problem_source: str | None = None
+    fingerprint: dict | None = None
+
+    @classmethod
+    def default(cls, problem) -> RunConfig:
+        """The problem's default config and its training defaults (``problem``: a name, a
+        reference or a factory, :func:`~stso_jax.problems.registry.resolve`)."""
+        entry = registry.resolve(problem)
+        train = configs.with_overrides(TrainConfig(), dict(entry.train_defaults))
+        return cls(entry.name, entry.default_config(), train, entry.source)
+
+    @property
+    def entry(self) -> registry.ProblemEntry:
+        """The problem's registry entry; ``ValueError`` for a run of a Problem object."""
+        if self.problem is None:
+            raise ValueError(
+                "this run was trained from a Problem object in Python, which only Python can "
+                "rebuild: pass the same object again (stso_jax.train(problem, out=..., "
+                "resume=True), evaluate_run(dir, problem=...), plot_run(dir, problem=...)), or "
+                "train from a factory reference instead (stso train my_file.py:build)"
+            )
+        return registry.resolve(self.problem, source=self.problem_source)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
+        """Set fields by name: a field of the problem config or of the training config
+        (dotted for nested ones, ``optimizer.b2``; a unique last part is enough,
+        ``policy_lr``); ``train.NAME`` or ``problem.NAME`` where a name is in both.
+
+        Raises ``ValueError`` naming the field for an unknown name, a value of the wrong kind
+        or one out of range.
+        """
+        problem_values, train_values = {}, {}
+        for name, value in overrides.items():
+            target = self._owner(name)
+            if target == "train":
+                train_values[name.removeprefix(TRAIN_PREFIX)] = value
+            else:
+                problem_values[name.removeprefix(PROBLEM_PREFIX)] = value
+        problem_config = self.problem_config
+        if problem_values:
+            problem_config = configs.with_overrides(problem_config, problem_values)
+        return dataclasses.replace(
+            self,
+            problem_config=problem_config,
+            train=configs.with_overrides(self.train, train_values),
+        )
+
+    def _owner(self, name: str) -> str:
+        in_train = configs.resolve_path(TrainConfig, name.removeprefix(TRAIN_PREFIX)) is not None
+        in_problem = self.problem_config is not None and (
+            configs.resolve_path(type(self.problem_config), name.removeprefix(PROBLEM_PREFIX))
+            is not None
+        )
+        if name.startswith(TRAIN_PREFIX) and in_train:
+            return "train"
+        if name.startswith(PROBLEM_PREFIX) and in_problem:
+            return "problem"
+        if in_train and in_problem:
+            raise ValueError(
+                f"{name} is a field of both the problem and the training config: write "
+                f"problem.{name} or train.{name}"
+            )
+        if in_train:
+            return "train"
+        if in_problem:
+            return "problem"
+        problem_fields = (
+            configs.field_paths(type(self.problem_config)) if self.problem_config else []
+        )
+        raise ValueError(
+            f"unknown field {name!r}; problem fields: {', '.join(problem_fields) or 'none'}; "
+            f"training fields: {', '.join(configs.field_paths(TrainConfig))}"
+        )
+
+    # -- JSON -------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        from stso_jax import __version__
+
+        return {
+            "stso_jax_version": __version__,
+            "problem": self.problem,
+            "problem_source": self.problem_source,
+            "problem_config": None
+            if self.problem_config is None
+            else configs.to_dict(self.problem_config),
+            "train_config": configs.to_dict(self.train),
+            "fingerprint": self.fingerprint,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, *, origin: str = "run config") -> RunConfig:
+        """Rebuild from :meth:`to_dict` output; ``ValueError`` naming ``origin`` if it is not
+        a run config (and the version that wrote it, if another)."""
+        from stso_jax import __version__
+
+        if not isinstance(data, dict):
+            raise ValueError(f"{origin} must be a JSON object, got {type(data).__name__}")
+        written_by = data.get("stso_jax_version")
+        other_version = written_by != __version__
+        if other_version:
+            warnings.warn(
+                f"{origin} was written by stso_jax {written_by or 'before 0.2'}; this is "
+                f"{__version__}",
+                RunVersionWarning,
+                stacklevel=3,
+            )
+        try:
+            return cls._parse(data)
+        except ValueError as error:
+            if other_version:
+                raise ValueError(
+                    f"{origin} (written by stso_jax {written_by or 'before 0.2'}, this is "
+                    f"{__version__}) does not load: {error}"
+                ) from None
+            raise ValueError(f"{origin}: {error}") from None
+
+    @classmethod
+    def _parse(cls, data: dict) -> RunConfig:
+        missing = [k for k in ("problem", "problem_config", "train_config") if k not in data]
+        if missing:
+            raise ValueError(f"it lacks {', '.join(missing)}")
+        problem, source = data["problem"], data.get("problem_source")
+        if problem is not None and not isinstance(problem, str):
+            raise ValueError(f"problem must be a name or a reference string, got {problem!r}")
+        if source is not None and not isinstance(source, str):
+            raise ValueError(f"problem_source must be a string, got {source!r}")
+        fingerprint = data.get("fingerprint")
+        if fingerprint is not None and not isinstance(fingerprint, dict):
+            raise ValueError(f"fingerprint must be an object, got {fingerprint!r}")
+        train = configs.from_dict(TrainConfig, data["train_config"])
+        if problem is None:
+            return cls(None, None, train, None, fingerprint)
+        entry = registry.resolve(problem, source=source)
+        problem_config = configs.from_dict(entry.config_type, data["problem_config"])
+        return cls(problem, problem_config, train, source or entry.source, fingerprint)
+
+    def save(self, path) -> None:
+        """Write ``config.json`` atomically."""
+        write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path) -> RunConfig:
+        """Read a file written by :meth:`save` (``ValueError`` if it is not a run config)."""
+        data = configs.load_json_object(path, "config")
+        return cls.from_dict(data, origin=str(path))

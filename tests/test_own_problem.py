@@ -1,0 +1,262 @@
+"""A researcher's own problem goes the whole way: a file with a config dataclass and a factory,
+trained, killed, resumed, evaluated and plotted through the command line by ``file.py:attr``;
+the same through :func:`stso_jax.train` with a Problem object and with a registered factory.
+
+Allen–Cahn on 16 cells (zero-flux ends), ``u_t = eps u_xx + u - u^3``, driven towards
+``u = 0.8`` on the middle of the domain: a few iterations compile and run in seconds.
+"""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import stso_jax as stso
+from stso_jax import cli
+from stso_jax.training.run_dir import RunDirectory
+
+PROBLEM_FILE = textwrap.dedent(
+    '''
+    """Allen-Cahn, u_t = eps u_xx + u - u^3: hold u = 0.8 on the middle of the domain."""
+
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    import stso_jax as stso
+
+
+    @dataclasses.dataclass(frozen=True)
+    class AllenCahnConfig:
+        """Allen-Cahn on [0, 1] with zero-flux ends.
+
+        Attributes:
+            n: grid cells.
+            eps: diffusivity.
+        """
+
+        n: int = 16
+        eps: float = 0.01
+        dt: float = 0.05
+        horizon: float = 0.5
+        n_actuators: int = 2
+        kappa: float = 100.0
+
+
+    def build(config: AllenCahnConfig) -> stso.Problem:
+        """Allen-Cahn: hold u = 0.8 on the middle of the domain."""
+        grid = stso.Grid1D(config.n, 1.0, "neumann")
+        spde = stso.SemilinearSPDE(
+            grid,
+            config.dt,
+            linear=lambda x: config.eps * stso.laplacian(x[0], grid)[None] + x,
+            nonlinear=lambda t, x: -(x**3),
+            initial_state=lambda key: jnp.zeros((1, config.n)),
+        )
+        actuation = stso.GaussianActuation(grid, config.n_actuators, gain=5.0, width=0.1)
+        cost = stso.region_tracking_cost(grid, [((0.3, 0.7), 0.8)], kappa=config.kappa)
+        policy = stso.MLP(config.n_actuators, hidden=(8,))
+        return stso.Problem(
+            spde, actuation, policy, cost, horizon=config.horizon, rho=10.0, name="allen_cahn"
+        )
+    '''
+)
+SETTINGS = ["--rollouts", "8", "--devices", "1", "--quiet", "--set", "eps=0.02"]
+SETTINGS += ["checkpoint_every=5", "eval_rollouts=16", "policy_lr=0.01"]
+
+
+@pytest.fixture(scope="module")
+def problem_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lab") / "my_ac.py"
+    path.write_text(PROBLEM_FILE)
+    return path
+
+
+def _stso():
+    script = Path(sys.executable).with_name("stso")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "stso_jax.cli"]
+
+
+def _designs_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.slow
+def test_a_problem_file_trains_is_killed_resumes_evaluates_and_plots(problem_file, tmp_path):
+    """Five processes (each compiles for a few seconds): slow."""
+    reference = f"{problem_file}:build"
+    # an uninterrupted run, in this process
+    straight = tmp_path / "straight"
+    argv = ["train", reference, "--out", str(straight), "--iterations", "60", *SETTINGS]
+    assert cli.main([*argv, "--no-eval"]) == 0
+
+    # the same run in its own process, killed (SIGKILL: no chance to save) once it has
+    # written checkpoints, then resumed to the end from another working directory
+    cut = tmp_path / "cut"
+    argv = ["train", reference, "--out", str(cut), "--iterations", "60", *SETTINGS, "--no-eval"]
+    process = subprocess.Popen([*_stso(), *argv], cwd=problem_file.parent, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if RunDirectory(cut).has_checkpoint():
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    if process.returncode != -signal.SIGKILL:
+        pytest.skip("the run ended before it could be killed")  # never seen: 60 iterations
+    config = json.loads((cut / "config.json").read_text())
+    assert config["problem"] == reference
+    assert config["problem_source"] == f"{problem_file.resolve()}:build"
+    assert config["problem_config"]["eps"] == 0.02
+    resumed = subprocess.run(
+        [*_stso(), "train", "--resume", str(cut), "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert "completed 60 iterations" in resumed.stdout
+    a, b = stso.load_run(straight), stso.load_run(cut)
+    assert a.checkpoint == b.checkpoint == 60
+    _designs_equal(a.design, b.design)
+    _designs_equal(a.state.opt_state, b.state.opt_state)
+    assert {k: v for k, v in a.history.items() if k != "seconds"} == {
+        k: v for k, v in b.history.items() if k != "seconds"
+    }
+
+    # stso eval prints the ratio and leaves the training's summary as it was
+    summary_before = (cut / "summary.json").read_bytes()
+    done = subprocess.run(
+        [*_stso(), "eval", str(cut), "--rollouts", "16", "--seed", "3", "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "ratio" in done.stdout
+    assert (cut / "summary.json").read_bytes() == summary_before
+    evaluation = json.loads((cut / "eval-seed3-r16.json").read_text())
+    assert 0 < evaluation["state_cost_ratio"] < 1.5
+
+    # stso plot draws the figures
+    done = subprocess.run(
+        [*_stso(), "plot", str(cut)], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    for name in ("spacetime.png", "final_snapshot.png", "convergence.png", "actuators.png"):
+        assert (cut / "figures" / name).read_bytes()[:4] == b"\x89PNG", name
+
+
+def _problem_object(problem_file):
+    spec = importlib.util.spec_from_file_location("ac_object_module", problem_file)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.build(module.AllenCahnConfig())
+
+
+def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, tmp_path, capsys):
+    problem = _problem_object(problem_file)
+    out = tmp_path / "object"
+    options = dict(rollouts=8, devices=1, eval_rollouts=16, checkpoint_every=4, progress=False)
+
+    def stop_after_5(iteration, row, state):
+        if iteration == 5:
+            raise KeyboardInterrupt
+
+    first = stso.train(problem, out=out, iterations=10, callback=stop_after_5, **options)
+    assert first.status == "interrupted" and first.iterations == 6
+    config = json.loads((out / "config.json").read_text())
+    assert config["problem"] is None and config["fingerprint"]["name"] == "allen_cahn"
+    result = stso.train(problem, out=out, resume=True, iterations=10, progress=False)
+    assert result.status == "completed" and result.iterations == 10
+    straight = stso.train(problem, out=tmp_path / "straight", iterations=10, **options)
+    _designs_equal(result.design, straight.design)
+    for name in ("config.json", "metrics.csv", "summary.json", "evaluation.npz"):
+        assert (out / name).is_file(), name
+    assert result.summary["state_cost_ratio"] == straight.summary["state_cost_ratio"]
+
+    summary = stso.evaluate_run(out, problem=problem, rollouts=16, seed=1)
+    assert np.isfinite(summary["state_cost_ratio"])
+    figures = stso.plot_run(out, problem=problem)
+    assert {p.name for p in figures} >= {"spacetime.png", "convergence.png"}
+    # the command line cannot rebuild an object: one line naming the fix
+    for argv in (["eval", str(out)], ["plot", str(out)], ["train", "--resume", str(out)]):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Problem object" in err[0] and "file.py:build" in err[0]
+
+
+def test_a_registered_factory_runs_by_name(problem_file, tmp_path):
+    source = problem_file.read_text().replace(
+        "def build(",
+        '@stso.register_problem("allen_cahn_test", train_defaults={"rollouts": 8})\ndef build(',
+    )
+    path = tmp_path / "registered_ac.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("registered_ac", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    assert "allen_cahn_test" in stso.problems.names()
+    out = tmp_path / "run"
+    result = stso.train(
+        "allen_cahn_test", out=out, iterations=3, devices=1, eval_rollouts=16, progress=False
+    )
+    assert result.status == "completed"
+    config = json.loads((out / "config.json").read_text())
+    assert config["problem"] == "allen_cahn_test"
+    assert config["problem_source"] == f"{path.resolve()}:build"
+    assert config["train_config"]["rollouts"] == 8
+    run = stso.load_run(out)
+    assert run.config.problem_config == module.AllenCahnConfig()
+    np.testing.assert_allclose(
+        stso.evaluate_run(out, rollouts=16)["state_cost_ratio"],
+        result.summary["state_cost_ratio"],
+        rtol=1e-6,
+    )
+
+
+def test_show_lists_every_field_with_its_default(problem_file, capsys):
+    assert cli.main(["show", "heat1d"]) == 0
+    out = capsys.readouterr().out
+    assert "kappa" in out and "float = 1000.0" in out.split("kappa", 1)[1].splitlines()[0]
+    assert "optimizer.b2" in out and "iterations" in out
+    assert cli.main(["show", f"{problem_file}:build"]) == 0
+    out = capsys.readouterr().out
+    assert "eps" in out and "diffusivity" in out and "float = 0.01" in out
+
+
+def test_help_list_and_show_do_not_start_jax(problem_file):
+    script = (
+        "import sys; from stso_jax import cli\n"
+        "for argv in (['list'], ['show', 'heat1d'], ['show', 'softlimb2d']):\n"
+        "    assert cli.main(argv) == 0\n"
+        "try:\n"
+        "    cli.main(['train', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "assert 'jax' not in sys.modules, 'jax was imported'\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(Path(stso.__file__).parent.parent)},
+    )
+    assert done.returncode == 0, done.stderr
+    assert "--estimator {direct,pathwise,likelihood_ratio,naive}" in done.stdout

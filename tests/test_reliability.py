@@ -1,0 +1,267 @@
+"""What a run directory guarantees (docs/reliability.md): one writer, atomic files, exact exit
+codes, a checkpoint on every signal, a fallback from a damaged checkpoint, one-line errors for
+bad input."""
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import stso_jax as stso
+from stso_jax import _files, cli
+from stso_jax.training import checkpoints as checkpoints_module
+from stso_jax.training.run_dir import RunDirectory
+
+TINY = [
+    "n_points=8",
+    "dt=0.1",
+    "horizon=0.5",
+    "hidden=[8]",
+    "n_actuators=2",
+    "eval_rollouts=16",
+    "checkpoint_every=2",
+]
+
+
+def train_args(out, *extra):
+    return ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "heat1d"
+    assert cli.main(train_args(out, "--iterations", "4", "--rollouts", "8", "--set", *TINY)) == 0
+    return out
+
+
+@pytest.fixture
+def run_copy(finished, tmp_path):
+    return Path(shutil.copytree(finished, tmp_path / "copy"))
+
+
+def one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+def _stso():
+    script = Path(sys.executable).with_name("stso")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "stso_jax.cli"]
+
+
+def _start(out, *extra):
+    argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
+    return subprocess.Popen(
+        [*argv, "--set", *TINY, "checkpoint_every=20", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_checkpoint(process, out, timeout=120):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        if RunDirectory(out).has_checkpoint():
+            return
+        time.sleep(0.1)
+    process.kill()
+    pytest.fail(f"no checkpoint within {timeout} s: {process.communicate()}")
+
+
+# -- one writer -----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_path, capsys):
+    """A live run in a subprocess (it compiles for a few seconds): slow."""
+    out = tmp_path / "run"
+    process = _start(out)
+    try:
+        _wait_for_checkpoint(process, out)
+        config = (out / "config.json").read_bytes()
+        assert cli.main(train_args(out, "--force", "--set", *TINY)) == 2
+        line = one_line(capsys)
+        assert f"is in use by pid {process.pid}" in line
+        assert (out / "config.json").read_bytes() == config
+        assert RunDirectory(out).has_checkpoint()
+        # another command that writes the run is refused as well
+        assert cli.main(["eval", str(out)]) == 2
+        assert f"pid {process.pid}" in one_line(capsys)
+        process.send_signal(signal.SIGHUP)  # the terminal closed: checkpoint and stop
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr
+    assert "interrupted (SIGHUP)" in stdout and "Traceback" not in stderr
+    done = len(RunDirectory(out).read_metrics()["iteration"])
+    assert (out / "checkpoints" / str(done)).is_dir()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["iterations"] == done
+    # the lock went with the process: the directory can be overwritten now
+    assert cli.main(train_args(out, "--force", "--iterations", "2", "--set", *TINY)) == 0
+
+
+# -- exit codes and signals -----------------------------------------------------------------
+
+
+def test_a_signal_right_after_a_checkpoint_is_committed_exits_130(tmp_path, monkeypatch, capsys):
+    real_save = checkpoints_module.Checkpoints.save
+
+    def save_then_signal(self, step, *args, **kwargs):
+        saved = real_save(self, step, *args, **kwargs)
+        if saved and step == 2:  # the moment checkpoint 2 is committed
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM)  # and a second one, as an impatient user
+        return saved
+
+    monkeypatch.setattr(checkpoints_module.Checkpoints, "save", save_then_signal)
+    out = tmp_path / "run"
+    status = cli.main(train_args(out, "--iterations", "50", "--rollouts", "8", "--set", *TINY))
+    assert status == 130
+    out_text = capsys.readouterr().out
+    assert "interrupted (SIGTERM) after 2 iterations" in out_text
+    with checkpoints_module.Checkpoints(out / "checkpoints") as ckpt:
+        assert ckpt.all_steps() == [2]
+    assert cli.main(["train", "--resume", str(out), "--no-eval"]) == 0
+
+
+def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = train_args(out, "--iterations", "10", "--rollouts", "8", "--set", *TINY)
+    assert cli.main([*argv, "actuator_gain=1e39", "max_skips=1"]) == 1
+    err = capsys.readouterr().err
+    assert "stopped at iteration 1" in err and "none is kept" in err
+    summary = json.loads((out / "summary.json").read_text())  # strict JSON: no NaN
+    assert summary["status"] == "non_finite" and summary["checkpoint_latest"] is None
+    text = (out / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert cli.main(["eval", str(out)]) == 2
+    assert "holds no checkpoint" in one_line(capsys)
+
+
+# -- atomic files ---------------------------------------------------------------------------
+
+
+def test_a_failing_write_leaves_the_previous_file_and_no_partial_one(tmp_path, monkeypatch):
+    target = tmp_path / "summary.json"
+    _files.write_json(target, {"a": 1.0, "b": float("nan")})
+    assert json.loads(target.read_text()) == {"a": 1.0, "b": None}
+    before = target.read_bytes()
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(_files.os, "fsync", full_disk)
+    with pytest.raises(_files.RunIOError, match=f"cannot write {target}: No space left"):
+        _files.write_json(target, {"a": 2.0})
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_a_full_disk_during_eval_exits_74_and_writes_nothing(run_copy, monkeypatch, capsys):
+    before = sorted(p.name for p in run_copy.iterdir())
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(_files.os, "fsync", full_disk)
+    assert cli.main(["eval", str(run_copy), "--quiet"]) == 74
+    line = one_line(capsys)
+    assert "I/O error" in line and "No space left on device" in line
+    assert sorted(p.name for p in run_copy.iterdir()) == before
+
+
+# -- damaged files --------------------------------------------------------------------------
+
+
+def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(run_copy, capsys):
+    latest = run_copy / "checkpoints" / "4"
+    for path in latest.rglob("*"):
+        if path.is_file():
+            path.write_bytes(b"\0" * 7)
+    assert cli.main(["eval", str(run_copy), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "checkpoint 4" in err and "damaged" in err and "using checkpoint 2" in err
+    assert "Traceback" not in err
+    assert json.loads((run_copy / "eval-seed0.json").read_text())["checkpoint"] == 2
+
+
+def test_plot_draws_what_it_can_without_metrics_or_with_a_cut_last_row(run_copy, capsys):
+    metrics = run_copy / "metrics.csv"
+    metrics.write_text(metrics.read_text()[:-15])  # a half row, as an older version could leave
+    assert cli.main(["plot", str(run_copy)]) == 0
+    assert "convergence.png" in capsys.readouterr().out
+    assert len(RunDirectory(run_copy).read_metrics()["iteration"]) == 3
+    metrics.unlink()
+    assert cli.main(["plot", str(run_copy)]) == 0
+    out, err = capsys.readouterr()
+    assert "spacetime.png" in out and "convergence.png" not in out
+    assert "no metrics.csv" in err
+
+
+# -- bad input: one line, exit 2, nothing compiled --------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        (["--seed", str(2**64)], "seed"),
+        (["--devices", "1000"], "devices"),
+        (["--rollouts", "100000000", "--set", "horizon=1000"], "rollouts"),
+        (["--set", "regions=[[0.2, 0.3, NaN]]"], "regions"),
+        (["--iterations", str(2**40)], "iterations"),
+    ],
+)
+def test_bad_numbers_exit_2_with_one_line(tmp_path, capsys, extra, field):
+    out = tmp_path / "run"
+    devices = [] if field == "devices" else ["--devices", "1"]
+    argv = ["train", "heat1d", "--out", str(out), "--quiet", *devices, *extra]
+    assert cli.main(argv) == 2
+    assert field in one_line(capsys)
+
+
+def test_bad_files_and_paths_exit_2_with_one_line(tmp_path, finished, capsys):
+    not_object = tmp_path / "list.json"
+    not_object.write_text("[1, 2]")
+    assert cli.main(["train", "--config", str(not_object)]) == 2
+    assert "must hold a JSON object" in one_line(capsys)
+    stored = json.loads((finished / "config.json").read_text())
+    bad_name = tmp_path / "bad_name.json"
+    bad_name.write_text(json.dumps({**stored, "problem": 5}))
+    assert cli.main(["train", "--config", str(bad_name)]) == 2
+    assert "problem must be a name or a reference" in one_line(capsys)
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    for out in (a_file, a_file / "below"):
+        assert cli.main(train_args(out, "--set", *TINY)) == 2
+        assert "file" in one_line(capsys)
+    assert cli.main(["eval", str(tmp_path)]) == 2
+    assert "not a run directory" in one_line(capsys)
+
+
+def test_an_older_versions_run_warns_and_says_why_it_does_not_load(finished, tmp_path, capsys):
+    old = tmp_path / "old"
+    shutil.copytree(finished, old)
+    stored = json.loads((old / "config.json").read_text())
+    stored["stso_jax_version"] = "0.1.0"
+    (old / "config.json").write_text(json.dumps(stored))
+    assert cli.main(["eval", str(old), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "written by stso_jax 0.1.0; this is " + stso.__version__ in err
+    del stored["train_config"]["optimizer"]
+    stored["train_config"]["policy_lr"] = 0.01  # the layout before optimizer was nested
+    (old / "config.json").write_text(json.dumps(stored))
+    assert cli.main(["eval", str(old), "--quiet", "--overwrite"]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "written by stso_jax 0.1.0" in line and "does not load" in line
