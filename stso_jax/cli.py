@@ -147,6 +147,8 @@ def main(argv=None) -> int:
         "eval": cmd_eval,
         "plot": cmd_plot,
     }[args.command]
+    default_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_unraisable
     with warnings.catch_warnings():
         warnings.showwarning = _warning_line
         try:
@@ -162,6 +164,8 @@ def main(argv=None) -> int:
             return _fail(args, "interrupted", EXIT_INTERRUPTED)
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
+        finally:
+            sys.unraisablehook = default_hook
 
 
 def cmd_list(args) -> int:
@@ -353,6 +357,15 @@ def _warning_line(message, category, filename, lineno, file=None, line=None) -> 
         print(f"stso: warning: {text}", file=sys.stderr)
     except OSError:
         pass
+
+
+def _quiet_unraisable(unraisable) -> None:
+    """Drop the "Exception ignored in <coroutine>" reports of orbax's reader threads after a
+    damaged checkpoint was read (the library has reported that in one line); anything else
+    goes to Python's default hook."""
+    if unraisable.object is None or type(unraisable.object).__name__ == "coroutine":
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 def _show_value(value) -> str:

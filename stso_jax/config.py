@@ -81,9 +81,12 @@ class TrainConfig:
             ``pathwise`` or ``likelihood_ratio`` (the paper's), ``naive`` (diverges; kept to
             show why).
         optimizer: learning rates, Adam's decay rates, grid snap and width floor.
-        max_skips: consecutive updates with a non-finite loss or gradient that are skipped
-            (each halving the learning rates) before the run stops (>= 0; 0 stops at the
-            first).
+        max_skips: how many times in a row the guard against bad updates may intervene
+            (undo or skip an update, halving the learning rates) before the run stops (>= 0;
+            0 stops at the first).
+        max_cost_jump: the guard undoes the update that made a design whose mean training
+            state cost exceeds this multiple of its running average (> 1; null: only
+            non-finite losses and gradients count as bad).
         remat: recompute each time step in the backward pass (memory O(steps x state)).
         devices: devices to split the rollouts over (>= 1), null for the largest count the
             machine has that divides ``rollouts``.
@@ -100,6 +103,7 @@ class TrainConfig:
     estimator: str = DEFAULT_ESTIMATOR
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
     max_skips: int = 5
+    max_cost_jump: float | None = 10.0
     remat: bool = True
     devices: int | None = None
     eval_every: int = 0
@@ -115,6 +119,12 @@ class TrainConfig:
         if not isinstance(self.optimizer, OptimizerConfig):
             raise ValueError(f"optimizer must be an OptimizerConfig, got {self.optimizer!r}")
         _checks.positive_int("max_skips", self.max_skips, minimum=0)
+        if self.max_cost_jump is not None and not (
+            _checks.is_real(self.max_cost_jump) and 1.0 < self.max_cost_jump < math.inf
+        ):
+            raise ValueError(
+                f"max_cost_jump must be a number > 1 or null, got {self.max_cost_jump!r}"
+            )
         if not isinstance(self.remat, bool):
             raise ValueError(f"remat must be true or false, got {self.remat!r}")
         if self.devices is not None:

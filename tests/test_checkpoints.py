@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
@@ -9,16 +10,23 @@ from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState
 
 
+def _train_state(design, opt_state, iteration, lr_scale=1.0, skips=0):
+    return TrainState(
+        design,
+        opt_state,
+        np.asarray(iteration, np.int32),
+        np.asarray(lr_scale, np.float32),
+        np.asarray(skips, np.int32),
+        design,
+        opt_state,
+        np.asarray(12.5, np.float32),
+    )
+
+
 def _state(problem, seed=0):
     design = problem.init_design(jax.random.key(seed))
     optimizer = stso.make_optimizer(problem.grid)
-    return TrainState(
-        design,
-        optimizer.init(design),
-        np.asarray(seed, np.int32),
-        np.asarray(1.0, np.float32),
-        np.asarray(0, np.int32),
-    )
+    return _train_state(design, optimizer.init(design), seed)
 
 
 def test_keeps_the_latest_few_and_the_best(tmp_path):
@@ -48,13 +56,7 @@ def test_round_trip_is_exact(tmp_path):
     for _ in range(3):
         updates, opt_state = optimizer.update(grads, opt_state, design)
         design = jax.tree.map(lambda p, u: p + u, design, updates)
-    state = TrainState(
-        design,
-        opt_state,
-        np.asarray(3, np.int32),
-        np.asarray(0.25, np.float32),
-        np.asarray(2, np.int32),
-    )
+    state = _train_state(design, opt_state, 3, lr_scale=0.25, skips=2)
     history = {"loss": [0.5, -1.25, 3.0e-8], "validation_state_cost_mean": [np.nan, 2.0, np.nan]}
     with Checkpoints(tmp_path / "ckpt") as ckpt:
         ckpt.save(3, state, history, 1.0)
@@ -67,3 +69,14 @@ def test_round_trip_is_exact(tmp_path):
     assert restored_history.keys() == history.keys()
     for column, values in history.items():
         np.testing.assert_array_equal(restored_history[column], values)
+
+
+def test_a_checkpoint_of_another_structure_is_refused_not_set_aside(tmp_path):
+    problem = small_heat_problem()
+    with Checkpoints(tmp_path / "ckpt") as ckpt:
+        ckpt.save(1, _state(problem), {"loss": [1.0]}, 1.0)
+    other = small_heat_problem(n_actuators=3)
+    with Checkpoints(tmp_path / "ckpt") as ckpt:
+        with pytest.raises(ValueError, match="does not match this run's state"):
+            ckpt.restore(_state(other))
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["1"]

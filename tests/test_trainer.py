@@ -78,8 +78,9 @@ def test_interrupted_and_resumed_run_ends_bit_identical(tmp_path):
 
 
 def poison_from(monkeypatch, first, what, last=None):
-    """Make the core's update non-finite from iteration ``first`` (to ``last``) on: its loss
-    (the design's rollouts went bad) or the updated design (the step itself did)."""
+    """Make the core's update bad from iteration ``first`` (to ``last``) on: a non-finite loss
+    or a 100x state cost (the design's rollouts went bad), or an infinite updated design (the
+    step itself did)."""
     real = core.apply_update
 
     def poisoned(loss_fn, optimizer, design, opt_state, key):
@@ -90,6 +91,9 @@ def poison_from(monkeypatch, first, what, last=None):
             hit |= jnp.all(jax.random.key_data(key) == jax.random.key_data(keys.train_key(0, i)))
         if what == "loss":
             metrics = {**metrics, "loss": jnp.where(hit, jnp.nan, metrics["loss"])}
+        elif what == "cost":
+            cost = metrics["state_cost_mean"]
+            metrics = {**metrics, "state_cost_mean": jnp.where(hit, 100 * cost, cost)}
         else:
             design_new = jax.tree.map(lambda x: jnp.where(hit, jnp.inf, x), design_new)
         return design_new, opt_state, metrics
@@ -101,23 +105,25 @@ def steps_in(run_dir):
     return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
 
 
-def test_a_non_finite_loss_stops_the_run_and_keeps_the_design_before_it(tmp_path, monkeypatch):
-    # iterations 6, 7, 8 give NaN losses: design_6 (made by update 5) is bad, so the last
-    # design with a finite loss is design_5, which checkpoint 5 holds
+def test_a_non_finite_loss_undoes_the_update_before_it_until_the_run_stops(tmp_path, monkeypatch):
+    # iterations 6, 7, 8 give NaN losses: design_6 (made by update 5) is bad, so each undoes
+    # update 5 (back to design_5, which checkpoint 5 holds); after the third the run stops
     poison_from(monkeypatch, 6, "loss")
     run_dir = tmp_path / "run"
     t = trainer(tiny_run_config(max_skips=2), run_dir)
     result = t.fit()
     assert result.status == "non_finite"
-    assert "stopped at iteration 8: the loss was not finite in 3 update(s)" in result.message
-    assert "kept as checkpoint 5" in result.message
-    assert result.iterations == 5 and result.checkpoint == 5
+    assert "stopped at iteration 8: the loss was not finite" in result.message
+    assert "intervene 3 time(s) in a row" in result.message
+    assert "kept as checkpoint 9" in result.message
+    assert result.iterations == 9 and result.checkpoint == 9 and steps_in(run_dir) == [5, 9]
+    at_5, _ = t.restore(5)
+    assert_trees_equal(result.design, at_5.design)
     restored, history = t.restore()
-    assert int(restored.iteration) == 5
     assert_trees_equal(restored.design, result.design)
-    assert len(history["loss"]) == 5 and np.all(np.isfinite(history["loss"]))
-    assert steps_in(run_dir) == [5]
-    assert len(RunDirectory(run_dir).read_metrics()["loss"]) == 5
+    assert len(history["loss"]) == 9 and float(restored.lr_scale) == 0.125
+    np.testing.assert_array_equal(history["undone"], [0] * 6 + [1] * 3)
+    assert len(RunDirectory(run_dir).read_metrics()["loss"]) == 9
 
 
 def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, monkeypatch):
@@ -133,16 +139,21 @@ def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, 
     assert float(result.state.lr_scale) == 0.125
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(result.design))
     np.testing.assert_array_equal(result.history["skipped"], [0] * 6 + [1] * 3)
+    np.testing.assert_array_equal(result.history["undone"], [0] * 9)
     restored, _ = t.restore()
     assert_trees_equal(restored.design, result.design)
 
 
-def test_one_bad_update_is_skipped_and_the_run_goes_on(tmp_path, monkeypatch):
-    poison_from(monkeypatch, 6, "loss", last=7)
+@pytest.mark.parametrize("what", ["loss", "cost"])
+def test_one_bad_design_is_undone_and_the_run_goes_on(tmp_path, monkeypatch, what):
+    poison_from(monkeypatch, 6, what, last=7)
     result = trainer(tiny_run_config(), tmp_path / "run").fit()
     assert result.status == "completed" and result.iterations == 12
-    np.testing.assert_array_equal(result.history["skipped"], [0] * 6 + [1] + [0] * 5)
+    np.testing.assert_array_equal(result.history["undone"], [0] * 6 + [1] + [0] * 5)
     np.testing.assert_array_equal(result.history["lr_scale"], [1.0] * 6 + [0.5] * 6)
+    # iteration 7 starts again from design_6's predecessor: its actuators are row 6's
+    for column in ("position_0", "position_1"):
+        assert result.history[column][7] == result.history[column][6]
 
 
 def test_a_run_whose_first_design_is_bad_keeps_no_checkpoint(tmp_path, monkeypatch):
@@ -274,7 +285,9 @@ def test_parse_assignment_reads_json_then_strings():
 
 
 def test_python_train_returns_history_design_and_validation():
-    result = stso.train("heat1d", progress=False, **{**TINY, "iterations": 3, "eval_every": 2})
+    result = stso.train(
+        "heat1d", progress=False, devices=1, **{**TINY, "iterations": 3, "eval_every": 2}
+    )
     assert result.status == "completed" and result.iterations == 3
     assert result.history["loss"].shape == (3,)
     assert np.all(np.isfinite(result.history["state_cost_mean"]))

@@ -124,10 +124,31 @@ class Checkpoints:
         for candidate in reversed(steps):
             try:
                 return self._restore(target, candidate)
-            except Exception as error:  # damaged files: try the next older checkpoint
-                self._set_aside(candidate, error)
+            except Exception as error:
+                if self._readable(candidate):  # intact files, another structure: not damage
+                    raise ValueError(
+                        f"checkpoint {candidate} in {self.directory} does not match this run's "
+                        f"state (written by another version or problem?): {error}"
+                    ) from None
+                self._set_aside(candidate, error)  # damaged files: try the next older one
                 self._manager.reload()
         raise ValueError(f"no checkpoint in {self.directory} can be read")
+
+    def _readable(self, step: int) -> bool:
+        """Whether checkpoint ``step`` restores as saved, without a target structure."""
+        # a process may have other devices than the one that saved: fall back to one
+        fallback = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        try:
+            self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(fallback_sharding=fallback),
+                    history=ocp.args.JsonRestore(),
+                ),
+            )
+        except Exception:
+            return False
+        return True
 
     def _set_aside(self, step: int, error: BaseException) -> None:
         """Rename the damaged checkpoint ``step`` to ``STEP.damaged`` (kept for inspection,

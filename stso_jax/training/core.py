@@ -3,10 +3,19 @@ metrics)`` (purejaxrl / brax ``make_train`` style).
 
 ``step_fn`` is one jitted pure function: it derives the iteration's key from the seed and
 ``state.iteration`` (:mod:`stso_jax.keys`), applies the STSO update with the learning
-rates scaled by ``state.lr_scale``, and guards against a bad update: if the loss, the gradient
-or the new design is not finite, the update is skipped (design and optimizer state stay as
-they were) and the learning-rate scale is halved. Everything stateful — progress, history,
-validation, checkpoints, when to give up — is in :class:`~stso_jax.training.trainer.Trainer`.
+rates scaled by ``state.lr_scale``, and guards against bad updates, halving the learning-rate
+scale each time it intervenes:
+
+* the design's rollouts went bad — its loss or mean state cost is not finite, or the mean
+  state cost exceeds ``max_cost_jump`` times its running average (an exponential average over
+  the accepted iterations) — so the last update made a design worse than any before it: that
+  update is undone (design and optimizer state go back to ``state.fallback_*``, the state the
+  last applied update started from);
+* the gradient or the updated design is not finite: the update is skipped (the design, whose
+  loss was fine, stays).
+
+Everything stateful — progress, history, validation, checkpoints, when to give up — is in
+:class:`~stso_jax.training.trainer.Trainer`.
 """
 
 from collections.abc import Callable
@@ -31,9 +40,13 @@ class TrainState(NamedTuple):
         design: ``{"policy", "actuators"}`` pytree.
         opt_state: the optax state of :func:`~stso_jax.optim.make_optimizer`.
         iteration: int32 scalar, the number of iterations done (the next iteration's index).
-        lr_scale: float32 scalar, the factor on every learning rate (1, halved by each
-            skipped update).
-        skips: int32 scalar, how many iterations in a row ended with a skipped update.
+        lr_scale: float32 scalar, the factor on every learning rate (1, halved each time the
+            guard intervenes).
+        skips: int32 scalar, how many iterations in a row the guard intervened.
+        fallback_design, fallback_opt_state: the state the last applied update started from
+            (what an undone update returns to).
+        cost_ema: float32 scalar, the running average of the mean training state cost over
+            the accepted iterations (NaN before the first).
     """
 
     design: dict
@@ -41,6 +54,9 @@ class TrainState(NamedTuple):
     iteration: jax.Array
     lr_scale: jax.Array
     skips: jax.Array
+    fallback_design: dict
+    fallback_opt_state: Any
+    cost_ema: jax.Array
 
 
 def make_train(
@@ -74,12 +90,16 @@ def make_train(
         design = jax.tree.map(
             lambda x: jnp.asarray(x, x.dtype), problem.init_design(keys.init_key(config.seed))
         )
+        opt_state = optimizer.init(design)
         state = TrainState(
             design,
-            optimizer.init(design),
+            opt_state,
             jnp.zeros((), jnp.int32),
             jnp.ones((), jnp.float32),
             jnp.zeros((), jnp.int32),
+            design,
+            opt_state,
+            jnp.full((), jnp.nan, jnp.float32),
         )
         return jax.device_put(state, sharding)
 
@@ -89,23 +109,40 @@ def make_train(
         design, opt_state, metrics = apply_update(
             loss_fn, scaled, state.design, state.opt_state, key
         )
+        cost = metrics["state_cost_mean"]
+        rollouts_ok = jnp.isfinite(metrics["loss"]) & jnp.isfinite(cost)
+        if config.max_cost_jump is not None:
+            jumped = cost > config.max_cost_jump * state.cost_ema  # False while the EMA is NaN
+            rollouts_ok = rollouts_ok & ~jumped
         finite = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(design)]
-        ok = jnp.isfinite(metrics["loss"]) & jnp.isfinite(metrics["grad_norm"])
-        ok = ok & jnp.all(jnp.stack(finite))
-        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+        step_ok = jnp.isfinite(metrics["grad_norm"]) & jnp.all(jnp.stack(finite))
+        ok = rollouts_ok & step_ok
+
+        def pick(new, kept, undone):
+            return jax.tree.map(
+                lambda a, b, c: jnp.where(ok, a, jnp.where(rollouts_ok, b, c)), new, kept, undone
+            )
+
+        ema = jnp.where(jnp.isnan(state.cost_ema), cost, 0.9 * state.cost_ema + 0.1 * cost)
         lr_scale = jnp.where(ok, state.lr_scale, 0.5 * state.lr_scale)
         metrics = {
             **metrics,
             "skipped": ~ok,
+            "undone": ~rollouts_ok,
             "lr_scale": lr_scale,
             **{f"actuator_{name}": value for name, value in state.design["actuators"].items()},
         }
         new_state = TrainState(
-            keep(design, state.design),
-            keep(opt_state, state.opt_state),
+            pick(design, state.design, state.fallback_design),
+            pick(opt_state, state.opt_state, state.fallback_opt_state),
             state.iteration + 1,
             lr_scale,
             jnp.where(ok, 0, state.skips + 1),
+            jax.tree.map(lambda a, b: jnp.where(ok, a, b), state.design, state.fallback_design),
+            jax.tree.map(
+                lambda a, b: jnp.where(ok, a, b), state.opt_state, state.fallback_opt_state
+            ),
+            jnp.where(ok, ema, state.cost_ema),
         )
         return new_state, metrics
 

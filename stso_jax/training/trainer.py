@@ -7,10 +7,10 @@ writes checkpoints and ``metrics.csv``, and ends in one of three ways:
 * ``completed`` — all iterations done, the final state checkpointed;
 * ``interrupted`` — SIGINT, SIGTERM or SIGHUP (:mod:`stso_jax.training.signals`) or Ctrl-C:
   the last completed iteration is checkpointed;
-* ``non_finite`` — more than ``max_skips`` updates in a row were skipped because the loss, the
-  gradient or the new design was not finite (the core skips such an update and halves the
-  learning rates). The run keeps the last design whose loss was finite as its latest
-  checkpoint; checkpoints after it, which hold designs that gave no finite loss, are removed.
+* ``non_finite`` — the guard of :mod:`stso_jax.training.core` (which undoes or skips a bad
+  update and halves the learning rates) intervened more than ``max_skips`` times in a row.
+  The state the guard kept — the last design whose rollouts were fine — is saved as the
+  latest checkpoint.
 
 The best checkpoint is chosen among those every ``checkpoint_every`` iterations and the final
 one, by the mean training state cost over the ``checkpoint_every`` iterations before it, so an
@@ -238,7 +238,6 @@ class _Loop:
         self.trainer, self.config = trainer, trainer.config
         self.state, self.history, self.ckpt = state, history, ckpt
         self.start = int(state.iteration)
-        self.good: TrainState | None = None  # the latest state whose design gave a finite loss
         self.bar = None
 
     # -- saving -----------------------------------------------------------------------------
@@ -291,7 +290,7 @@ class _Loop:
                     metrics = jax.device_get(metrics)
                     seconds = offset + time.perf_counter() - clock
                     row = trainer._row(i, metrics, validation, seconds)
-                    self.advance(i, row, new_state, bool(metrics["skipped"]))
+                    self.advance(i, row, new_state)
                     if int(self.state.skips) > config.max_skips:
                         status = "non_finite"
                         break
@@ -301,9 +300,7 @@ class _Loop:
             self.close_bar()
         return self.finish(status)
 
-    def advance(self, i: int, row: dict, new_state: TrainState, skipped: bool) -> None:
-        if not skipped or math.isfinite(row["loss"]):
-            self.good = self.state if not skipped else new_state
+    def advance(self, i: int, row: dict, new_state: TrainState) -> None:
         for column in self.trainer.columns:
             self.history[column].append(row[column])
         self.state = new_state
@@ -343,23 +340,22 @@ class _Loop:
         return TrainResult(kept, arrays, status, message, path, checkpoint=checkpoint)
 
     def keep_last_good(self) -> tuple[TrainState | None, str]:
-        """After a non-finite stop: the last state whose design gave a finite loss, saved as
-        the latest checkpoint; later checkpoints removed."""
+        """After the guard gave up: the state it kept (its design's rollouts were fine, unless
+        no iteration of the run ever had a finite loss) saved as the latest checkpoint."""
         i = int(self.state.iteration) - 1
-        skips = int(self.state.skips)
-        last = self.history["loss"][-1] if self.history["loss"] else math.nan
-        what = "the loss" if not math.isfinite(last) else "the gradient or the updated design"
+        last = {c: self.history[c][-1] for c in ("loss", "state_cost_mean", "undone")}
+        if not math.isfinite(last["loss"]) or not math.isfinite(last["state_cost_mean"]):
+            what = "the loss was not finite"
+        elif last["undone"]:
+            what = f"the state cost jumped above {self.config.max_cost_jump:g}x its average"
+        else:
+            what = "the gradient or the updated design was not finite"
         message = (
-            f"stopped at iteration {i}: {what} was not finite in {skips} update(s) in a row "
-            f"(max_skips={self.config.max_skips})"
+            f"stopped at iteration {i}: {what}, and the guard had to intervene "
+            f"{int(self.state.skips)} time(s) in a row (max_skips={self.config.max_skips})"
         )
-        good = self.good
         with signals.critical():
-            if good is None and self.ckpt is not None:
-                earlier = [s for s in self.ckpt.all_steps() if s < self.start]
-                if earlier:
-                    good, _ = self.ckpt.restore(self.state, earlier[-1])
-            if good is None:
+            if not any(math.isfinite(v) for v in self.history["loss"]):
                 for column in self.history.values():
                     column.clear()
                 if self.ckpt is not None:
@@ -367,20 +363,13 @@ class _Loop:
                         self.ckpt.delete(step)
                     self.trainer.run_dir.write_metrics(self.trainer.columns, self.history)
                 return None, message + "; no design of this run gave a finite loss, none is kept"
-            step = int(good.iteration)
-            for column in self.history.values():
-                del column[step:]
-            if self.ckpt is not None:
-                for later in [s for s in self.ckpt.all_steps() if s > step]:
-                    self.ckpt.delete(later)
-                self.save(good)
-                message += (
-                    f"; the last design with a finite loss (after {step} iterations) is kept as "
-                    f"checkpoint {step} in {self.ckpt.directory}"
-                )
-            else:
-                message += f"; the last design with a finite loss is kept (after {step} iterations)"
-        return good, message
+            step = self.save(self.state)
+        if step is None:
+            return self.state, message + "; the last good design is kept"
+        return self.state, (
+            f"{message}; the last good design is kept as checkpoint {step} in "
+            f"{self.ckpt.directory}"
+        )
 
     # -- compiling and the progress bar -----------------------------------------------------
 
