@@ -367,8 +367,7 @@ class _Loop:
         if step is None:
             return self.state, message + "; the last good design is kept"
         return self.state, (
-            f"{message}; the last good design is kept as checkpoint {step} in "
-            f"{self.ckpt.directory}"
+            f"{message}; the last good design is kept as checkpoint {step} in {self.ckpt.directory}"
         )
 
     # -- compiling and the progress bar -----------------------------------------------------
