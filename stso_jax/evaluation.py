@@ -40,8 +40,8 @@ from stso_jax import keys as key_streams
 from stso_jax._files import write_bytes
 from stso_jax.actuation import FootprintActuation, gram_matrix
 from stso_jax.problem import Design, Problem
-from stso_jax.rollouts import rollout, rollout_keys
-from stso_jax.sharding import rollout_mesh, shard_rollouts
+from stso_jax.rollouts import keyed_rollouts, rollout_keys
+from stso_jax.sharding import rollout_mesh
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,12 +250,9 @@ def _chunk_function(problem: Problem, save_every: int, n_samples: int, mesh):
     actuation, dt = problem.actuation, problem.dt
 
     def run(design, keys, mask, controlled):
-        def local(design, keys):
-            return jax.vmap(
-                lambda k: rollout(problem, design, k, save_every=save_every, controlled=controlled)
-            )(keys)
-
-        traj = local(design, keys) if mesh.size == 1 else shard_rollouts(local, mesh)(design, keys)
+        traj = keyed_rollouts(
+            problem, design, keys, mesh=mesh, save_every=save_every, controlled=controlled
+        )
         if isinstance(actuation, FootprintActuation):
             footprints = actuation.footprints(design["actuators"])
             diagonal = jnp.diagonal(gram_matrix(footprints, problem.grid.dV))

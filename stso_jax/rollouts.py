@@ -300,7 +300,15 @@ def batch_rollout(
     """
     _checks.positive_int("n_rollouts", n_rollouts)
     check_divisible(n_rollouts, mesh)
-    keys = rollout_keys(key, n_rollouts)
+    return keyed_rollouts(problem, design, rollout_keys(key, n_rollouts), mesh=mesh, **kwargs)
+
+
+def keyed_rollouts(
+    problem: Problem, design: Design, keys: jax.Array, *, mesh: Mesh | None = None, **kwargs
+) -> Trajectory:
+    """One rollout per key of ``keys`` (shape ``(R,)``), vmapped, and split over the devices of
+    ``mesh`` (R a multiple of its size): the one batch path, of training
+    (:func:`batch_rollout`) and of held-out evaluation (chunks of :func:`rollout_keys`)."""
 
     def local(design, keys):
         return jax.vmap(lambda k: rollout(problem, design, k, **kwargs))(keys)
