@@ -57,6 +57,11 @@ _EXPORTS = {
     "batch_rollout": "stso_jax.rollouts",
     "integrate": "stso_jax.rollouts",
     "rollout": "stso_jax.rollouts",
+    "AbstractEstimator": "stso_jax.loss",
+    "Direct": "stso_jax.loss",
+    "LikelihoodRatio": "stso_jax.loss",
+    "Naive": "stso_jax.loss",
+    "Pathwise": "stso_jax.loss",
     "effective_sample_size": "stso_jax.loss",
     "log_weights": "stso_jax.loss",
     "objective": "stso_jax.loss",
@@ -151,7 +156,16 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.evaluation import Evaluation, evaluate  # noqa: F401
     from stso_jax.grid import Grid, Grid1D, Grid2D  # noqa: F401
     from stso_jax.hydrostat import HydrostatActuation  # noqa: F401
-    from stso_jax.loss import effective_sample_size, log_weights, objective  # noqa: F401
+    from stso_jax.loss import (  # noqa: F401
+        AbstractEstimator,
+        Direct,
+        LikelihoodRatio,
+        Naive,
+        Pathwise,
+        effective_sample_size,
+        log_weights,
+        objective,
+    )
     from stso_jax.noise import cylindrical_increment  # noqa: F401
     from stso_jax.operators import (  # noqa: F401
         biharmonic_simply_supported,

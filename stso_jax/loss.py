@@ -7,6 +7,10 @@ The paper's loss (eq. loss_function), with self-normalised weights ``w = softmax
 
 Estimators (all but ``direct`` have this value; they differ in what is differentiated):
 
+Each is a small object (:class:`Direct`, :class:`Pathwise`, :class:`LikelihoodRatio`,
+:class:`Naive`, on :class:`AbstractEstimator`); the command line and config files name them by
+:attr:`AbstractEstimator.name`.
+
 * ``pathwise`` — reparameterisation gradient through the dynamics, ``N``, ``P`` and the
   *unnormalised* weights, with the normaliser held constant:
   ``w_r = exp(-rho Jt_r - sg(logsumexp(-rho Jt)))``. Consistent, because
@@ -21,18 +25,20 @@ Estimators (all but ``direct`` have this value; they differ in what is different
 * ``direct`` — baseline: ``mean_r (J_r + P_r / 2)`` by backpropagation through time. Same
   minimiser (the optimal control), no importance weights.
 
-The library's default is ``direct`` (:data:`DEFAULT_ESTIMATOR`), chosen by measurement
-(``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d and eb1d it
-reached the lowest held-out state cost in 8 of 8 runs (12–21 % below the next best) at the same
-cost per update. At the paper's temperatures the Gibbs weights collapse (effective sample size
-1–3 of 100–200 rollouts), so ``pathwise`` and ``likelihood_ratio`` follow the gradient of one or
-two lucky rollouts. ``likelihood_ratio`` is the estimator for simulators without gradients or
-for measured data; every run logs the paper's loss value (``stso_loss``) and the ESS whatever
-the estimator.
+The library's default is ``direct`` (:data:`stso_jax.config.DEFAULT_ESTIMATOR`), chosen by
+measurement (``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d
+and eb1d it reached the lowest held-out state cost in 8 of 8 runs (12–21 % below the next
+best) at the same cost per update. At the paper's temperatures the Gibbs weights collapse
+(effective sample size 1–3 of 100–200 rollouts), so ``pathwise`` and ``likelihood_ratio``
+follow the gradient of one or two lucky rollouts. ``likelihood_ratio`` is the estimator for
+simulators without gradients or for measured data; every run logs the paper's loss value
+(``stso_loss``) and the ESS whatever the estimator.
 """
 
 from __future__ import annotations
 
+import abc
+import dataclasses
 import math
 
 import jax
@@ -88,37 +94,124 @@ def girsanov_integrand(trajectories: Trajectory, rho: float) -> jax.Array:
     return -math.sqrt(rho) * trajectories.noise_term - 0.5 * rho * trajectories.energy_term
 
 
-def objective(trajectories: Trajectory, rho: float, estimator: str) -> tuple[jax.Array, dict]:
+@dataclasses.dataclass(frozen=True)
+class Weights:
+    """The self-normalised Gibbs weights of a batch, as an estimator sees them.
+
+    Attributes:
+        log_w: ``-rho (Jt - Jt_b)`` per rollout, ``(R,)`` (:func:`relative_log_weights`).
+        log_norm: ``logsumexp(log_w)``.
+        weights: ``softmax(-rho Jt)``, ``(R,)``.
+        integrand: ``-sqrt(rho) N - rho/2 P`` per rollout, ``(R,)``.
+    """
+
+    log_w: jax.Array
+    log_norm: jax.Array
+    weights: jax.Array
+    integrand: jax.Array
+
+
+class AbstractEstimator(abc.ABC):
+    """A gradient estimator: the scalar whose ``jax.grad`` is the estimator's gradient, and
+    what it needs from the rollouts (:attr:`score_function`: the likelihood-ratio rollout,
+    where states and noise are data and a surrogate is accumulated)."""
+
+    name: str
+    score_function: bool = False
+
+    @abc.abstractmethod
+    def value(self, trajectories: Trajectory, weights: Weights) -> jax.Array:
+        """The scalar to differentiate."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    def __eq__(self, other) -> bool:
+        return type(self) is type(other)
+
+    def __hash__(self) -> int:
+        return hash(type(self))
+
+
+class Direct(AbstractEstimator):
+    """``mean_r (J_r + P_r / 2)`` by backpropagation through time: the same minimiser as the
+    free-energy objective (the optimal control), no importance weights. The default."""
+
+    name = "direct"
+
+    def value(self, trajectories, weights):
+        return jnp.mean(trajectories.state_cost + 0.5 * trajectories.energy_term)
+
+
+class Pathwise(AbstractEstimator):
+    """Reparameterisation gradient through the dynamics, ``N``, ``P`` and the unnormalised
+    weights, the normaliser held constant (consistent: ``E_ctrl[exp(-rho Jt)]`` does not
+    depend on the design)."""
+
+    name = "pathwise"
+
+    def value(self, trajectories, weights):
+        held = jnp.exp(weights.log_w - jax.lax.stop_gradient(weights.log_norm))
+        return jnp.sum(held * weights.integrand)
+
+
+class LikelihoodRatio(AbstractEstimator):
+    """Semi-model-free (cross-entropy / PICE form): states, noise and weights are data; the
+    gradient is ``-sqrt(rho) sum_r w_r sum_n <dPhi/dTheta, dW_n> dV``, so the simulator needs
+    no derivative."""
+
+    name = "likelihood_ratio"
+    score_function = True
+
+    def value(self, trajectories, weights):
+        return jnp.sum(jax.lax.stop_gradient(weights.weights) * trajectories.surrogate)
+
+
+class Naive(AbstractEstimator):
+    """``jax.grad`` of the paper's loss as written, through the self-normalised weights.
+    Diverges (the sample estimate is unbounded below); kept only to show that."""
+
+    name = "naive"
+
+    def value(self, trajectories, weights):
+        return jnp.sum(weights.weights * weights.integrand)
+
+
+_BY_NAME = {cls.name: cls for cls in (Direct, Pathwise, LikelihoodRatio, Naive)}
+
+
+def get_estimator(estimator: str | AbstractEstimator) -> AbstractEstimator:
+    """The estimator object for a name of :data:`~stso_jax.config.ESTIMATORS` (or itself)."""
+    if isinstance(estimator, AbstractEstimator):
+        return estimator
+    if estimator not in _BY_NAME:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    return _BY_NAME[estimator]()
+
+
+def objective(
+    trajectories: Trajectory, rho: float, estimator: str | AbstractEstimator
+) -> tuple[jax.Array, dict]:
     """The scalar whose gradient is ``estimator``'s, and the batch statistics.
 
     Args:
         trajectories: a batch (leading axis R) from :func:`~stso_jax.rollouts.batch_rollout`,
-            made with ``score_function=True`` for ``likelihood_ratio``.
+            made with ``score_function=True`` for an estimator that needs it.
         rho: inverse temperature.
-        estimator: one of :data:`ESTIMATORS`.
+        estimator: an :class:`AbstractEstimator` or its name.
     Returns:
         ``(value, stats)``; ``stats`` has ``stso_loss`` (the paper's loss value), ``ess``,
         ``max_weight`` and the state-cost and control-effort moments.
     """
+    estimator = get_estimator(estimator)
     log_w = relative_log_weights(trajectories, rho)
     log_norm = logsumexp(log_w)
     weights = jnp.exp(log_w - log_norm)
     integrand = girsanov_integrand(trajectories, rho)
-    stso_loss = jnp.sum(jax.lax.stop_gradient(weights * integrand))
-    if estimator == "pathwise":
-        held = jnp.exp(log_w - jax.lax.stop_gradient(log_norm))
-        value = jnp.sum(held * integrand)
-    elif estimator == "likelihood_ratio":
-        value = jnp.sum(jax.lax.stop_gradient(weights) * trajectories.surrogate)
-    elif estimator == "naive":
-        value = jnp.sum(weights * integrand)
-    elif estimator == "direct":
-        value = jnp.mean(trajectories.state_cost + 0.5 * trajectories.energy_term)
-    else:
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    value = estimator.value(trajectories, Weights(log_w, log_norm, weights, integrand))
     sg = jax.lax.stop_gradient
     stats = {
-        "stso_loss": stso_loss,
+        "stso_loss": jnp.sum(sg(weights * integrand)),
         "ess": sg(effective_sample_size(log_w)),
         "max_weight": sg(jnp.max(weights)),
         "state_cost_mean": sg(jnp.mean(trajectories.state_cost)),

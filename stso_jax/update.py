@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
-from stso_jax.config import DEFAULT_ESTIMATOR, ESTIMATORS
-from stso_jax.loss import objective
+from stso_jax.config import DEFAULT_ESTIMATOR
+from stso_jax.loss import AbstractEstimator, get_estimator, objective
 from stso_jax.problem import Design, Problem
 from stso_jax.rollouts import batch_rollout
 from stso_jax.sharding import check_divisible, replicated, rollout_mesh
@@ -27,7 +27,7 @@ def make_loss(
     problem: Problem,
     *,
     n_rollouts: int,
-    estimator: str = DEFAULT_ESTIMATOR,
+    estimator: str | AbstractEstimator = DEFAULT_ESTIMATOR,
     remat: bool = True,
     unroll: int = 1,
     devices=None,
@@ -38,7 +38,7 @@ def make_loss(
     are split over them and the weights normalised over all rollouts.
     """
     _checks.positive_int("n_rollouts", n_rollouts)
-    _checks.one_of("estimator", estimator, ESTIMATORS)
+    estimator = get_estimator(estimator)
     _checks.positive_int("unroll", unroll)
     mesh = rollout_mesh(devices)
     check_divisible(n_rollouts, mesh)
@@ -50,7 +50,7 @@ def make_loss(
             key,
             n_rollouts,
             mesh=mesh,
-            score_function=estimator == "likelihood_ratio",
+            score_function=estimator.score_function,
             remat=remat,
             unroll=unroll,
         )
@@ -64,7 +64,7 @@ def make_update(
     optimizer: optax.GradientTransformation,
     *,
     n_rollouts: int,
-    estimator: str = DEFAULT_ESTIMATOR,
+    estimator: str | AbstractEstimator = DEFAULT_ESTIMATOR,
     remat: bool = True,
     unroll: int = 1,
     devices=None,

@@ -169,3 +169,28 @@ def _restrict(value_fn, grad_fn, design, group):
         return {**design, "actuators": {**design["actuators"], group: part}}
 
     return (lambda part: value_fn(rebuild(part)), lambda part: _part(grad_fn(rebuild(part)), group))
+
+
+def test_estimators_are_objects_named_as_the_config_names_them():
+    from stso_jax.config import ESTIMATORS
+    from stso_jax.loss import get_estimator
+
+    objects = [get_estimator(name) for name in ESTIMATORS]
+    assert [e.name for e in objects] == list(ESTIMATORS)
+    assert [type(e) for e in objects] == [
+        stso.Direct,
+        stso.Pathwise,
+        stso.LikelihoodRatio,
+        stso.Naive,
+    ]
+    assert [e.score_function for e in objects] == [False, False, True, False]
+    assert get_estimator(stso.Pathwise()) == stso.Pathwise() != stso.Direct()
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        get_estimator("newton")
+    problem = _problem()
+    design = problem.init_design(jax.random.key(0))
+    batch = stso.batch_rollout(problem, design, jax.random.key(1), 4)
+    for estimator in (stso.Direct(), stso.Pathwise(), stso.Naive()):
+        by_name = stso.objective(batch, problem.rho, estimator.name)
+        by_object = stso.objective(batch, problem.rho, estimator)
+        np.testing.assert_array_equal(by_name[0], by_object[0])
