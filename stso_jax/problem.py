@@ -7,6 +7,8 @@ The design is one pytree, so one ``jax.grad`` and one optax update serve policy 
 
 from __future__ import annotations
 
+import typing
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,14 @@ from stso_jax.actuation import AbstractActuation
 from stso_jax.cost import AbstractCost
 from stso_jax.spde.base import AbstractSPDE
 
-Design = dict
+Design = typing.NewType("Design", dict)
+Design.__doc__ = """The design pytree that training optimises: a plain dict (a JAX pytree),
+
+    {"policy": <flax params of Problem.policy>,
+     "actuators": {"position": (N, ndim) array, "width": (N,) array, ...}}
+
+with positions in the grid's length units. :meth:`Problem.init_design` makes a fresh one,
+:meth:`Problem.check_design` checks one; ``Design(d)`` is ``d`` itself."""
 
 
 class Problem:
