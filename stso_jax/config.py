@@ -288,11 +288,12 @@ def field_paths(config_type: type, prefix: str = "") -> list[str]:
 
 
 def resolve_path(config_type: type, name: str) -> str | None:
-    """The dotted field path ``name`` means in ``config_type``: itself if it is one, else the
-    one leaf whose last part is ``name`` (``policy_lr`` -> ``optimizer.policy_lr``); None if
-    there is none or more than one."""
+    """The dotted field path ``name`` means in ``config_type``: itself if it is a field (a leaf
+    or a nested config, ``optimizer``), else the one leaf whose last part is ``name``
+    (``policy_lr`` -> ``optimizer.policy_lr``); None if there is none or more than one."""
     paths = field_paths(config_type)
-    if name in paths:
+    nested = {p.rsplit(".", 1)[0] for p in paths if "." in p}
+    if name in paths or name in nested:
         return name
     matches = [p for p in paths if p.rsplit(".", 1)[-1] == name]
     return matches[0] if len(matches) == 1 else None
@@ -316,7 +317,10 @@ def with_overrides(config, overrides: dict[str, Any]):
         target = values
         for part in parents:
             target = target[part]
-        target[leaf] = value
+        if isinstance(target[leaf], dict) and isinstance(value, dict):
+            target[leaf] = {**target[leaf], **value}  # a nested config: the fields given
+        else:
+            target[leaf] = value
     return from_dict(type(config), values)
 
 

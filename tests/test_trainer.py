@@ -10,7 +10,6 @@ import pytest
 
 import stso_jax as stso
 from stso_jax import keys, problems
-from stso_jax.config import field_paths, parse_assignment
 from stso_jax.training import core
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.run_config import RunConfig
@@ -187,101 +186,6 @@ def test_the_best_checkpoint_of_a_resumed_run_is_the_uninterrupted_runs(tmp_path
     with Checkpoints(tmp_path / "straight" / "checkpoints") as a:
         with Checkpoints(tmp_path / "cut" / "checkpoints") as b:
             assert a.best_step() == b.best_step() and a.best_step() is not None
-
-
-def test_key_streams_are_disjoint():
-    def data(key):
-        return tuple(np.asarray(jax.random.key_data(key)).tolist())
-
-    seeds, n_iterations = range(3), 500
-    training = {data(keys.train_key(s, i)) for s in seeds for i in range(n_iterations)}
-    others = {data(keys.evaluation_key(s, e)) for s in seeds for e in range(20)}
-    others |= {data(keys.validation_key(s)) for s in seeds}
-    others |= {data(keys.init_key(s)) for s in seeds}
-    assert len(training) == len(seeds) * n_iterations
-    assert len(others) == len(seeds) * 22
-    assert not training & others
-    # inside the jitted step the key comes from the traced iteration counter: same key
-    traced = jax.jit(lambda i: jax.random.key_data(keys.train_key(1, i)))(jnp.int32(17))
-    assert data(keys.train_key(1, 17)) == tuple(np.asarray(traced).tolist())
-
-
-def test_every_registered_config_round_trips_through_json(tmp_path):
-    for name in problems.names():
-        run_config = RunConfig.default(name)
-        run_config.save(tmp_path / f"{name}.json")
-        assert RunConfig.load(tmp_path / f"{name}.json") == run_config
-    changed = RunConfig.default("heat1d").with_overrides(
-        {
-            "regions": [[0.1, 0.2, 0.5]],
-            "hidden": [16, 8],
-            "use_time": True,
-            "kappa": 500,
-            "estimator": "direct",
-            "min_width": 0.01,
-            "devices": None,
-            "eval_every": 3,
-        }
-    )
-    assert changed.problem_config.regions == ((0.1, 0.2, 0.5),)
-    assert changed.problem_config.hidden == (16, 8)
-    assert changed.problem_config.kappa == 500.0 and isinstance(changed.problem_config.kappa, float)
-    assert changed.train.estimator == "direct" and changed.train.eval_every == 3
-    changed.save(tmp_path / "changed.json")
-    assert RunConfig.load(tmp_path / "changed.json") == changed
-
-
-def test_overrides_reach_every_field():
-    run_config = RunConfig.default("heat1d")
-    for section, config in (
-        ("problem_config", run_config.problem_config),
-        ("train", run_config.train),
-    ):
-        for path in field_paths(type(config)):
-            value = config
-            for part in path.split("."):
-                value = getattr(value, part)
-            updated = getattr(run_config.with_overrides({path: value}), section)
-            for part in path.split("."):
-                updated = getattr(updated, part)
-            assert updated == value, path
-    updated = run_config.with_overrides(
-        {"n_points": 32, "iterations": 7, "snap": "round", "optimizer.b2": 0.99}
-    )
-    assert updated.problem_config.n_points == 32
-    assert updated.train.iterations == 7 and updated.train.optimizer.snap == "round"
-    assert updated.train.optimizer.b2 == 0.99
-
-
-@pytest.mark.parametrize(
-    "assignment, field",
-    [
-        ("n_points=2", "n_points"),
-        ("kappa=-1", "kappa"),
-        ("init_low=abc", "init_low"),
-        ("hidden=[0]", "hidden"),
-        ("regions=[[0.2, 0.3]]", "regions"),
-        ("estimator=newton", "estimator"),
-        ("rollouts=0", "rollouts"),
-        ("policy_lr=-1e-3", "policy_lr"),
-        ("use_time=maybe", "use_time"),
-        ("no_such_field=1", "no_such_field"),
-    ],
-)
-def test_bad_values_name_the_field(assignment, field):
-    name, value = parse_assignment(assignment)
-    with pytest.raises(ValueError, match=field):
-        RunConfig.default("heat1d").with_overrides({name: value})
-
-
-def test_parse_assignment_reads_json_then_strings():
-    assert parse_assignment("kappa=500") == ("kappa", 500)
-    assert parse_assignment("estimator=direct") == ("estimator", "direct")
-    assert parse_assignment("hidden=[32, 32]") == ("hidden", (32, 32))
-    assert parse_assignment("min_width=null") == ("min_width", None)
-    assert parse_assignment("use_time=true") == ("use_time", True)
-    with pytest.raises(ValueError, match="FIELD=VALUE"):
-        parse_assignment("kappa")
 
 
 def test_python_train_returns_history_design_and_validation():

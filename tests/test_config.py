@@ -1,0 +1,145 @@
+"""Configs: the JSON round trip of every registered problem's, overrides by (dotted) field
+name, one-line errors naming the field, and the field descriptions ``stso show`` prints."""
+
+import pytest
+
+from stso_jax.config import (
+    OptimizerConfig,
+    TrainConfig,
+    attribute_docs,
+    describe_fields,
+    field_paths,
+    parse_assignment,
+    resolve_path,
+)
+from stso_jax.problems import registry
+from stso_jax.problems.heat1d import Heat1DConfig
+from stso_jax.training.run_config import RunConfig
+
+
+def test_every_registered_config_round_trips_through_json(tmp_path):
+    for name in registry.names():
+        run_config = RunConfig.default(name)
+        run_config.save(tmp_path / f"{name}.json")
+        assert RunConfig.load(tmp_path / f"{name}.json") == run_config
+    changed = RunConfig.default("heat1d").with_overrides(
+        {
+            "regions": [[0.1, 0.2, 0.5]],
+            "hidden": [16, 8],
+            "use_time": True,
+            "kappa": 500,
+            "estimator": "direct",
+            "min_width": 0.01,
+            "devices": None,
+            "eval_every": 3,
+        }
+    )
+    assert changed.problem_config.regions == ((0.1, 0.2, 0.5),)
+    assert changed.problem_config.hidden == (16, 8)
+    assert changed.problem_config.kappa == 500.0 and isinstance(changed.problem_config.kappa, float)
+    assert changed.train.estimator == "direct" and changed.train.eval_every == 3
+    changed.save(tmp_path / "changed.json")
+    assert RunConfig.load(tmp_path / "changed.json") == changed
+
+
+def test_overrides_reach_every_field():
+    run_config = RunConfig.default("heat1d")
+    for section, config in (
+        ("problem_config", run_config.problem_config),
+        ("train", run_config.train),
+    ):
+        for path in field_paths(type(config)):
+            value = config
+            for part in path.split("."):
+                value = getattr(value, part)
+            updated = getattr(run_config.with_overrides({path: value}), section)
+            for part in path.split("."):
+                updated = getattr(updated, part)
+            assert updated == value, path
+    updated = run_config.with_overrides(
+        {"n_points": 32, "iterations": 7, "snap": "round", "optimizer.b2": 0.99}
+    )
+    assert updated.problem_config.n_points == 32
+    assert updated.train.iterations == 7 and updated.train.optimizer.snap == "round"
+    assert updated.train.optimizer.b2 == 0.99
+
+
+@pytest.mark.parametrize(
+    "assignment, field",
+    [
+        ("n_points=2", "n_points"),
+        ("kappa=-1", "kappa"),
+        ("init_low=abc", "init_low"),
+        ("hidden=[0]", "hidden"),
+        ("regions=[[0.2, 0.3]]", "regions"),
+        ("estimator=newton", "estimator"),
+        ("rollouts=0", "rollouts"),
+        ("policy_lr=-1e-3", "policy_lr"),
+        ("use_time=maybe", "use_time"),
+        ("no_such_field=1", "no_such_field"),
+    ],
+)
+def test_bad_values_name_the_field(assignment, field):
+    name, value = parse_assignment(assignment)
+    with pytest.raises(ValueError, match=field):
+        RunConfig.default("heat1d").with_overrides({name: value})
+
+
+def test_parse_assignment_reads_json_then_strings():
+    assert parse_assignment("kappa=500") == ("kappa", 500)
+    assert parse_assignment("estimator=direct") == ("estimator", "direct")
+    assert parse_assignment("hidden=[32, 32]") == ("hidden", (32, 32))
+    assert parse_assignment("min_width=null") == ("min_width", None)
+    assert parse_assignment("use_time=true") == ("use_time", True)
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        parse_assignment("kappa")
+
+
+def test_dotted_paths_and_their_unique_last_parts():
+    paths = field_paths(TrainConfig)
+    assert "optimizer.b2" in paths and "iterations" in paths and "optimizer" not in paths
+    assert resolve_path(TrainConfig, "policy_lr") == "optimizer.policy_lr"
+    assert resolve_path(TrainConfig, "optimizer.b1") == "optimizer.b1"
+    assert resolve_path(TrainConfig, "nothing") is None
+
+
+def test_a_name_in_both_configs_needs_its_prefix():
+    # a problem config with a field named like a training field
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class Clash:
+        seed: int = 1
+
+    run_config = RunConfig("clash", Clash(), TrainConfig())
+    with pytest.raises(ValueError, match="write problem.seed or train.seed"):
+        run_config.with_overrides({"seed": 3})
+    changed = run_config.with_overrides({"problem.seed": 3, "train.seed": 4})
+    assert changed.problem_config.seed == 3 and changed.train.seed == 4
+
+
+def test_field_docs_come_from_the_class_and_its_bases():
+    docs = attribute_docs(Heat1DConfig)
+    assert docs["n_points"] == "interior grid nodes (>= 4)."
+    assert docs["kappa"] == "state cost weight (> 0)."  # from TaskFields
+    assert docs["init_low"] == docs["init_high"]  # "a, b: text" documents both
+    shown = {f.name: f for f in describe_fields(RunConfig.default("heat1d").train)}
+    assert shown["optimizer.b2"].type == "float" and shown["optimizer.b2"].default == 0.999
+    assert shown["devices"].type == "int | None".replace("None", "null")
+
+
+def test_bad_optimizer_and_guard_values_name_the_field():
+    with pytest.raises(ValueError, match="b2 must be in"):
+        OptimizerConfig(b2=1.0)
+    with pytest.raises(ValueError, match="max_cost_jump must be a number > 1"):
+        TrainConfig(max_cost_jump=0.5)
+    with pytest.raises(ValueError, match="seed must be an integer in"):
+        TrainConfig(seed=2**63)
+    with pytest.raises(ValueError, match="optimizer.policy_lr must be"):
+        RunConfig.default("heat1d").with_overrides({"optimizer": {"policy_lr": -1.0}})
+
+
+def test_every_registered_factory_has_a_config_with_defaults():
+    for name in registry.names():
+        entry = registry.get(name)
+        assert entry.description and entry.default_config() is not None
