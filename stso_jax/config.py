@@ -87,6 +87,8 @@ class TrainConfig:
         max_cost_jump: the guard undoes the update that made a design whose mean training
             state cost exceeds this multiple of its running average (> 1; null: only
             non-finite losses and gradients count as bad).
+        lr_recovery: after the guard halved the learning rates they grow back by this factor
+            per accepted update, up to their configured values (>= 1; 1 keeps them reduced).
         remat: recompute each time step in the backward pass (memory O(steps x state)).
         devices: devices to split the rollouts over (>= 1), null for the largest count the
             machine has that divides ``rollouts``.
@@ -104,6 +106,7 @@ class TrainConfig:
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
     max_skips: int = 5
     max_cost_jump: float | None = 10.0
+    lr_recovery: float = 1.05
     remat: bool = True
     devices: int | None = None
     eval_every: int = 0

@@ -149,7 +149,12 @@ def test_one_bad_design_is_undone_and_the_run_goes_on(tmp_path, monkeypatch, wha
     result = trainer(tiny_run_config(), tmp_path / "run").fit()
     assert result.status == "completed" and result.iterations == 12
     np.testing.assert_array_equal(result.history["undone"], [0] * 6 + [1] + [0] * 5)
-    np.testing.assert_array_equal(result.history["lr_scale"], [1.0] * 6 + [0.5] * 6)
+    # halved by the guard, then back by lr_recovery per accepted update (float32 arithmetic)
+    scale, grown = np.float32(0.5), []
+    for _ in range(6):
+        grown.append(scale)
+        scale = np.minimum(np.float32(1.0), scale * np.float32(1.05))
+    np.testing.assert_allclose(result.history["lr_scale"], [1.0] * 6 + grown, rtol=1e-7)
     # iteration 7 starts again from design_6's predecessor: its actuators are row 6's
     for column in ("position_0", "position_1"):
         assert result.history[column][7] == result.history[column][6]

@@ -4,7 +4,7 @@ metrics)`` (purejaxrl / brax ``make_train`` style).
 ``step_fn`` is one jitted pure function: it derives the iteration's key from the seed and
 ``state.iteration`` (:mod:`stso_jax.keys`), applies the STSO update with the learning
 rates scaled by ``state.lr_scale``, and guards against bad updates, halving the learning-rate
-scale each time it intervenes:
+scale each time it intervenes (it grows back by ``lr_recovery`` per accepted update, up to 1):
 
 * the design's rollouts went bad — its loss or mean state cost is not finite, or the mean
   state cost exceeds ``max_cost_jump`` times its running average (an exponential average over
@@ -124,7 +124,8 @@ def make_train(
             )
 
         ema = jnp.where(jnp.isnan(state.cost_ema), cost, 0.9 * state.cost_ema + 0.1 * cost)
-        lr_scale = jnp.where(ok, state.lr_scale, 0.5 * state.lr_scale)
+        recovered = jnp.minimum(1.0, state.lr_scale * config.lr_recovery)
+        lr_scale = jnp.where(ok, recovered, 0.5 * state.lr_scale)
         metrics = {
             **metrics,
             "skipped": ~ok,
