@@ -143,3 +143,30 @@ class CNN(nn.Module):
             h = nn.relu(nn.Dense(width, kernel_init=xavier, param_dtype=_float())(h))
         out_init = nn.initializers.zeros if self.zero_init_output else xavier
         return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)
+
+
+class TimeVaryingAffine(nn.Module):
+    """A time-varying affine feedback ``u = K_n vec(X) + k_n``, one gain per step of the horizon.
+
+    The step is read off the normalised time the policies receive, ``n = round(t / T * K)``
+    (clipped to ``[0, K - 1]``), so a rollout at ``t_n = n dt`` uses ``(K_n, k_n)``. It is the
+    form of the optimal feedback of a finite-horizon linear-quadratic problem
+    (:func:`stso_jax.baselines.lqr` fills it with the Riccati gains); initialised at zero.
+
+    Attributes:
+        n_outputs: number of actuators N.
+        n_steps: steps K of the horizon.
+    """
+
+    n_outputs: int
+    n_steps: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        h = jnp.ravel(x)
+        zeros = nn.initializers.zeros
+        feedback = self.param("feedback", zeros, (self.n_steps, self.n_outputs, h.size), _float())
+        offset = self.param("offset", zeros, (self.n_steps, self.n_outputs), _float())
+        step = jnp.clip(jnp.round(jnp.asarray(t) * self.n_steps), 0, self.n_steps - 1)
+        step = step.astype(jnp.int32)
+        return feedback[step] @ h + offset[step]

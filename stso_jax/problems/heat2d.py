@@ -171,20 +171,39 @@ class Heat2DConfig:
             raise ValueError(f"cnn_stencil must be true or false, got {self.cnn_stencil!r}")
 
 
-def random_sine_field(grid, amplitude: float, modes: int):
-    """``key -> h_0``: ``(A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``,
-    ``c_kl ~ N(0, 1)``; a field of shape ``grid.shape`` that vanishes on the boundary."""
-    k = np.arange(1, modes + 1)
-    basis = [
-        np.sin(np.pi * np.outer(axis, k) / length) for axis, length in zip(grid.axes, grid.lengths)
-    ]  # (n_axis, K) per axis
+class RandomSineField:
+    """``key -> h_0 = (A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``,
+    ``c_kl ~ N(0, 1)`` i.i.d.: a field of shape ``grid.shape`` that vanishes on the boundary.
 
-    def initial(key):
-        c = jax.random.normal(key, (modes, modes))
-        bx, by = (jnp.asarray(b, c.dtype) for b in basis)
-        return (amplitude / modes) * bx @ c @ by.T
+    The field is a linear map of the ``K^2`` standard normals, ``vec(h_0) = L vec(c)`` with
+    ``L = (A / K) kron(S_x, S_y)`` (row-major ``vec``, ``S`` the sampled sines per axis), so its
+    law is known exactly: :meth:`moments` gives the mean 0 and the covariance ``L L^T`` that the
+    exact baselines (:mod:`stso_jax.baselines`) use.
+    """
 
-    return initial
+    def __init__(self, grid, amplitude: float, modes: int):
+        k = np.arange(1, modes + 1)
+        self.grid_shape = tuple(grid.shape)
+        self.amplitude, self.modes = amplitude, modes
+        self.basis = [
+            np.sin(np.pi * np.outer(axis, k) / length)
+            for axis, length in zip(grid.axes, grid.lengths)
+        ]  # (n_axis, K) per axis
+
+    def __call__(self, key):
+        c = jax.random.normal(key, (self.modes, self.modes))
+        bx, by = (jnp.asarray(b, c.dtype) for b in self.basis)
+        return (self.amplitude / self.modes) * bx @ c @ by.T
+
+    def moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``(nx, ny)`` and covariance ``(nx ny, nx ny)`` of ``h_0`` (float64, exact)."""
+        linear = (self.amplitude / self.modes) * np.kron(*self.basis)
+        return np.zeros(self.grid_shape), linear @ linear.T
+
+
+def random_sine_field(grid, amplitude: float, modes: int) -> RandomSineField:
+    """The random initial field of heat2d (:class:`RandomSineField`)."""
+    return RandomSineField(grid, amplitude, modes)
 
 
 def build(config: Heat2DConfig) -> Problem:

@@ -1,0 +1,191 @@
+"""LQ-optimal co-design: the actuator placement that minimises the LQR's exact objective.
+
+For a linear-quadratic problem the best policy at fixed actuators is known in closed form
+(:mod:`stso_jax.baselines.lqr`), so the co-design problem reduces to minimising the smooth
+function ``V(x, s) = min_policy E[J + P/2]`` of the positions ``x`` (and widths ``s``) of the
+Gaussian footprints. Its gradient is that of :func:`~stso_jax.baselines.lq_value` (the
+envelope theorem through the Riccati recursion, then autodiff of the footprints). ``V`` is not
+convex in the positions (actuators can swap, and a footprint can serve one target region or
+another), so it is minimised by Adam
+from several starts (the given positions, then uniform draws over the node range), with a
+cosine-decayed step so each run settles, the positions projected onto the node range and the
+widths onto ``[min_width, inf)`` after every step; the best value over all starts and
+iterations is kept. Trained designs live on grid nodes (the grid snap of
+:mod:`stso_jax.optim`), so the value at the grid-snapped optimum is reported too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from stso_jax import _checks
+from stso_jax.actuation import Params
+from stso_jax.baselines.linear_model import LQModel, lq_model
+from stso_jax.baselines.lqr import footprints_coincide, lq_value, lqr
+from stso_jax.problem import Problem
+
+
+@dataclasses.dataclass(frozen=True)
+class CodesignResult:
+    """The LQ co-design optimum (NumPy float64 arrays, JSON-ready via :meth:`summary`).
+
+    Attributes:
+        position: best positions, ``(N, ndim)``.
+        width: their widths, ``(N,)``.
+        value: the LQ optimum ``E[J + P/2]`` there.
+        snapped_position: ``position`` moved to the nearest grid nodes.
+        snapped_value: the LQ optimum at the snapped positions (same widths).
+        start_values: the best value reached from each start, ``(starts,)``.
+        history: the value at every iteration of every start, ``(starts, iterations)``.
+    """
+
+    position: np.ndarray
+    width: np.ndarray
+    value: float
+    snapped_position: np.ndarray
+    snapped_value: float
+    start_values: np.ndarray
+    history: np.ndarray
+
+    def summary(self) -> dict:
+        return {
+            "position": self.position.tolist(),
+            "width": self.width.tolist(),
+            "value": self.value,
+            "snapped_position": self.snapped_position.tolist(),
+            "snapped_value": self.snapped_value,
+            "start_values": self.start_values.tolist(),
+        }
+
+
+def lq_codesign(
+    problem: Problem,
+    *,
+    key: jax.Array,
+    initial: Params | None = None,
+    starts: int = 4,
+    iterations: int = 200,
+    learning_rate: float | None = None,
+    widths: bool = False,
+    min_width: float | None = None,
+    model: LQModel | None = None,
+) -> CodesignResult:
+    """Minimise the LQR value over actuator positions (and widths) from several starts.
+
+    Args:
+        problem: a linear-quadratic problem.
+        key: draws the random starts.
+        initial: ``{"position", "width"}`` of the first start (e.g. a trained design's; moved
+            by 1 % of a grid spacing at random if two footprints coincide, where the gradient
+            is undefined); None draws all starts. Every start has ``initial``'s widths, else
+            the actuation's initial width.
+        starts: number of starts (>= 1).
+        iterations: Adam steps per start (>= 1).
+        learning_rate: peak Adam step in length units (> 0); default 2 % of the shortest side.
+        widths: optimise the widths too (the library's default training keeps them fixed).
+        min_width: floor on the widths (> 0); default half the smallest grid spacing.
+        model: the problem's :func:`~stso_jax.baselines.lq_model`, if already built.
+    """
+    _checks.positive_int("starts", starts)
+    _checks.positive_int("iterations", iterations)
+    grid, actuation = problem.grid, problem.actuation
+    if learning_rate is None:
+        learning_rate = 0.02 * min(grid.lengths)
+    _checks.positive("learning_rate", learning_rate)
+    if min_width is None:
+        min_width = 0.5 * min(grid.spacing)
+    _checks.positive("min_width", min_width)
+    if initial is not None:
+        initial = jax.device_get(initial)
+        actuation.check_params(initial)
+    model = model if model is not None else lq_model(problem)
+    n_act, ndim = actuation.n_actuators, grid.ndim
+
+    with jax.enable_x64(True):
+        lower = jnp.asarray(grid.lower)
+        upper = jnp.asarray(grid.upper)
+        draws = jax.random.uniform(key, (starts, n_act, ndim), jnp.float64)
+        positions = lower + draws * (upper - lower)
+        width0 = (
+            jnp.asarray(initial["width"], jnp.float64)
+            if initial is not None
+            else jnp.full((n_act,), actuation.width, jnp.float64)
+        )
+        if initial is not None:
+            first = jnp.asarray(initial["position"], jnp.float64)
+            if footprints_coincide(problem, {"position": first, "width": width0}):
+                # coinciding footprints make H singular and the gradient undefined there
+                nudge = jax.random.normal(jax.random.fold_in(key, 1), first.shape, jnp.float64)
+                first = jnp.clip(first + 0.01 * jnp.asarray(grid.spacing) * nudge, lower, upper)
+            positions = positions.at[0].set(first)
+        run = _make_run(model, iterations, learning_rate, widths, min_width, lower, upper)
+        results = [run({"position": positions[i], "width": width0}) for i in range(starts)]
+        best_values = np.array([float(r[1]) for r in results])
+        history = np.stack([np.asarray(r[2]) for r in results])
+        if not np.any(np.isfinite(best_values)):
+            raise ValueError("the LQ value was not finite from any start")
+        best = int(np.argmin(np.where(np.isfinite(best_values), best_values, np.inf)))
+        best_params = jax.tree.map(np.asarray, results[best][0])
+        snapped = {
+            "position": np.asarray(grid.snap(jnp.asarray(best_params["position"]))),
+            "width": best_params["width"],
+        }
+    snapped_value = lqr(problem, snapped, model=model).value
+    return CodesignResult(
+        position=best_params["position"],
+        width=best_params["width"],
+        value=float(best_values[best]),
+        snapped_position=snapped["position"],
+        snapped_value=snapped_value,
+        start_values=best_values,
+        history=history,
+    )
+
+
+def _make_run(model, iterations, learning_rate, widths, min_width, lower, upper):
+    """The jitted optimisation of one start: ``params -> (best params, best value, values)``.
+
+    The values are those at the iterates before each step, so ``best`` is one of them."""
+    schedule = optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01)
+    optimizer = optax.adam(schedule)
+
+    def value(params):
+        return lq_value(model, params)
+
+    def project(params):
+        return {
+            "position": jnp.clip(params["position"], lower, upper),
+            "width": jnp.maximum(params["width"], min_width),
+        }
+
+    def step(carry, _):
+        params, state, best_params, best_value = carry
+        val, grad = jax.value_and_grad(value)(params)
+        if not widths:
+            grad = {**grad, "width": jnp.zeros_like(grad["width"])}
+        better = val < best_value
+        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
+        best_value = jnp.where(better, val, best_value)
+        updates, state = optimizer.update(grad, state, params)
+        params = project(optax.apply_updates(params, updates))
+        return (params, state, best_params, best_value), val
+
+    @jax.jit
+    def run(params):
+        params = project(params)
+        carry = (params, optimizer.init(params), params, jnp.asarray(math.inf))
+        (params, _, best_params, best_value), values = jax.lax.scan(
+            step, carry, None, length=iterations
+        )
+        final = value(params)
+        better = final < best_value
+        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
+        return best_params, jnp.where(better, final, best_value), values
+
+    return run

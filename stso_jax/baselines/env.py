@@ -1,0 +1,196 @@
+"""A gymnax environment view of a problem, so JAX RL libraries (rejax, purejaxrl) train on it.
+
+One episode is one rollout of :func:`stso_jax.rollout.rollout` with the actuators held fixed:
+
+* ``reset(key)`` splits ``key`` into ``(key_init, key_noise)`` exactly as a rollout does and
+  returns ``X_0 = spde.initial_state(key_init)``;
+* ``step(key, state, action)`` at step ``n`` applies ``u_n = action_scale * clip(action)``
+  (``action_scale`` defaults to the actuation's gain, so an action is what the library's
+  policy networks output), draws ``dW_n`` from ``(key_noise, n)`` (the rollout's noise, in the
+  rollout's coordinates, modal where it steps modally; the step's own ``key`` is not used),
+  and returns the next observation and the reward
+
+      r_n = -(running(t_{n+1}, X_{n+1}) + |Phi_n|^2 dV / 2) dt - [n = K - 1] terminal(X_K),
+
+  so that an episode's return is ``-(J + P/2)`` of the same rollout, to rounding;
+* the episode ends (``terminated``, and at ``max_steps_in_episode = K`` also truncated) after
+  ``K = problem.n_steps`` steps; gymnax's ``step`` then resets with its own key.
+
+Observations are the state flattened to ``(C * prod(grid),)`` (what rejax's MLP actors take),
+with ``t_n / T`` appended when ``observe_time`` (the optimal feedback of a finite horizon is
+time-varying). Environment parameters hold the actuators, so ``vmap`` over params compares
+placements. gymnax is an optional dependency of this module only (``pip install
+'stso_jax[rl]'``); both its step conventions work, ``(obs, state, reward, done, info)`` before
+1.0 and ``(obs, state, reward, terminated, truncated, info)`` from 1.0 on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+try:
+    from gymnax.environments import environment, spaces
+except ImportError as error:  # pragma: no cover - exercised only without the extra
+    raise ImportError("stso_jax.baselines.env needs gymnax: pip install 'stso_jax[rl]'") from error
+
+from stso_jax import _checks
+from stso_jax.noise import cylindrical_increment, key_words
+from stso_jax.problem import Problem
+from stso_jax.rollout import state_coordinates
+
+
+@flax.struct.dataclass
+class ProblemEnvState(environment.EnvState):
+    """One episode's state: the step count ``time`` (gymnax's), the rollout's carry (the state,
+    or its modal coefficients) and its noise key (two uint32 words)."""
+
+    carry: jax.Array
+    key_noise: jax.Array
+
+
+@flax.struct.dataclass
+class ProblemEnvParams:
+    """The actuators ``{"position", "width"}`` and the episode length ``K``."""
+
+    actuators: dict
+    max_steps_in_episode: int
+
+
+class ProblemEnv(environment.Environment):
+    """The gymnax view of ``problem`` with fixed actuators (module docstring).
+
+    Args:
+        problem: any :class:`~stso_jax.problem.Problem`.
+        actuators: ``{"position", "width"}``, a design holding them under ``"actuators"``, or
+            positions ``(N, ndim)`` (widths then the actuation's initial width).
+        action_scale: ``u = action_scale * action`` (> 0); default the actuation's gain.
+        action_bound: actions are clipped to ``[-action_bound, action_bound]`` (> 0), the
+            action space's box.
+        observe_time: append ``t / T`` to the observation.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        actuators,
+        *,
+        action_scale: float | None = None,
+        action_bound: float = 5.0,
+        observe_time: bool = False,
+    ):
+        if not isinstance(problem, Problem):
+            raise ValueError(f"problem must be a stso_jax.Problem, got {type(problem).__name__}")
+        actuation = problem.actuation
+        if isinstance(actuators, dict) and "actuators" in actuators:
+            actuators = actuators["actuators"]
+        if not isinstance(actuators, dict):
+            position = np.asarray(actuators, dtype=np.float64)
+            actuators = {"position": position, "width": np.full(len(position), actuation.width)}
+        actuators = jax.device_get(actuators)
+        actuation.check_params(actuators)
+        scale = actuation.gain if action_scale is None else action_scale
+        self.action_scale = float(_checks.positive("action_scale", scale))
+        self.action_bound = float(_checks.positive("action_bound", action_bound))
+        if not isinstance(observe_time, bool):
+            raise ValueError(f"observe_time must be true or false, got {observe_time!r}")
+        self.observe_time = observe_time
+        self.problem = problem
+        self.actuators = {k: np.asarray(v) for k, v in actuators.items()}
+        self.coords = state_coordinates(problem)
+        self.obs_size = math.prod(problem.spde.state_shape) + int(observe_time)
+
+    @property
+    def default_params(self) -> ProblemEnvParams:
+        dtype = jnp.result_type(float)
+        actuators = {k: jnp.asarray(v, dtype) for k, v in self.actuators.items()}
+        return ProblemEnvParams(actuators=actuators, max_steps_in_episode=self.problem.n_steps)
+
+    def _observation(self, x, time):
+        obs = jnp.ravel(x)
+        if self.observe_time:
+            tau = jnp.asarray(time, obs.dtype) / self.problem.n_steps
+            obs = jnp.concatenate([obs, tau[None]])
+        return obs
+
+    def reset_env(self, key, params):
+        key_init, key_noise = jax.random.split(key)
+        x0 = self.problem.spde.initial_state(key_init)
+        state = ProblemEnvState(
+            time=jnp.zeros((), jnp.int32),
+            carry=self.coords.encode(x0),
+            key_noise=key_words(key_noise),
+        )
+        return self._observation(x0, 0), state
+
+    def step_env(self, key, state, action, params):
+        del key  # the noise is the rollout's: a function of (key_noise, step)
+        problem, coords = self.problem, self.coords
+        dt, dV = problem.dt, problem.grid.dV
+        n, z = state.time, state.carry
+        t = n * dt
+        x = coords.decode(z)
+        dtype = x.dtype
+        action = jnp.clip(jnp.asarray(action, dtype), -self.action_bound, self.action_bound)
+        u = self.action_scale * jnp.reshape(action, (problem.actuation.n_actuators,))
+        phi = coords.force(coords.prepare(params.actuators), u, x).astype(dtype)
+        dw = cylindrical_increment(state.key_noise, n, coords.noise_shape, dt, dV, dtype)
+        z_next = coords.advance(z, t, dt * phi + dw / math.sqrt(problem.rho))
+        x_next = coords.decode(z_next)
+        last = n + 1 >= problem.n_steps
+        cost = problem.cost.running(t + dt, x_next) * dt + 0.5 * jnp.sum(phi**2) * dV * dt
+        cost = cost + jnp.where(last, problem.cost.terminal(x_next), 0.0)
+        state = ProblemEnvState(time=n + 1, carry=z_next, key_noise=state.key_noise)
+        obs = self._observation(x_next, n + 1)
+        return obs, state, -cost, last, {}
+
+    def get_obs(self, state, params=None, key=None):
+        return self._observation(self.coords.decode(state.carry), state.time)
+
+    def is_terminal(self, state, params):
+        return state.time >= self.problem.n_steps
+
+    def is_terminated(self, state, params):
+        return self.is_terminal(state, params)
+
+    @property
+    def name(self) -> str:
+        return f"stso-{self.problem.name}"
+
+    @property
+    def num_actions(self) -> int:
+        return self.problem.actuation.n_actuators
+
+    def action_space(self, params=None):
+        n = self.problem.actuation.n_actuators
+        bound = self.action_bound
+        return spaces.Box(-bound, bound, (n,), jnp.result_type(float))
+
+    def observation_space(self, params=None):
+        return spaces.Box(-jnp.inf, jnp.inf, (self.obs_size,), jnp.result_type(float))
+
+
+def episode_objectives(env: ProblemEnv, policy, keys: jax.Array, params=None) -> jax.Array:
+    """``J + P/2`` (minus the return) of one episode per key under ``policy(obs) -> action``,
+    ``(len(keys),)``. Episode ``r`` from ``reset(keys[r])`` sees the noise of
+    ``rollout(problem, design, keys[r])``, so a policy trained on the environment and a
+    library design compare on the same held-out noise."""
+    params = env.default_params if params is None else params
+
+    def episode(key):
+        obs, state = env.reset_env(key, params)
+
+        def step(carry, _):
+            obs, state, total = carry
+            obs, state, reward, _, _ = env.step_env(key, state, policy(obs), params)
+            return (obs, state, total + reward), None
+
+        zero = jnp.zeros((), obs.dtype)
+        (_, _, total), _ = jax.lax.scan(step, (obs, state, zero), None, env.problem.n_steps)
+        return -total
+
+    return jax.vmap(episode)(keys)

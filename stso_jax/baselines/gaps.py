@@ -1,0 +1,157 @@
+"""How far a trained design is from the LQ optima: the policy gap and the design gap.
+
+For a linear-quadratic problem (heat1d, heat2d, eb1d) and a trained design with actuators
+``a`` and objective ``E[J + P/2] = O``, measured by Monte Carlo on held-out noise,
+
+    policy gap = (O - V(a)) / V(a),        design gap = (O - V*) / V*,
+
+with ``V(a)`` the exact LQ optimum at the trained actuators (:func:`~stso_jax.baselines.lqr`)
+and ``V* = min_a V(a)`` the LQ co-design optimum (:func:`~stso_jax.baselines.lq_codesign`).
+``V(a)`` is the least expected cost any policy can reach with those actuators, so the policy
+gap is >= 0 up to Monte Carlo error, and the design gap >= the policy gap.
+
+Rollout ``r`` uses ``fold_in(key, r)``, as :func:`stso_jax.evaluation.evaluate` does, so with
+the evaluation's key the trained objective is that of ``stso eval``'s held-out rollouts, and
+the LQR policy is rolled out on the same noise (common random numbers): the paired estimate
+of ``O - V(a)`` from the two has a much smaller standard error than ``O``'s own.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.baselines.codesign import CodesignResult, lq_codesign
+from stso_jax.baselines.linear_model import lq_model
+from stso_jax.baselines.lqr import lqr
+from stso_jax.problem import Design, Problem
+from stso_jax.rollout import rollout
+
+CHUNK = 256  # rollouts per compiled batch
+
+
+def objective_samples(problem: Problem, design: Design, key: jax.Array, n_rollouts: int):
+    """``J + P/2`` of rollout ``r`` from ``fold_in(key, r)``, ``r < n_rollouts`` (NumPy ``(R,)``),
+    in chunks of ``CHUNK`` rollouts (one compilation)."""
+    _checks.positive_int("n_rollouts", n_rollouts)
+
+    @jax.jit
+    def chunk(design, index):
+        def one(i):
+            traj = rollout(problem, design, jax.random.fold_in(key, i))
+            return traj.state_cost + 0.5 * traj.energy_term
+
+        return jax.vmap(one)(index)
+
+    size = min(CHUNK, n_rollouts)
+    parts = [
+        np.asarray(chunk(design, jnp.arange(start, start + size)))
+        for start in range(0, n_rollouts, size)
+    ]
+    return np.concatenate(parts)[:n_rollouts].astype(np.float64)
+
+
+def lq_gaps(
+    problem: Problem,
+    design: Design,
+    *,
+    key: jax.Array,
+    rollouts: int = 1000,
+    trained: np.ndarray | None = None,
+    codesign: CodesignResult | None = None,
+    codesign_key: jax.Array | None = None,
+    starts: int = 4,
+    iterations: int = 200,
+    widths: bool = False,
+) -> dict:
+    """The policy and design gaps of a trained ``design`` (module docstring), JSON-ready.
+
+    Args:
+        problem: a linear-quadratic problem (``ValueError`` otherwise, before any rollout).
+        design: the trained design.
+        key: held-out evaluation key (e.g. :func:`~stso_jax.training.keys.evaluation_key`).
+        rollouts: R (>= 2) held-out rollouts of the trained design and of the LQR.
+        trained: the trained design's ``J + P/2`` per rollout on those keys, if already known
+            (an :class:`~stso_jax.evaluation.Evaluation`'s
+            ``controlled.state_cost + controlled.control_effort / 2`` with the same key); None
+            rolls them out.
+        codesign: a precomputed :func:`~stso_jax.baselines.lq_codesign` result; None runs it
+            with ``starts``, ``iterations``, ``widths``, its first start at the trained
+            actuators and the others drawn with ``codesign_key`` (default ``key(0)``).
+
+    Returns:
+        ``objective_trained`` and ``_se`` (mean and standard error of ``J + P/2``),
+        ``lq_optimum`` (exact, at the trained actuators), ``lq_optimum_monte_carlo`` and ``_se``
+        (the LQR on the same noise), ``policy_gap`` and ``_se``, ``policy_gap_paired`` and
+        ``_se`` (from the per-rollout differences), ``lq_codesign_optimum``,
+        ``lq_codesign_position``, ``lq_codesign_width``, ``lq_codesign_snapped_optimum``,
+        ``lq_codesign_snapped_position``, ``lq_codesign_start_values``, ``design_gap`` and
+        ``_se``, ``design_gap_snapped``, the trained ``actuator_positions`` and
+        ``actuator_widths``, ``rollouts``, and the seconds the LQ computations took.
+    """
+    _checks.positive_int("rollouts", rollouts, minimum=2)
+    design = jax.device_get(design)
+    problem.check_design(design)
+    if trained is not None:
+        trained = np.asarray(trained, np.float64)
+        _checks.shape("trained", trained.shape, (rollouts,))
+    start = time.perf_counter()
+    model = lq_model(problem)
+    at_actuators = lqr(problem, design["actuators"], model=model)
+    lqr_seconds = time.perf_counter() - start
+    if codesign is None:
+        start = time.perf_counter()
+        codesign = lq_codesign(
+            problem,
+            key=codesign_key if codesign_key is not None else jax.random.key(0),
+            initial=design["actuators"],
+            starts=starts,
+            iterations=iterations,
+            widths=widths,
+            model=model,
+        )
+        codesign_seconds = time.perf_counter() - start
+    else:
+        codesign_seconds = 0.0
+
+    if trained is None:
+        trained = objective_samples(problem, design, key, rollouts)
+    optimal = objective_samples(at_actuators.problem, at_actuators.design, key, rollouts)
+    root = math.sqrt(rollouts)
+
+    def se(samples):
+        return float(np.std(samples, ddof=1) / root)
+
+    value, best = at_actuators.value, codesign.value
+    mean = float(np.mean(trained))
+    difference = trained - optimal
+    return {
+        "rollouts": rollouts,
+        "objective_trained": mean,
+        "objective_trained_se": se(trained),
+        "lq_optimum": value,
+        "lq_optimum_monte_carlo": float(np.mean(optimal)),
+        "lq_optimum_monte_carlo_se": se(optimal),
+        "policy_gap": (mean - value) / value,
+        "policy_gap_se": se(trained) / value,
+        "policy_gap_paired": float(np.mean(difference)) / value,
+        "policy_gap_paired_se": se(difference) / value,
+        "lq_codesign_optimum": best,
+        "lq_codesign_position": codesign.position.tolist(),
+        "lq_codesign_width": codesign.width.tolist(),
+        "lq_codesign_snapped_optimum": codesign.snapped_value,
+        "lq_codesign_snapped_position": codesign.snapped_position.tolist(),
+        "lq_codesign_start_values": codesign.start_values.tolist(),
+        "design_gap": (mean - best) / best,
+        "design_gap_se": se(trained) / best,
+        "design_gap_snapped": (mean - codesign.snapped_value) / codesign.snapped_value,
+        "actuator_positions": np.asarray(design["actuators"]["position"]).tolist(),
+        "actuator_widths": np.asarray(design["actuators"]["width"]).tolist(),
+        "lqr_seconds": lqr_seconds,
+        "codesign_seconds": codesign_seconds,
+    }

@@ -1,0 +1,272 @@
+"""A linear-quadratic problem's chain as matrices: what the exact baselines compute with.
+
+For a problem whose SPDE step is affine in (state, impulse), whose cost is a
+:class:`~stso_jax.cost.TrackingCost` and whose actuation is a
+:class:`~stso_jax.actuation.FootprintActuation` (``Phi = m^T u`` on one noise channel), the
+chain that :func:`stso_jax.rollout.rollout` simulates is, with ``x = vec(X)`` (``n`` values)
+and the impulse ``w = vec(dt Phi + rho^{-1/2} dW)`` (``m`` values),
+
+    x_{n+1} = A x_n + B w_n + c = A x_n + G u_n + c + B xi_n,
+    G = dt B F,   xi_n ~ Normal(0, sigma^2 I_m),   sigma^2 = dt / (rho dV),
+
+where ``F`` (``m x N``) puts the footprints ``m_i`` on the control channel, and its objective is
+
+    E[J + P/2] = E[ sum_{n=1}^{K} (x_n - x*)^T D (x_n - x*) dt + (x_K - x*)^T D_T (x_K - x*)
+                    + sum_{n=0}^{K-1} u_n^T M u_n dt / 2 ],
+
+``D = diag(w dV)``, ``D_T = diag(w_T dV)`` from the cost's weights and ``M = F^T F dV`` the
+footprints' Gram matrix (:func:`~stso_jax.actuation.gram_matrix`), so ``P / 2`` is the energy
+term of DESIGN.md §2. ``x_0`` has the exact mean and covariance of ``spde.initial_state``.
+
+``A``, ``B``, ``c`` are read off the problem's own step, in float64: ``c = step(0, 0, 0)``, and
+the rows of ``A`` and ``B`` are the vector-Jacobian products of the step with the unit
+vectors (reverse mode, the only mode the separable solver supports). Two random probes, at a
+random step time and at two scales, then check that the step *is* this affine map; a problem
+that is not linear-quadratic gets a ``ValueError`` saying which part is not.
+
+Where ``A`` is symmetric (the heat equation's semi-implicit step) the model is stored in the
+orthonormal eigenbasis ``A = Q diag(lambda) Q^T``, coordinates ``z = Q^T x``: a step of the
+Riccati recursion then costs ``O(n^2 N)`` instead of ``O(n^3)`` (heat2d: ``n = 625``). White
+noise stays white and quadratic forms keep their values in any orthonormal basis, so the
+objective is the same.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax.actuation import FootprintActuation, Params, gram_matrix
+from stso_jax.cost import TrackingCost
+from stso_jax.problem import Problem
+from stso_jax.spde.base import AbstractSPDE
+
+# relative size of ||step(x, t, w) - (A x + B w + c)|| the probe accepts: float64 rounding of
+# a step is ~1e-15 relative, a nonlinear term at probe scale 1 or 100 is orders above this
+AFFINE_TOLERANCE = 1e-9
+PROBE_SCALES = (1.0, 100.0)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LQModel:
+    """The matrices of a linear-quadratic problem (module docstring), float64 NumPy arrays.
+
+    Every vector and matrix is in the model's coordinates ``z = Q^T x`` where ``basis`` is
+    ``Q``, in the state's own (``x``, flattened C-order) where ``basis`` is None.
+
+    Attributes:
+        problem: the problem the model was read from.
+        basis: ``Q``, ``(n, n)`` orthogonal, or None.
+        transition: ``A``: its eigenvalues ``(n,)`` where ``basis`` is set, else ``(n, n)``.
+        input_map: ``B``, ``(n, m)``: the impulse's effect on the next state.
+        offset: ``c``, ``(n,)`` (e.g. constant boundary forcing).
+        noise_variance: ``sigma^2 = dt / (rho dV)``, the variance of each impulse component.
+        noise_gram: ``B B^T``, ``(n, n)``; the step noise covariance is
+            ``noise_variance * noise_gram``.
+        running: ``D dt``, ``(n, n)``: the state cost of ``x_n``, ``1 <= n < K``.
+        final: ``D dt + D_T``, ``(n, n)``: the state cost of ``x_K``.
+        target: ``x*``, ``(n,)``.
+        initial_mean: ``E[x_0]``, ``(n,)``.
+        initial_covariance: ``Cov[x_0]``, ``(n, n)``.
+    """
+
+    problem: Problem
+    basis: np.ndarray | None
+    transition: np.ndarray
+    input_map: np.ndarray
+    offset: np.ndarray
+    noise_variance: float
+    noise_gram: np.ndarray
+    running: np.ndarray
+    final: np.ndarray
+    target: np.ndarray
+    initial_mean: np.ndarray
+    initial_covariance: np.ndarray
+
+    @property
+    def diagonal(self) -> bool:
+        """Whether ``A`` is stored as its eigenvalues (``basis`` set)."""
+        return self.basis is not None
+
+    @property
+    def n_states(self) -> int:
+        return self.offset.shape[0]
+
+    def to_state(self, z):
+        """``x = Q z`` along the last axis (identity without a basis); NumPy or jnp."""
+        if self.basis is None:
+            return z
+        return z @ self.basis.T
+
+    def control_map(self, actuators: Params) -> tuple[jax.Array, jax.Array]:
+        """``G = dt B F`` ``(n, N)`` and the Gram matrix ``M`` ``(N, N)`` of ``actuators``
+        (traced; differentiable in positions and widths)."""
+        problem = self.problem
+        actuation = problem.actuation
+        footprints = actuation.footprints(actuators)  # (N, *grid)
+        n_act = footprints.shape[0]
+        force = jnp.zeros((n_act, *problem.spde.noise_shape), footprints.dtype)
+        force = force.at[:, actuation.channel].set(footprints).reshape(n_act, -1)  # F^T
+        input_map = jnp.asarray(self.input_map, footprints.dtype)
+        return problem.dt * input_map @ force.T, gram_matrix(footprints, problem.grid.dV)
+
+
+def lq_model(problem: Problem) -> LQModel:
+    """Read the linear-quadratic model off ``problem`` (module docstring).
+
+    Raises:
+        ValueError: if the cost is not a :class:`~stso_jax.cost.TrackingCost`, the actuation
+            not a footprint, the step not affine in (state, impulse) or time-dependent, or the
+            initial state random without known moments (:func:`initial_moments`).
+    """
+    check_structure(problem)
+    spde = problem.spde
+    with jax.enable_x64(True):
+        transition, input_map, offset = affine_step(spde, problem.n_steps)
+        mean, covariance = initial_moments(spde)
+    n = offset.size
+    cost = problem.cost
+    dV, dt = problem.grid.dV, problem.dt
+    shape = spde.state_shape
+    running = np.broadcast_to(cost.weight, shape).reshape(n) * dV * dt
+    final = running.copy()
+    if cost.terminal_weight is not None:
+        final = final + np.broadcast_to(cost.terminal_weight, shape).reshape(n) * dV
+    target = np.broadcast_to(cost.target, shape).reshape(n).astype(np.float64)
+
+    scale = max(np.abs(transition).max(), 1e-300)
+    if np.abs(transition - transition.T).max() <= 1e-12 * scale:
+        eigenvalues, basis = np.linalg.eigh(0.5 * (transition + transition.T))
+        transition = eigenvalues
+        input_map, offset, target, mean = (
+            basis.T @ input_map,
+            basis.T @ offset,
+            basis.T @ target,
+            basis.T @ mean,
+        )
+        covariance = basis.T @ covariance @ basis
+        running_matrix = (basis.T * running) @ basis
+        final_matrix = (basis.T * final) @ basis
+    else:
+        basis = None
+        running_matrix, final_matrix = np.diag(running), np.diag(final)
+    return LQModel(
+        problem=problem,
+        basis=basis,
+        transition=transition,
+        input_map=input_map,
+        offset=offset,
+        noise_variance=dt / (problem.rho * dV),
+        noise_gram=input_map @ input_map.T,
+        running=running_matrix,
+        final=final_matrix,
+        target=target,
+        initial_mean=mean,
+        initial_covariance=0.5 * (covariance + covariance.T),
+    )
+
+
+def check_structure(problem: Problem) -> None:
+    """``ValueError`` unless the cost is a quadratic tracking cost and the actuation a
+    footprint with the linear force ``m^T u`` (what :func:`lq_model` can write as matrices)."""
+    cost, actuation = problem.cost, problem.actuation
+    if not (
+        isinstance(cost, TrackingCost)
+        and type(cost).running is TrackingCost.running
+        and type(cost).terminal is TrackingCost.terminal
+    ):
+        raise ValueError(
+            f"problem {problem.name!r} is not linear-quadratic: its cost must be a "
+            f"stso_jax.TrackingCost (quadratic tracking), got {type(cost).__name__}"
+        )
+    if not (
+        isinstance(actuation, FootprintActuation)
+        and type(actuation).force is FootprintActuation.force
+    ):
+        raise ValueError(
+            f"problem {problem.name!r} is not linear-quadratic: its actuation must be a "
+            f"FootprintActuation with the linear force m^T u, got {type(actuation).__name__}"
+        )
+
+
+def affine_step(spde: AbstractSPDE, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A`` ``(n, n)``, ``B`` ``(n, m)``, ``c`` ``(n,)`` with ``step(x, t, w) = A x + B w + c``
+    for every step time ``t`` of a horizon of ``n_steps`` steps (float64; call under x64).
+
+    Raises:
+        ValueError: if a random probe (at a random step time, at scales 1 and 100) differs
+            from the affine map by more than ``AFFINE_TOLERANCE`` relative.
+    """
+    state_shape, noise_shape = spde.state_shape, spde.noise_shape
+    n, m = math.prod(state_shape), math.prod(noise_shape)
+    x0 = jnp.zeros(state_shape, jnp.float64)
+    w0 = jnp.zeros(noise_shape, jnp.float64)
+    t0 = jnp.zeros((), jnp.float64)
+    offset, vjp = jax.vjp(lambda x, w: spde.step(x, t0, w), x0, w0)
+    rows_a, rows_b = jax.jit(jax.vmap(vjp))(jnp.eye(n).reshape(n, *state_shape))
+    transition = np.asarray(rows_a).reshape(n, n)
+    input_map = np.asarray(rows_b).reshape(n, m)
+    offset = np.asarray(offset).reshape(n)
+
+    rng = np.random.default_rng(0)
+    for scale in PROBE_SCALES:
+        step_index = int(rng.integers(n_steps))
+        x = scale * rng.standard_normal(n)
+        w = scale * rng.standard_normal(m)
+        exact = np.asarray(
+            spde.step(
+                jnp.asarray(x.reshape(state_shape)),
+                jnp.asarray(step_index * spde.dt),
+                jnp.asarray(w.reshape(noise_shape)),
+            )
+        ).reshape(n)
+        model = transition @ x + input_map @ w + offset
+        error = np.linalg.norm(exact - model) / max(np.linalg.norm(exact), 1e-300)
+        if not error <= AFFINE_TOLERANCE:
+            raise ValueError(
+                f"the step of {type(spde).__name__} is not affine in (state, impulse) and "
+                f"time-invariant, so the problem is not linear-quadratic: at step {step_index}, "
+                f"probe scale {scale:g}, it differs from its affine part by {error:.2e} relative "
+                f"(allowed {AFFINE_TOLERANCE:g})"
+            )
+    return transition, input_map, offset
+
+
+def initial_moments(spde: AbstractSPDE) -> tuple[np.ndarray, np.ndarray]:
+    """Exact mean ``(n,)`` and covariance ``(n, n)`` of ``vec(spde.initial_state(key))``.
+
+    A random initial condition ``spde.initial`` may state its law with a ``moments()`` method
+    returning ``(mean, covariance)`` of its output (e.g.
+    :class:`~stso_jax.problems.heat2d.RandomSineField`); otherwise the initial state must be
+    deterministic (the same for two keys), and its covariance is zero.
+
+    Raises:
+        ValueError: for a random initial state without ``moments()``.
+    """
+    n = math.prod(spde.state_shape)
+    initial = getattr(spde, "initial", None)
+    if callable(initial) and callable(getattr(initial, "moments", None)):
+        mean, covariance = initial.moments()
+        mean = np.asarray(mean, np.float64).reshape(n)
+        covariance = np.asarray(covariance, np.float64)
+        if covariance.shape != (n, n):
+            raise ValueError(
+                f"initial.moments() must return a covariance of shape {(n, n)}, "
+                f"got {covariance.shape}"
+            )
+        return mean, covariance
+    first, second = (
+        np.asarray(spde.initial_state(jax.random.key(seed)), np.float64).reshape(n)
+        for seed in (0, 1)
+    )
+    if not np.array_equal(first, second):
+        raise ValueError(
+            f"the initial state of {type(spde).__name__} is random and its law unknown: give "
+            "its initial callable a moments() method returning (mean, covariance) "
+            "(see stso_jax.problems.heat2d.RandomSineField)"
+        )
+    return first, np.zeros((n, n))
