@@ -29,9 +29,11 @@ def _step(env, key, state, action, params):
     return out
 
 
+@pytest.mark.slow
 def test_reset_and_step_follow_gymnax_conventions():
     """Shapes and spaces, a scalar reward, the episode ending after K steps with gymnax's
-    auto-reset, and reset/step jitted and vmapped over keys."""
+    auto-reset, and reset/step jitted and vmapped over keys. Slow (11 s on the 2-core CPU
+    under load): four compilations of reset and step."""
     problem = problems.get("heat1d").build(SMALL["heat1d"])
     design = problem.init_design(jax.random.key(0))
     env = ProblemEnv(problem, design, observe_time=True)
@@ -60,12 +62,15 @@ def test_reset_and_step_follow_gymnax_conventions():
     assert np.all(np.asarray(states.time) == 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SMALL))
 def test_return_of_a_random_policy_equals_the_rollout_objective(name):
     """A random time-varying affine policy, driven step by step through gymnax's reset/step
     from one key, collects a return of exactly -(J + P/2) of rollout() of the same policy from
     the same key: the same noise path, states and controls (heat2d: in modal coordinates).
-    Float64; the sums are formed in another order, so they agree to rounding (1e-12)."""
+    Float64; the sums are formed in another order, so they agree to rounding (1e-12). Slow
+    (10-13 s on the 2-core CPU under load): compiling the step, the rollout and the jitted
+    episodes."""
     with jax.enable_x64(True):
         problem = lqr_problem(problems.get(name).build(SMALL[name]))
         design = problem.init_design(jax.random.key(0))
@@ -119,7 +124,7 @@ def test_bad_environment_options_are_value_errors():
 @pytest.mark.slow
 def test_ppo_trains_end_to_end_on_a_tiny_problem():
     """rejax's PPO on an 8-node rod with one actuator and 5 steps, 8192 environment steps.
-    Slow (about 13 s on the 2-core CPU, mostly compiling rejax's training loop). Its return
+    Slow (13-24 s on the 2-core CPU, mostly compiling rejax's training loop). Its return
     rises (-5.8 to -0.9 measured), and its deterministic policy, evaluated on 256 held-out
     noise paths, beats the zero control by more than 8 standard errors of the difference (the
     two on common noise)."""

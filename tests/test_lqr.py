@@ -20,6 +20,7 @@ from stso_jax.baselines import (
     lq_model,
     lq_value,
     lqr,
+    objective_samples,
     riccati,
 )
 from stso_jax.policies import TimeVaryingAffine
@@ -53,6 +54,7 @@ def _monte_carlo(problem, design, key, n_paths):
     return samples.mean(), samples.std(ddof=1) / np.sqrt(n_paths)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHRUNK))
 def test_lqr_value_equals_monte_carlo_of_its_policy_and_a_wrong_model_fails(name):
     """E[J + P/2] of the LQR policy, rolled out by the library (its own step, noise, cost and,
@@ -62,7 +64,8 @@ def test_lqr_value_equals_monte_carlo_of_its_policy_and_a_wrong_model_fails(name
     (certainty equivalence), only the predicted noise cost is wrong, by 6.7 (eb1d, whose cost
     is mostly the deterministic oscillation) to 17 standard errors here. For heat2d a model
     without the initial field's covariance fails too (by 6 standard errors). Measured |z| of
-    the correct models: 0.2 to 0.8."""
+    the correct models: 0.2 to 0.8. Slow (8-18 s on the 2-core CPU under load): 8000 rollouts
+    and the compilations of the model, the LQR and the rollout."""
     with jax.enable_x64(True):
         problem = problems.get(name).build(SHRUNK[name])
         model = lq_model(problem)
@@ -165,6 +168,7 @@ def _propagate(problem, matrices, gains, biases):
     return total, moments
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["heat", "beam"])
 def test_lqr_equals_brute_force_minimum_over_affine_policies(kind):
     """Minimise E[J + P/2] over all time-varying affine policies (21 or 39 parameters) with the
@@ -172,7 +176,8 @@ def test_lqr_equals_brute_force_minimum_over_affine_policies(kind):
     the exact Hessian until a step no longer improves (gradient < 1e-8): the minimum equals
     the Riccati value to 1e-10 relative, and the minimiser its controls (below). The heat
     case has a boundary offset and a terminal cost (model in the eigenbasis), the beam a
-    non-symmetric step (dense model)."""
+    non-symmetric step (dense model). Slow (9-16 s on the 2-core CPU under load): compiling the
+    objective's Hessian."""
     with jax.enable_x64(True):
         problem, actuators, matrices = _tiny(kind)
         solution = lqr(problem, actuators)
@@ -220,13 +225,15 @@ def test_lqr_equals_brute_force_minimum_over_affine_policies(kind):
         np.testing.assert_allclose(u, feedback[2] @ x.reshape(-1) + solution.offset[2], rtol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["heat", "beam"])
 def test_lq_value_gradient_equals_finite_differences_and_autodiff(kind):
     """d V / d (positions, widths) of lq_value (the envelope-theorem VJP) against plain
     autodiff of the recursion (the same maths, to rounding: 1e-9) and central differences
     with h = 1e-6: truncation ~h^2 |V'''| is below 1e-9 relative, and the rounding of the
     two values, ~20 eps |V| each for a recursion of a few hundred operations, gives the
-    absolute tolerance 20 eps |V| / h (the beam's width derivatives are that small)."""
+    absolute tolerance 20 eps |V| / h (the beam's width derivatives are that small). Slow
+    (6-8 s on the 2-core CPU under load): three compilations of the recursion."""
     with jax.enable_x64(True):
         problem, _, _ = _tiny(kind)
         problem = stso.Problem(
@@ -319,9 +326,11 @@ def test_time_varying_affine_uses_the_gain_of_each_step():
     np.testing.assert_array_equal(np.asarray(out[:, 0]), np.arange(n_steps))
 
 
+@pytest.mark.slow
 def test_lq_codesign_finds_the_best_position_of_a_scan():
     """One actuator: the co-design optimum is at least as good as the best of 201 evenly spaced
-    positions and within 1e-6 relative of a golden-section refinement around it."""
+    positions and within 1e-6 relative of a golden-section refinement around it. Slow (9 s
+    on the 2-core CPU under load): 450 value-and-gradient steps and their compilation."""
     with jax.enable_x64(True):
         problem = problems.get("heat1d").build(dataclasses.replace(SHRUNK["heat1d"], n_actuators=1))
         model = lq_model(problem)
@@ -344,22 +353,37 @@ def test_lq_codesign_finds_the_best_position_of_a_scan():
         assert result.snapped_value >= result.value - 1e-9 * abs(result.value)
 
 
+@pytest.mark.slow
 def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
     """Fed its own LQR, the paired policy gap is exactly 0 (same policy, same noise) and the
     unpaired one within 4 standard errors of 0; a fresh design has a positive gap beyond its
-    error, its design gap is at least its policy gap, and the result is JSON."""
+    error, its design gap is at least its policy gap, its rollouts are keyed as
+    stso.evaluate's (fold_in(key, r)), and the result is JSON. Slow (22 s on the 2-core CPU
+    under load): a co-design and three compiled rollout programs."""
     problem = problems.get("heat1d").build(dataclasses.replace(SHRUNK["heat1d"], n_actuators=2))
     design = problem.init_design(jax.random.key(0), snap=False)
-    solution = lqr(problem, design)
+    model = lq_model(problem)  # also the model of the LQR's view (same SPDE, actuation, cost)
+    solution = lqr(problem, design, model=model)
     codesign = lq_codesign(
-        problem, key=jax.random.key(0), initial=design["actuators"], starts=2, iterations=40
+        problem,
+        key=jax.random.key(0),
+        initial=design["actuators"],
+        starts=2,
+        iterations=40,
+        model=model,
     )
-    options = {"key": jax.random.key(4), "rollouts": 300, "codesign": codesign}
+    options = {"key": jax.random.key(4), "rollouts": 300, "codesign": codesign, "model": model}
     own = lq_gaps(solution.problem, solution.design, **options)
     assert own["policy_gap_paired"] == 0.0
     assert abs(own["policy_gap"]) < 4 * own["policy_gap_se"]
     fresh = lq_gaps(problem, design, **options)
     json.dumps(fresh)
+    # rollout r uses fold_in(key, r), as stso.evaluate does
+    samples = objective_samples(problem, design, options["key"], 300)
+    for r in (0, 299):
+        traj = stso.rollout(problem, design, jax.random.fold_in(options["key"], r))
+        np.testing.assert_allclose(samples[r], traj.state_cost + 0.5 * traj.energy_term, rtol=1e-6)
+    np.testing.assert_allclose(samples.mean(), fresh["objective_trained"], rtol=1e-12)
     assert fresh["policy_gap_paired"] > 4 * fresh["policy_gap_paired_se"]
     assert fresh["lq_codesign_optimum"] <= fresh["lq_optimum"]
     assert fresh["design_gap"] >= fresh["policy_gap"]

@@ -17,6 +17,7 @@ iterations is kept. Trained designs live on grid nodes (the grid snap of
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -124,8 +125,16 @@ def lq_codesign(
                 nudge = jax.random.normal(jax.random.fold_in(key, 1), first.shape, jnp.float64)
                 first = jnp.clip(first + 0.01 * jnp.asarray(grid.spacing) * nudge, lower, upper)
             positions = positions.at[0].set(first)
-        run = _make_run(model, iterations, learning_rate, widths, min_width, lower, upper)
-        results = [run({"position": positions[i], "width": width0}) for i in range(starts)]
+        options = {
+            "iterations": iterations,
+            "learning_rate": float(learning_rate),
+            "widths": bool(widths),
+            "min_width": float(min_width),
+        }
+        results = [
+            _optimise(model, {"position": p, "width": width0}, lower, upper, **options)
+            for p in positions
+        ]
         best_values = np.array([float(r[1]) for r in results])
         history = np.stack([np.asarray(r[2]) for r in results])
         if not np.any(np.isfinite(best_values)):
@@ -148,15 +157,11 @@ def lq_codesign(
     )
 
 
-def _make_run(model, iterations, learning_rate, widths, min_width, lower, upper):
-    """The jitted optimisation of one start: ``params -> (best params, best value, values)``.
-
-    The values are those at the iterates before each step, so ``best`` is one of them."""
-    schedule = optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01)
-    optimizer = optax.adam(schedule)
-
-    def value(params):
-        return lq_value(model, params)
+@functools.partial(jax.jit, static_argnames=("iterations", "learning_rate", "widths", "min_width"))
+def _optimise(model, params, lower, upper, *, iterations, learning_rate, widths, min_width):
+    """Adam from one start: ``(best params, best value, values)``, ``values`` those of the
+    iterates before each step (so ``best`` is one of them or the final iterate)."""
+    optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01))
 
     def project(params):
         return {
@@ -164,28 +169,23 @@ def _make_run(model, iterations, learning_rate, widths, min_width, lower, upper)
             "width": jnp.maximum(params["width"], min_width),
         }
 
+    def keep_better(best, candidate):
+        (best_params, best_value), (params, value) = best, candidate
+        better = value < best_value  # False for NaN
+        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
+        return best_params, jnp.where(better, value, best_value)
+
     def step(carry, _):
-        params, state, best_params, best_value = carry
-        val, grad = jax.value_and_grad(value)(params)
+        params, state, best = carry
+        value, grad = jax.value_and_grad(lambda p: lq_value(model, p))(params)
         if not widths:
             grad = {**grad, "width": jnp.zeros_like(grad["width"])}
-        better = val < best_value
-        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
-        best_value = jnp.where(better, val, best_value)
+        best = keep_better(best, (params, value))
         updates, state = optimizer.update(grad, state, params)
-        params = project(optax.apply_updates(params, updates))
-        return (params, state, best_params, best_value), val
+        return (project(optax.apply_updates(params, updates)), state, best), value
 
-    @jax.jit
-    def run(params):
-        params = project(params)
-        carry = (params, optimizer.init(params), params, jnp.asarray(math.inf))
-        (params, _, best_params, best_value), values = jax.lax.scan(
-            step, carry, None, length=iterations
-        )
-        final = value(params)
-        better = final < best_value
-        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
-        return best_params, jnp.where(better, final, best_value), values
-
-    return run
+    params = project(params)
+    carry = (params, optimizer.init(params), (params, jnp.asarray(math.inf)))
+    (params, _, best), values = jax.lax.scan(step, carry, None, length=iterations)
+    best_params, best_value = keep_better(best, (params, lq_value(model, params)))
+    return best_params, best_value, values

@@ -18,6 +18,7 @@ of ``O - V(a)`` from the two has a much smaller standard error than ``O``'s own.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.baselines.codesign import CodesignResult, lq_codesign
-from stso_jax.baselines.linear_model import lq_model
+from stso_jax.baselines.linear_model import LQModel, lq_model
 from stso_jax.baselines.lqr import lqr
 from stso_jax.problem import Design, Problem
 from stso_jax.rollout import rollout
@@ -37,23 +38,30 @@ CHUNK = 256  # rollouts per compiled batch
 
 def objective_samples(problem: Problem, design: Design, key: jax.Array, n_rollouts: int):
     """``J + P/2`` of rollout ``r`` from ``fold_in(key, r)``, ``r < n_rollouts`` (NumPy ``(R,)``),
-    in chunks of ``CHUNK`` rollouts (one compilation)."""
+    in chunks of ``CHUNK`` rollouts (one compilation per problem)."""
     _checks.positive_int("n_rollouts", n_rollouts)
+    size = min(CHUNK, n_rollouts)
+    chunk = _chunk_objectives(problem)
+    parts = [
+        np.asarray(chunk(design, key, jnp.arange(start, start + size)))
+        for start in range(0, n_rollouts, size)
+    ]
+    return np.concatenate(parts)[:n_rollouts].astype(np.float64)
+
+
+@functools.lru_cache(maxsize=8)
+def _chunk_objectives(problem: Problem):
+    """The jitted ``(design, key, indices) -> J + P/2`` per rollout, cached per problem."""
 
     @jax.jit
-    def chunk(design, index):
+    def chunk(design, key, index):
         def one(i):
             traj = rollout(problem, design, jax.random.fold_in(key, i))
             return traj.state_cost + 0.5 * traj.energy_term
 
         return jax.vmap(one)(index)
 
-    size = min(CHUNK, n_rollouts)
-    parts = [
-        np.asarray(chunk(design, jnp.arange(start, start + size)))
-        for start in range(0, n_rollouts, size)
-    ]
-    return np.concatenate(parts)[:n_rollouts].astype(np.float64)
+    return chunk
 
 
 def lq_gaps(
@@ -68,6 +76,7 @@ def lq_gaps(
     starts: int = 4,
     iterations: int = 200,
     widths: bool = False,
+    model: LQModel | None = None,
 ) -> dict:
     """The policy and design gaps of a trained ``design`` (module docstring), JSON-ready.
 
@@ -83,6 +92,7 @@ def lq_gaps(
         codesign: a precomputed :func:`~stso_jax.baselines.lq_codesign` result; None runs it
             with ``starts``, ``iterations``, ``widths``, its first start at the trained
             actuators and the others drawn with ``codesign_key`` (default ``key(0)``).
+        model: the problem's :func:`~stso_jax.baselines.lq_model`, if already built.
 
     Returns:
         ``objective_trained`` and ``_se`` (mean and standard error of ``J + P/2``),
@@ -101,7 +111,7 @@ def lq_gaps(
         trained = np.asarray(trained, np.float64)
         _checks.shape("trained", trained.shape, (rollouts,))
     start = time.perf_counter()
-    model = lq_model(problem)
+    model = model if model is not None else lq_model(problem)
     at_actuators = lqr(problem, design["actuators"], model=model)
     lqr_seconds = time.perf_counter() - start
     if codesign is None:

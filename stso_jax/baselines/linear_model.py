@@ -33,9 +33,9 @@ objective is the same.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,22 +51,28 @@ AFFINE_TOLERANCE = 1e-9
 PROBE_SCALES = (1.0, 100.0)
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@flax.struct.dataclass
 class LQModel:
-    """The matrices of a linear-quadratic problem (module docstring), float64 NumPy arrays.
+    """The matrices of a linear-quadratic problem (module docstring), float64 arrays.
 
-    Every vector and matrix is in the model's coordinates ``z = Q^T x`` where ``basis`` is
-    ``Q``, in the state's own (``x``, flattened C-order) where ``basis`` is None.
+    A pytree: the arrays are its leaves, so jitted functions take a model as an argument and
+    compile once per problem and shape (a model with, e.g., another ``noise_variance`` reuses
+    the compilation). Every vector and matrix is in the model's coordinates ``z = Q^T x``
+    where ``diagonal``, in the state's own (``x``, flattened C-order) otherwise.
 
     Attributes:
-        problem: the problem the model was read from.
+        problem: the problem the model was read from (static).
+        diagonal: whether ``A`` is symmetric and the model in its eigenbasis (static).
+        noise_diagonal: whether ``B B^T`` is diagonal there (the heat equation's ``B`` is
+            ``A``), stored as its diagonal (static).
+        has_offset: whether ``c != 0`` (static).
         basis: ``Q``, ``(n, n)`` orthogonal, or None.
-        transition: ``A``: its eigenvalues ``(n,)`` where ``basis`` is set, else ``(n, n)``.
+        transition: ``A``: its eigenvalues ``(n,)`` where ``diagonal``, else ``(n, n)``.
         input_map: ``B``, ``(n, m)``: the impulse's effect on the next state.
         offset: ``c``, ``(n,)`` (e.g. constant boundary forcing).
         noise_variance: ``sigma^2 = dt / (rho dV)``, the variance of each impulse component.
-        noise_gram: ``B B^T``, ``(n, n)``; the step noise covariance is
-            ``noise_variance * noise_gram``.
+        noise_gram: ``B B^T``, ``(n, n)``, or its diagonal ``(n,)`` where ``noise_diagonal``;
+            the step noise covariance is ``noise_variance * noise_gram``.
         running: ``D dt``, ``(n, n)``: the state cost of ``x_n``, ``1 <= n < K``.
         final: ``D dt + D_T``, ``(n, n)``: the state cost of ``x_K``.
         target: ``x*``, ``(n,)``.
@@ -74,7 +80,10 @@ class LQModel:
         initial_covariance: ``Cov[x_0]``, ``(n, n)``.
     """
 
-    problem: Problem
+    problem: Problem = flax.struct.field(pytree_node=False)
+    diagonal: bool = flax.struct.field(pytree_node=False)
+    noise_diagonal: bool = flax.struct.field(pytree_node=False)
+    has_offset: bool = flax.struct.field(pytree_node=False)
     basis: np.ndarray | None
     transition: np.ndarray
     input_map: np.ndarray
@@ -88,17 +97,12 @@ class LQModel:
     initial_covariance: np.ndarray
 
     @property
-    def diagonal(self) -> bool:
-        """Whether ``A`` is stored as its eigenvalues (``basis`` set)."""
-        return self.basis is not None
-
-    @property
     def n_states(self) -> int:
         return self.offset.shape[0]
 
     def to_state(self, z):
         """``x = Q z`` along the last axis (identity without a basis); NumPy or jnp."""
-        if self.basis is None:
+        if not self.diagonal:
             return z
         return z @ self.basis.T
 
@@ -139,7 +143,8 @@ def lq_model(problem: Problem) -> LQModel:
     target = np.broadcast_to(cost.target, shape).reshape(n).astype(np.float64)
 
     scale = max(np.abs(transition).max(), 1e-300)
-    if np.abs(transition - transition.T).max() <= 1e-12 * scale:
+    diagonal = bool(np.abs(transition - transition.T).max() <= 1e-12 * scale)
+    if diagonal:
         eigenvalues, basis = np.linalg.eigh(0.5 * (transition + transition.T))
         transition = eigenvalues
         input_map, offset, target, mean = (
@@ -154,14 +159,22 @@ def lq_model(problem: Problem) -> LQModel:
     else:
         basis = None
         running_matrix, final_matrix = np.diag(running), np.diag(final)
+    noise_gram = input_map @ input_map.T
+    off_diagonal = noise_gram - np.diag(np.diag(noise_gram))
+    noise_diagonal = bool(np.abs(off_diagonal).max() <= 1e-14 * np.abs(noise_gram).max())
+    if noise_diagonal:
+        noise_gram = np.diag(noise_gram).copy()
     return LQModel(
         problem=problem,
+        diagonal=diagonal,
+        noise_diagonal=noise_diagonal,
+        has_offset=bool(np.any(offset)),
         basis=basis,
         transition=transition,
         input_map=input_map,
         offset=offset,
         noise_variance=dt / (problem.rho * dV),
-        noise_gram=input_map @ input_map.T,
+        noise_gram=noise_gram,
         running=running_matrix,
         final=final_matrix,
         target=target,

@@ -24,9 +24,9 @@ minimum over *all* non-anticipating policies (the noise is Gaussian and the stat
 so no learned policy at the same actuators can do better in expectation.
 
 The recursion runs in float64 (:func:`lqr` and :func:`lq_value` switch x64 on), in the model's
-eigenbasis where ``A`` is symmetric (``O(n^2 N)`` a step), and each step is rematerialised in
-the backward pass (memory ``K`` states of ``S``), so :func:`lq_value` can be differentiated in
-the actuator positions and widths (:mod:`stso_jax.baselines.codesign`).
+eigenbasis where ``A`` is symmetric (``O(n^2 N)`` a step). :func:`lq_value` is differentiable
+in the actuator positions and widths through a closed-form VJP (:func:`optimal_value`), which
+:mod:`stso_jax.baselines.codesign` minimises.
 """
 
 from __future__ import annotations
@@ -72,11 +72,10 @@ class _Matrices:
         self.running, self.final = const(model.running), const(model.final)
         self.target = const(model.target)
         # the heat equation's B is A itself, so in A's eigenbasis B B^T is diagonal: tr(S W)
-        # is then a sum over diag(S); a zero offset c drops its terms (static, from the model)
-        gram = model.noise_gram
-        self.noise_diagonal = not np.any(gram - np.diag(np.diag(gram)))
-        self.noise = model.noise_variance * const(np.diag(gram) if self.noise_diagonal else gram)
-        self.offset = const(model.offset) if np.any(model.offset) else None
+        # is then a sum over diag(S); a zero offset c drops its terms
+        self.noise_diagonal = model.noise_diagonal
+        self.noise = model.noise_variance * const(model.noise_gram)
+        self.offset = const(model.offset) if model.has_offset else None
         self.mean, self.covariance = const(model.initial_mean), const(model.initial_covariance)
 
     def left(self, matrix):
@@ -203,7 +202,7 @@ def riccati(model: LQModel, actuators: Params, *, coincident: bool = False) -> R
     return RiccatiSolution(value, feedback, offset)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+@jax.custom_vjp
 def optimal_value(model: LQModel, control: jax.Array, control_weight: jax.Array) -> jax.Array:
     """The LQ optimum ``E[J + P/2]`` as a function of ``G`` ``(n, N)`` and ``R`` ``(N, N)``.
 
@@ -216,26 +215,31 @@ def optimal_value(model: LQModel, control: jax.Array, control_weight: jax.Array)
 
     (``V_{n+1}`` is the cost-to-go of the fixed gains, with gradient
     ``2 S_{n+1} x + 2 v_{n+1}``): a forward pass of the closed loop's mean and covariance,
-    then the Riccati recursion again, contracting each ``S_{n+1}`` as it is formed. Measured
-    on heat2d (CPU): value and gradient in about 3 recursions' time; plain autodiff of the
-    recursion took 6.
+    then the Riccati recursion again, contracting each ``S_{n+1}`` as it is formed; memory the
+    gains only. The model is held fixed: its cotangent is zero (differentiate
+    :func:`riccati` for derivatives in the model's own arrays).
     """
     return _backward(model, control, control_weight)[0]
 
 
 def _optimal_value_fwd(model, control, control_weight):
     value, (feedback, bias) = _backward(model, control, control_weight)
-    return value, (control, control_weight, feedback, bias)
+    return value, (model, control, control_weight, feedback, bias)
 
 
-def _optimal_value_bwd(model, residuals, cotangent):
-    control, control_weight, feedback, bias = residuals
+def _optimal_value_bwd(residuals, cotangent):
+    model, control, control_weight, feedback, bias = residuals
     y, u_mean, d_weight = _closed_loop_moments(model, control, feedback, bias)
     _, _, d_control = _backward(model, control, control_weight, adjoint=(y, u_mean))
-    return cotangent * d_control, cotangent * d_weight
+    # the model's own arrays (dynamics, costs, noise) are held fixed: no cotangent
+    d_model = jax.tree.map(jnp.zeros_like, model)
+    return d_model, cotangent * d_control, cotangent * d_weight
 
 
 optimal_value.defvjp(_optimal_value_fwd, _optimal_value_bwd)
+
+
+_riccati_jit = jax.jit(riccati, static_argnames="coincident")
 
 
 def _pseudo_inverse(matrix):
@@ -288,10 +292,14 @@ class LQRSolution:
     design: Design
 
 
+@functools.lru_cache(maxsize=16)
 def lqr_problem(problem: Problem) -> Problem:
     """``problem`` with a :class:`~stso_jax.policies.TimeVaryingAffine` policy (same SPDE,
-    actuation, cost, horizon and ``rho``)."""
+    actuation, cost, horizon and ``rho``); one object per problem, so the compiled rollouts
+    of one LQR serve the next. A problem whose policy is already that is its own view."""
     policy = TimeVaryingAffine(problem.actuation.n_actuators, problem.n_steps)
+    if problem.policy == policy:
+        return problem
     return Problem(
         problem.spde,
         problem.actuation,
@@ -319,7 +327,7 @@ def lqr(problem: Problem, actuators: Params | Design, *, model: LQModel | None =
     model = model if model is not None else lq_model(problem)
     with jax.enable_x64(True):
         coincident = footprints_coincide(problem, actuators)
-        solution = jax.jit(riccati, static_argnums=0, static_argnames="coincident")(
+        solution = _riccati_jit(
             model,
             jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), actuators),
             coincident=coincident,
