@@ -4,9 +4,10 @@ For heat1d, eb1d and heat2d (default configs): the LQ optimum ``E[J + P/2]`` at 
 a default run starts from (``init_design(init_key(seed))``, seeds 0, 1, 2), and the LQ
 co-design optimum over the positions (widths fixed, as the default training keeps them; 4
 starts, the first at seed 0's actuators, 200 Adam steps each), continuous and grid-snapped,
-with how long each takes: building the model, one LQR (median of the seeds after the first,
-which compiles), one value-and-gradient of the Riccati value (median of 5 after compiling),
-and the whole co-design. The trained designs' gaps are ``lq_gaps``'s job (``stso eval``).
+with how long each takes: building the model, one LQR (the first call, which compiles, and
+the median of 3 more), the Riccati value, its value-and-gradient by ``lq_value``'s
+closed-form VJP and by plain autodiff of the recursion (medians of 5 after compiling), and
+the whole co-design. The trained designs' gaps are ``lq_gaps``'s job (``stso eval``).
 
     .venv/bin/python studies/lq_baselines.py [--problems heat1d eb1d heat2d] [--report]
 
@@ -27,7 +28,7 @@ import numpy as np
 from common import RESULTS
 
 from stso_jax import problems
-from stso_jax.baselines import lq_codesign, lq_model, lq_value, lqr
+from stso_jax.baselines import lq_codesign, lq_model, lq_value, lqr, riccati
 from stso_jax.training.keys import init_key
 
 PROBLEMS = ("heat1d", "eb1d", "heat2d")
@@ -45,6 +46,12 @@ def cpu_model() -> str | None:
     except OSError:
         return None
     return None
+
+
+def _seconds(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
 
 
 def run_one(name: str) -> dict:
@@ -68,20 +75,29 @@ def run_one(name: str) -> dict:
             }
         )
 
+    repeat = problem.init_design(init_key(SEEDS[0]))["actuators"]
+    lqr_repeat = [_seconds(lambda: lqr(problem, repeat, model=model)) for _ in range(3)]
+
     with jax.enable_x64(True):
         actuators = jax.tree.map(
             lambda a: jnp.asarray(a, jnp.float64),
             problem.init_design(jax.random.key(123), snap=False)["actuators"],
         )
+        value = jax.jit(lambda a: riccati(model, a).value)
         value_and_grad = jax.jit(jax.value_and_grad(lambda a: lq_value(model, a)))
-        start = time.perf_counter()
-        jax.block_until_ready(value_and_grad(actuators))
-        grad_first = time.perf_counter() - start
-        times = []
-        for _ in range(5):
-            start = time.perf_counter()
-            jax.block_until_ready(value_and_grad(actuators))
-            times.append(time.perf_counter() - start)
+        autodiff = jax.jit(jax.value_and_grad(lambda a: riccati(model, a).value))
+        timings = {}
+        for label, fn in (
+            ("value", value),
+            ("value_and_grad", value_and_grad),
+            ("value_and_grad_autodiff", autodiff),
+        ):
+            timings[f"{label}_first"] = _seconds(lambda f=fn: jax.block_until_ready(f(actuators)))
+            timings[f"{label}_median"] = float(
+                np.median(
+                    [_seconds(lambda f=fn: jax.block_until_ready(f(actuators))) for _ in range(5)]
+                )
+            )
 
     start = time.perf_counter()
     codesign = lq_codesign(
@@ -104,9 +120,8 @@ def run_one(name: str) -> dict:
         "seconds": {
             "model": model_seconds,
             "lqr_first": lqr_seconds[0],
-            "lqr_median": float(np.median(lqr_seconds[1:])),
-            "value_and_grad_first": grad_first,
-            "value_and_grad_median": float(np.median(times)),
+            "lqr_median": float(np.median(lqr_repeat)),
+            **timings,
             "codesign": codesign_seconds,
         },
         "machine": {
@@ -120,9 +135,10 @@ def run_one(name: str) -> dict:
 def report(results: list[dict]) -> None:
     print(
         "| problem | n | LQ optimum at init (seeds 0/1/2) | LQ co-design | snapped | "
-        "positions (snapped) | model s | LQR s | value+grad s | co-design s |"
+        "positions (snapped) | model s | LQR s | value s | value+grad s (autodiff) | "
+        "co-design s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         s = r["seconds"]
         init = " / ".join(f"{a['lq_optimum']:.4g}" for a in r["at_initial_actuators"])
@@ -131,7 +147,9 @@ def report(results: list[dict]) -> None:
         print(
             f"| {r['problem']} | {r['n_states']} | {init} | {c['value']:.4g} | "
             f"{c['snapped_value']:.4g} | {positions} | {s['model']:.2f} | "
-            f"{s['lqr_median']:.2f} | {s['value_and_grad_median']:.3f} | {s['codesign']:.0f} |"
+            f"{s['lqr_median']:.2f} | {s['value_median']:.3f} | "
+            f"{s['value_and_grad_median']:.3f} ({s['value_and_grad_autodiff_median']:.3f}) | "
+            f"{s['codesign']:.0f} |"
         )
 
 

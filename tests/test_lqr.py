@@ -26,7 +26,7 @@ from stso_jax.baselines import (
 from stso_jax.policies import TimeVaryingAffine
 from stso_jax.problems.eb1d import EB1DConfig
 from stso_jax.problems.heat1d import Heat1DConfig
-from stso_jax.problems.heat2d import Heat2DConfig
+from stso_jax.problems.heat2d import Heat2DConfig, random_sine_field
 
 # Shrunk registered problems: heat1d and eb1d (dense step, and the beam's exponential step with
 # no symmetric eigenbasis) and heat2d with its random initial field (separable solve, rollouts
@@ -228,8 +228,9 @@ def test_lqr_equals_brute_force_minimum_over_affine_policies(kind):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["heat", "beam"])
 def test_lq_value_gradient_equals_finite_differences_and_autodiff(kind):
-    """d V / d (positions, widths) of lq_value (the envelope-theorem VJP) against plain
-    autodiff of the recursion (the same maths, to rounding: 1e-9) and central differences
+    """d V / d (positions, widths) of lq_value (heat, an eigenbasis model: the envelope-theorem
+    VJP, also against plain autodiff of the recursion, the same maths to rounding: 1e-9; the
+    beam, a dense model: autodiff) against central differences
     with h = 1e-6: truncation ~h^2 |V'''| is below 1e-9 relative, and the rounding of the
     two values, ~20 eps |V| each for a recursion of a few hundred operations, gives the
     absolute tolerance 20 eps |V| / h (the beam's width derivatives are that small). Slow
@@ -387,3 +388,20 @@ def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
     assert fresh["policy_gap_paired"] > 4 * fresh["policy_gap_paired_se"]
     assert fresh["lq_codesign_optimum"] <= fresh["lq_optimum"]
     assert fresh["design_gap"] >= fresh["policy_gap"]
+
+
+def test_heat2d_initial_field_states_its_law():
+    """heat2d's random initial field: moments() gives mean 0 and covariance L L^T; the empirical
+    moments of 20000 draws agree elementwise within 5 standard errors (the standard error of
+    a sample covariance entry is sqrt((S_ii S_jj + S_ij^2) / R) for a Gaussian)."""
+    with jax.enable_x64(True):
+        field = random_sine_field(stso.Grid2D(8, 8), 0.3, 3)
+        mean, covariance = field.moments()
+        draws = 20000
+        samples = jax.jit(jax.vmap(field))(jax.random.split(jax.random.key(0), draws))
+        samples = np.asarray(samples).reshape(draws, -1)
+        variance = np.diag(covariance)
+        np.testing.assert_array_equal(mean, 0.0)
+        assert np.all(np.abs(samples.mean(0)) < 5 * np.sqrt(variance / draws) + 1e-15)
+        se = np.sqrt((np.outer(variance, variance) + covariance**2) / draws)
+        assert np.all(np.abs(np.cov(samples.T) - covariance) < 5 * se + 1e-15)

@@ -262,12 +262,22 @@ def footprints_coincide(problem: Problem, actuators: Params) -> bool:
 
 def lq_value(model: LQModel, actuators: Params) -> jax.Array:
     """The LQ optimum ``E[J + P/2]`` at ``actuators`` as a float64 scalar, differentiable in
-    positions and widths (:func:`optimal_value`'s closed-form VJP, then autodiff of the
-    footprints); switches x64 on for the computation."""
+    positions and widths; switches x64 on for the computation.
+
+    Its gradient: in an eigenbasis model, :func:`optimal_value`'s closed-form VJP; with a
+    dense ``A``, plain autodiff of the (rematerialised) recursion, which is faster there.
+    Medians of 5 interleaved calls (``python benchmarks/bench_lq.py``, the 2-core x86_64 CPU
+    under load from other processes): value / value-and-gradient by the VJP / by autodiff,
+    heat1d 0.0013 / 0.0039 / 0.0060 s, heat2d 0.15 / 0.47 / 0.68 s, eb1d (dense) 0.040 /
+    0.14 / 0.11 s.
+    """
     with jax.enable_x64(True):
         actuators = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), actuators)
         control, gram = model.control_map(actuators)
-        return optimal_value(model, control, 0.5 * model.problem.dt * gram)
+        weight = 0.5 * model.problem.dt * gram
+        if model.diagonal:
+            return optimal_value(model, control, weight)
+        return _backward(model, control, weight)[0]
 
 
 @dataclasses.dataclass(frozen=True)
