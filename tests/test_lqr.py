@@ -405,3 +405,17 @@ def test_heat2d_initial_field_states_its_law():
         assert np.all(np.abs(samples.mean(0)) < 5 * np.sqrt(variance / draws) + 1e-15)
         se = np.sqrt((np.outer(variance, variance) + covariance**2) / draws)
         assert np.all(np.abs(np.cov(samples.T) - covariance) < 5 * se + 1e-15)
+
+
+def test_bad_baseline_options_are_value_errors():
+    """Checked on the host, before anything is compiled, naming the parameter."""
+    problem = problems.get("heat1d").build(SHRUNK["heat1d"])
+    design = problem.init_design(jax.random.key(0))
+    with pytest.raises(ValueError, match="starts"):
+        lq_codesign(problem, key=jax.random.key(0), starts=0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        lq_codesign(problem, key=jax.random.key(0), learning_rate=-1.0)
+    with pytest.raises(ValueError, match="rollouts"):
+        lq_gaps(problem, design, key=jax.random.key(0), rollouts=1)
+    with pytest.raises(ValueError, match="actuators.position"):
+        lqr(problem, {"position": np.full((4, 1), 3.0), "width": np.full(4, 0.05)})
