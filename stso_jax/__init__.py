@@ -32,6 +32,7 @@ _EXPORTS = {
     "EulerBernoulliBeam": "stso_jax.spde",
     "HeatEquation": "stso_jax.spde",
     "NagumoEquation": "stso_jax.spde",
+    "RandomSineField": "stso_jax.spde",
     "SemilinearSPDE": "stso_jax.spde",
     "SoftLimb": "stso_jax.spde",
     "limb_grid": "stso_jax.spde",
@@ -46,6 +47,7 @@ _EXPORTS = {
     "HydrostatActuation": "stso_jax.hydrostat",
     "CNN": "stso_jax.policies",
     "MLP": "stso_jax.policies",
+    "TimeVaryingAffine": "stso_jax.policies",
     "AbstractCost": "stso_jax.cost",
     "TrackingCost": "stso_jax.cost",
     "region_mask": "stso_jax.cost",
@@ -91,9 +93,19 @@ _EXPORTS = {
     "load_run": "stso_jax.training.run",
     "plot_run": "stso_jax.training.run",
     "train": "stso_jax.training.run",
+    # exact baselines of linear-quadratic problems
+    "CodesignResult": "stso_jax.baselines",
+    "LQModel": "stso_jax.baselines",
+    "LQRSolution": "stso_jax.baselines",
+    "lq_codesign": "stso_jax.baselines",
+    "lq_gaps": "stso_jax.baselines",
+    "lq_model": "stso_jax.baselines",
+    "lq_value": "stso_jax.baselines",
+    "lqr": "stso_jax.baselines",
 }
 _SUBMODULES = (
     "actuation",
+    "baselines",
     "config",
     "cost",
     "evaluation",
@@ -141,6 +153,16 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         gram_matrix,
         project,
     )
+    from stso_jax.baselines import (  # noqa: F401
+        CodesignResult,
+        LQModel,
+        LQRSolution,
+        lq_codesign,
+        lq_gaps,
+        lq_model,
+        lq_value,
+        lqr,
+    )
     from stso_jax.config import (  # noqa: F401
         ESTIMATORS,
         SNAP_MODES,
@@ -175,7 +197,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         second_derivative,
     )
     from stso_jax.optim import GridSnapState, grid_snap, keep_at_least, make_optimizer  # noqa: F401
-    from stso_jax.policies import CNN, MLP  # noqa: F401
+    from stso_jax.policies import CNN, MLP, TimeVaryingAffine  # noqa: F401
     from stso_jax.problem import Design, Problem  # noqa: F401
     from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
     from stso_jax.rollouts import Trajectory, batch_rollout, integrate, rollout  # noqa: F401

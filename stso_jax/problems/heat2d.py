@@ -126,26 +126,6 @@ class Heat2DConfig(ActuatorFields, TaskFields):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
 
-def random_sine_field(grid, amplitude: float, modes: int):
-    """``key -> h_0``: ``(A / K) sum_{k,l <= K} c_kl sin(k pi x / a) sin(l pi y / a)``,
-    ``c_kl ~ N(0, 1)``; a field of shape ``grid.shape`` that vanishes on the boundary."""
-    # JAX on use only: `stso list` and `stso show` import this module without starting it
-    import jax
-    import jax.numpy as jnp
-
-    k = np.arange(1, modes + 1)
-    basis = [
-        np.sin(np.pi * np.outer(axis, k) / length) for axis, length in zip(grid.axes, grid.lengths)
-    ]  # (n_axis, K) per axis
-
-    def initial(key):
-        c = jax.random.normal(key, (modes, modes))
-        bx, by = (jnp.asarray(b, c.dtype) for b in basis)
-        return (amplitude / modes) * bx @ c @ by.T
-
-    return initial
-
-
 def plot(problem, evaluation, figures_dir):
     """``stso plot`` hook: contours at t = 0, T/2, T (:mod:`stso_jax.plotting.fields_2d`)."""
     return stso.plotting.heat2d_figures(problem, evaluation, figures_dir)
@@ -182,7 +162,7 @@ def build(config: Heat2DConfig) -> stso.Problem:
     a = config.length
     grid = stso.Grid2D(config.n, config.n, a, a, "dirichlet")
     initial = (
-        random_sine_field(grid, config.init_amplitude, config.init_modes)
+        stso.RandomSineField(grid, config.init_amplitude, config.init_modes)
         if config.init_amplitude > 0
         else None
     )

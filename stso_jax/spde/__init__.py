@@ -4,6 +4,7 @@ from stso_jax.spde.base import SCHEMES, AbstractSPDE, SemilinearSPDE
 from stso_jax.spde.burgers import BurgersEquation
 from stso_jax.spde.euler_bernoulli import EulerBernoulliBeam
 from stso_jax.spde.heat import HeatEquation
+from stso_jax.spde.initial import RandomSineField
 from stso_jax.spde.nagumo import NagumoEquation
 from stso_jax.spde.soft_limb import SoftLimb, limb_grid
 
@@ -14,6 +15,7 @@ __all__ = [
     "EulerBernoulliBeam",
     "HeatEquation",
     "NagumoEquation",
+    "RandomSineField",
     "SemilinearSPDE",
     "SoftLimb",
     "limb_grid",
