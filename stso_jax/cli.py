@@ -128,6 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint", default="latest", help="latest, best or a step (default: latest)"
     )
     evaluate.add_argument("--overwrite", action="store_true", help="replace an earlier result")
+    evaluate.add_argument(
+        "--baseline",
+        choices=("lqr",),
+        help="also the gaps to the exact LQ optima (linear-quadratic problems: heat1d, heat2d, "
+        "eb1d)",
+    )
     evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 
     plot = commands.add_parser("plot", help="draw a run's figures into DIR/figures")
@@ -292,8 +298,11 @@ def cmd_eval(args) -> int:
         checkpoint=checkpoint,
         overwrite=args.overwrite,
         progress=not args.quiet,
+        baseline=args.baseline,
     )
     _print_summary(summary)
+    if "lqr" in summary:
+        _print_gaps(summary["lqr"])
     print(f"written to {summary['path']} (training results unchanged)")
     return EXIT_OK
 
@@ -375,6 +384,21 @@ def _show_value(value) -> str:
         return json.dumps(value)
     except TypeError:
         return repr(value)
+
+
+def _print_gaps(gaps: dict) -> None:
+    positions = ", ".join(
+        "(" + ", ".join(f"{c:.3f}" for c in p) + ")" if len(p) > 1 else f"{p[0]:.3f}"
+        for p in gaps["lq_codesign_snapped_position"]
+    )
+    print(
+        f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
+        f"± {gaps['objective_trained_se']:.2g}; LQ optimum at these actuators "
+        f"{gaps['lq_optimum']:.4g} (policy gap {100 * gaps['policy_gap_paired']:+.1f} % "
+        f"± {100 * gaps['policy_gap_paired_se']:.1f}); LQ co-design optimum "
+        f"{gaps['lq_codesign_snapped_optimum']:.4g} (design gap "
+        f"{100 * gaps['design_gap_snapped']:+.1f} %) with actuators at {positions}"
+    )
 
 
 def _print_summary(summary: dict) -> None:

@@ -288,3 +288,27 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
         == 0
     )
     assert RunDirectory(out).read_metrics()["iteration"] == list(range(done + 2))
+
+
+def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
+    argv = ["eval", str(run_copy), "--rollouts", "32", "--baseline", "lqr", "--quiet"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "policy gap" in out and "design gap" in out
+    gaps = json.loads((run_copy / "eval-seed0-r32.json").read_text())["lqr"]
+    # the LQ optimum is the least objective any policy reaches with these actuators, and the
+    # co-design's the least over positions too (up to the Monte Carlo error of the trained one)
+    assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]
+    assert gaps["policy_gap_paired"] > -4 * gaps["policy_gap_paired_se"]
+    assert gaps["design_gap"] >= gaps["policy_gap"]
+
+
+def test_the_lq_baseline_refuses_a_nonlinear_problem(tmp_path, capsys):
+    out = tmp_path / "burgers"
+    argv = ["train", "burgers1d", "--out", str(out), "--devices", "1", "--quiet", "--no-eval"]
+    argv += ["--iterations", "1", "--rollouts", "4", "--set", "n_points=16", "hidden=[4]"]
+    assert cli.main(argv) == 0
+    assert cli.main(["eval", str(out), "--baseline", "lqr", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "linear" in err[0]
+    assert not list(out.glob("eval-*"))

@@ -24,9 +24,10 @@ import warnings
 
 import jax
 
-from stso_jax import _checks
+from stso_jax import _checks, keys
 from stso_jax import config as configs
 from stso_jax._files import write_json
+from stso_jax.baselines import lq_gaps, lq_model
 from stso_jax.config import TrainConfig
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
@@ -48,6 +49,7 @@ from stso_jax.training.trainer import Trainer, TrainResult
 # Fields a resumed run may change: more iterations continue the same run (the keys of
 # iteration i do not depend on the total), anything else would make it a different run.
 RESUMABLE_FIELDS = ("iterations",)
+BASELINES = ("lqr",)
 
 
 class NonFiniteResult(_checks.NumericalError):
@@ -341,6 +343,7 @@ def evaluate_run(
     checkpoint="latest",
     overwrite: bool = False,
     progress: bool = False,
+    baseline: str | None = None,
 ) -> dict:
     """``stso eval``: evaluate a run's design on evaluation stream ``seed`` of its seed.
 
@@ -349,6 +352,11 @@ def evaluate_run(
     Returns the summary. Raises :class:`NonFiniteResult` if the evaluation is not finite
     (nothing is written then). Uses every device of this process: results do not depend on
     the device count.
+
+    ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d) adds the design's
+    gaps to the exact LQ optima (:func:`stso_jax.baselines.lq_gaps`) under ``"lqr"``: the
+    objective ``J + P/2`` over the LQR's at the same actuators (``policy_gap``) and over the
+    LQ co-design optimum (``design_gap``), and the LQ-optimal positions, on the same noise.
     """
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
@@ -357,12 +365,16 @@ def evaluate_run(
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
             _checks.bounded_int("seed", seed, 0, 2**32 - 1)
+            if baseline is not None:
+                _checks.one_of("baseline", baseline, BASELINES)
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem)
             json_path, npz_path = run_dir.evaluation_paths(seed, checkpoint, rollouts)
             if json_path.exists() and not overwrite:
                 raise ValueError(f"{json_path} exists; pass --overwrite to replace it")
             state, step = _restore(run_dir, run_config, built, checkpoint)
+            # a problem that is not linear-quadratic is refused here, before any rollout
+            model = lq_model(built) if baseline == "lqr" else None
         train = run_config.train
         n = train.eval_rollouts if rollouts is None else rollouts
         evaluation = evaluate(
@@ -382,10 +394,25 @@ def evaluate_run(
             "seed": train.seed,
             **_evaluation_summary(built, run_config, evaluation, seed),
         }
+        if model is not None:
+            summary["lqr"] = _lqr_gaps(built, state.design, model, train.seed, seed, evaluation)
         evaluation.save(npz_path)
         write_json(json_path, summary)
         summary["path"] = str(json_path)
         return summary
+
+
+def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> dict:
+    print(f"{problem.name}: the exact LQ optima (Riccati, LQ co-design)", file=sys.stderr)
+    controlled = evaluation.controlled
+    return lq_gaps(
+        problem,
+        design,
+        key=keys.evaluation_key(seed, eval_seed),
+        rollouts=evaluation.n_rollouts,
+        trained=controlled.state_cost + 0.5 * controlled.control_effort,
+        model=model,
+    )
 
 
 def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
