@@ -5,11 +5,11 @@
     python benchmarks/bench_cnn_layout.py --update        # also inside the whole heat2d update
 
 ``rollouts_minor``: the library's ``CNN(stencil=True)``, whose convolution stack
-(:func:`stso_jax.convolution.conv_pool_stack`) has its own batching rule: under the rollouts'
-``vmap`` it runs on ``(channels, H, W, rollouts)``, forward and backward. ``vmap``: the same
-network and parameters as a plain per-state function (:func:`stso_jax.convolution.features`
-and the dense layer) that ``vmap`` batches its default way, rollouts first, so the 3x3 shifts
-and 2x2 pools act on the minor axes.
+(``stso_jax.policies._convolution.conv_pool_stack``) has its own batching rule: under the
+rollouts' ``vmap`` it runs on ``(channels, H, W, rollouts)``, forward and backward. ``vmap``:
+the same network and parameters as a plain per-state function (``_convolution.features`` and
+the dense layer) that ``vmap`` batches its default way, rollouts first, so the 3x3 shifts and
+2x2 pools act on the minor axes.
 
 Per call: ``jax.grad`` with respect to the parameters and the states (what one step of an
 update's backward pass needs), one device, medians of ``--repeats`` calls, after checking that
@@ -54,7 +54,7 @@ def default_layout_cnn(params, x, strides):
     """The heat2d CNN on one state ``x`` ``(1, H, W)`` without the batching rule: ``(N,)``."""
     import jax.numpy as jnp
 
-    from stso_jax.convolution import features
+    from stso_jax.policies._convolution import features
 
     p = params["params"]
     layers = tuple((p[name]["kernel"], p[name]["bias"]) for name in ("Conv_0", "Conv_1"))

@@ -1,11 +1,4 @@
-"""Policy networks ``u = phi(X [, t]; Theta)``: one output per actuator.
-
-A policy takes one state of shape ``(n_channels, *grid.shape)`` and the normalised time
-``t / T`` in [0, 1] (ignored unless ``use_time``) and returns ``(n_outputs,)`` values; the
-actuation gain turns them into physical controls. Weights use Xavier (Glorot uniform)
-initialisation, biases zero, as in the paper; parameters take JAX's default float type (float32,
-or float64 under ``jax.enable_x64``).
-"""
+"""The convolutional feedback policy for fields with channels (paper §8.2)."""
 
 from __future__ import annotations
 
@@ -16,39 +9,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from stso_jax.convolution import check_strides, conv_pool_stack
-
-xavier = nn.initializers.xavier_uniform()
-
-
-def _float() -> jnp.dtype:
-    return jnp.result_type(float)
-
-
-class MLP(nn.Module):
-    """Fully connected ReLU network on the flattened state.
-
-    Attributes:
-        n_outputs: number of actuators N.
-        hidden: hidden layer widths (the paper uses two layers).
-        zero_init_output: start with a zero output layer (zero control at iteration 0).
-        use_time: append ``t / T`` to the input for a time-varying policy.
-    """
-
-    n_outputs: int
-    hidden: Sequence[int] = (64, 64)
-    zero_init_output: bool = False
-    use_time: bool = False
-
-    @nn.compact
-    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
-        h = jnp.ravel(x)
-        if self.use_time:
-            h = jnp.concatenate([h, jnp.reshape(jnp.asarray(t, h.dtype), (1,))])
-        for width in self.hidden:
-            h = nn.relu(nn.Dense(width, kernel_init=xavier, param_dtype=_float())(h))
-        out_init = nn.initializers.zeros if self.zero_init_output else xavier
-        return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)
+from stso_jax.policies._common import dense_head, param_dtype, xavier
+from stso_jax.policies._convolution import check_strides, conv_pool_stack
 
 
 class _ConvParams(nn.Module):
@@ -58,8 +20,8 @@ class _ConvParams(nn.Module):
 
     @nn.compact
     def __call__(self):
-        kernel = self.param("kernel", xavier, self.shape, _float())
-        bias = self.param("bias", nn.initializers.zeros, self.shape[-1:], _float())
+        kernel = self.param("kernel", xavier, self.shape, param_dtype())
+        bias = self.param("bias", nn.initializers.zeros, self.shape[-1:], param_dtype())
         return kernel, bias
 
 
@@ -83,11 +45,11 @@ class CNN(nn.Module):
             convolution (None: the state as it is), e.g. to bring velocities to the scale of
             displacements.
         stencil: evaluate the convolutions and pools with
-            :func:`stso_jax.convolution.conv_pool_stack` (sums of shifted slices,
+            :func:`stso_jax.policies._convolution.conv_pool_stack` (sums of shifted slices,
             rollouts-minor under ``vmap``): same values and parameters, faster on a CPU for
             few channels on a large grid (heat2d), slower for many on a tiny one. Its
             per-example parameter gradients under ``vmap(grad(...))`` come out summed over
-            the batch (see :func:`~stso_jax.convolution.conv_pool_stack`).
+            the batch (see :func:`~stso_jax.policies._convolution.conv_pool_stack`).
     """
 
     n_outputs: int
@@ -132,41 +94,8 @@ class CNN(nn.Module):
                     strides=stride,
                     padding="SAME",
                     kernel_init=xavier,
-                    param_dtype=_float(),
+                    param_dtype=param_dtype(),
                 )
                 h = nn.relu(conv(h))
                 h = nn.max_pool(h, (2,) * ndim, strides=(2,) * ndim, padding="SAME")
-        h = jnp.ravel(h)
-        if self.use_time:
-            h = jnp.concatenate([h, jnp.reshape(jnp.asarray(t, h.dtype), (1,))])
-        for width in self.hidden:
-            h = nn.relu(nn.Dense(width, kernel_init=xavier, param_dtype=_float())(h))
-        out_init = nn.initializers.zeros if self.zero_init_output else xavier
-        return nn.Dense(self.n_outputs, kernel_init=out_init, param_dtype=_float())(h)
-
-
-class TimeVaryingAffine(nn.Module):
-    """A time-varying affine feedback ``u = K_n vec(X) + k_n``, one gain per step of the horizon.
-
-    The step is read off the normalised time the policies receive, ``n = round(t / T * K)``
-    (clipped to ``[0, K - 1]``), so a rollout at ``t_n = n dt`` uses ``(K_n, k_n)``. It is the
-    form of the optimal feedback of a finite-horizon linear-quadratic problem
-    (:func:`stso_jax.baselines.lqr` fills it with the Riccati gains); initialised at zero.
-
-    Attributes:
-        n_outputs: number of actuators N.
-        n_steps: steps K of the horizon.
-    """
-
-    n_outputs: int
-    n_steps: int
-
-    @nn.compact
-    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
-        h = jnp.ravel(x)
-        zeros = nn.initializers.zeros
-        feedback = self.param("feedback", zeros, (self.n_steps, self.n_outputs, h.size), _float())
-        offset = self.param("offset", zeros, (self.n_steps, self.n_outputs), _float())
-        step = jnp.clip(jnp.round(jnp.asarray(t) * self.n_steps), 0, self.n_steps - 1)
-        step = step.astype(jnp.int32)
-        return feedback[step] @ h + offset[step]
+        return dense_head(h, t, self.hidden, self.n_outputs, self.zero_init_output, self.use_time)
