@@ -38,7 +38,8 @@ class AbstractActuation(abc.ABC):
         gain: fixed scale on the policy output, ``u = gain * policy(X)`` (> 0).
         width: initial footprint width (> 0, length units).
         init_low, init_high: initial positions are drawn uniformly in
-            ``[init_low * L, init_high * L]`` per axis (fractions of the side lengths, in [0, 1]).
+            ``[init_low * L, init_high * L]`` per axis (fractions of the side lengths, in [0, 1]),
+            then clipped to the node range (wrapped into ``[0, L)`` on a periodic axis).
         n_noise_channels: number of channels the force has (``len(spde.noise_channels)``).
         channel: which of those channels the footprint force enters.
     """
@@ -85,7 +86,7 @@ class AbstractActuation(abc.ABC):
         unit = jax.random.uniform(
             key, (self.n_actuators, self.grid.ndim), minval=self.init_low, maxval=self.init_high
         )
-        position = jnp.clip(unit * lengths, self.grid.lower, self.grid.upper)
+        position = self.grid.clip(unit * lengths)
         width = jnp.full((self.n_actuators,), self.width, dtype=position.dtype)
         return {"position": position, "width": width}
 
@@ -96,7 +97,8 @@ class AbstractActuation(abc.ABC):
         if not np.all(self.grid.contains(position)):
             raise ValueError(
                 "actuators.position must lie inside the grid's node range "
-                f"[{self.grid.lower.tolist()}, {self.grid.upper.tolist()}], got {position.tolist()}"
+                f"[{self.grid.lower.tolist()}, {self.grid.upper.tolist()}] ([0, L] on a "
+                f"periodic axis), got {position.tolist()}"
             )
         width = np.asarray(params["width"])
         _checks.shape("actuators.width", width.shape, (self.n_actuators,))
@@ -127,33 +129,44 @@ class FootprintActuation(AbstractActuation):
         return jnp.zeros(self.force_shape, field.dtype).at[self.channel].set(field)
 
 
+def footprint_offsets(grid: Grid, position: jax.Array) -> jax.Array:
+    """``xi_j - x_i`` from every actuator to every node: positions ``(N, ndim)`` ->
+    ``(N, *grid.shape, ndim)``, in the positions' dtype.
+
+    On a periodic axis the offset is the minimum image (:meth:`~stso_jax.grid.Grid.
+    minimum_image`, in ``[-L/2, L/2]``), so a footprint wraps round the domain: an actuator at
+    ``x = 0`` weighs the nodes at ``dx`` and ``L - dx`` alike. Only the nearest image counts,
+    which is the periodic footprint as long as it is negligible at distance ``L / 2`` (a
+    Gaussian of width ``s <= L / 8`` is below ``e^-32`` there).
+    """
+    points = jnp.asarray(grid.points, dtype=position.dtype)
+    offset = points[None] - position.reshape((position.shape[0],) + (1,) * grid.ndim + (-1,))
+    return grid.minimum_image(offset)
+
+
 class GaussianActuation(FootprintActuation):
-    """``m_i(xi) = exp(-|xi - x_i|^2 / (2 s_i^2))``: smooth in positions and widths."""
+    """``m_i(xi) = exp(-|xi - x_i|^2 / (2 s_i^2))``: smooth in positions and widths; on a
+    periodic axis ``xi - x_i`` is the minimum image (:func:`footprint_offsets`)."""
 
     def footprints(self, params):
-        points = jnp.asarray(self.grid.points, dtype=params["position"].dtype)
-        offset = points[None] - params["position"].reshape(
-            (self.n_actuators,) + (1,) * self.grid.ndim + (self.grid.ndim,)
-        )
+        offset = footprint_offsets(self.grid, params["position"])
         width = params["width"].reshape((self.n_actuators,) + (1,) * self.grid.ndim)
         return jnp.exp(-jnp.sum(offset**2, axis=-1) / (2.0 * width**2))
 
 
 class IndicatorActuation(FootprintActuation):
-    """``m_i(xi) = 1`` if ``max_k |xi_k - x_ik| <= s_i`` else 0 (a box of half-width ``s_i``).
+    """``m_i(xi) = 1`` if ``max_k |xi_k - x_ik| <= s_i`` else 0 (a box of half-width ``s_i``;
+    on a periodic axis ``xi - x_i`` is the minimum image, :func:`footprint_offsets`).
 
     Piecewise constant in the parameters: its gradient with respect to positions and widths is
     zero almost everywhere, so only a gradient-free or grid-snapped search moves such actuators.
     """
 
     def footprints(self, params):
-        points = jnp.asarray(self.grid.points, dtype=params["position"].dtype)
-        offset = points[None] - params["position"].reshape(
-            (self.n_actuators,) + (1,) * self.grid.ndim + (self.grid.ndim,)
-        )
+        offset = footprint_offsets(self.grid, params["position"])
         width = params["width"].reshape((self.n_actuators,) + (1,) * self.grid.ndim)
         inside = jnp.max(jnp.abs(offset), axis=-1) <= width * (1 + 1e-6)
-        return inside.astype(points.dtype)
+        return inside.astype(offset.dtype)
 
 
 def gram_matrix(footprints: jax.Array, dV: float) -> jax.Array:

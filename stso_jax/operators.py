@@ -6,11 +6,19 @@ batches) and returns a field of the same shape. Boundary values enter through on
 * Dirichlet, value ``g``: the ghost node *is* the boundary vertex, ``u_ghost = g``.
 * Neumann, outward normal derivative ``q`` on the cell face: ``u_ghost = u_edge + q dx``
   (``q = 0`` is the mirror, a zero-flux wall).
-* Periodic: the ghost is the node on the opposite side; ``values`` must be 0.
+* Periodic: the ghost is the node on the opposite side; ``values`` must be 0 on that axis.
 
-``values`` is a scalar (all sides), a ``(low, high)`` pair (1D), or one pair per axis.
-Operators are affine in ``u``: ``op(u) = op(u, values=0) + op(0, values)``; the first part is
-linear, which is what the implicit solvers factorise (:func:`dense_matrix`).
+Each axis uses its own boundary condition (``grid.boundaries``). ``values`` is a scalar (all
+sides), a ``(low, high)`` pair (1D), or one pair per axis. Operators are affine in ``u``:
+``op(u) = op(u, values=0) + op(0, values)``; the first part is linear, which is what the
+implicit solvers factorise (:func:`dense_matrix`). The fourth-order operators take no values:
+they are the homogeneous squares of the second difference (:func:`fourth_derivative`).
+
+Orders of accuracy (smooth ``u``, spacing ``h``): the central first and the second difference
+are second order, ``u_x + h^2 u_xxx / 6`` and ``u_xx + h^2 u_xxxx / 12``; the fourth difference
+is second order, ``u_xxxx + h^2 u_xxxxxx / 6``; on a periodic axis a Fourier mode
+``e^{i k x}`` is an exact eigenfunction of each, with eigenvalues ``i sin(k h) / h``,
+``-(4 / h^2) sin^2(k h / 2)`` and ``(16 / h^4) sin^4(k h / 2)``.
 """
 
 from __future__ import annotations
@@ -37,8 +45,11 @@ def boundary_pairs(grid: Grid, values: BoundaryValues = 0.0) -> tuple[tuple[floa
             f"boundary values must be a scalar, a (low, high) pair in 1D, or {grid.ndim} pairs; "
             f"got {values!r}"
         )
-    if grid.boundary == "periodic" and any(v != 0.0 for pair in pairs for v in pair):
-        raise ValueError(f"boundary values must be 0 on a periodic grid, got {values!r}")
+    for axis, periodic in enumerate(grid.periodic):
+        if periodic and any(v != 0.0 for v in pairs[axis]):
+            raise ValueError(
+                f"boundary values must be 0 on a periodic axis (axis {axis}), got {values!r}"
+            )
     return pairs
 
 
@@ -49,10 +60,11 @@ def pad(u: jax.Array, grid: Grid, axis: int, values: BoundaryValues = 0.0) -> ja
     first = jax.lax.index_in_dim(u, 0, axis, keepdims=True)
     last = jax.lax.index_in_dim(u, u.shape[axis] - 1, axis, keepdims=True)
     h = grid.spacing[axis]
-    if grid.boundary == "dirichlet":
+    kind = grid.boundaries[axis]
+    if kind == "dirichlet":
         ghost_low = jnp.full_like(first, low)
         ghost_high = jnp.full_like(last, high)
-    elif grid.boundary == "neumann":
+    elif kind == "neumann":
         ghost_low = first + low * h
         ghost_high = last + high * h
     else:
@@ -72,7 +84,8 @@ def second_derivative(
 
 
 def laplacian(u: jax.Array, grid: Grid, values: BoundaryValues = 0.0) -> jax.Array:
-    """Standard (3-point in 1D, 5-point in 2D) Laplacian, second order in the spacing."""
+    """Standard (3-point in 1D, 5-point in 2D, 7-point in 3D) Laplacian, second order in the
+    spacing."""
     return sum(second_derivative(u, grid, axis, values) for axis in range(grid.ndim))
 
 
@@ -100,6 +113,27 @@ def derivative(
     if scheme == "backward":
         return (u - left) / h
     return (right - u) / h
+
+
+def fourth_derivative(u: jax.Array, grid: Grid, axis: int = 0) -> jax.Array:
+    """``u_xxxx`` along ``axis``: the homogeneous second difference applied twice.
+
+    The ghost layers of both applications are those of ``values = 0``, which fixes two
+    conditions per end: periodic, the 5-point stencil
+    ``(u_{j-2} - 4 u_{j-1} + 6 u_j - 4 u_{j+1} + u_{j+2}) / h^4`` all round; Dirichlet,
+    ``u = 0`` and ``u_xx = 0`` (simple support); Neumann, ``u_x = 0`` and ``u_xxx = 0`` (zero
+    slope and zero flux of ``u_xx``, the walls of a Cahn–Hilliard fluid). Its matrix is the
+    square of :func:`second_difference_matrix`, so it is diagonal in the same basis (Fourier,
+    sine or cosine modes; :mod:`stso_jax.transforms`). Second order in the spacing.
+    """
+    return second_derivative(second_derivative(u, grid, axis), grid, axis)
+
+
+def biharmonic(u: jax.Array, grid: Grid) -> jax.Array:
+    """``Δ² u``: the homogeneous :func:`laplacian` applied twice (the conditions of
+    :func:`fourth_derivative` on every wall). On a Dirichlet grid it is
+    :func:`biharmonic_simply_supported`. Second order in the spacing."""
+    return laplacian(laplacian(u, grid), grid)
 
 
 def biharmonic_simply_supported(u: jax.Array, grid: Grid) -> jax.Array:
@@ -141,7 +175,7 @@ def _check_field(u: jax.Array, grid: Grid) -> None:
 
 def axis_grid(grid: Grid, axis: int) -> Grid:
     """The 1D grid along ``axis`` of ``grid`` (same node count, length and boundary)."""
-    return Grid((grid.shape[axis],), (grid.lengths[axis],), grid.boundary)
+    return Grid((grid.shape[axis],), (grid.lengths[axis],), grid.boundaries[axis])
 
 
 def second_difference_matrix(grid: Grid, axis: int = 0) -> np.ndarray:

@@ -10,7 +10,8 @@ Grid snap (paper §6.3, DESIGN.md §2). The system only sees positions on grid n
 ``x_p_new - x_p_old``, so ``optax.apply_updates`` keeps the design on the grid while ``v``
 accumulates sub-cell progress. ``mode="round"`` is the older rule the paper improves on,
 ``x_p <- snap(clip(x_p + update))`` (an update below half a cell never moves it);
-``mode="none"`` only clips to the node range.
+``mode="none"`` only clips to the node range. On a periodic axis "clip" wraps into ``[0, L)``
+instead (:meth:`~stso_jax.grid.Grid.clip`), so an actuator can travel round the domain.
 """
 
 from __future__ import annotations
@@ -42,12 +43,7 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
     """
     _checks.one_of("snap", mode, SNAP_MODES)
 
-    def clip(position):
-        return jnp.clip(
-            position,
-            jnp.asarray(grid.lower, position.dtype),
-            jnp.asarray(grid.upper, position.dtype),
-        )
+    clip = grid.clip  # to the node range; round a periodic axis
 
     def init_fn(params):
         if mode == "virtual":

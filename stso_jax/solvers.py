@@ -3,15 +3,40 @@
 A solver is built once, outside ``jit``, from the linear operator; calling it is a pure function
 of ``rhs`` (one state, shape ``state_shape``). The factorisations are computed in float64 and
 cast to the dtype of ``rhs`` when applied.
+
+Three solvers, by what ``A`` allows:
+
+* :class:`DenseImplicitSolver` — any ``A``: a precomputed inverse, ``2 N^2`` flops per step.
+* :class:`SeparableImplicitSolver` — a Kronecker sum of symmetric 1D matrices: an eigen-solve
+  per axis, ``4 N^{3/2}`` flops per step on a square grid.
+* :class:`SpectralImplicitSolver` — ``A`` diagonal in the grid's transform basis
+  (:class:`~stso_jax.transforms.SpectralBasis`: Fourier on periodic axes, sine on Dirichlet
+  axes, cosine on Neumann axes), e.g. any polynomial in the Laplacian with constant
+  coefficients: ``O(N log N)`` per step. :func:`diagonal_symbol` finds out numerically
+  whether an ``A`` is such an operator and reads off its eigenvalues.
+
+Which one an SPDE uses by default is decided by :func:`use_spectral` (measured crossovers).
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from stso_jax.grid import Grid
+from stso_jax.transforms import SpectralBasis
+
+# Smallest grids (nodes) on which a default solve is spectral rather than the dense inverse
+# (1D; in 2D and 3D a dense inverse of N^2 entries is never the faster one) or the separable
+# eigen-solve of the heat equation (2D, 3D); below, the older solves are as fast or faster.
+# Measured on the heat1d and heat2d updates (docs/benchmarks.md, "Implicit solves: scaling with
+# the grid").
+SPECTRAL_MIN_NODES_1D = 256
+SPECTRAL_MIN_NODES_SEPARABLE = 1024
 
 
 class DenseImplicitSolver:
@@ -151,3 +176,108 @@ def _symmetric_solve_bwd(solver, _, cotangent):
 
 
 _symmetric_solve.defvjp(_symmetric_solve_fwd, _symmetric_solve_bwd)
+
+
+def use_spectral(grid: Grid, instead_of: str = "dense") -> bool:
+    """Whether a default (``"auto"``) solve on ``grid`` is spectral, where the linear part
+    allows it, rather than ``instead_of``: ``"dense"`` (from :data:`SPECTRAL_MIN_NODES_1D` nodes
+    in 1D, always in 2D and 3D) or ``"separable"`` (from
+    :data:`SPECTRAL_MIN_NODES_SEPARABLE` nodes). Crossovers measured in docs/benchmarks.md."""
+    if instead_of == "separable":
+        return grid.size >= SPECTRAL_MIN_NODES_SEPARABLE
+    if instead_of != "dense":
+        raise ValueError(f"instead_of must be 'dense' or 'separable', got {instead_of!r}")
+    return grid.ndim > 1 or grid.size >= SPECTRAL_MIN_NODES_1D
+
+
+def diagonal_symbol(
+    linear_fn: Callable[[jax.Array], jax.Array],
+    basis: SpectralBasis,
+    state_shape: tuple[int, ...],
+    *,
+    rtol: float = 1e-9,
+) -> np.ndarray | None:
+    """The eigenvalues of ``linear_fn`` if it is diagonal in ``basis``, else None.
+
+    ``linear_fn`` maps one state ``(1, *grid.shape)`` to one state (a linear map). With a random
+    coefficient field ``c_1`` (entries of modulus in [1, 2], so none is near 0) the symbol is
+    read off as ``lambda = Q^T A Q c_1 / c_1``; it is accepted if a second, independent probe
+    ``c_2`` satisfies ``|Q^T A Q c_2 - lambda c_2| <= rtol max|lambda| max|c_2|``. An operator
+    that is not diagonal fails that almost surely; a diagonal one passes up to the float64
+    round-off of the transforms (~1e-15 relative). Evaluated eagerly in float64 (call it
+    outside ``jit``). Multi-channel states return None: the bases here act on one field.
+
+    Returns:
+        ``lambda``, float64 of ``basis.shape`` (the coefficients' layout), or None.
+    """
+    if tuple(state_shape) != (1, *basis.grid.shape):
+        return None
+    shape = (1, *basis.shape)  # coefficients of one state
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+
+        @jax.jit
+        def apply(c):  # both probes at once, compiled once
+            y = jax.vmap(linear_fn)(basis.inverse(c))
+            return basis.forward(jnp.asarray(y, jnp.float64))
+
+        probe = rng.uniform(1.0, 2.0, shape) * rng.choice([-1.0, 1.0], shape)
+        check = rng.standard_normal(shape)
+        images = np.asarray(apply(jnp.asarray(np.stack([probe, check]))), dtype=np.float64)
+        symbol = images[0] / probe
+        residual = np.abs(images[1] - symbol * check).max()
+    scale = max(np.abs(symbol).max() * np.abs(check).max(), np.finfo(np.float64).tiny)
+    if not np.all(np.isfinite(symbol)) or residual > rtol * scale:
+        return None
+    return symbol[0]
+
+
+class SpectralImplicitSolver:
+    """``(I - dt A)^{-1}`` for an ``A`` diagonal in a :class:`~stso_jax.transforms.
+    SpectralBasis` ``Q`` with eigenvalues ``lambda``: ``x = Q diag(1 / (1 - dt lambda)) Q^T
+    rhs``, one forward and one inverse transform per solve (``O(N log N)``).
+
+    The same pair of transforms gives modal coordinates ``c = Q^T x`` (:meth:`to_modal`) in
+    which the solve is the pointwise product with :attr:`modal_symbol`, as for
+    :class:`SeparableImplicitSolver` (the modal axes in the basis's ``axis_order``).
+
+    Args:
+        basis: the grid's transform basis.
+        symbol: ``lambda``, float of ``basis.shape`` (:func:`diagonal_symbol`, or e.g.
+            ``eps * basis.laplacian_symbol()``); real, so the solve is symmetric.
+        dt: time step (> 0).
+
+    Differentiable in forward and reverse mode (the transforms are FFTs, which JAX
+    differentiates).
+    """
+
+    def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
+        symbol = np.asarray(symbol, dtype=np.float64)
+        if symbol.shape != basis.shape:
+            raise ValueError(f"symbol must have shape {basis.shape}, got {symbol.shape}")
+        denominator = 1.0 - dt * symbol
+        if np.any(np.abs(denominator) < 1e-12):
+            raise ValueError(
+                f"dt must not be 1 / lambda for an eigenvalue lambda of the linear part "
+                f"(I - dt A is singular); got dt {dt}, largest lambda {symbol.max():.6g}"
+            )
+        self.basis = basis
+        self.symbol = symbol
+        self.modal_symbol = (1.0 / denominator)[None]
+
+    @property
+    def modal_shape(self) -> tuple[int, ...]:
+        """``(1, *basis.shape)``: modal coefficients of one state."""
+        return self.modal_symbol.shape
+
+    def to_modal(self, x: jax.Array) -> jax.Array:
+        """``c = Q^T x`` on the last ``grid.ndim`` axes (any leading axes)."""
+        return self.basis.forward(x)
+
+    def from_modal(self, c: jax.Array) -> jax.Array:
+        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`."""
+        return self.basis.inverse(c)
+
+    def __call__(self, rhs: jax.Array) -> jax.Array:
+        symbol = jnp.asarray(self.modal_symbol, dtype=rhs.dtype)
+        return self.from_modal(symbol * self.to_modal(rhs))

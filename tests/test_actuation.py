@@ -1,4 +1,5 @@
-"""Actuation: footprints, the Gram / projection identities behind N and P, validation."""
+"""Actuation: footprints (and their wrap on periodic axes), the Gram / projection identities
+behind N and P, validation."""
 
 import jax
 import jax.numpy as jnp
@@ -6,6 +7,8 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
+from stso_jax.actuation import footprint_offsets
+from stso_jax.grid import Grid3D
 
 
 def test_gaussian_footprint_peaks_at_the_actuator_with_its_width():
@@ -108,3 +111,67 @@ def test_initial_parameters_are_strongly_typed():
     act = stso.GaussianActuation(stso.Grid2D(6, 6), 3)
     params = act.init_params(jax.random.key(0))
     assert not any(jax.typeof(leaf).weak_type for leaf in jax.tree.leaves(params))
+
+
+@pytest.mark.parametrize("kind", [stso.GaussianActuation, stso.IndicatorActuation])
+def test_footprints_wrap_round_a_periodic_axis(kind):
+    """An actuator at x = 0 weighs x = dx and x = L - dx alike (minimum-image distance)."""
+    grid = stso.Grid1D(20, 2.0, "periodic")
+    act = kind(grid, 1, width=0.25)
+    m = np.asarray(act.footprints({"position": jnp.array([[0.0]]), "width": jnp.array([0.25])}))[0]
+    assert m[1] > 0.5 and m[1] == pytest.approx(m[-1], abs=1e-6)
+    np.testing.assert_allclose(m[1:], m[1:][::-1], atol=1e-6)  # symmetric about x = 0
+    if kind is stso.GaussianActuation:
+        # the weight at distance d (round the circle) is exp(-d^2 / 2 s^2)
+        d = np.minimum(grid.x, 2.0 - grid.x)
+        np.testing.assert_allclose(m, np.exp(-(d**2) / (2 * 0.25**2)), rtol=1e-5)
+    # on a wall the same actuator has no weight across the domain
+    wall = kind(stso.Grid1D(19, 2.0, "neumann"), 1, width=0.25)
+    near_wall = wall.footprints({"position": jnp.array([[0.05]]), "width": jnp.array([0.25])})
+    assert float(near_wall[0, -1]) < 1e-6
+
+
+@pytest.mark.parametrize("kind", [stso.GaussianActuation, stso.IndicatorActuation])
+def test_footprints_wrap_in_2d_and_3d_on_the_periodic_axes_only(kind):
+    grid = Grid3D(8, 8, 6, 1.0, 1.0, 1.0, ("periodic", "periodic", "dirichlet"))
+    act = kind(grid, 1, width=0.2)
+    corner = {"position": jnp.array([[0.0, 0.0, 0.5]]), "width": jnp.array([0.2])}
+    m = np.asarray(act.footprints(corner))[0]
+    k = 3  # the z node nearest 0.5 (z = 3 / 7)
+    assert m[1, 1, k] > 0
+    for i, j in ((-1, 1), (1, -1), (-1, -1)):
+        assert m[i, j, k] == pytest.approx(m[1, 1, k], abs=1e-6)
+    grid2 = stso.Grid2D(10, 10, 1.0, 1.0, "periodic")
+    m2 = np.asarray(
+        kind(grid2, 1, width=0.15).footprints(
+            {"position": jnp.array([[0.0, 0.5]]), "width": jnp.array([0.15])}
+        )
+    )[0]
+    np.testing.assert_allclose(m2[1], m2[-1], atol=1e-6)
+
+
+def test_both_footprint_kinds_share_one_offset_helper():
+    """The offsets are those of footprint_offsets, whose periodic components are in [-L/2, L/2]
+    and whose wall components are plain differences."""
+    grid = stso.Grid2D(6, 5, 1.2, 1.0, ("periodic", "neumann"))
+    position = jnp.array([[1.1, 0.3], [0.1, 0.9]])
+    offset = np.asarray(footprint_offsets(grid, position))
+    assert offset.shape == (2, 6, 5, 2)
+    assert np.all(np.abs(offset[..., 0]) <= 0.6 + 1e-6)
+    np.testing.assert_allclose(
+        offset[..., 1], grid.points[None, ..., 1] - [[[0.3]], [[0.9]]], atol=1e-6
+    )
+    width = jnp.array([0.2, 0.3])
+    gauss = stso.GaussianActuation(grid, 2).footprints({"position": position, "width": width})
+    box = stso.IndicatorActuation(grid, 2).footprints({"position": position, "width": width})
+    s = np.asarray(width)[:, None, None]
+    np.testing.assert_allclose(gauss, np.exp(-np.sum(offset**2, -1) / (2 * s**2)), rtol=1e-5)
+    np.testing.assert_array_equal(box, np.max(np.abs(offset), -1) <= s * (1 + 1e-6))
+
+
+def test_periodic_positions_initialise_and_check_round_the_domain():
+    grid = stso.Grid1D(16, 1.0, "periodic")
+    act = stso.GaussianActuation(grid, 200, init_low=0.0, init_high=1.0)
+    x = np.asarray(act.init_params(jax.random.key(0))["position"])
+    assert x.min() >= 0.0 and x.max() < 1.0
+    act.check_params({"position": jnp.full((200, 1), 0.99), "width": jnp.full((200,), 0.1)})

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
+from stso_jax.grid import Grid3D
 
 
 def test_dirichlet_nodes_are_interior_vertices():
@@ -44,5 +45,49 @@ def test_snap_goes_to_nearest_node_and_clamps_to_the_node_range():
     ],
 )
 def test_bad_grids_name_the_parameter(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        stso.Grid(**kwargs)
+
+
+def test_3d_grid_and_per_axis_boundaries():
+    grid = Grid3D(4, 3, 5, 2.0, 1.0, 1.0, ("periodic", "dirichlet", "neumann"))
+    assert grid.shape == (4, 3, 5) and grid.ndim == 3 and grid.size == 60
+    assert grid.boundaries == ("periodic", "dirichlet", "neumann")
+    assert grid.periodic == (True, False, False)
+    np.testing.assert_allclose(grid.spacing, [0.5, 0.25, 0.2])
+    assert grid.dV == pytest.approx(0.5 * 0.25 * 0.2)
+    np.testing.assert_allclose(grid.axes[0], [0.0, 0.5, 1.0, 1.5])
+    np.testing.assert_allclose(grid.axes[1], [0.25, 0.5, 0.75])
+    np.testing.assert_allclose(grid.axes[2], [0.1, 0.3, 0.5, 0.7, 0.9])
+    assert grid.points.shape == (4, 3, 5, 3)
+    # a tuple of equal entries is the one string (so grids compare and hash alike)
+    same = stso.Grid((4, 4), (1.0, 1.0), ("neumann", "neumann"))
+    assert same.boundary == "neumann" and same == stso.Grid2D(4, 4, boundary="neumann")
+
+
+def test_periodic_positions_wrap_snap_round_the_circle_and_take_minimum_images():
+    grid = stso.Grid2D(8, 9, 2.0, 1.0, ("periodic", "dirichlet"))  # x: 0, 0.25, ..., 1.75
+    position = jnp.array([[2.1, 0.5], [-0.1, 0.5], [1.95, 0.05], [0.5, 1.2]])
+    np.testing.assert_allclose(grid.wrap(position)[:, 0], [0.1, 1.9, 1.95, 0.5], atol=1e-6)
+    snapped = np.asarray(grid.snap(position))
+    np.testing.assert_allclose(snapped[:, 0], [0.0, 0.0, 0.0, 0.5], atol=1e-6)  # 1.9 is 0.1 from 0
+    np.testing.assert_allclose(snapped[:, 1], [0.5, 0.5, 0.1, 0.9], atol=1e-6)  # y clamps
+    clipped = np.asarray(grid.clip(position))
+    np.testing.assert_allclose(clipped[:, 1], [0.5, 0.5, 0.1, 0.9], atol=1e-6)
+    offset = grid.minimum_image(jnp.array([[1.9, 0.8], [-1.2, -0.8]]))
+    np.testing.assert_allclose(offset, [[-0.1, 0.8], [0.8, -0.8]], atol=1e-6)
+    inside = grid.contains(np.array([[1.99, 0.5], [2.0, 0.5], [2.1, 0.5], [1.0, 0.95]]))
+    np.testing.assert_array_equal(inside, [True, True, False, False])
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(shape=(2, 2, 2, 2), lengths=(1.0,) * 4), "1, 2 or 3 axes"),
+        (dict(shape=(8, 8), lengths=(1.0, 1.0), boundary=("periodic",)), "one per axis"),
+        (dict(shape=(8, 8), lengths=(1.0, 1.0), boundary=("periodic", "robin")), "boundary"),
+    ],
+)
+def test_bad_3d_and_per_axis_grids_name_the_parameter(kwargs, field):
     with pytest.raises(ValueError, match=field):
         stso.Grid(**kwargs)

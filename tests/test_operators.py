@@ -1,4 +1,5 @@
-"""Finite differences: exactness on low-order polynomials, boundary handling, spectra."""
+"""Finite differences: exactness on low-order polynomials, boundary handling, spectra, the
+order of accuracy on periodic grids, 3D and mixed boundaries."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +7,8 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
-from stso_jax.operators import second_difference_matrix
+from stso_jax.grid import Grid3D
+from stso_jax.operators import biharmonic, fourth_derivative, second_difference_matrix
 
 
 def test_laplacian_is_exact_on_quadratics_with_dirichlet_values():
@@ -86,3 +88,90 @@ def test_operators_reject_batched_fields_and_bad_values():
         stso.laplacian(jnp.zeros(8), stso.Grid1D(8, 1.0, "periodic"), values=1.0)
     with pytest.raises(ValueError, match="scheme"):
         stso.derivative(jnp.zeros(8), grid, scheme="upwind")
+
+
+def test_periodic_derivatives_converge_to_those_of_a_trigonometric_function_at_second_order():
+    """u = sin(2 pi x / L) + 0.5 cos(6 pi x / L) on [0, L) periodic; central differences of
+    first, second and fourth order have errors C h^2 + O(h^4), so halving h divides the max
+    error by 4: the observed order log2(e_h / e_{h/2}) is 2 within 0.05 at these resolutions
+    (the h^4 term is below 1 % of the h^2 term from n = 32 on)."""
+    with jax.enable_x64(True):
+        length = 3.0
+        a, b = 2 * np.pi / length, 6 * np.pi / length
+
+        def exact(x):
+            u = np.sin(a * x) + 0.5 * np.cos(b * x)
+            du = a * np.cos(a * x) - 0.5 * b * np.sin(b * x)
+            d2u = -(a**2) * np.sin(a * x) - 0.5 * b**2 * np.cos(b * x)
+            d4u = a**4 * np.sin(a * x) + 0.5 * b**4 * np.cos(b * x)
+            return u, du, d2u, d4u
+
+        errors = {"d1": [], "d2": [], "d4": []}
+        for n in (32, 64, 128):
+            grid = stso.Grid1D(n, length, "periodic")
+            u, du, d2u, d4u = exact(grid.x)
+            u = jnp.asarray(u)
+            errors["d1"].append(np.abs(stso.derivative(u, grid) - du).max())
+            errors["d2"].append(np.abs(stso.second_derivative(u, grid) - d2u).max())
+            errors["d4"].append(np.abs(fourth_derivative(u, grid) - d4u).max())
+        for name, e in errors.items():
+            orders = np.log2(np.array(e[:-1]) / np.array(e[1:]))
+            np.testing.assert_allclose(orders, 2.0, atol=0.05, err_msg=name)
+
+
+def test_periodic_operators_act_on_fourier_modes_by_their_symbols():
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(24, 2 * np.pi, "periodic")
+        h, k = grid.dx, 5
+        u = jnp.asarray(np.cos(k * grid.x))
+        np.testing.assert_allclose(
+            stso.derivative(u, grid), -np.sin(k * h) / h * np.sin(k * grid.x), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            fourth_derivative(u, grid), (16 / h**4) * np.sin(k * h / 2) ** 4 * u, atol=1e-9
+        )
+
+
+@pytest.mark.parametrize("boundary", ["dirichlet", "neumann", "periodic"])
+def test_fourth_derivative_is_the_square_of_the_second_difference(boundary):
+    grid = stso.Grid1D(10, 1.0, boundary)
+    d2 = second_difference_matrix(grid)
+    d4 = stso.dense_matrix(lambda u: fourth_derivative(u, grid), grid.shape)
+    np.testing.assert_allclose(d4, d2 @ d2, rtol=1e-12, atol=1e-9)
+    if boundary == "dirichlet":  # simple support: the existing biharmonic
+        simply = stso.dense_matrix(lambda u: stso.biharmonic_simply_supported(u, grid), (10,))
+        np.testing.assert_array_equal(
+            stso.dense_matrix(lambda u: biharmonic(u, grid), grid.shape), simply
+        )
+
+
+def test_biharmonic_on_a_periodic_2d_grid_of_a_fourier_mode():
+    with jax.enable_x64(True):
+        grid = stso.Grid2D(16, 12, 2.0, 1.5, "periodic")
+        hx, hy = grid.spacing
+        X, Y = grid.points[..., 0], grid.points[..., 1]
+        u = np.cos(2 * np.pi * 2 * X / 2.0) * np.sin(2 * np.pi * Y / 1.5)
+        lam = (4 / hx**2) * np.sin(2 * np.pi * 2 * hx / 4.0) ** 2 + (4 / hy**2) * np.sin(
+            2 * np.pi * hy / 3.0
+        ) ** 2
+        np.testing.assert_allclose(biharmonic(jnp.asarray(u), grid), lam**2 * u, atol=1e-8)
+
+
+def test_3d_and_mixed_boundaries_take_each_axis_its_own_ghosts():
+    with jax.enable_x64(True):
+        # periodic in x, Dirichlet in y, Neumann in z: a product of each axis's eigenmode
+        grid = Grid3D(8, 7, 6, 2.0, 1.0, 1.5, ("periodic", "dirichlet", "neumann"))
+        X, Y, Z = (grid.points[..., i] for i in range(3))
+        u = np.cos(2 * np.pi * X / 2.0) * np.sin(2 * np.pi * Y / 1.0) * np.cos(np.pi * Z / 1.5)
+        hx, hy, hz = grid.spacing
+        lam = (
+            (4 / hx**2) * np.sin(np.pi * hx / 2.0) ** 2
+            + (4 / hy**2) * np.sin(np.pi * hy / 1.0) ** 2
+            + (4 / hz**2) * np.sin(np.pi * hz / 3.0) ** 2
+        )
+        np.testing.assert_allclose(stso.laplacian(jnp.asarray(u), grid), -lam * u, atol=1e-9)
+        # boundary values are refused on the periodic axis only
+        values = ((0.0, 0.0), (1.0, 2.0), (0.5, -0.5))
+        stso.laplacian(jnp.zeros(grid.shape), grid, values=values)
+        with pytest.raises(ValueError, match="axis 0"):
+            stso.laplacian(jnp.zeros(grid.shape), grid, values=1.0)

@@ -45,6 +45,9 @@ class Heat1DConfig:
         init_low, init_high: initial positions uniform in ``[init_low a, init_high a]``.
         hidden: MLP hidden widths.
         use_time: give the policy ``t / T`` as an extra input.
+        solver: implicit solve, ``"auto"`` (the dense inverse below
+            :data:`~stso_jax.solvers.SPECTRAL_MIN_NODES_1D` nodes, the sine-transform solve
+            from there on; docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
     """
 
     n_points: int = 64
@@ -62,6 +65,7 @@ class Heat1DConfig:
     init_high: float = 0.6
     hidden: tuple[int, ...] = (64, 64)
     use_time: bool = False
+    solver: str = "auto"
 
     def __post_init__(self):
         _checks.positive_int("n_points", self.n_points, minimum=4)
@@ -88,13 +92,14 @@ class Heat1DConfig:
                 )
         for width in self.hidden:
             _checks.positive_int("hidden", width)
+        _checks.one_of("solver", self.solver, ("auto", "dense", "spectral"))
 
 
 def build(config: Heat1DConfig) -> Problem:
     """The heat1d :class:`~stso_jax.problem.Problem` for ``config``."""
     a = config.length
     grid = Grid1D(config.n_points, a, "dirichlet")
-    spde = HeatEquation(grid, config.dt, diffusivity=config.diffusivity)
+    spde = HeatEquation(grid, config.dt, diffusivity=config.diffusivity, solver=config.solver)
     regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
     cost = region_tracking_cost(grid, regions, kappa=config.kappa)
     actuation = GaussianActuation(

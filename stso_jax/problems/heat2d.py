@@ -5,8 +5,10 @@
 on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
 to ``T = 1``. The implicit solve is the separable eigen-solve of
 :class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
-inverse); rollouts step in its orthonormal eigenbasis (the modal coordinates of
-:mod:`stso_jax.rollout`), one change of basis per step. Cost
+inverse; on larger grids the sine-transform solve of
+:class:`~stso_jax.solvers.SpectralImplicitSolver`, see ``solver``); rollouts step in its
+orthonormal eigenbasis (the modal coordinates of :mod:`stso_jax.rollout`), one change of basis
+per step. Cost
 ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on the squares
 ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
 ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
@@ -97,8 +99,12 @@ class Heat2DConfig:
         features: channels of the CNN's two convolutions (each >= 1).
         strides: strides of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
-        solver: implicit solve, ``"separable"`` (eigen-solve per axis) or ``"dense"`` (the
-            ``(n^2, n^2)`` inverse; for benchmarks).
+        solver: implicit solve, ``"auto"`` (the separable solve below
+            :data:`~stso_jax.solvers.SPECTRAL_MIN_NODES_SEPARABLE` nodes, so at the default 25 x 25,
+            the spectral one from there on; docs/benchmarks.md), ``"separable"`` (eigen-solve
+            per axis), ``"spectral"`` (sine transforms, ``O(n^2 log n)``) or ``"dense"`` (the
+            ``(n^2, n^2)`` inverse; for benchmarks). Separable and spectral rollouts step in
+            modal coordinates.
         cnn_stencil: evaluate the CNN's convolutions as shifted-slice sums (``CNN(stencil=
             True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
@@ -125,7 +131,7 @@ class Heat2DConfig:
     features: tuple[int, int] = (2, 4)
     strides: tuple[int, int] = (2, 1)
     use_time: bool = False
-    solver: str = "separable"
+    solver: str = "auto"
     cnn_stencil: bool = True
 
     def __post_init__(self):
@@ -166,7 +172,7 @@ class Heat2DConfig:
         for stride in self.strides:
             _checks.positive_int("strides", stride)
         _checks.one_of("policy", self.policy, POLICIES)
-        _checks.one_of("solver", self.solver, ("separable", "dense"))
+        _checks.one_of("solver", self.solver, ("auto", "separable", "spectral", "dense"))
         if not isinstance(self.cnn_stencil, bool):
             raise ValueError(f"cnn_stencil must be true or false, got {self.cnn_stencil!r}")
 

@@ -13,12 +13,34 @@ Step kernels (one state, no batch axis; ``jax.vmap`` over rollouts):
 
 * ``"semi_implicit"`` Euler–Maruyama — stiff linear part implicit, nonlinear part explicit:
   ``X_{n+1} = (I - dt A)^{-1} [X_n + dt F(t_n, X_n) + G impulse_n]``;
-* ``"explicit"`` Euler–Maruyama: ``X_{n+1} = X_n + dt (A X_n + F(t_n, X_n)) + G impulse_n``,
+* ``"explicit"`` Euler–Maruyama: ``X_{n+1} = X_n + dt (A X_n + F(t_n, X_n)) + G impulse_n``;
+* ``"etd1"`` exponential Euler (exponential time differencing, Cox & Matthews 2002):
+  ``X_{n+1} = e^{hA} X_n + h phi_1(hA) F(t_n, X_n) + phi_1(hA) G impulse_n``, ``h = dt``;
+* ``"etdrk2"`` (Cox & Matthews' ETD2RK): the stage ``a = e^{hA} X_n + h phi_1(hA) F(t_n, X_n)``,
+  then ``X_{n+1} = a + h phi_2(hA) (F(t_n + h, a) - F(t_n, X_n)) + phi_1(hA) G impulse_n``,
 
-with ``impulse_n = dt Phi_n + rho^{-1/2} dW_n``. The step never sees ``rho``: the rollout forms
-the impulse, so one kernel serves controlled, uncontrolled and noise-free runs. Since the map
-from ``impulse_n`` to ``X_{n+1}`` is affine and injective, the Girsanov density of the discrete
-chain is exactly ``exp(-sqrt(rho) N - rho/2 P)`` (DESIGN.md §2).
+with ``impulse_n = dt Phi_n + rho^{-1/2} dW_n`` and ``phi_k`` as in :mod:`stso_jax.exponential`.
+The step never sees ``rho``: the rollout forms the impulse, so one kernel serves controlled,
+uncontrolled and noise-free runs. Since the map from ``impulse_n`` to ``X_{n+1}`` is affine and
+injective, the Girsanov density of the discrete chain is exactly
+``exp(-sqrt(rho) N - rho/2 P)`` (DESIGN.md §2).
+
+The exponential schemes keep that form by adding the impulse *outside* the nonlinear stages:
+the deterministic step is the ETD (or ETDRK2) step, and the impulse enters through the fixed,
+invertible ``phi_1(hA)`` (``phi_1(z) > 0`` for real ``z``). ``phi_1(hA) impulse`` is what the
+step gives a force held constant over the step — exactly how it integrates ``F`` — and, for the
+noise, ``phi_1(hA) dW_n`` is the conditional mean of the exact stochastic convolution
+``int_0^h e^{(h - s) A} dW(s)`` given its increment ``dW_n``: the best approximation of it by
+a multiple of ``dW_n``. Orders on a fixed grid: without noise ETD1 is first order in ``dt``,
+ETDRK2 second order (both exact for ``F = 0``); with additive noise both are strongly first
+order (the local error of the stochastic convolution is ``O(dt^{3/2})``), like
+Euler–Maruyama. In mode ``lambda`` the noise variance per step is ``dt phi_1(h lambda)^2``
+against the exact ``dt phi_1(2 h lambda)``: equal to first order for ``|h lambda| << 1``,
+smaller for stiff modes (``1 / (h lambda^2)`` against ``1 / (2 |lambda|)``), as for the
+semi-implicit step (``dt / (1 - h lambda)^2``). Use them where the linear part is stiff and
+diagonal in the grid's transform basis (:func:`~stso_jax.solvers.diagonal_symbol`; e.g.
+Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid): the propagator is then
+``O(N log N)`` per step; otherwise it is dense (:mod:`stso_jax.exponential`).
 """
 
 from __future__ import annotations
@@ -28,13 +50,24 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from stso_jax import _checks
+from stso_jax.exponential import DENSE_MAX_SIZE, DensePropagator, SpectralPropagator
 from stso_jax.grid import Grid
 from stso_jax.operators import dense_matrix
-from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver
+from stso_jax.solvers import (
+    DenseImplicitSolver,
+    SeparableImplicitSolver,
+    SpectralImplicitSolver,
+    diagonal_symbol,
+    use_spectral,
+)
+from stso_jax.transforms import SpectralBasis
 
-SCHEMES = ("semi_implicit", "explicit")
+SCHEMES = ("semi_implicit", "explicit", "etd1", "etdrk2")
+EXPONENTIAL_SCHEMES = ("etd1", "etdrk2")
+SOLVERS = ("auto", "dense", "spectral")
 
 
 class AbstractSPDE(abc.ABC):
@@ -48,7 +81,8 @@ class AbstractSPDE(abc.ABC):
     Args:
         grid: the spatial grid.
         dt: time step (> 0), in the units of the equation's time.
-        scheme: ``"semi_implicit"`` (default) or ``"explicit"``.
+        scheme: ``"semi_implicit"`` (default), ``"explicit"``, ``"etd1"`` or ``"etdrk2"``
+            (module docstring).
         n_channels: number of state channels (1 for a field, 2 for displacement + velocity).
         noise_channels: indices of the channels where control and noise enter (G).
         noise_gain: the constant in G (e.g. ``1 / rho_m`` for a force on a mass density).
@@ -89,6 +123,9 @@ class AbstractSPDE(abc.ABC):
                 f"(its stability limit on this grid), got {self.dt}"
             )
         self.implicit_solve = self.make_implicit_solver() if scheme == "semi_implicit" else None
+        self.exponential_propagator = (
+            self.make_propagator() if scheme in EXPONENTIAL_SCHEMES else None
+        )
 
     # -- what a subclass defines -------------------------------------------------------------
 
@@ -109,7 +146,7 @@ class AbstractSPDE(abc.ABC):
         return None
 
     @property
-    def modal_solver(self) -> SeparableImplicitSolver | None:
+    def modal_solver(self) -> SeparableImplicitSolver | SpectralImplicitSolver | None:
         """A solver whose orthonormal modal coordinates ``c = Q^T X`` make the whole step
         pointwise, ``c_{n+1} = s * (c_n + Q^T impulse_n)``, or None (the default).
 
@@ -119,10 +156,38 @@ class AbstractSPDE(abc.ABC):
         """
         return None
 
+    def linear_symbol(self) -> np.ndarray | None:
+        """The eigenvalues of :meth:`linear` if it is diagonal in the grid's transform basis
+        (:func:`~stso_jax.solvers.diagonal_symbol`), float64 of ``grid.shape``; else None."""
+        return diagonal_symbol(self.linear, SpectralBasis(self.grid), self.state_shape)
+
     def make_implicit_solver(self) -> Callable[[jax.Array], jax.Array]:
-        """Builds ``rhs -> (I - dt A)^{-1} rhs``; default: a dense inverse of ``A``'s matrix."""
+        """Builds ``rhs -> (I - dt A)^{-1} rhs``. Default: the spectral solve where ``A`` is
+        diagonal in the grid's transform basis and the grid is at least as large as
+        :func:`~stso_jax.solvers.use_spectral` asks, else a dense inverse of ``A``'s matrix."""
+        if use_spectral(self.grid):
+            symbol = self.linear_symbol()
+            if symbol is not None:
+                return SpectralImplicitSolver(SpectralBasis(self.grid), symbol, self.dt)
         matrix = dense_matrix(self.linear, self.state_shape)
         return DenseImplicitSolver(matrix, self.dt, self.state_shape)
+
+    def make_propagator(self) -> SpectralPropagator | DensePropagator:
+        """``e^{hA}``, ``phi_1(hA)``, ``phi_2(hA)`` for the exponential schemes: spectral where
+        ``A`` is diagonal in the grid's transform basis (any grid size), else dense (states of
+        at most 2048 values)."""
+        symbol = self.linear_symbol()
+        if symbol is not None:
+            return SpectralPropagator(SpectralBasis(self.grid), symbol, self.dt)
+        size = int(np.prod(self.state_shape))
+        if size > DENSE_MAX_SIZE:
+            raise ValueError(
+                f"scheme {self.scheme!r} needs a linear part diagonal in the grid's transform "
+                f"basis on a state of more than {DENSE_MAX_SIZE} values (got {size}): "
+                f"{type(self).__name__}.linear is not (stso_jax.solvers.diagonal_symbol)"
+            )
+        matrix = dense_matrix(self.linear, self.state_shape)
+        return DensePropagator(matrix, self.dt, self.state_shape)
 
     # -- shapes -----------------------------------------------------------------------------
 
@@ -168,8 +233,24 @@ class AbstractSPDE(abc.ABC):
             )
         if self.scheme == "explicit":
             return self.inject(x + self.dt * self.drift(t, x), impulse)
+        if self.scheme in EXPONENTIAL_SCHEMES:
+            return self._exponential_step(x, t, impulse)
         rhs = self.inject(x + self.dt * self.nonlinear(t, x), impulse)
         return self.implicit_solve(rhs)
+
+    def _exponential_step(self, x, t, impulse):
+        """ETD1 / ETDRK2 (module docstring), each vector taken to the propagator's basis once."""
+        p, h = self.exponential_propagator, self.dt
+        forcing = h * self.nonlinear(t, x)
+        kick = self.inject(jnp.zeros_like(x), impulse)  # G impulse
+        if self.scheme == "etd1":
+            c = p.apply("exp", p.to_basis(x)) + p.apply("phi1", p.to_basis(forcing + kick))
+            return p.from_basis(c)
+        c = p.apply("exp", p.to_basis(x)) + p.apply("phi1", p.to_basis(forcing))
+        stage = p.from_basis(c)
+        correction = h * self.nonlinear(t + h, stage) - forcing
+        c = c + p.apply("phi2", p.to_basis(correction)) + p.apply("phi1", p.to_basis(kick))
+        return p.from_basis(c)
 
 
 class SemilinearSPDE(AbstractSPDE):
@@ -177,9 +258,15 @@ class SemilinearSPDE(AbstractSPDE):
 
     Args:
         grid, dt, scheme, n_channels, noise_channels, noise_gain: as :class:`AbstractSPDE`.
-        linear: ``x -> A x`` (linear in ``x``), state shape in and out.
+        linear: ``x -> A x``, state shape in and out; must be linear in ``x`` (checked at
+            construction on random states in float64: a cubic or a constant term belongs in
+            ``nonlinear``).
         initial_state: ``key -> X_0``.
         nonlinear: ``(t, x) -> F(t, x)``; default 0.
+        solver: the implicit solve of ``"semi_implicit"``: ``"auto"`` (spectral where
+            ``linear`` is diagonal in the grid's transform basis and the grid is large enough,
+            :func:`~stso_jax.solvers.use_spectral`; else dense), ``"dense"``, or
+            ``"spectral"`` (a ValueError if ``linear`` is not diagonal in that basis).
 
     Example (Allen–Cahn, ``u_t = eps u_xx + u - u^3``, linear part ``eps u_xx + u`` implicit)::
 
@@ -204,7 +291,9 @@ class SemilinearSPDE(AbstractSPDE):
         n_channels: int = 1,
         noise_channels: tuple[int, ...] = (0,),
         noise_gain: float = 1.0,
+        solver: str = "auto",
     ):
+        self.solver = _checks.one_of("solver", solver, SOLVERS)
         for name, fn in (("linear", linear), ("initial_state", initial_state)):
             if not callable(fn):
                 raise ValueError(f"{name} must be a callable, got {type(fn).__name__}")
@@ -221,6 +310,7 @@ class SemilinearSPDE(AbstractSPDE):
         if nonlinear is not None:
             t0 = jax.ShapeDtypeStruct((), x0.dtype)
             _checks.shape("nonlinear(t, x)", jax.eval_shape(nonlinear, t0, x0).shape, state_shape)
+        check_linear(linear, state_shape)
         self._linear = linear
         self._nonlinear = nonlinear
         self._initial_state = initial_state
@@ -236,6 +326,21 @@ class SemilinearSPDE(AbstractSPDE):
     def linear(self, x):
         return self._linear(x)
 
+    def make_implicit_solver(self):
+        if self.solver == "auto":
+            return super().make_implicit_solver()
+        if self.solver == "dense":
+            matrix = dense_matrix(self.linear, self.state_shape)
+            return DenseImplicitSolver(matrix, self.dt, self.state_shape)
+        symbol = self.linear_symbol()
+        if symbol is None:
+            raise ValueError(
+                "solver='spectral' needs linear to be diagonal in the grid's transform basis "
+                "(constant-coefficient even-order differences on one channel; "
+                "stso_jax.solvers.diagonal_symbol); use solver='auto' or 'dense'"
+            )
+        return SpectralImplicitSolver(SpectralBasis(self.grid), symbol, self.dt)
+
     def nonlinear(self, t, x):
         if self._nonlinear is None:
             return jnp.zeros_like(x)
@@ -243,3 +348,27 @@ class SemilinearSPDE(AbstractSPDE):
 
     def initial_state(self, key):
         return self._initial_state(key)
+
+
+def check_linear(fn: Callable[[jax.Array], jax.Array], state_shape: tuple[int, ...]) -> None:
+    """Raise ``ValueError`` naming ``linear`` unless ``fn(a x + b y) = a fn(x) + b fn(y)`` for
+    random states ``x, y`` and scalars ``a, b`` (float64, relative tolerance 1e-9).
+
+    The implicit and exponential steps factorise ``A`` from its action on unit vectors; a map
+    that is not linear would be replaced, silently, by some linear map.
+    """
+    rng = np.random.default_rng(0)
+    x, y = rng.standard_normal((2, *state_shape))
+    a, b = 1.7, -0.6
+    with jax.enable_x64(True):
+        images = jax.jit(jax.vmap(fn))(jnp.asarray(np.stack([x, y, a * x + b * y])))
+        fx, fy, combined = np.asarray(images, dtype=np.float64)
+    expected = a * fx + b * fy
+    scale = max(np.abs(a * fx).max(), np.abs(b * fy).max(), np.finfo(np.float64).tiny)
+    error = np.abs(combined - expected).max()
+    if not np.isfinite(error) or error > 1e-9 * scale:
+        raise ValueError(
+            "linear must be a linear map of the state (linear(a x + b y) = a linear(x) + "
+            f"b linear(y)); on random states it is off by {error:.3g} (relative "
+            f"{error / scale:.3g}). Put nonlinear terms and constant forcing in nonlinear."
+        )

@@ -55,11 +55,15 @@ class BurgersEquation(AbstractSPDE):
         dt: time step (> 0), within the limits of the module docstring.
         viscosity: ``eps`` (> 0), in length^2 / time.
         boundary_values: Dirichlet values ``g`` (scalar or ``(left, right)``), Neumann fluxes,
-            or 0 on a periodic grid (see :mod:`stso_jax.operators`).
+            or 0 on a periodic grid (see :mod:`stso_jax.operators`). Default (None): ``g = 1``
+            at both ends on a Dirichlet grid (the paper's), zero flux on a Neumann grid, and
+            0 (no boundary) on a periodic one.
         max_speed: ``U`` (> 0), a bound on ``|h|`` used for the Péclet and time-step checks,
             in length / time; must be >= the largest ``|g|`` on a Dirichlet grid.
         initial: ``h_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``.
-        scheme: ``"semi_implicit"`` (diffusion implicit, advection explicit) or ``"explicit"``.
+        scheme: ``"semi_implicit"`` (diffusion implicit, advection explicit), ``"explicit"``,
+            ``"etd1"`` or ``"etdrk2"`` (diffusion exact, advection explicit;
+            :mod:`stso_jax.spde.base`).
     """
 
     def __init__(
@@ -68,7 +72,7 @@ class BurgersEquation(AbstractSPDE):
         dt: float,
         *,
         viscosity: float = 0.1,
-        boundary_values: BoundaryValues = 1.0,
+        boundary_values: BoundaryValues | None = None,
         max_speed: float = 3.0,
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
@@ -79,6 +83,8 @@ class BurgersEquation(AbstractSPDE):
             raise ValueError(f"BurgersEquation needs a 1D grid, got shape {grid.shape}")
         self.viscosity = float(_checks.positive("viscosity", viscosity))
         self.max_speed = float(_checks.positive("max_speed", max_speed))
+        if boundary_values is None:
+            boundary_values = 1.0 if grid.boundary == "dirichlet" else 0.0
         self.boundary_values = boundary_pairs(grid, boundary_values)
         if grid.boundary == "dirichlet":
             largest = max(abs(v) for v in self.boundary_values[0])

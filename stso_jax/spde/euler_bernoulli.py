@@ -18,6 +18,12 @@ Dirichlet second difference). ``A_0`` and ``I`` share the sine eigenvectors, so 
 
 with undamped angular frequency ``sqrt(lam_k)  ->  (k pi / a)^2``.
 
+On a periodic grid (a beam with periodic ends, e.g. one period of an infinitely long beam on
+supports repeating with period ``a``) ``A_0`` is the periodic
+:func:`~stso_jax.operators.fourth_derivative`, with eigenvalues
+``((4 / dx^2) sin^2(pi f dx / a))^2  ->  (2 pi f / a)^4`` for the Fourier modes of frequency
+``f``; the rigid modes ``f = 0`` (translation) are undamped by ``C_d``.
+
 Schemes (all advance the coupled ``(y, v)`` system as one linear map, precomputed in float64):
 
 * ``"semi_implicit"`` — backward Euler, ``X_{n+1} = (I - dt A)^{-1} (X_n + G impulse_n)``;
@@ -45,7 +51,11 @@ import scipy.linalg
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
-from stso_jax.operators import biharmonic_simply_supported
+from stso_jax.operators import (
+    biharmonic_simply_supported,
+    fourth_derivative,
+    second_difference_matrix,
+)
 from stso_jax.spde.base import AbstractSPDE
 
 BEAM_SCHEMES = ("semi_implicit", "exponential", "explicit")
@@ -67,7 +77,8 @@ class EulerBernoulliBeam(AbstractSPDE):
     """Simply supported stochastic Euler–Bernoulli beam, state ``(y, v)`` of shape ``(2, n)``.
 
     Args:
-        grid: 1D Dirichlet grid (interior vertices; the supports are the end vertices).
+        grid: 1D Dirichlet grid (interior vertices; the supports are the end vertices), or a
+            1D periodic grid (module docstring).
         dt: time step (> 0).
         kelvin_voigt: ``C_d >= 0``, Kelvin–Voigt (strain-rate) damping, in time units.
         viscous_damping: ``mu >= 0``, viscous damping rate, in 1 / time.
@@ -88,10 +99,11 @@ class EulerBernoulliBeam(AbstractSPDE):
     ):
         if not isinstance(grid, Grid):
             raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
-        if grid.ndim != 1 or grid.boundary != "dirichlet":
+        if grid.ndim != 1 or grid.boundary not in ("dirichlet", "periodic"):
             raise ValueError(
                 "EulerBernoulliBeam needs a 1D grid with boundary='dirichlet' (simply supported "
-                f"ends on the end vertices), got shape {grid.shape}, boundary {grid.boundary!r}"
+                "ends on the end vertices) or 'periodic', got shape "
+                f"{grid.shape}, boundary {grid.boundary!r}"
             )
         self.kelvin_voigt = float(_checks.non_negative("kelvin_voigt", kelvin_voigt))
         self.viscous_damping = float(_checks.non_negative("viscous_damping", viscous_damping))
@@ -99,7 +111,10 @@ class EulerBernoulliBeam(AbstractSPDE):
         # A_0 = L^2 as a NumPy matrix (no XLA compilation before the explicit-dt check); it is
         # the matrix of biharmonic_simply_supported, which linear() applies.
         n, dx = grid.shape[0], grid.dx
-        second = (np.eye(n, k=1) + np.eye(n, k=-1) - 2 * np.eye(n)) / dx**2
+        if grid.boundary == "dirichlet":
+            second = (np.eye(n, k=1) + np.eye(n, k=-1) - 2 * np.eye(n)) / dx**2
+        else:
+            second = second_difference_matrix(grid)
         self.stiffness_eigenvalues, self.modes = np.linalg.eigh(second @ second)
         if initial is not None and not callable(initial):
             initial = np.asarray(initial, dtype=np.float64)
@@ -113,7 +128,9 @@ class EulerBernoulliBeam(AbstractSPDE):
         self.scheme = scheme
 
     def stiffness(self, y: jax.Array) -> jax.Array:
-        """``A_0 y = y_xxxx`` with simply supported ends; ``y`` of grid shape."""
+        """``A_0 y = y_xxxx`` with simply supported (or periodic) ends; ``y`` of grid shape."""
+        if self.grid.boundary == "periodic":
+            return fourth_derivative(y, self.grid)
         return biharmonic_simply_supported(y, self.grid)
 
     def linear(self, x):

@@ -1,4 +1,4 @@
-"""The stochastic heat equation in 1D or 2D.
+"""The stochastic heat equation in 1D, 2D or 3D.
 
     dh = eps Δh dt + Phi dt + rho^{-1/2} dW,    h = g on the boundary (or zero flux, or periodic)
 
@@ -8,6 +8,14 @@ semi-implicitly (unconditionally stable) or explicitly (stable for
 On a Dirichlet grid the discrete eigenmodes are ``sin(k pi x_j / a)`` with eigenvalues
 ``-eps (4 / dx^2) sin^2(k pi dx / (2 a))`` per axis, so a mode is multiplied by
 ``1 / (1 + dt eps lambda_k)`` per semi-implicit step.
+
+Implicit solves (``solver``): a dense inverse, the separable eigen-solve per axis
+(:class:`~stso_jax.solvers.SeparableImplicitSolver`, ``4 N^{3/2}`` flops per step on a square
+grid) or the spectral solve (:class:`~stso_jax.solvers.SpectralImplicitSolver`: sine, cosine or
+Fourier transforms per axis, ``O(N log N)``). ``"auto"`` takes the spectral solve from the grid
+sizes of :func:`~stso_jax.solvers.use_spectral` on (where it is measured to be faster), the
+dense inverse in 1D and the separable solve in 2D and 3D below them. The separable and the
+spectral solve also give rollouts their modal coordinates (:attr:`HeatEquation.modal_solver`).
 """
 
 from __future__ import annotations
@@ -20,26 +28,42 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
-from stso_jax.operators import BoundaryValues, boundary_pairs, laplacian, second_difference_matrix
-from stso_jax.solvers import SeparableImplicitSolver
+from stso_jax.operators import (
+    BoundaryValues,
+    boundary_pairs,
+    dense_matrix,
+    laplacian,
+    second_difference_matrix,
+)
+from stso_jax.solvers import (
+    DenseImplicitSolver,
+    SeparableImplicitSolver,
+    SpectralImplicitSolver,
+    use_spectral,
+)
 from stso_jax.spde.base import AbstractSPDE
+from stso_jax.transforms import SpectralBasis
 
-SOLVERS = ("auto", "dense", "separable")
+SOLVERS = ("auto", "dense", "separable", "spectral")
 
 
 class HeatEquation(AbstractSPDE):
-    """Stochastic heat equation ``h_t = eps Δh + Phi + rho^{-1/2} dW/dt`` on a 1D or 2D grid.
+    """Stochastic heat equation ``h_t = eps Δh + Phi + rho^{-1/2} dW/dt`` on a 1D, 2D or 3D
+    grid.
 
     Args:
-        grid: 1D or 2D grid; its ``boundary`` picks Dirichlet, Neumann or periodic ends.
+        grid: 1D, 2D or 3D grid; its ``boundary`` picks Dirichlet, Neumann or periodic ends
+            (per axis if it is a tuple).
         dt: time step (> 0).
         diffusivity: ``eps`` (> 0), in length^2 / time.
         boundary_values: Dirichlet values or Neumann fluxes (see :mod:`stso_jax.operators`).
         initial: ``h_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``
             for a random initial condition.
-        scheme: ``"semi_implicit"`` or ``"explicit"``.
-        solver: ``"auto"`` (dense in 1D, separable eigen-solve in 2D), ``"dense"``,
-            ``"separable"``.
+        scheme: ``"semi_implicit"``, ``"explicit"``, ``"etd1"`` or ``"etdrk2"``
+            (:mod:`stso_jax.spde.base`; with ``F = 0`` the exponential schemes are exact in
+            the deterministic part).
+        solver: the implicit solve (module docstring): ``"auto"``, ``"dense"``,
+            ``"separable"`` or ``"spectral"``.
     """
 
     def __init__(
@@ -89,7 +113,7 @@ class HeatEquation(AbstractSPDE):
     def modal_solver(self):
         solve = self.implicit_solve
         if (
-            isinstance(solve, SeparableImplicitSolver)
+            isinstance(solve, SeparableImplicitSolver | SpectralImplicitSolver)
             and not np.any(self.boundary_forcing)
             and type(self).nonlinear is HeatEquation.nonlinear  # F = 0, not a subclass's term
         ):
@@ -97,9 +121,19 @@ class HeatEquation(AbstractSPDE):
         return None
 
     def make_implicit_solver(self):
-        use_separable = self.solver == "separable" or (self.solver == "auto" and self.grid.ndim > 1)
-        if not use_separable:
-            return super().make_implicit_solver()
+        kind = self.solver
+        if kind == "auto":
+            if self.grid.ndim == 1:
+                kind = "spectral" if use_spectral(self.grid, "dense") else "dense"
+            else:
+                kind = "spectral" if use_spectral(self.grid, "separable") else "separable"
+        if kind == "spectral":
+            basis = SpectralBasis(self.grid)
+            symbol = self.diffusivity * basis.laplacian_symbol()
+            return SpectralImplicitSolver(basis, symbol, self.dt)
+        if kind == "dense":
+            matrix = dense_matrix(self.linear, self.state_shape)
+            return DenseImplicitSolver(matrix, self.dt, self.state_shape)
         matrices = [
             self.diffusivity * second_difference_matrix(self.grid, axis)
             for axis in range(self.grid.ndim)

@@ -66,13 +66,15 @@ class NagumoEquation(AbstractSPDE):
     """Stochastic Nagumo equation ``h_t = eps h_xx + h (1-h)(h-alpha) + Phi + rho^{-1/2} dW/dt``.
 
     Args:
-        grid: 1D grid; the paper uses ``boundary="neumann"`` (zero flux).
+        grid: 1D grid of any boundary kind (the Laplacian takes no boundary values); the paper
+            uses ``boundary="neumann"`` (zero flux).
         dt: time step (> 0), ``<= 2 / reaction_lipschitz(alpha)``.
         diffusivity: ``eps`` (> 0), in length^2 / time.
         alpha: the middle zero of the cubic (a finite number); ``alpha < 1/2`` makes the
             ``h = 1`` phase invade.
         initial: ``h_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``.
-        scheme: ``"semi_implicit"`` (diffusion implicit, reaction explicit) or ``"explicit"``.
+        scheme: ``"semi_implicit"`` (diffusion implicit, reaction explicit), ``"explicit"``,
+            ``"etd1"`` or ``"etdrk2"`` (:mod:`stso_jax.spde.base`).
     """
 
     def __init__(

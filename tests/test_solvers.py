@@ -1,0 +1,183 @@
+"""Implicit solves: the spectral solve against the dense inverse, its VJP, and which solve an
+SPDE gets.
+
+The spectral solve ``Q diag(1 / (1 - dt lambda)) Q^T`` and the dense ``(I - dt A)^{-1}`` are the
+same matrix, so they agree to float64 round-off: ``cond(I - dt A)`` times ~1e-16 (here at most
+~1e2, so 1e-12 is a bound with a margin).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stso_jax as stso
+from stso_jax import problems
+from stso_jax.grid import Grid3D
+from stso_jax.operators import biharmonic, derivative, fourth_derivative
+from stso_jax.solvers import (
+    SPECTRAL_MIN_NODES_1D,
+    DenseImplicitSolver,
+    SeparableImplicitSolver,
+    SpectralImplicitSolver,
+    diagonal_symbol,
+)
+from stso_jax.transforms import SpectralBasis
+
+GRIDS = [
+    stso.Grid1D(9, 1.0, "dirichlet"),
+    stso.Grid1D(8, 2.0, "neumann"),
+    stso.Grid1D(10, 3.0, "periodic"),
+    stso.Grid2D(7, 6, 1.0, 1.5, "periodic"),
+    stso.Grid2D(6, 5, 1.0, 2.0, ("periodic", "dirichlet")),
+    Grid3D(4, 5, 3, 1.0, 0.7, 1.2, "dirichlet"),
+    Grid3D(4, 3, 5, 1.0, 1.0, 2.0, ("neumann", "periodic", "dirichlet")),
+]
+IDS = ["1d-dir", "1d-neu", "1d-per", "2d-per", "2d-mixed", "3d-dir", "3d-mixed"]
+
+
+def operator(grid):
+    """A constant-coefficient, even-order operator: diffusion minus hyper-diffusion plus growth
+    (a linearised Swift–Hohenberg / Kuramoto–Sivashinsky part)."""
+
+    def linear(x):
+        return (0.7 * stso.laplacian(x[0], grid) - 0.01 * biharmonic(x[0], grid) + 0.5 * x[0])[None]
+
+    return linear
+
+
+@pytest.mark.parametrize("method", ["fft", "matrix"])
+@pytest.mark.parametrize("grid", GRIDS, ids=IDS)
+def test_spectral_solve_equals_the_dense_inverse_and_so_does_its_vjp(grid, method):
+    with jax.enable_x64(True):
+        dt = 0.01
+        linear = operator(grid)
+        shape = (1, *grid.shape)
+        basis = SpectralBasis(grid, method)
+        symbol = diagonal_symbol(linear, basis, shape)
+        assert symbol is not None
+        fast = SpectralImplicitSolver(basis, symbol, dt)
+        matrix = stso.dense_matrix(linear, shape)
+        inverse = np.linalg.inv(np.eye(grid.size) - dt * matrix)
+        rng = np.random.default_rng(0)
+        rhs = jnp.asarray(rng.normal(size=shape))
+        cotangent = jnp.asarray(rng.normal(size=shape))
+
+        @jax.jit
+        def solve_and_differentiate(rhs, cotangent):
+            (pulled,) = jax.vjp(fast, rhs)[1](cotangent)
+            _, pushed = jax.jvp(fast, (rhs,), (cotangent,))
+            return fast(rhs), pulled, pushed
+
+        x, pulled, pushed = solve_and_differentiate(rhs, cotangent)
+        np.testing.assert_allclose(np.ravel(x), inverse @ np.ravel(rhs), atol=1e-12)
+        # reverse mode: the VJP is the transpose of the inverse applied to the cotangent
+        np.testing.assert_allclose(np.ravel(pulled), inverse.T @ np.ravel(cotangent), atol=1e-12)
+        # forward mode works too (no custom VJP in the way)
+        np.testing.assert_allclose(np.ravel(pushed), inverse @ np.ravel(cotangent), atol=1e-12)
+
+
+@pytest.mark.parametrize("grid", GRIDS, ids=IDS)
+def test_symbol_read_off_is_the_analytic_one(grid):
+    """For the Laplacian the symbol is sum_k -(4 / h_k^2) sin^2(theta_k) per mode."""
+    with jax.enable_x64(True):
+        basis = SpectralBasis(grid)
+        symbol = diagonal_symbol(
+            lambda x: stso.laplacian(x[0], grid)[None], basis, (1, *grid.shape)
+        )
+        expected = basis.laplacian_symbol()
+        np.testing.assert_allclose(
+            symbol, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max()
+        )
+
+
+def test_operators_that_are_not_diagonal_in_the_basis_are_detected():
+    grid = stso.Grid1D(16, 1.0, "periodic")
+    shape = (1, 16)
+    basis = SpectralBasis(grid)
+    coefficient = 1.0 + 0.5 * np.sin(2 * np.pi * grid.x)
+    cases = {
+        "advection (odd, not symmetric)": lambda x: derivative(x[0], grid)[None],
+        "variable diffusivity": lambda x: (coefficient * stso.laplacian(x[0], grid))[None],
+        "a spatially varying reaction": lambda x: (coefficient * x[0])[None],
+    }
+    for name, linear in cases.items():
+        assert diagonal_symbol(linear, basis, shape) is None, name
+    # the fourth derivative on every kind of wall is diagonal (the square of the second)
+    for boundary in ("dirichlet", "neumann", "periodic"):
+        wall = stso.Grid1D(12, 1.0, boundary)
+        d4 = diagonal_symbol(
+            lambda x, g=wall: fourth_derivative(x[0], g)[None], SpectralBasis(wall), (1, 12)
+        )
+        assert d4 is not None and np.all(d4 >= -1e-12 * d4.max())  # >= 0 up to round-off
+    # two channels: not for these bases
+    assert diagonal_symbol(lambda x: x, basis, (2, 16)) is None
+
+
+def test_the_default_solve_is_dense_on_small_1d_grids_and_spectral_on_large_ones():
+    def allen_cahn(n, boundary="periodic", **kwargs):
+        grid = stso.Grid1D(n, 10.0, boundary)
+        return stso.SemilinearSPDE(
+            grid,
+            0.01,
+            linear=lambda x: (stso.laplacian(x[0], grid) + x[0])[None],
+            nonlinear=lambda t, x: -(x**3),
+            initial_state=lambda key: jnp.zeros((1, n)),
+            **kwargs,
+        )
+
+    assert isinstance(allen_cahn(64).implicit_solve, DenseImplicitSolver)
+    assert isinstance(allen_cahn(SPECTRAL_MIN_NODES_1D).implicit_solve, SpectralImplicitSolver)
+    assert isinstance(allen_cahn(16, solver="spectral").implicit_solve, SpectralImplicitSolver)
+    assert isinstance(
+        allen_cahn(SPECTRAL_MIN_NODES_1D, solver="dense").implicit_solve, DenseImplicitSolver
+    )
+    with pytest.raises(ValueError, match="solver"):
+        allen_cahn(16, solver="separable")
+    # a linear part the basis does not diagonalise keeps the dense solve, or refuses "spectral"
+    grid = stso.Grid1D(SPECTRAL_MIN_NODES_1D, 1.0, "periodic")
+    advective = dict(
+        linear=lambda x: (stso.laplacian(x[0], grid) - derivative(x[0], grid))[None],
+        initial_state=lambda key: jnp.zeros((1, grid.size)),
+    )
+    spde = stso.SemilinearSPDE(grid, 1e-4, **advective)
+    assert isinstance(spde.implicit_solve, DenseImplicitSolver)
+    with pytest.raises(ValueError, match="diagonal"):
+        stso.SemilinearSPDE(grid, 1e-4, solver="spectral", **advective)
+    # in 2D a diagonal linear part is solved spectrally at any size (dense is N^2 there)
+    grid2 = stso.Grid2D(6, 6, 1.0, 1.0, "periodic")
+    spde2 = stso.SemilinearSPDE(
+        grid2,
+        0.01,
+        linear=lambda x: stso.laplacian(x[0], grid2)[None],
+        initial_state=lambda key: jnp.zeros((1, 6, 6)),
+    )
+    assert isinstance(spde2.implicit_solve, SpectralImplicitSolver)
+
+
+def test_documented_default_runs_keep_their_solves():
+    """heat1d (64 nodes) keeps the dense inverse, heat2d (25 x 25) the separable solve with
+    modal rollouts: their results stay bit-identical to those before the spectral solves."""
+    assert isinstance(problems.build("heat1d").spde.implicit_solve, DenseImplicitSolver)
+    heat2d = problems.build("heat2d").spde
+    assert isinstance(heat2d.implicit_solve, SeparableImplicitSolver)
+    assert heat2d.modal_solver is heat2d.implicit_solve
+    for name in ("burgers1d", "nagumo1d"):
+        assert isinstance(problems.build(name).spde.implicit_solve, DenseImplicitSolver)
+    from stso_jax.problems.heat1d import Heat1DConfig
+    from stso_jax.problems.heat2d import Heat2DConfig
+
+    big1d = problems.build("heat1d", Heat1DConfig(n_points=SPECTRAL_MIN_NODES_1D)).spde
+    assert isinstance(big1d.implicit_solve, SpectralImplicitSolver)
+    big2d = problems.build("heat2d", Heat2DConfig(n=32)).spde
+    assert isinstance(big2d.modal_solver, SpectralImplicitSolver)
+
+
+def test_singular_implicit_solve_is_refused():
+    grid = stso.Grid1D(8, 1.0, "periodic")
+    basis = SpectralBasis(grid)
+    symbol = np.full(basis.shape, 2.0)
+    with pytest.raises(ValueError, match="dt"):
+        SpectralImplicitSolver(basis, symbol, 0.5)
+    with pytest.raises(ValueError, match="symbol must have shape"):
+        SpectralImplicitSolver(basis, np.zeros(3), 0.1)
