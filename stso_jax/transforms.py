@@ -181,10 +181,19 @@ FFT_MIN_LENGTH = 512
 
 
 def transform_matrix(n: int, boundary: str) -> np.ndarray:
-    """The ``(n, n)`` float64 matrix ``M`` of an axis's transform: ``forward(x) = x @ M``
-    along the last axis; ``M`` is orthogonal, so the inverse is ``c @ M.T``."""
-    with jax.enable_x64(True):
-        return np.asarray(_FORWARD[boundary](jnp.eye(n, dtype=jnp.float64)), dtype=np.float64)
+    """The ``(n, n)`` float64 matrix ``M`` of an axis's transform, from the closed forms of the
+    module docstring: ``forward(x) = x @ M`` along the last axis (``M[j, p]`` is coefficient
+    ``p`` of the unit vector ``e_j``); ``M`` is orthogonal, so the inverse is ``c @ M.T``."""
+    j = np.arange(n)[:, None]
+    k = frequencies(n, boundary)[None, :]
+    if boundary == "dirichlet":
+        return math.sqrt(2.0 / (n + 1)) * np.sin(np.pi * (j + 1) * k / (n + 1))
+    if boundary == "neumann":
+        return _dct_weights(n) * np.cos(np.pi * k * (2 * j + 1) / (2 * n))
+    p = np.arange(n)[None, :]
+    scale = np.where((k == 0) | (2 * k == n), 1.0, math.sqrt(2.0)) / math.sqrt(n)
+    angle = 2 * np.pi * k * j / n
+    return scale * np.where(p <= n // 2, np.cos(angle), -np.sin(angle))
 
 
 class SpectralBasis:

@@ -123,3 +123,21 @@ def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     config = dataclasses.replace(Burgers1DConfig(), n_points=32, dt=0.01, hidden=(32, 32))
     controlled, uncontrolled = short_default_run("burgers1d", config, iterations=100)
     assert controlled <= 0.5 * uncontrolled, (controlled, uncontrolled)
+
+
+def test_on_a_periodic_grid_the_default_has_no_boundary_and_the_integral_is_kept():
+    """The default boundary values follow the grid (1 on Dirichlet ends, none on a periodic
+    grid); with no boundary fluxes the flux form keeps sum_j h_j dx to round-off, with any
+    scheme, while a sine travels and steepens."""
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(64, 2 * np.pi, "periodic")
+        h0 = 0.3 + np.sin(grid.x)
+        assert stso.BurgersEquation(stso.Grid1D(32), 0.005).boundary_values == ((1.0, 1.0),)
+        for scheme in ("semi_implicit", "etdrk2"):
+            spde = stso.BurgersEquation(
+                grid, 0.02, viscosity=0.1, max_speed=1.5, initial=h0, scheme=scheme
+            )
+            assert spde.boundary_values == ((0.0, 0.0),)
+            states = stso.integrate(spde, spde.initial_state(None), 100, save_every=50)
+            np.testing.assert_allclose(states.sum(axis=(1, 2)) * grid.dx, h0.sum() * grid.dx)
+            assert float(jnp.max(jnp.abs(states[-1] - states[0]))) > 0.1

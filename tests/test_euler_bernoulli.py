@@ -187,3 +187,20 @@ def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     config = dataclasses.replace(EB1DConfig(), hidden=(32, 32))
     controlled, uncontrolled = short_default_run("eb1d", config, iterations=150)
     assert controlled <= 0.5 * uncontrolled, (controlled, uncontrolled)
+
+
+def test_a_periodic_beam_has_the_fourier_modes_with_the_squared_second_difference_frequencies():
+    """On a periodic grid A_0 is the periodic fourth difference: the undamped frequencies are
+    (4 / dx^2) sin^2(pi f dx / a), each Fourier frequency f >= 1 a double pair +-i omega
+    (cosine and sine), f = 0 the rigid translation (omega = 0)."""
+    with jax.enable_x64(True):
+        grid = stso.Grid1D(16, 2.0, "periodic")
+        beam = stso.EulerBernoulliBeam(grid, 0.01)
+        eigenvalues = np.linalg.eigvals(stso.dense_matrix(beam.linear, beam.state_shape))
+        omega = np.sort(np.abs(eigenvalues.imag))
+        f = np.arange(9)
+        expected = (4 / grid.dx**2) * np.sin(np.pi * f * grid.dx / 2.0) ** 2
+        multiplicity = np.where((f == 0) | (f == 8), 2, 4)
+        np.testing.assert_allclose(omega, np.sort(np.repeat(expected, multiplicity)), atol=1e-6)
+    with pytest.raises(ValueError, match="dirichlet"):
+        stso.EulerBernoulliBeam(stso.Grid1D(8, 1.0, "neumann"), 0.01)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
+from stso_jax.grid import Grid3D
 
 
 def discrete_eigenvalue(grid, k, axis=0):
@@ -145,3 +146,50 @@ def test_semilinear_spde_checks_shapes_before_building():
         stso.HeatEquation(grid, 0.0)
     with pytest.raises(ValueError, match="dt"):
         stso.HeatEquation(grid, -1.0)
+
+
+@pytest.mark.parametrize("solver", ["separable", "spectral"])
+def test_3d_sine_mode_decays_by_the_amplification_factor(solver):
+    with jax.enable_x64(True):
+        grid = Grid3D(7, 6, 5, 1.0, 0.8, 1.2, "dirichlet")
+        eps, dt = 0.2, 0.01
+        spde = stso.HeatEquation(grid, dt, diffusivity=eps, solver=solver)
+        X, Y, Z = (grid.points[..., i] for i in range(3))
+        mode = np.sin(np.pi * X / 1.0) * np.sin(2 * np.pi * Y / 0.8) * np.sin(np.pi * Z / 1.2)
+        lam = sum(discrete_eigenvalue(grid, k, axis) for axis, k in enumerate((1, 2, 1)))
+        states = stso.integrate(spde, jnp.asarray(mode)[None], 5)
+        factor = 1 / (1 + dt * eps * lam)
+        expected = mode[None, None] * factor ** np.arange(6)[:, None, None, None, None]
+        np.testing.assert_allclose(states, expected, atol=1e-13)
+
+
+def test_3d_separable_and_spectral_solves_agree_and_a_3d_problem_rolls_out():
+    """The two solves are the same matrix on a mixed 3D grid (each equals the dense inverse:
+    tests/test_solvers.py); a 3D problem (Gaussian footprints, a region cost) rolls out."""
+    grid = Grid3D(5, 4, 3, 1.0, 1.0, 1.0, ("periodic", "neumann", "dirichlet"))
+    with jax.enable_x64(True):
+        rhs = jnp.asarray(np.random.default_rng(5).normal(size=(1, *grid.shape)))
+        separable, spectral = (
+            stso.HeatEquation(grid, 0.02, diffusivity=0.4, solver=s).implicit_solve
+            for s in ("separable", "spectral")
+        )
+        np.testing.assert_allclose(jax.jit(spectral)(rhs), jax.jit(separable)(rhs), atol=1e-12)
+    spde = stso.HeatEquation(grid, 0.02, diffusivity=0.4, solver="spectral")
+    region = ((0.0, 0.5), (0.0, 1.0), (0.2, 0.8))
+    cost = stso.region_tracking_cost(grid, [(region, 1.0)], kappa=5.0)
+    actuation = stso.GaussianActuation(grid, 2, gain=3.0, width=0.2)
+    problem = stso.Problem(spde, actuation, stso.MLP(2, hidden=(4,)), cost, horizon=0.1, rho=1.0)
+    traj = jax.jit(lambda d, k: stso.rollout(problem, d, k))(
+        problem.init_design(jax.random.key(0)), jax.random.key(1)
+    )
+    assert traj.controls.shape == (5, 2) and np.isfinite(float(traj.state_cost))
+    assert float(traj.energy_term) > 0
+
+
+def test_semilinear_spde_refuses_a_linear_part_that_is_not_linear():
+    grid = stso.Grid1D(8, 1.0, "periodic")
+    zero = lambda key: jnp.zeros((1, 8))  # noqa: E731
+    for bad in (lambda x: stso.laplacian(x[0], grid)[None] - x**3, lambda x: x + 1.0):
+        with pytest.raises(ValueError, match="linear must be a linear map"):
+            stso.SemilinearSPDE(grid, 0.01, linear=bad, initial_state=zero)
+    stso.SemilinearSPDE(grid, 0.01, linear=lambda x: 2.0 * x, initial_state=zero)

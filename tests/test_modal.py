@@ -18,6 +18,7 @@ from stso_jax import problems
 from stso_jax.noise import cylindrical_increment
 from stso_jax.problems.heat2d import Heat2DConfig
 from stso_jax.rollout import state_coordinates
+from stso_jax.solvers import SpectralImplicitSolver
 
 
 def non_square_heat_problem(boundary_values=0.0):
@@ -151,4 +152,44 @@ def test_modal_rollout_gradient_is_the_physical_chains(remat, score_function):
         got, want = jax.grad(modal)(design), jax.grad(physical)(design)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             assert np.all(np.isfinite(a))
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+
+
+def periodic_heat_problem():
+    """2D heat on a periodic x Dirichlet 8 x 6 grid with the spectral solve: modal rollouts in
+    the real-Fourier x sine basis; the actuators' footprints wrap in x."""
+    grid = stso.Grid2D(8, 6, 1.0, 0.7, ("periodic", "dirichlet"))
+    initial = np.random.default_rng(1).normal(size=grid.shape)
+    spde = stso.HeatEquation(grid, 0.02, diffusivity=0.3, initial=initial, solver="spectral")
+    cost = stso.region_tracking_cost(grid, [(((0.0, 0.4), (0.1, 0.4)), 1.0)], kappa=10.0)
+    actuation = stso.GaussianActuation(grid, 3, gain=2.0, width=0.15, init_low=0.0, init_high=1.0)
+    policy = stso.MLP(3, hidden=(6,))
+    return stso.Problem(spde, actuation, policy, cost, horizon=0.1, rho=4.0, name="modal-fft")
+
+
+def test_spectral_modal_rollout_and_its_gradient_are_the_physical_chains():
+    with jax.enable_x64(True):
+        problem = periodic_heat_problem()
+        solver = problem.spde.modal_solver
+        assert isinstance(solver, SpectralImplicitSolver)
+        assert state_coordinates(problem).noise_shape == (1, 6, 8)  # swapped, as separable's
+        design = problem.init_design(jax.random.key(0))
+        key = jax.random.key(3)
+        traj = stso.rollout(problem, design, key, save_every=1)
+        states, j, noise, energy, _ = physical_chain(problem, design, key)
+        np.testing.assert_allclose(traj.states, states, rtol=1e-11, atol=1e-13)
+        np.testing.assert_allclose(traj.state_cost, j, rtol=1e-11)
+        np.testing.assert_allclose(traj.noise_term, noise, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(traj.energy_term, energy, rtol=1e-11, atol=1e-15)
+
+        def modal(d):
+            t = stso.rollout(problem, d, key, remat=True)
+            return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
+
+        def physical(d):
+            _, j, noise, energy, _ = physical_chain(problem, d, key)
+            return j + 0.5 * energy + 0.3 * noise
+
+        got, want = jax.grad(modal)(design), jax.grad(physical)(design)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())

@@ -61,9 +61,14 @@ def test_real_fourier_transform_is_the_orthonormal_cosine_sine_basis(n):
 @pytest.mark.parametrize("boundary", ["dirichlet", "neumann", "periodic"])
 @pytest.mark.parametrize("n", [3, 8, 9])
 def test_each_transform_diagonalises_its_second_difference(boundary, n):
+    """transform_matrix is written from the closed forms (sin / cos), independently of the
+    FFT code: the two agree, and the matrix is the eigenbasis of the second difference."""
     grid = stso.Grid1D(n, 1.3, boundary)
     matrix = transform_matrix(n, boundary)
     np.testing.assert_allclose(matrix.T @ matrix, np.eye(n), atol=1e-13)
+    forward = {"dirichlet": dst1, "neumann": dct2, "periodic": rdft}[boundary]
+    with jax.enable_x64(True):
+        np.testing.assert_allclose(forward(jnp.eye(n)), matrix, atol=1e-13)
     d2 = second_difference_matrix(grid)
     symbol = second_difference_symbol(n, grid.dx, boundary)
     np.testing.assert_allclose(
