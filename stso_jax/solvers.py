@@ -12,7 +12,8 @@ Three solvers, by what ``A`` allows:
 * :class:`SpectralImplicitSolver` — ``A`` diagonal in the grid's transform basis
   (:class:`~stso_jax.transforms.SpectralBasis`: Fourier on periodic axes, sine on Dirichlet
   axes, cosine on Neumann axes), e.g. any polynomial in the Laplacian with constant
-  coefficients: ``O(N log N)`` per step. :func:`diagonal_symbol` finds out numerically
+  coefficients: ``O(N log N)`` per step where the axes are long enough for their FFTs, the
+  separable solve's GEMMs on shorter ones. :func:`diagonal_symbol` finds out numerically
   whether an ``A`` is such an operator and reads off its eigenvalues.
 
 Which one an SPDE uses by default is decided by :func:`use_spectral` (measured crossovers).
@@ -28,15 +29,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax.grid import Grid
-from stso_jax.transforms import SpectralBasis
+from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis
 
-# Smallest grids (nodes) on which a default solve is spectral rather than the dense inverse
-# (1D; in 2D and 3D a dense inverse of N^2 entries is never the faster one) or the separable
-# eigen-solve of the heat equation (2D, 3D); below, the older solves are as fast or faster.
-# Measured on the heat1d and heat2d updates (docs/benchmarks.md, "Implicit solves: scaling with
-# the grid").
-SPECTRAL_MIN_NODES_1D = 256
-SPECTRAL_MIN_NODES_SEPARABLE = 1024
+# Smallest 1D grid (nodes) on which a default solve is spectral rather than the dense inverse
+# (in 2D and 3D a dense inverse of N^2 entries is never the faster one). Below it the
+# transforms are matrix products (transforms.FFT_MIN_LENGTH) and a spectral solve costs two of
+# them against the dense solve's one. Measured on the heat1d update, dense against spectral:
+# 212 / 265 ms at 256 nodes, 1297 / 459 ms at 512 (docs/benchmarks.md, "Implicit solves:
+# scaling with the grid").
+SPECTRAL_MIN_NODES_1D = 512
 
 
 class DenseImplicitSolver:
@@ -180,11 +181,17 @@ _symmetric_solve.defvjp(_symmetric_solve_fwd, _symmetric_solve_bwd)
 
 def use_spectral(grid: Grid, instead_of: str = "dense") -> bool:
     """Whether a default (``"auto"``) solve on ``grid`` is spectral, where the linear part
-    allows it, rather than ``instead_of``: ``"dense"`` (from :data:`SPECTRAL_MIN_NODES_1D` nodes
-    in 1D, always in 2D and 3D) or ``"separable"`` (from
-    :data:`SPECTRAL_MIN_NODES_SEPARABLE` nodes). Crossovers measured in docs/benchmarks.md."""
+    allows it, rather than ``instead_of``:
+
+    * ``"dense"``: from :data:`SPECTRAL_MIN_NODES_1D` nodes in 1D, always in 2D and 3D;
+    * ``"separable"``: where an axis has at least :data:`~stso_jax.transforms.FFT_MIN_LENGTH`
+      nodes. On shorter axes the spectral basis applies its transforms as matrix products,
+      the same GEMMs as the separable eigen-solve (measured equal within the noise on the
+      heat2d update at 25 x 25 to 128 x 128; docs/benchmarks.md), so the separable solve is
+      kept there.
+    """
     if instead_of == "separable":
-        return grid.size >= SPECTRAL_MIN_NODES_SEPARABLE
+        return max(grid.shape) >= FFT_MIN_LENGTH
     if instead_of != "dense":
         raise ValueError(f"instead_of must be 'dense' or 'separable', got {instead_of!r}")
     return grid.ndim > 1 or grid.size >= SPECTRAL_MIN_NODES_1D

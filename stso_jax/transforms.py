@@ -168,8 +168,9 @@ def second_difference_symbol(n: int, spacing: float, boundary: str) -> np.ndarra
     return -(4.0 / spacing**2) * np.sin(angle) ** 2
 
 
-_FORWARD = {"dirichlet": dst1, "neumann": dct2, "periodic": rdft}
-_INVERSE = {"dirichlet": dst1, "neumann": idct2, "periodic": irdft}
+# each boundary kind's transform and its inverse, by FFT
+FORWARD = {"dirichlet": dst1, "neumann": dct2, "periodic": rdft}
+INVERSE = {"dirichlet": dst1, "neumann": idct2, "periodic": irdft}
 
 METHODS = ("auto", "fft", "matrix")
 # Shortest axis on which method="auto" applies a transform by its FFT rather than by its
@@ -251,7 +252,7 @@ class SpectralBasis:
         if self.axis_methods[k] == "matrix":
             matrix = self.matrices[k].T if inverse else self.matrices[k]
             return x @ jnp.asarray(matrix, dtype=x.dtype)
-        table = _INVERSE if inverse else _FORWARD
+        table = INVERSE if inverse else FORWARD
         return table[self.grid.boundaries[k]](x, -1)
 
     def forward(self, x: jax.Array) -> jax.Array:

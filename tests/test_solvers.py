@@ -22,7 +22,7 @@ from stso_jax.solvers import (
     SpectralImplicitSolver,
     diagonal_symbol,
 )
-from stso_jax.transforms import SpectralBasis
+from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis
 
 GRIDS = [
     stso.Grid1D(9, 1.0, "dirichlet"),
@@ -169,8 +169,13 @@ def test_documented_default_runs_keep_their_solves():
 
     big1d = problems.build("heat1d", Heat1DConfig(n_points=SPECTRAL_MIN_NODES_1D)).spde
     assert isinstance(big1d.implicit_solve, SpectralImplicitSolver)
-    big2d = problems.build("heat2d", Heat2DConfig(n=32)).spde
-    assert isinstance(big2d.modal_solver, SpectralImplicitSolver)
+    # in 2D the spectral solve replaces the separable one where an axis takes FFTs
+    assert isinstance(
+        problems.build("heat2d", Heat2DConfig(n=64)).spde.modal_solver, SeparableImplicitSolver
+    )
+    long_axis = stso.HeatEquation(stso.Grid2D(FFT_MIN_LENGTH, 8), 0.01)
+    assert isinstance(long_axis.modal_solver, SpectralImplicitSolver)
+    assert long_axis.modal_solver.basis.axis_methods == ("fft", "matrix")
 
 
 def test_singular_implicit_solve_is_refused():

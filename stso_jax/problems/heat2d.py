@@ -5,7 +5,7 @@
 on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
 to ``T = 1``. The implicit solve is the separable eigen-solve of
 :class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
-inverse; on larger grids the sine-transform solve of
+inverse; on grids of 512 x 512 and more the FFT sine-transform solve of
 :class:`~stso_jax.solvers.SpectralImplicitSolver`, see ``solver``); rollouts step in its
 orthonormal eigenbasis (the modal coordinates of :mod:`stso_jax.rollout`), one change of basis
 per step. Cost
@@ -99,10 +99,11 @@ class Heat2DConfig:
         features: channels of the CNN's two convolutions (each >= 1).
         strides: strides of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
-        solver: implicit solve, ``"auto"`` (the separable solve below
-            :data:`~stso_jax.solvers.SPECTRAL_MIN_NODES_SEPARABLE` nodes, so at the default 25 x 25,
-            the spectral one from there on; docs/benchmarks.md), ``"separable"`` (eigen-solve
-            per axis), ``"spectral"`` (sine transforms, ``O(n^2 log n)``) or ``"dense"`` (the
+        solver: implicit solve, ``"auto"`` (the separable solve, and from
+            ``n >=`` :data:`~stso_jax.transforms.FFT_MIN_LENGTH` the spectral one, whose
+            sine transforms are FFTs there; :func:`~stso_jax.solvers.use_spectral`),
+            ``"separable"`` (eigen-solve per axis), ``"spectral"`` (sine transforms; below
+            that size the same GEMMs as ``"separable"``) or ``"dense"`` (the
             ``(n^2, n^2)`` inverse; for benchmarks). Separable and spectral rollouts step in
             modal coordinates.
         cnn_stencil: evaluate the CNN's convolutions as shifted-slice sums (``CNN(stencil=

@@ -158,7 +158,8 @@ class AbstractSPDE(abc.ABC):
 
     def linear_symbol(self) -> np.ndarray | None:
         """The eigenvalues of :meth:`linear` if it is diagonal in the grid's transform basis
-        (:func:`~stso_jax.solvers.diagonal_symbol`), float64 of ``grid.shape``; else None."""
+        (:func:`~stso_jax.solvers.diagonal_symbol`), float64 in the basis's coefficient layout
+        (``SpectralBasis(grid).shape``); else None."""
         return diagonal_symbol(self.linear, SpectralBasis(self.grid), self.state_shape)
 
     def make_implicit_solver(self) -> Callable[[jax.Array], jax.Array]:
