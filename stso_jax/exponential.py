@@ -9,8 +9,9 @@ forcing ``f``, ``h phi_2(hA) g`` that of a forcing growing linearly by ``g`` ove
 
 * :class:`SpectralPropagator` — ``A`` diagonal in the grid's transform basis
   (:func:`~stso_jax.solvers.diagonal_symbol`): the functions are pointwise in coefficient
-  space, ``O(N log N)`` per application; the scalar ``phi_k`` are evaluated by their Taylor
-  series near 0, where the closed forms cancel.
+  space, one transform each way per vector (FFTs, ``O(N log N)``, on long axes; see
+  :class:`~stso_jax.transforms.SpectralBasis`); the scalar ``phi_k`` are evaluated by their
+  Taylor series near 0, where the closed forms cancel.
 * :class:`DensePropagator` — any ``A``: the three ``N x N`` matrices, read off one matrix
   exponential of the block matrix ``[[hA, I, 0], [0, 0, I], [0, 0, 0]]`` (its first block row
   is ``[e^{hA}, phi_1(hA), phi_2(hA)]``), ``2 N^2`` flops per application; for small states.

@@ -31,13 +31,19 @@ import numpy as np
 from stso_jax.grid import Grid
 from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis
 
-# Smallest 1D grid (nodes) on which a default solve is spectral rather than the dense inverse
-# (in 2D and 3D a dense inverse of N^2 entries is never the faster one). Below it the
-# transforms are matrix products (transforms.FFT_MIN_LENGTH) and a spectral solve costs two of
-# them against the dense solve's one. Measured on the heat1d update, dense against spectral:
-# 212 / 265 ms at 256 nodes, 1297 / 459 ms at 512 (docs/benchmarks.md, "Implicit solves:
-# scaling with the grid").
+# Smallest 1D grids (nodes) on which a default solve is spectral rather than the dense inverse
+# (in 2D and 3D a dense inverse of N^2 entries is never the faster one). Measured on the
+# 2-core x86_64 CPU (docs/benchmarks.md, "Implicit solves: scaling with the grid"):
+# * a step with the solve (F != 0): two transforms against one matrix product; the sine
+#   transform pair by FFT against the product, 100 rows: 1.05 / 0.28 ms at n = 256 (below
+#   FFT_MIN_LENGTH the transforms are products too), 0.97 / 0.74 ms at 512, 1.7 / 2.9 ms at
+#   1024, 17 / 74 ms at 4096 (benchmarks/bench_transforms.py);
+# * a modal rollout (the heat equation: one transform per step, no solve), the heat1d update
+#   timed alternately, spectral / dense: 0.93 at 64 nodes, 0.86 at 128, 0.80 at 256, 0.49 at
+#   512, 0.31 at 1024, 0.12 at 4096 (benchmarks/compare_update.py). 64 nodes, heat1d's
+#   default, keeps its dense inverse (and so its results, bit for bit).
 SPECTRAL_MIN_NODES_1D = 512
+MODAL_SPECTRAL_MIN_NODES_1D = 128
 
 
 class DenseImplicitSolver:
@@ -179,22 +185,25 @@ def _symmetric_solve_bwd(solver, _, cotangent):
 _symmetric_solve.defvjp(_symmetric_solve_fwd, _symmetric_solve_bwd)
 
 
-def use_spectral(grid: Grid, instead_of: str = "dense") -> bool:
+def use_spectral(grid: Grid, instead_of: str = "dense", *, modal: bool = False) -> bool:
     """Whether a default (``"auto"``) solve on ``grid`` is spectral, where the linear part
     allows it, rather than ``instead_of``:
 
-    * ``"dense"``: from :data:`SPECTRAL_MIN_NODES_1D` nodes in 1D, always in 2D and 3D;
+    * ``"dense"``: in 2D and 3D always; in 1D from :data:`SPECTRAL_MIN_NODES_1D` nodes, or
+      from :data:`MODAL_SPECTRAL_MIN_NODES_1D` if the rollout steps in the spectral basis
+      (``modal``);
     * ``"separable"``: where an axis has at least :data:`~stso_jax.transforms.FFT_MIN_LENGTH`
       nodes. On shorter axes the spectral basis applies its transforms as matrix products,
-      the same GEMMs as the separable eigen-solve (measured equal within the noise on the
-      heat2d update at 25 x 25 to 128 x 128; docs/benchmarks.md), so the separable solve is
-      kept there.
+      the same GEMMs as the separable eigen-solve (the heat2d update, timed alternately,
+      spectral / separable: 0.97 at 25 x 25 and 64 x 64, 1.04 at 128 x 128), so the
+      separable solve is kept there.
     """
     if instead_of == "separable":
         return max(grid.shape) >= FFT_MIN_LENGTH
     if instead_of != "dense":
         raise ValueError(f"instead_of must be 'dense' or 'separable', got {instead_of!r}")
-    return grid.ndim > 1 or grid.size >= SPECTRAL_MIN_NODES_1D
+    minimum = MODAL_SPECTRAL_MIN_NODES_1D if modal else SPECTRAL_MIN_NODES_1D
+    return grid.ndim > 1 or grid.size >= minimum
 
 
 def diagonal_symbol(
@@ -242,7 +251,8 @@ def diagonal_symbol(
 class SpectralImplicitSolver:
     """``(I - dt A)^{-1}`` for an ``A`` diagonal in a :class:`~stso_jax.transforms.
     SpectralBasis` ``Q`` with eigenvalues ``lambda``: ``x = Q diag(1 / (1 - dt lambda)) Q^T
-    rhs``, one forward and one inverse transform per solve (``O(N log N)``).
+    rhs``, one forward and one inverse transform per solve (``O(N log N)`` where the axes take
+    FFTs, :data:`~stso_jax.transforms.FFT_MIN_LENGTH`).
 
     The same pair of transforms gives modal coordinates ``c = Q^T x`` (:meth:`to_modal`) in
     which the solve is the pointwise product with :attr:`modal_symbol`, as for

@@ -174,10 +174,11 @@ INVERSE = {"dirichlet": dst1, "neumann": idct2, "periodic": irdft}
 
 METHODS = ("auto", "fft", "matrix")
 # Shortest axis on which method="auto" applies a transform by its FFT rather than by its
-# n x n matrix. Measured on the 2-core x86_64 CPU (XLA:CPU, float32, 100 rows): the sine
-# transform by FFT against the matrix product, 0.32 against 0.22 ms at n = 128, 1.12 against
-# 0.49 ms at n = 256 (an FFT of length 2 * 257), 0.70 against 1.88 ms at n = 512 and 8.6
-# against 165 ms at n = 4096 (docs/benchmarks.md).
+# n x n matrix. Measured on the 2-core x86_64 CPU (XLA:CPU, float32; the sine transform,
+# forward, FFT against matrix; benchmarks/bench_transforms.py, docs/benchmarks.md): on 100
+# rows 0.16 / 0.12 ms at n = 128, 0.53 / 0.28 at 256 (an FFT of length 2 * 257), 0.50 / 0.74
+# at 512, 7.6 / 74 at 4096; on 3200 rows (a 2D field's) 2.4 / 1.4 at 128, 11.8 / 4.9 at 256,
+# 14.9 / 31.4 at 512.
 FFT_MIN_LENGTH = 512
 
 

@@ -124,8 +124,11 @@ def exponax_final(stepper, u0, n_steps):
 EQUATIONS = ["heat", "burgers", "ks", "allen_cahn", "fisher_kpp"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", EQUATIONS)
 def test_observed_order_in_dt_against_exponax_on_our_semi_discrete_system(name):
+    """Slow (~5 s each): six of our integrations (three schemes, two steps) and exponax's, each
+    compiled."""
     with jax.enable_x64(True):
         grid, linear, nonlinear, u0, make = equation(name, 32)
         reference = exponax_final(make(32, T / 640, fd=True), u0, 640)

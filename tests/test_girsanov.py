@@ -77,11 +77,13 @@ def periodic_problem(scheme, rho):
     return stso.Problem(spde, actuation, policy, cost, horizon=0.5, rho=rho, name="ring")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scheme", ["semi_implicit", "etd1", "etdrk2"])
 def test_discrete_girsanov_identity_on_a_periodic_grid(scheme):
     """The same identity and power check on a periodic grid: the spectral solve and the
     exponential steps keep the impulse-to-state map affine and injective, so the density is
-    still exp(-sqrt(rho) N - rho/2 P) (4 Monte Carlo standard errors, 20000 paths)."""
+    still exp(-sqrt(rho) N - rho/2 P) (4 Monte Carlo standard errors, 20000 paths). Slow
+    (~5 s each): two batches of 20000 rollouts, as the test above."""
     with jax.enable_x64(True):
         rho = 2.0
         problem = periodic_problem(scheme, rho)

@@ -163,9 +163,11 @@ def test_3d_sine_mode_decays_by_the_amplification_factor(solver):
         np.testing.assert_allclose(states, expected, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_3d_separable_and_spectral_solves_agree_and_a_3d_problem_rolls_out():
     """The two solves are the same matrix on a mixed 3D grid (each equals the dense inverse:
-    tests/test_solvers.py); a 3D problem (Gaussian footprints, a region cost) rolls out."""
+    tests/test_solvers.py); a 3D problem (Gaussian footprints, a region cost) rolls out.
+    Slow (~6 s): building a problem (eager MLP init) and compiling its rollout."""
     grid = Grid3D(5, 4, 3, 1.0, 1.0, 1.0, ("periodic", "neumann", "dirichlet"))
     with jax.enable_x64(True):
         rhs = jnp.asarray(np.random.default_rng(5).normal(size=(1, *grid.shape)))

@@ -167,7 +167,9 @@ def periodic_heat_problem():
     return stso.Problem(spde, actuation, policy, cost, horizon=0.1, rho=4.0, name="modal-fft")
 
 
+@pytest.mark.slow
 def test_spectral_modal_rollout_and_its_gradient_are_the_physical_chains():
+    """Slow (~15 s): the physical chain is an eager Python loop, differentiated too."""
     with jax.enable_x64(True):
         problem = periodic_heat_problem()
         solver = problem.spde.modal_solver

@@ -16,6 +16,7 @@ from stso_jax import problems
 from stso_jax.grid import Grid3D
 from stso_jax.operators import biharmonic, derivative, fourth_derivative
 from stso_jax.solvers import (
+    MODAL_SPECTRAL_MIN_NODES_1D,
     SPECTRAL_MIN_NODES_1D,
     DenseImplicitSolver,
     SeparableImplicitSolver,
@@ -127,11 +128,10 @@ def test_the_default_solve_is_dense_on_small_1d_grids_and_spectral_on_large_ones
         )
 
     assert isinstance(allen_cahn(64).implicit_solve, DenseImplicitSolver)
+    # a step with a solve keeps the dense inverse up to 512 nodes (modal rollouts: 128)
+    assert isinstance(allen_cahn(MODAL_SPECTRAL_MIN_NODES_1D).implicit_solve, DenseImplicitSolver)
     assert isinstance(allen_cahn(SPECTRAL_MIN_NODES_1D).implicit_solve, SpectralImplicitSolver)
     assert isinstance(allen_cahn(16, solver="spectral").implicit_solve, SpectralImplicitSolver)
-    assert isinstance(
-        allen_cahn(SPECTRAL_MIN_NODES_1D, solver="dense").implicit_solve, DenseImplicitSolver
-    )
     with pytest.raises(ValueError, match="solver"):
         allen_cahn(16, solver="separable")
     # a linear part the basis does not diagonalise keeps the dense solve, or refuses "spectral"
@@ -167,8 +167,12 @@ def test_documented_default_runs_keep_their_solves():
     from stso_jax.problems.heat1d import Heat1DConfig
     from stso_jax.problems.heat2d import Heat2DConfig
 
-    big1d = problems.build("heat1d", Heat1DConfig(n_points=SPECTRAL_MIN_NODES_1D)).spde
-    assert isinstance(big1d.implicit_solve, SpectralImplicitSolver)
+    big1d = problems.build("heat1d", Heat1DConfig(n_points=MODAL_SPECTRAL_MIN_NODES_1D)).spde
+    assert isinstance(big1d.modal_solver, SpectralImplicitSolver)
+    # with boundary forcing (F != 0: no modal rollout) the heat equation keeps the dense solve
+    grid = stso.Grid1D(MODAL_SPECTRAL_MIN_NODES_1D)
+    forced = stso.HeatEquation(grid, 0.01, boundary_values=1.0)
+    assert isinstance(forced.implicit_solve, DenseImplicitSolver)
     # in 2D the spectral solve replaces the separable one where an axis takes FFTs
     assert isinstance(
         problems.build("heat2d", Heat2DConfig(n=64)).spde.modal_solver, SeparableImplicitSolver

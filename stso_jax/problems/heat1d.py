@@ -46,8 +46,9 @@ class Heat1DConfig:
         hidden: MLP hidden widths.
         use_time: give the policy ``t / T`` as an extra input.
         solver: implicit solve, ``"auto"`` (the dense inverse below
-            :data:`~stso_jax.solvers.SPECTRAL_MIN_NODES_1D` nodes, the sine-transform solve
-            from there on; docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
+            :data:`~stso_jax.solvers.MODAL_SPECTRAL_MIN_NODES_1D` nodes, so at the default
+            64; from there on the sine-transform solve, whose rollouts step in the sine basis;
+            docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
     """
 
     n_points: int = 64

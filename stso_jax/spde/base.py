@@ -39,8 +39,8 @@ against the exact ``dt phi_1(2 h lambda)``: equal to first order for ``|h lambda
 smaller for stiff modes (``1 / (h lambda^2)`` against ``1 / (2 |lambda|)``), as for the
 semi-implicit step (``dt / (1 - h lambda)^2``). Use them where the linear part is stiff and
 diagonal in the grid's transform basis (:func:`~stso_jax.solvers.diagonal_symbol`; e.g.
-Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid): the propagator is then
-``O(N log N)`` per step; otherwise it is dense (:mod:`stso_jax.exponential`).
+Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid): the propagator is then pointwise
+in that basis, a transform pair per vector; otherwise it is dense (:mod:`stso_jax.exponential`).
 """
 
 from __future__ import annotations

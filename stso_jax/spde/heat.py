@@ -109,6 +109,11 @@ class HeatEquation(AbstractSPDE):
     def max_stable_dt(self):
         return min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity)
 
+    def _without_forcing(self) -> bool:
+        """``F = 0``: homogeneous boundary values and no subclass's term."""
+        homogeneous = all(v == 0.0 for pair in self.boundary_values for v in pair)
+        return homogeneous and type(self).nonlinear is HeatEquation.nonlinear
+
     @property
     def modal_solver(self):
         solve = self.implicit_solve
@@ -124,7 +129,8 @@ class HeatEquation(AbstractSPDE):
         kind = self.solver
         if kind == "auto":
             if self.grid.ndim == 1:
-                kind = "spectral" if use_spectral(self.grid, "dense") else "dense"
+                modal = self._without_forcing()
+                kind = "spectral" if use_spectral(self.grid, "dense", modal=modal) else "dense"
             else:
                 kind = "spectral" if use_spectral(self.grid, "separable") else "separable"
         if kind == "spectral":
