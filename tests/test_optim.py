@@ -92,3 +92,22 @@ def test_zero_learning_rate_freezes_a_group():
 def test_bad_optimizer_config_names_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         stso.OptimizerConfig(**kwargs)
+
+
+def test_on_a_periodic_axis_snapped_positions_travel_round_the_domain():
+    """Past the last node a position wraps to the first (x = L is x = 0) instead of stopping;
+    the wall axis of the same grid still clips."""
+    grid = stso.Grid2D(10, 9, 1.0, 1.0, ("periodic", "dirichlet"))  # x nodes 0, 0.1, .., 0.9
+    start = jnp.array([[0.8, 0.8]])
+    state = stso.grid_snap(grid, "virtual").init(start)
+    position, history = start, []
+    for _ in range(6):  # +0.06 in x and y per step (no step lands on a tie)
+        update, state = stso.grid_snap(grid, "virtual").update(
+            jnp.full_like(position, 0.06), state, position
+        )
+        position = optax.apply_updates(position, update)
+        history.append(np.asarray(position[0]))
+    history = np.array(history)
+    expected_x = np.round((0.8 + 0.06 * np.arange(1, 7)) / 0.1) % 10 * 0.1
+    np.testing.assert_allclose(history[:, 0], expected_x, atol=1e-6)  # 0.9, 0.9, 0, 0, 0.1, 0.2
+    np.testing.assert_allclose(history[-1, 1], grid.upper[1], atol=1e-6)  # y stops at 0.9
