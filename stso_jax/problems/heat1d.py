@@ -15,6 +15,7 @@ hence ``gain = 40``); ``kappa = 1000`` and ``rho = 1`` as measured in DESIGN.md 
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 from stso_jax import _checks
 from stso_jax.actuation import GaussianActuation
@@ -50,6 +51,9 @@ class Heat1DConfig:
             64; from there on the sine-transform solve, whose rollouts step in the sine basis;
             docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
     """
+
+    # runs written before a field existed were made with these values (RunConfig.from_dict)
+    LEGACY_VALUES: ClassVar[dict] = {"solver": "dense"}
 
     n_points: int = 64
     length: float = 1.0

@@ -41,6 +41,11 @@ semi-implicit step (``dt / (1 - h lambda)^2``). Use them where the linear part i
 diagonal in the grid's transform basis (:func:`~stso_jax.solvers.diagonal_symbol`; e.g.
 Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid): the propagator is then pointwise
 in that basis, a transform pair per vector; otherwise it is dense (:mod:`stso_jax.exponential`).
+Explicit nonlinear terms still bound ``dt``: Kuramoto–Sivashinsky on ``L = 22`` with 64 nodes
+(explicit limit ``~2e-3``) runs with ETDRK2 at ``dt = 0.05 .. 0.25`` on its attractor
+(tests/test_schemes.py), while ETD1 overshoots the attractor's amplitude by half at
+``dt = 0.2`` and diverges at 0.25 (forward Euler in the advection); Cahn–Hilliard needs the
+usual stabilising split of ``Δ(u^3 - u)`` (tests/test_schemes.py).
 """
 
 from __future__ import annotations
