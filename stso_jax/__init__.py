@@ -19,13 +19,21 @@ _EXPORTS = {
     "Grid": "stso_jax.grid",
     "Grid1D": "stso_jax.grid",
     "Grid2D": "stso_jax.grid",
+    "Grid3D": "stso_jax.grid",
+    "biharmonic": "stso_jax.operators",
     "biharmonic_simply_supported": "stso_jax.operators",
+    "fourth_derivative": "stso_jax.operators",
     "dense_matrix": "stso_jax.operators",
     "derivative": "stso_jax.operators",
     "laplacian": "stso_jax.operators",
     "second_derivative": "stso_jax.operators",
     "DenseImplicitSolver": "stso_jax.solvers",
     "SeparableImplicitSolver": "stso_jax.solvers",
+    "SpectralImplicitSolver": "stso_jax.solvers",
+    "diagonal_symbol": "stso_jax.solvers",
+    "SpectralBasis": "stso_jax.transforms",
+    "DensePropagator": "stso_jax.exponential",
+    "SpectralPropagator": "stso_jax.exponential",
     # SPDEs
     "AbstractSPDE": "stso_jax.spde",
     "BurgersEquation": "stso_jax.spde",
@@ -42,6 +50,7 @@ _EXPORTS = {
     "FootprintActuation": "stso_jax.actuation",
     "GaussianActuation": "stso_jax.actuation",
     "IndicatorActuation": "stso_jax.actuation",
+    "footprint_offsets": "stso_jax.actuation",
     "gram_matrix": "stso_jax.actuation",
     "project": "stso_jax.actuation",
     "HydrostatActuation": "stso_jax.hydrostat",
@@ -105,6 +114,7 @@ _EXPORTS = {
 }
 _SUBMODULES = (
     "actuation",
+    "exponential",
     "baselines",
     "config",
     "cost",
@@ -124,6 +134,7 @@ _SUBMODULES = (
     "solvers",
     "spde",
     "training",
+    "transforms",
     "update",
 )
 
@@ -150,6 +161,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         FootprintActuation,
         GaussianActuation,
         IndicatorActuation,
+        footprint_offsets,
         gram_matrix,
         project,
     )
@@ -176,7 +188,8 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         region_tracking_cost,
     )
     from stso_jax.evaluation import Evaluation, evaluate  # noqa: F401
-    from stso_jax.grid import Grid, Grid1D, Grid2D  # noqa: F401
+    from stso_jax.exponential import DensePropagator, SpectralPropagator  # noqa: F401
+    from stso_jax.grid import Grid, Grid1D, Grid2D, Grid3D  # noqa: F401
     from stso_jax.hydrostat import HydrostatActuation  # noqa: F401
     from stso_jax.loss import (  # noqa: F401
         AbstractEstimator,
@@ -190,9 +203,11 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     )
     from stso_jax.noise import cylindrical_increment  # noqa: F401
     from stso_jax.operators import (  # noqa: F401
+        biharmonic,
         biharmonic_simply_supported,
         dense_matrix,
         derivative,
+        fourth_derivative,
         laplacian,
         second_derivative,
     )
@@ -201,7 +216,12 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.problem import Design, Problem  # noqa: F401
     from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
     from stso_jax.rollouts import Trajectory, batch_rollout, integrate, rollout  # noqa: F401
-    from stso_jax.solvers import DenseImplicitSolver, SeparableImplicitSolver  # noqa: F401
+    from stso_jax.solvers import (  # noqa: F401
+        DenseImplicitSolver,
+        SeparableImplicitSolver,
+        SpectralImplicitSolver,
+        diagonal_symbol,
+    )
     from stso_jax.spde import (  # noqa: F401
         AbstractSPDE,
         BurgersEquation,
@@ -217,3 +237,4 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.training.run import Run, evaluate_run, load_run, plot_run, train  # noqa: F401
     from stso_jax.training.run_config import RunConfig  # noqa: F401
     from stso_jax.training.trainer import Trainer, TrainResult  # noqa: F401
+    from stso_jax.transforms import SpectralBasis  # noqa: F401

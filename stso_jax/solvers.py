@@ -3,15 +3,47 @@
 A solver is built once, outside ``jit``, from the linear operator; calling it is a pure function
 of ``rhs`` (one state, shape ``state_shape``). The factorisations are computed in float64 and
 cast to the dtype of ``rhs`` when applied.
+
+Three solvers, by what ``A`` allows:
+
+* :class:`DenseImplicitSolver` — any ``A``: a precomputed inverse, ``2 N^2`` flops per step.
+* :class:`SeparableImplicitSolver` — a Kronecker sum of symmetric 1D matrices: an eigen-solve
+  per axis, ``4 N^{3/2}`` flops per step on a square grid.
+* :class:`SpectralImplicitSolver` — ``A`` diagonal in the grid's transform basis
+  (:class:`~stso_jax.transforms.SpectralBasis`: Fourier on periodic axes, sine on Dirichlet
+  axes, cosine on Neumann axes), e.g. any polynomial in the Laplacian with constant
+  coefficients: ``O(N log N)`` per step where the axes are long enough for their FFTs, the
+  separable solve's GEMMs on shorter ones. :func:`diagonal_symbol` finds out numerically
+  whether an ``A`` is such an operator and reads off its eigenvalues.
+
+Which one an SPDE uses by default is decided by :func:`use_spectral` (measured crossovers).
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from stso_jax.grid import Grid
+from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis
+
+# Smallest 1D grids (nodes) on which a default solve is spectral rather than the dense inverse
+# (in 2D and 3D a dense inverse of N^2 entries is never the faster one). Measured on the
+# 2-core x86_64 CPU (docs/benchmarks.md, "Implicit solves: scaling with the grid"):
+# * a step with the solve (F != 0): two transforms against one matrix product; the sine
+#   transform pair by FFT against the product, 100 rows: 1.05 / 0.28 ms at n = 256 (below
+#   FFT_MIN_LENGTH the transforms are products too), 0.97 / 0.74 ms at 512, 1.7 / 2.9 ms at
+#   1024, 17 / 74 ms at 4096 (benchmarks/bench_transforms.py);
+# * a modal rollout (the heat equation: one transform per step, no solve), the heat1d update
+#   timed alternately, spectral / dense: 0.93 at 64 nodes, 0.86 at 128, 0.80 at 256, 0.49 at
+#   512, 0.31 at 1024, 0.12 at 4096 (benchmarks/compare_update.py). 64 nodes, heat1d's
+#   default, keeps its dense inverse (and so its results, bit for bit).
+SPECTRAL_MIN_NODES_1D = 512
+MODAL_SPECTRAL_MIN_NODES_1D = 128
 
 
 class DenseImplicitSolver:
@@ -151,3 +183,118 @@ def _symmetric_solve_bwd(solver, _, cotangent):
 
 
 _symmetric_solve.defvjp(_symmetric_solve_fwd, _symmetric_solve_bwd)
+
+
+def use_spectral(grid: Grid, instead_of: str = "dense", *, modal: bool = False) -> bool:
+    """Whether a default (``"auto"``) solve on ``grid`` is spectral, where the linear part
+    allows it, rather than ``instead_of``:
+
+    * ``"dense"``: in 2D and 3D always; in 1D from :data:`SPECTRAL_MIN_NODES_1D` nodes, or
+      from :data:`MODAL_SPECTRAL_MIN_NODES_1D` if the rollout steps in the spectral basis
+      (``modal``);
+    * ``"separable"``: where an axis has at least :data:`~stso_jax.transforms.FFT_MIN_LENGTH`
+      nodes. On shorter axes the spectral basis applies its transforms as matrix products,
+      the same GEMMs as the separable eigen-solve (the heat2d update, timed alternately,
+      spectral / separable: 0.97 at 25 x 25 and 64 x 64, 1.04 at 128 x 128), so the
+      separable solve is kept there.
+    """
+    if instead_of == "separable":
+        return max(grid.shape) >= FFT_MIN_LENGTH
+    if instead_of != "dense":
+        raise ValueError(f"instead_of must be 'dense' or 'separable', got {instead_of!r}")
+    minimum = MODAL_SPECTRAL_MIN_NODES_1D if modal else SPECTRAL_MIN_NODES_1D
+    return grid.ndim > 1 or grid.size >= minimum
+
+
+def diagonal_symbol(
+    linear_fn: Callable[[jax.Array], jax.Array],
+    basis: SpectralBasis,
+    state_shape: tuple[int, ...],
+    *,
+    rtol: float = 1e-9,
+) -> np.ndarray | None:
+    """The eigenvalues of ``linear_fn`` if it is diagonal in ``basis``, else None.
+
+    ``linear_fn`` maps one state ``(1, *grid.shape)`` to one state (a linear map). With a random
+    coefficient field ``c_1`` (entries of modulus in [1, 2], so none is near 0) the symbol is
+    read off as ``lambda = Q^T A Q c_1 / c_1``; it is accepted if a second, independent probe
+    ``c_2`` satisfies ``|Q^T A Q c_2 - lambda c_2| <= rtol max|lambda| max|c_2|``. An operator
+    that is not diagonal fails that almost surely; a diagonal one passes up to the float64
+    round-off of the transforms (~1e-15 relative). Evaluated eagerly in float64 (call it
+    outside ``jit``). Multi-channel states return None: the bases here act on one field.
+
+    Returns:
+        ``lambda``, float64 of ``basis.shape`` (the coefficients' layout), or None.
+    """
+    if tuple(state_shape) != (1, *basis.grid.shape):
+        return None
+    shape = (1, *basis.shape)  # coefficients of one state
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+
+        @jax.jit
+        def apply(c):  # both probes at once, compiled once
+            y = jax.vmap(linear_fn)(basis.inverse(c))
+            return basis.forward(jnp.asarray(y, jnp.float64))
+
+        probe = rng.uniform(1.0, 2.0, shape) * rng.choice([-1.0, 1.0], shape)
+        check = rng.standard_normal(shape)
+        images = np.asarray(apply(jnp.asarray(np.stack([probe, check]))), dtype=np.float64)
+        symbol = images[0] / probe
+        residual = np.abs(images[1] - symbol * check).max()
+    scale = max(np.abs(symbol).max() * np.abs(check).max(), np.finfo(np.float64).tiny)
+    if not np.all(np.isfinite(symbol)) or residual > rtol * scale:
+        return None
+    return symbol[0]
+
+
+class SpectralImplicitSolver:
+    """``(I - dt A)^{-1}`` for an ``A`` diagonal in a :class:`~stso_jax.transforms.
+    SpectralBasis` ``Q`` with eigenvalues ``lambda``: ``x = Q diag(1 / (1 - dt lambda)) Q^T
+    rhs``, one forward and one inverse transform per solve (``O(N log N)`` where the axes take
+    FFTs, :data:`~stso_jax.transforms.FFT_MIN_LENGTH`).
+
+    The same pair of transforms gives modal coordinates ``c = Q^T x`` (:meth:`to_modal`) in
+    which the solve is the pointwise product with :attr:`modal_symbol`, as for
+    :class:`SeparableImplicitSolver` (the modal axes in the basis's ``axis_order``).
+
+    Args:
+        basis: the grid's transform basis.
+        symbol: ``lambda``, float of ``basis.shape`` (:func:`diagonal_symbol`, or e.g.
+            ``eps * basis.laplacian_symbol()``); real, so the solve is symmetric.
+        dt: time step (> 0).
+
+    Differentiable in forward and reverse mode (the transforms are FFTs, which JAX
+    differentiates).
+    """
+
+    def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
+        symbol = np.asarray(symbol, dtype=np.float64)
+        if symbol.shape != basis.shape:
+            raise ValueError(f"symbol must have shape {basis.shape}, got {symbol.shape}")
+        denominator = 1.0 - dt * symbol
+        if np.any(np.abs(denominator) < 1e-12):
+            raise ValueError(
+                f"dt must not be 1 / lambda for an eigenvalue lambda of the linear part "
+                f"(I - dt A is singular); got dt {dt}, largest lambda {symbol.max():.6g}"
+            )
+        self.basis = basis
+        self.symbol = symbol
+        self.modal_symbol = (1.0 / denominator)[None]
+
+    @property
+    def modal_shape(self) -> tuple[int, ...]:
+        """``(1, *basis.shape)``: modal coefficients of one state."""
+        return self.modal_symbol.shape
+
+    def to_modal(self, x: jax.Array) -> jax.Array:
+        """``c = Q^T x`` on the last ``grid.ndim`` axes (any leading axes)."""
+        return self.basis.forward(x)
+
+    def from_modal(self, c: jax.Array) -> jax.Array:
+        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`."""
+        return self.basis.inverse(c)
+
+    def __call__(self, rhs: jax.Array) -> jax.Array:
+        symbol = jnp.asarray(self.modal_symbol, dtype=rhs.dtype)
+        return self.from_modal(symbol * self.to_modal(rhs))

@@ -21,6 +21,8 @@ from stso_jax import _checks
 from stso_jax.problems.common import ActuatorFields, MLPFields, TaskFields, check_regions
 from stso_jax.problems.registry import register_problem
 
+SOLVERS = ("auto", "dense", "spectral")
+
 
 @dataclasses.dataclass(frozen=True)
 class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
@@ -31,6 +33,10 @@ class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
         length: rod length ``a`` (> 0).
         diffusivity: ``eps`` (> 0), length^2 / time.
         regions: ``(start, end, target)`` triples, start/end as fractions of ``a``.
+        solver: implicit solve, ``"auto"`` (the dense inverse below
+            :data:`~stso_jax.solvers.MODAL_SPECTRAL_MIN_NODES_1D` nodes, so at the default 64;
+            from there on the sine-transform solve, whose rollouts step in the sine basis;
+            docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
     """
 
     n_points: int = 64
@@ -38,6 +44,7 @@ class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
     diffusivity: float = 1.0
     regions: tuple[tuple[float, float, float], ...] = ((0.2, 0.3, 1.0), (0.7, 0.8, 1.0))
     actuator_gain: float = 40.0
+    solver: str = "auto"
 
     def __post_init__(self):
         super().__post_init__()
@@ -45,6 +52,7 @@ class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
         for name in ("length", "diffusivity"):
             _checks.positive(name, getattr(self, name))
         check_regions(self.regions)
+        _checks.one_of("solver", self.solver, SOLVERS)
 
 
 @register_problem(
@@ -56,7 +64,7 @@ def build(config: Heat1DConfig) -> stso.Problem:
     """The heat1d :class:`~stso_jax.problem.Problem` for ``config``."""
     a = config.length
     grid = stso.Grid1D(config.n_points, a, "dirichlet")
-    spde = stso.HeatEquation(grid, config.dt, diffusivity=config.diffusivity)
+    spde = stso.HeatEquation(grid, config.dt, diffusivity=config.diffusivity, solver=config.solver)
     regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
     return stso.Problem(

@@ -5,8 +5,10 @@
 on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
 to ``T = 1``. The implicit solve is the separable eigen-solve of
 :class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
-inverse); rollouts step in its orthonormal eigenbasis (the modal coordinates of
-:mod:`stso_jax.rollouts`), one change of basis per step. Cost
+inverse; on grids of 512 x 512 and more the FFT sine-transform solve of
+:class:`~stso_jax.solvers.SpectralImplicitSolver`, see ``solver``); rollouts step in its
+orthonormal eigenbasis (the modal coordinates of :mod:`stso_jax.rollouts`), one change of basis
+per step. Cost
 ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on the squares
 ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
 ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
@@ -58,7 +60,7 @@ from stso_jax.problems.common import ActuatorFields, TaskFields, check_regions
 from stso_jax.problems.registry import register_problem
 
 POLICIES = ("cnn", "affine")
-SOLVERS = ("separable", "dense")
+SOLVERS = ("auto", "separable", "spectral", "dense")
 OUTER = ((0.15, 0.35), (0.65, 0.85))
 DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in OUTER) + (
     (0.4, 0.6, 0.4, 0.6, 0.5),
@@ -81,8 +83,13 @@ class Heat2DConfig(ActuatorFields, TaskFields):
         features: channels of the CNN's two convolutions (each >= 1).
         strides: strides of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
-        solver: implicit solve, ``"separable"`` (eigen-solve per axis) or ``"dense"`` (the
-            ``(n^2, n^2)`` inverse; for benchmarks).
+        solver: implicit solve, ``"auto"`` (the separable solve, and from
+            ``n >=`` :data:`~stso_jax.transforms.FFT_MIN_LENGTH` the spectral one, whose
+            sine transforms are FFTs there; :func:`~stso_jax.solvers.use_spectral`),
+            ``"separable"`` (eigen-solve per axis), ``"spectral"`` (sine transforms; below
+            that size the same GEMMs as ``"separable"``) or ``"dense"`` (the
+            ``(n^2, n^2)`` inverse; for benchmarks). Separable and spectral rollouts step in
+            modal coordinates.
         cnn_stencil: evaluate the CNN's convolutions as shifted-slice sums (``CNN(stencil=
             True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
@@ -97,7 +104,7 @@ class Heat2DConfig(ActuatorFields, TaskFields):
     features: tuple[int, int] = (2, 4)
     strides: tuple[int, int] = (2, 1)
     use_time: bool = False
-    solver: str = "separable"
+    solver: str = "auto"
     cnn_stencil: bool = True
     rho: float = 100.0
     n_actuators: int = 5
