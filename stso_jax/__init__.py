@@ -64,6 +64,7 @@ _EXPORTS = {
     "Design": "stso_jax.problem",
     "Problem": "stso_jax.problem",
     # rollouts, loss, optimiser, update
+    "RolloutOptions": "stso_jax.rollouts",
     "Trajectory": "stso_jax.rollouts",
     "batch_rollout": "stso_jax.rollouts",
     "integrate": "stso_jax.rollouts",
@@ -215,7 +216,13 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.policies import CNN, MLP, TimeVaryingAffine  # noqa: F401
     from stso_jax.problem import Design, Problem  # noqa: F401
     from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
-    from stso_jax.rollouts import Trajectory, batch_rollout, integrate, rollout  # noqa: F401
+    from stso_jax.rollouts import (  # noqa: F401
+        RolloutOptions,
+        Trajectory,
+        batch_rollout,
+        integrate,
+        rollout,
+    )
     from stso_jax.solvers import (  # noqa: F401
         DenseImplicitSolver,
         SeparableImplicitSolver,

@@ -27,6 +27,28 @@ def positive(name: str, value: float) -> float:
     return value
 
 
+def dt_limit(dt, limit: float, reason: str) -> float:
+    """``dt`` if it is a finite number in ``(0, limit]``, else raise naming ``dt``, the limit
+    and ``reason`` (what sets it)."""
+    dt = float(positive("dt", dt))
+    if dt > limit:
+        raise ValueError(f"dt must be <= {reason} = {limit:.6g}, got {dt}")
+    return dt
+
+
+def positive_fields(config, *names: str) -> None:
+    """Each field ``names`` of ``config`` is a finite number > 0 (``ValueError`` naming it)."""
+    for name in names:
+        positive(name, getattr(config, name))
+
+
+def flags(config, *names: str) -> None:
+    """Each field ``names`` of ``config`` is a bool (``ValueError`` naming it)."""
+    for name in names:
+        if not isinstance(getattr(config, name), bool):
+            raise ValueError(f"{name} must be true or false, got {getattr(config, name)!r}")
+
+
 def non_negative(name: str, value: float) -> float:
     """Return ``value`` if it is a finite number >= 0, else raise naming ``name``."""
     if not is_real(value) or not math.isfinite(value) or value < 0:

@@ -18,6 +18,7 @@ state, e.g. a muscle changing rest lengths) fits the same interface.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -115,7 +116,19 @@ class AbstractActuation(abc.ABC):
 
 
 class FootprintActuation(AbstractActuation):
-    """Linear actuation ``Phi = m(x)^T u`` on one channel; subclasses define the footprint."""
+    """Linear actuation ``Phi = m(x)^T u`` on one channel; subclasses define the footprint.
+
+    :attr:`linear_force` declares that :meth:`force` is that ``m^T u`` (what modal rollouts
+    and the exact LQ baselines rely on); a subclass that overrides :meth:`force` is False
+    unless it declares the attribute itself.
+    """
+
+    linear_force: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "force" in cls.__dict__ and "linear_force" not in cls.__dict__:
+            cls.linear_force = False
 
     @abc.abstractmethod
     def footprints(self, params: Params) -> jax.Array:

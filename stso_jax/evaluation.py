@@ -40,7 +40,7 @@ from stso_jax import keys as key_streams
 from stso_jax._files import write_bytes
 from stso_jax.actuation import FootprintActuation, gram_matrix
 from stso_jax.problem import Design, Problem
-from stso_jax.rollouts import keyed_rollouts, rollout_keys
+from stso_jax.rollouts import RolloutOptions, keyed_rollouts, rollout_keys
 from stso_jax.sharding import rollout_mesh
 
 
@@ -250,9 +250,8 @@ def _chunk_function(problem: Problem, save_every: int, n_samples: int, mesh):
     actuation, dt = problem.actuation, problem.dt
 
     def run(design, keys, mask, controlled):
-        traj = keyed_rollouts(
-            problem, design, keys, mesh=mesh, save_every=save_every, controlled=controlled
-        )
+        options = RolloutOptions(save_every=save_every, controlled=controlled)
+        traj = keyed_rollouts(problem, design, keys, mesh=mesh, options=options)
         if isinstance(actuation, FootprintActuation):
             footprints = actuation.footprints(design["actuators"])
             diagonal = jnp.diagonal(gram_matrix(footprints, problem.grid.dV))

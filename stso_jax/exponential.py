@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
+from stso_jax.solvers import state_matrix
 from stso_jax.transforms import SpectralBasis
 
 FUNCTIONS = ("exp", "phi1", "phi2")
@@ -97,10 +98,7 @@ class DensePropagator:
     """
 
     def __init__(self, matrix: np.ndarray, dt: float, state_shape: tuple[int, ...]):
-        matrix = np.asarray(matrix, dtype=np.float64)
-        n = int(np.prod(state_shape))
-        if matrix.shape != (n, n):
-            raise ValueError(f"matrix must have shape {(n, n)}, got {matrix.shape}")
+        matrix, n = state_matrix(matrix, state_shape)
         if n > DENSE_MAX_SIZE:
             raise ValueError(
                 f"the dense exponential propagator takes states of at most {DENSE_MAX_SIZE} "

@@ -34,6 +34,7 @@ or laid out over devices.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import flax.struct
@@ -139,10 +140,43 @@ def state_coordinates(problem: Problem) -> _StateCoordinates:
     if (
         problem.spde.modal_solver is not None
         and isinstance(actuation, FootprintActuation)
-        and type(actuation).force is FootprintActuation.force
+        and actuation.linear_force
     ):
         return _ModalCoordinates(problem)
     return _StateCoordinates(problem)
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutOptions:
+    """How a rollout runs: what it saves, whether it is controlled, how it is differentiated.
+
+    Attributes:
+        save_every: save the state every this many steps (must divide the step count); None
+            saves no states, which is what training needs.
+        controlled: False sets ``u = 0`` (the uncontrolled system; the policy is not called).
+        score_function: the likelihood-ratio mode (what
+            :class:`~stso_jax.loss.LikelihoodRatio` needs): the policy sees
+            ``stop_gradient(X)``, the dynamics see ``stop_gradient(Phi)``, and ``surrogate``
+            accumulates ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``,
+            whose gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
+        remat: rematerialise each step in the backward pass; only the carry and the noise
+            increment of each step are kept, and in modal coordinates ``X_n`` too (memory ~
+            n_steps x (state + noise), or 2 state + noise, per rollout).
+        unroll: ``lax.scan`` unroll factor (>= 1).
+    """
+
+    save_every: int | None = None
+    controlled: bool = True
+    score_function: bool = False
+    remat: bool = False
+    unroll: int = 1
+
+    def __post_init__(self):
+        if self.save_every is not None:
+            _checks.positive_int("save_every", self.save_every)
+        _checks.positive_int("unroll", self.unroll)
+        if self.score_function and not self.controlled:
+            raise ValueError("score_function=True needs controlled=True")
 
 
 def rollout(
@@ -150,11 +184,7 @@ def rollout(
     design: Design,
     key: jax.Array,
     *,
-    save_every: int | None = None,
-    controlled: bool = True,
-    score_function: bool = False,
-    remat: bool = False,
-    unroll: int = 1,
+    options: RolloutOptions = RolloutOptions(),
 ) -> Trajectory:
     """Simulate one controlled (or uncontrolled) trajectory.
 
@@ -162,25 +192,14 @@ def rollout(
         problem: the static problem.
         design: ``{"policy", "actuators"}`` pytree (traced).
         key: PRNG key of this rollout.
-        save_every: save the state every this many steps (must divide ``n_steps``); None saves
-            no states, which is what training needs.
-        controlled: False sets ``u = 0`` (the uncontrolled system; the policy is not called).
-        score_function: the likelihood-ratio mode: the policy sees ``stop_gradient(X)``, the
-            dynamics see ``stop_gradient(Phi)``, and ``surrogate`` accumulates
-            ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``, whose
-            gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
-        remat: rematerialise each step in the backward pass; only the carry and the noise
-            increment of each step are kept, and in modal coordinates ``X_n`` too (memory ~
-            n_steps x (state + noise), or 2 state + noise, per rollout).
-        unroll: ``lax.scan`` unroll factor.
+        options: what to save, whether to control, how to differentiate
+            (:class:`RolloutOptions`; the default: controlled, no states saved).
     """
-    if score_function and not controlled:
-        raise ValueError("score_function=True needs controlled=True")
+    save_every, controlled = options.save_every, options.controlled
+    score_function, remat, unroll = options.score_function, options.remat, options.unroll
     n_steps = problem.n_steps
-    if save_every is not None:
-        _checks.positive_int("save_every", save_every)
-        if n_steps % save_every:
-            raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
+    if save_every is not None and n_steps % save_every:
+        raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
     spde, actuation, cost = problem.spde, problem.actuation, problem.cost
     dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
     sqrt_rho = math.sqrt(rho)
@@ -284,7 +303,7 @@ def batch_rollout(
     n_rollouts: int,
     *,
     mesh: Mesh | None = None,
-    **kwargs,
+    options: RolloutOptions = RolloutOptions(),
 ) -> Trajectory:
     """``n_rollouts`` independent rollouts, rollout ``r`` from ``split(key, n_rollouts)[r]``.
 
@@ -294,24 +313,30 @@ def batch_rollout(
         n_rollouts: R (>= 1; a multiple of the mesh size).
         mesh: optional :func:`~stso_jax.sharding.rollout_mesh`; the rollouts are split over its
             devices (same values as without a mesh).
-        **kwargs: options of :func:`rollout`.
+        options: :class:`RolloutOptions` of every rollout.
     Returns:
         a :class:`Trajectory` whose fields have a leading axis of length R.
     """
     _checks.positive_int("n_rollouts", n_rollouts)
     check_divisible(n_rollouts, mesh)
-    return keyed_rollouts(problem, design, rollout_keys(key, n_rollouts), mesh=mesh, **kwargs)
+    keys = rollout_keys(key, n_rollouts)
+    return keyed_rollouts(problem, design, keys, mesh=mesh, options=options)
 
 
 def keyed_rollouts(
-    problem: Problem, design: Design, keys: jax.Array, *, mesh: Mesh | None = None, **kwargs
+    problem: Problem,
+    design: Design,
+    keys: jax.Array,
+    *,
+    mesh: Mesh | None = None,
+    options: RolloutOptions = RolloutOptions(),
 ) -> Trajectory:
     """One rollout per key of ``keys`` (shape ``(R,)``), vmapped, and split over the devices of
     ``mesh`` (R a multiple of its size): the one batch path, of training
     (:func:`batch_rollout`) and of held-out evaluation (chunks of :func:`rollout_keys`)."""
 
     def local(design, keys):
-        return jax.vmap(lambda k: rollout(problem, design, k, **kwargs))(keys)
+        return jax.vmap(lambda k: rollout(problem, design, k, options=options))(keys)
 
     if mesh is None or mesh.size == 1:
         return local(design, keys)

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax.grid import Grid
-from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis
+from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis, minor_axis_plan
 
 # Smallest 1D grids (nodes) on which a default solve is spectral rather than the dense inverse
 # (in 2D and 3D a dense inverse of N^2 entries is never the faster one). Measured on the
@@ -46,6 +46,16 @@ SPECTRAL_MIN_NODES_1D = 512
 MODAL_SPECTRAL_MIN_NODES_1D = 128
 
 
+def state_matrix(matrix, state_shape: tuple[int, ...]) -> tuple[np.ndarray, int]:
+    """``(matrix as float64, n)`` for a linear map on states of ``state_shape`` (``n`` values);
+    ``ValueError`` unless it is ``(n, n)``."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    n = int(np.prod(state_shape))
+    if matrix.shape != (n, n):
+        raise ValueError(f"matrix must have shape {(n, n)}, got {matrix.shape}")
+    return matrix, n
+
+
 class DenseImplicitSolver:
     """Precomputed dense inverse: one ``(n, n)`` matrix-vector product per step.
 
@@ -60,16 +70,25 @@ class DenseImplicitSolver:
     """
 
     def __init__(self, matrix: np.ndarray, dt: float, state_shape: tuple[int, ...]):
-        matrix = np.asarray(matrix, dtype=np.float64)
-        n = int(np.prod(state_shape))
-        if matrix.shape != (n, n):
-            raise ValueError(f"matrix must have shape {(n, n)}, got {matrix.shape}")
+        matrix, n = state_matrix(matrix, state_shape)
         self.state_shape = tuple(state_shape)
         self.inverse = np.linalg.inv(np.eye(n) - dt * matrix)
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
         inverse = jnp.asarray(self.inverse, dtype=rhs.dtype)
         return (inverse @ rhs.reshape(-1)).reshape(self.state_shape)
+
+
+class DenseLinearMap:
+    """``x -> M x`` on states of ``state_shape``, ``M`` a precomputed float64 matrix."""
+
+    def __init__(self, matrix: np.ndarray, state_shape: tuple[int, ...]):
+        self.matrix = np.asarray(matrix, dtype=np.float64)
+        self.state_shape = tuple(state_shape)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        matrix = jnp.asarray(self.matrix, dtype=x.dtype)
+        return (matrix @ x.reshape(-1)).reshape(self.state_shape)
 
 
 class SeparableImplicitSolver:
@@ -105,17 +124,8 @@ class SeparableImplicitSolver:
         self.field_shape = tuple(b.shape[0] for b in self.bases)
         self.n_channels = n_channels
         self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
-        # The order of the solve (see _solve): the axes last to first, each swapped into the
-        # minor position if not there; (position swapped with the minor one or None, axis).
-        n_axes = len(self.bases)
-        order = list(range(n_axes))  # order[p]: the field axis at position p
-        self._plan = []
-        for k in reversed(range(n_axes)):
-            position = order.index(k)
-            swapped = None if position == n_axes - 1 else position
-            if swapped is not None:
-                order[position], order[-1] = order[-1], order[position]
-            self._plan.append((swapped, k))
+        # the order of the solve (see _solve): every change of basis on the minor axis
+        self._plan, order = minor_axis_plan(len(self.bases))
         # 1 / (1 - dt sum_k l_k) per mode, in the axis order the change of basis leaves
         # (modal_shape[1:]): the solve in modal coordinates is c -> modal_symbol * c
         self.modal_symbol = np.transpose(self.inverse_symbol, order)

@@ -198,6 +198,22 @@ def transform_matrix(n: int, boundary: str) -> np.ndarray:
     return scale * np.where(p <= n // 2, np.cos(angle), -np.sin(angle))
 
 
+def minor_axis_plan(n_axes: int) -> tuple[list[tuple[int | None, int]], tuple[int, ...]]:
+    """How a change of basis per axis keeps every product on the minor axis: the axes last to
+    first, each swapped into the minor position if not there. Returns the plan, one
+    ``(position swapped with the minor one or None, field axis)`` per axis, and the order of
+    the field axes it leaves (``order[p]``: the field axis at position ``p``)."""
+    order = list(range(n_axes))
+    plan = []
+    for k in reversed(range(n_axes)):
+        position = order.index(k)
+        swapped = None if position == n_axes - 1 else position
+        if swapped is not None:
+            order[position], order[-1] = order[-1], order[position]
+        plan.append((swapped, k))
+    return plan, tuple(order)
+
+
 class SpectralBasis:
     """The tensor product of the per-axis transforms of ``grid`` (module docstring): an
     orthonormal basis ``Q`` of fields in which every Kronecker sum of per-axis second
@@ -233,16 +249,7 @@ class SpectralBasis:
             )
             if how == "matrix"
         }
-        n_axes = grid.ndim
-        order = list(range(n_axes))  # order[p]: the field axis at position p
-        self._plan = []  # (position swapped with the minor one, or None; field axis)
-        for k in reversed(range(n_axes)):
-            position = order.index(k)
-            swapped = None if position == n_axes - 1 else position
-            if swapped is not None:
-                order[position], order[-1] = order[-1], order[position]
-            self._plan.append((swapped, k))
-        self.axis_order = tuple(order)
+        self._plan, self.axis_order = minor_axis_plan(grid.ndim)
 
     @property
     def shape(self) -> tuple[int, ...]:

@@ -17,7 +17,7 @@ from stso_jax import _checks
 from stso_jax.config import DEFAULT_ESTIMATOR
 from stso_jax.loss import AbstractEstimator, get_estimator, objective
 from stso_jax.problem import Design, Problem
-from stso_jax.rollouts import batch_rollout
+from stso_jax.rollouts import RolloutOptions, batch_rollout
 from stso_jax.sharding import check_divisible, replicated, rollout_mesh
 
 Metrics = dict
@@ -43,6 +43,8 @@ def make_loss(
     mesh = rollout_mesh(devices)
     check_divisible(n_rollouts, mesh)
 
+    options = RolloutOptions(score_function=estimator.score_function, remat=remat, unroll=unroll)
+
     def loss_fn(design, key):
         trajectories = batch_rollout(
             problem,
@@ -50,9 +52,7 @@ def make_loss(
             key,
             n_rollouts,
             mesh=mesh,
-            score_function=estimator.score_function,
-            remat=remat,
-            unroll=unroll,
+            options=options,
         )
         return objective(trajectories, problem.rho, estimator)
 

@@ -119,10 +119,11 @@ def evaluate(problem, design, n_rollouts=500, save_every=None, seed=EVAL_SEED):
 
     @jax.jit
     def run(design):
-        c = stso.batch_rollout(problem, design, key, n_rollouts, save_every=save_every)
-        u = stso.batch_rollout(
-            problem, design, key, n_rollouts, save_every=save_every, controlled=False
+        c = stso.batch_rollout(
+            problem, design, key, n_rollouts, options=stso.RolloutOptions(save_every=save_every)
         )
+        free = stso.RolloutOptions(save_every=save_every, controlled=False)
+        u = stso.batch_rollout(problem, design, key, n_rollouts, options=free)
         return c, u
 
     c, u = run(design)

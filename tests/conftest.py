@@ -62,7 +62,9 @@ def short_default_run(name, config, *, iterations, rollouts=32, eval_rollouts=20
     for i in range(iterations):
         design, state, _ = update(design, state, jax.random.fold_in(key_train, i))
     costs = [
-        stso.batch_rollout(problem, design, key_eval, eval_rollouts, controlled=c).state_cost
+        stso.batch_rollout(
+            problem, design, key_eval, eval_rollouts, options=stso.RolloutOptions(controlled=c)
+        ).state_cost
         for c in (True, False)
     ]
     return float(jnp.mean(costs[0])), float(jnp.mean(costs[1]))

@@ -20,7 +20,12 @@ N_PATHS = 20000
 
 def _simulate(problem, design, key, controlled):
     def one(k):
-        traj = stso.rollout(problem, design, k, controlled=controlled, save_every=problem.n_steps)
+        traj = stso.rollout(
+            problem,
+            design,
+            k,
+            options=stso.RolloutOptions(save_every=problem.n_steps, controlled=controlled),
+        )
         return traj.noise_term, traj.energy_term, traj.states[-1, 0]
 
     return jax.jit(jax.vmap(one))(jax.random.split(key, N_PATHS))

@@ -99,12 +99,16 @@ def test_likelihood_ratio_gradient_equals_its_closed_form():
         rho, dt, dV = problem.rho, problem.dt, problem.grid.dV
 
         def lr_objective(d):
-            traj = stso.batch_rollout(problem, d, key, N_ROLLOUTS, score_function=True)
+            traj = stso.batch_rollout(
+                problem, d, key, N_ROLLOUTS, options=stso.RolloutOptions(score_function=True)
+            )
             return stso.objective(traj, rho, "likelihood_ratio")[0]
 
         grad = jax.grad(lr_objective)(design)
 
-        paths = stso.batch_rollout(problem, design, key, N_ROLLOUTS, save_every=1)
+        paths = stso.batch_rollout(
+            problem, design, key, N_ROLLOUTS, options=stso.RolloutOptions(save_every=1)
+        )
         weights = jax.nn.softmax(log_weights(paths, rho))
         noise_keys = jax.vmap(lambda k: jax.random.split(k)[1])(jax.random.split(key, N_ROLLOUTS))
         steps = jnp.arange(problem.n_steps)
@@ -137,9 +141,8 @@ def test_all_stso_estimators_report_the_papers_loss_value():
     key = jax.random.key(9)
     values = {}
     for estimator in ("pathwise", "likelihood_ratio", "naive"):
-        traj = stso.batch_rollout(
-            problem, design, key, N_ROLLOUTS, score_function=estimator == "likelihood_ratio"
-        )
+        options = stso.RolloutOptions(score_function=estimator == "likelihood_ratio")
+        traj = stso.batch_rollout(problem, design, key, N_ROLLOUTS, options=options)
         value, stats = stso.objective(traj, problem.rho, estimator)
         np.testing.assert_allclose(value, stats["stso_loss"], rtol=1e-4)
         values[estimator] = float(value)

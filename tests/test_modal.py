@@ -116,7 +116,9 @@ def test_modal_rollout_is_the_physical_chain_driven_by_the_rotated_noise(control
         problem = non_square_heat_problem()
         design = problem.init_design(jax.random.key(0))
         key = jax.random.key(3)
-        traj = stso.rollout(problem, design, key, save_every=1, controlled=controlled)
+        traj = stso.rollout(
+            problem, design, key, options=stso.RolloutOptions(save_every=1, controlled=controlled)
+        )
         states, j, noise, energy, _ = physical_chain(problem, design, key, controlled=controlled)
         # float64 round-off of a few 9 x 9 and 7 x 7 changes of basis per step: ~1e-15 relative
         np.testing.assert_allclose(traj.states, states, rtol=1e-11, atol=1e-13)
@@ -124,7 +126,9 @@ def test_modal_rollout_is_the_physical_chain_driven_by_the_rotated_noise(control
         np.testing.assert_allclose(traj.noise_term, noise, rtol=1e-10, atol=1e-13)
         np.testing.assert_allclose(traj.energy_term, energy, rtol=1e-11, atol=1e-15)
         # saving every 5th state gives those states
-        every = stso.rollout(problem, design, key, save_every=5, controlled=controlled)
+        every = stso.rollout(
+            problem, design, key, options=stso.RolloutOptions(save_every=5, controlled=controlled)
+        )
         np.testing.assert_allclose(every.states, states[::5], rtol=1e-11, atol=1e-13)
 
 
@@ -138,7 +142,12 @@ def test_modal_rollout_gradient_is_the_physical_chains(remat, score_function):
         key = jax.random.key(5)
 
         def modal(d):
-            t = stso.rollout(problem, d, key, remat=remat, score_function=score_function)
+            t = stso.rollout(
+                problem,
+                d,
+                key,
+                options=stso.RolloutOptions(remat=remat, score_function=score_function),
+            )
             if score_function:
                 return t.surrogate
             return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
@@ -177,7 +186,7 @@ def test_spectral_modal_rollout_and_its_gradient_are_the_physical_chains():
         assert state_coordinates(problem).noise_shape == (1, 6, 8)  # swapped, as separable's
         design = problem.init_design(jax.random.key(0))
         key = jax.random.key(3)
-        traj = stso.rollout(problem, design, key, save_every=1)
+        traj = stso.rollout(problem, design, key, options=stso.RolloutOptions(save_every=1))
         states, j, noise, energy, _ = physical_chain(problem, design, key)
         np.testing.assert_allclose(traj.states, states, rtol=1e-11, atol=1e-13)
         np.testing.assert_allclose(traj.state_cost, j, rtol=1e-11)
@@ -185,7 +194,7 @@ def test_spectral_modal_rollout_and_its_gradient_are_the_physical_chains():
         np.testing.assert_allclose(traj.energy_term, energy, rtol=1e-11, atol=1e-15)
 
         def modal(d):
-            t = stso.rollout(problem, d, key, remat=True)
+            t = stso.rollout(problem, d, key, options=stso.RolloutOptions(remat=True))
             return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
 
         def physical(d):

@@ -9,6 +9,8 @@ from conftest import small_heat_problem, tree_allclose
 import stso_jax as stso
 from stso_jax.rollouts import STEP_SCOPES
 
+SAVE_1, SAVE_2 = stso.RolloutOptions(save_every=1), stso.RolloutOptions(save_every=2)
+
 
 def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
     design = small_problem.init_design(jax.random.key(0))
@@ -22,8 +24,8 @@ def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
 def test_jit_and_eager_agree(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     key = jax.random.key(2)
-    eager = stso.batch_rollout(small_problem, design, key, 4, save_every=2)
-    jitted = jax.jit(lambda d, k: stso.batch_rollout(small_problem, d, k, 4, save_every=2))(
+    eager = stso.batch_rollout(small_problem, design, key, 4, options=SAVE_2)
+    jitted = jax.jit(lambda d, k: stso.batch_rollout(small_problem, d, k, 4, options=SAVE_2))(
         design, key
     )
     tree_allclose(eager, jitted, rtol=1e-5, atol=1e-6)
@@ -33,7 +35,7 @@ def test_saved_states_cost_and_terms_are_the_quadratures_of_the_path():
     with jax.enable_x64(True):
         problem = small_heat_problem()
         design = problem.init_design(jax.random.key(0))
-        traj = stso.rollout(problem, design, jax.random.key(3), save_every=1)
+        traj = stso.rollout(problem, design, jax.random.key(3), options=SAVE_1)
         assert traj.states.shape == (problem.n_steps + 1, 1, 16)
         assert traj.controls.shape == (problem.n_steps, 2)
         np.testing.assert_array_equal(traj.states[0], 0.0)
@@ -54,7 +56,9 @@ def test_saved_states_cost_and_terms_are_the_quadratures_of_the_path():
 def test_uncontrolled_rollout_has_zero_control_terms_and_same_noise(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     key = jax.random.key(4)
-    free = stso.rollout(small_problem, design, key, controlled=False, save_every=1)
+    free = stso.rollout(
+        small_problem, design, key, options=stso.RolloutOptions(save_every=1, controlled=False)
+    )
     assert float(free.noise_term) == 0.0 and float(free.energy_term) == 0.0
     np.testing.assert_array_equal(free.controls, 0.0)
     # the uncontrolled path is the free evolution driven by the same increments
@@ -78,7 +82,9 @@ def test_remat_changes_nothing_but_memory(small_problem):
 def test_save_every_must_divide_the_horizon(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     with pytest.raises(ValueError, match="save_every"):
-        stso.rollout(small_problem, design, jax.random.key(0), save_every=3)
+        stso.rollout(
+            small_problem, design, jax.random.key(0), options=stso.RolloutOptions(save_every=3)
+        )
     with pytest.raises(ValueError, match="n_rollouts"):
         stso.batch_rollout(small_problem, design, jax.random.key(0), 0)
 

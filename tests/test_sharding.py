@@ -64,7 +64,7 @@ def _worker(out_path):
         mesh = rollout_mesh(n)
         batch = jax.jit(
             lambda d, k, mesh=mesh: stso.batch_rollout(
-                problem, d, k, N_ROLLOUTS, mesh=mesh, save_every=1
+                problem, d, k, N_ROLLOUTS, mesh=mesh, options=stso.RolloutOptions(save_every=1)
             )
         )(design, key)
         results[f"states_{n}"] = np.asarray(batch.states)

@@ -196,10 +196,7 @@ def check_structure(problem: Problem) -> None:
             f"problem {problem.name!r} is not linear-quadratic: its cost must be a "
             f"stso_jax.TrackingCost (quadratic tracking), got {type(cost).__name__}"
         )
-    if not (
-        isinstance(actuation, FootprintActuation)
-        and type(actuation).force is FootprintActuation.force
-    ):
+    if not (isinstance(actuation, FootprintActuation) and actuation.linear_force):
         raise ValueError(
             f"problem {problem.name!r} is not linear-quadratic: its actuation must be a "
             f"FootprintActuation with the linear force m^T u, got {type(actuation).__name__}"

@@ -25,6 +25,11 @@ from stso_jax.plotting.style import CONTROLLED, TARGET, UNCONTROLLED, new_figure
 ACTUATOR = "magenta"
 
 
+def _mark_actuators(ax, points: np.ndarray, **style) -> None:
+    """Actuators at ``points`` ``(N, 2)``: magenta dots edged in black."""
+    ax.scatter(*np.asarray(points).T, color=ACTUATOR, edgecolor="black", **style)
+
+
 # -- heat2d ---------------------------------------------------------------------------------
 
 
@@ -53,14 +58,7 @@ def heat2d_contours(problem, evaluation: Evaluation, path, *, sample: int = 0) -
             filled = ax.contourf(x, y, field[frame].T, levels=levels, cmap="RdBu_r")
             ax.contour(x, y, mask.T.astype(float), levels=[0.5], colors=TARGET, linewidths=1.5)
             if label == "controlled":
-                ax.scatter(
-                    *evaluation.position.T,
-                    s=70,
-                    color=ACTUATOR,
-                    edgecolor="black",
-                    zorder=3,
-                    label="actuators",
-                )
+                _mark_actuators(ax, evaluation.position, s=70, zorder=3, label="actuators")
             ax.set_title(f"{label}, t = {evaluation.times[frame]:.2f}")
             ax.set_aspect("equal")
     for ax in axes[1]:
@@ -134,14 +132,8 @@ def softlimb_shapes(problem, evaluation: Evaluation, path) -> pathlib.Path:
     )
     ax.plot([0, 0], [limb.rest[0, 0, 1] - 0.5, limb.rest[0, -1, 1] + 0.5], color="black", lw=4)
     for n, ((i, j), count) in enumerate(_actuator_particles(limb, evaluation.position).items()):
-        ax.scatter(
-            *controlled[i, j],
-            s=90 + 40 * (count - 1),
-            color=ACTUATOR,
-            edgecolor="black",
-            zorder=5,
-            label="actuators" if n == 0 else None,
-        )
+        size, label = 90 + 40 * (count - 1), "actuators" if n == 0 else None
+        _mark_actuators(ax, controlled[i, j][None], s=size, zorder=5, label=label)
         if count > 1:
             ax.annotate(str(count), controlled[i, j], xytext=(6, 6), textcoords="offset points")
     tip_c = controlled[-1].mean(axis=0) - limb.rest[-1].mean(axis=0)
@@ -187,13 +179,8 @@ def softlimb_animation(
             positions = _positions(limb, series[frame])
             _draw_lattice(ax, positions, color, label, lw=1.8)
             if label == "controlled":
-                ax.scatter(
-                    *np.array([positions[i, j] for i, j in actuators]).T,
-                    s=60,
-                    color=ACTUATOR,
-                    edgecolor="black",
-                    zorder=5,
-                )
+                points = np.array([positions[i, j] for i, j in actuators])
+                _mark_actuators(ax, points, s=60, zorder=5)
         ax.scatter(*target.T, marker="*", s=140, color=TARGET, edgecolor="black", zorder=4)
         ax.set_xlim(low[0], high[0])
         ax.set_ylim(low[1], high[1])

@@ -37,18 +37,12 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    TaskFields,
-    check_finite,
-    check_regions,
-)
+from stso_jax.problems.common import LineTask, check_finite, check_regions, interval_regions
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class Burgers1DConfig(ActuatorFields, MLPFields, TaskFields):
+class Burgers1DConfig(LineTask):
     """Physical and task parameters of burgers1d (lengths in units of the domain length ``a``).
 
     Attributes:
@@ -60,8 +54,6 @@ class Burgers1DConfig(ActuatorFields, MLPFields, TaskFields):
         regions: ``(start, end, target)`` triples, start/end as fractions of ``a``.
     """
 
-    n_points: int = 64
-    length: float = 1.0
     viscosity: float = 0.1
     boundary_value: float = 1.0
     max_speed: float = 3.0
@@ -72,9 +64,7 @@ class Burgers1DConfig(ActuatorFields, MLPFields, TaskFields):
 
     def __post_init__(self):
         super().__post_init__()
-        _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in ("length", "viscosity", "max_speed"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "viscosity", "max_speed")
         check_finite("boundary_value", self.boundary_value)
         check_regions(self.regions)
 
@@ -96,14 +86,5 @@ def build(config: Burgers1DConfig) -> stso.Problem:
         boundary_values=config.boundary_value,
         max_speed=config.max_speed,
     )
-    regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
-    cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
-    return stso.Problem(
-        spde,
-        config.gaussian_actuation(grid, a),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="burgers1d",
-    )
+    cost = stso.region_tracking_cost(grid, interval_regions(config.regions, a), kappa=config.kappa)
+    return config.line_problem(grid, spde, cost, name="burgers1d")

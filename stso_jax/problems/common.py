@@ -44,8 +44,14 @@ class TaskFields(_Validated):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("horizon", "dt", "rho", "kappa"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "horizon", "dt", "rho", "kappa")
+
+    def problem(self, spde, actuation, policy, cost, *, name: str):
+        """The :class:`~stso_jax.problem.Problem` of these pieces over this horizon and
+        temperature."""
+        return stso.Problem(
+            spde, actuation, policy, cost, horizon=self.horizon, rho=self.rho, name=name
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +75,7 @@ class ActuatorFields(_Validated):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_actuators", self.n_actuators)
-        for name in ("actuator_width", "actuator_gain"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "actuator_width", "actuator_gain")
         _checks.init_box(self.init_low, self.init_high)
 
     def gaussian_actuation(self, grid, length: float, **options):
@@ -105,12 +110,47 @@ class MLPFields(_Validated):
             raise ValueError(f"hidden must be a list of layer widths, got {self.hidden!r}")
         for width in self.hidden:
             _checks.positive_int("hidden", width)
-        if not isinstance(self.use_time, bool):
-            raise ValueError(f"use_time must be true or false, got {self.use_time!r}")
+        _checks.flags(self, "use_time")
 
     def mlp(self, n_outputs: int):
         """The :class:`~stso_jax.policies.MLP` these fields describe."""
         return stso.MLP(n_outputs, hidden=tuple(self.hidden), use_time=self.use_time)
+
+
+@dataclasses.dataclass(frozen=True)
+class LineFields(_Validated):
+    """A 1D domain ``[0, a]``.
+
+    Attributes:
+        n_points: grid nodes (>= 4).
+        length: domain length ``a`` (> 0), the unit of positions and widths given as fractions.
+    """
+
+    n_points: int = 64
+    length: float = 1.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        _checks.positive_int("n_points", self.n_points, minimum=4)
+        _checks.positive("length", self.length)
+
+
+@dataclasses.dataclass(frozen=True)
+class LineTask(ActuatorFields, MLPFields, TaskFields, LineFields):
+    """A 1D control task with Gaussian actuators and an MLP feedback (the fields of its
+    bases)."""
+
+    def line_problem(self, grid, spde, cost, *, name: str):
+        """The problem of ``spde`` and ``cost`` on ``grid`` with these actuators and this
+        policy."""
+        actuation = self.gaussian_actuation(grid, self.length)
+        return self.problem(spde, actuation, self.mlp(self.n_actuators), cost, name=name)
+
+
+def interval_regions(regions, length: float) -> list:
+    """``(start, end, target)`` triples in fractions of ``length`` as the
+    ``((low, high), target)`` boxes of :func:`~stso_jax.cost.region_tracking_cost`."""
+    return [((lo * length, hi * length), target) for lo, hi, target in regions]
 
 
 def check_regions(regions, n_axes: int = 1) -> None:

@@ -46,20 +46,14 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    TaskFields,
-    check_finite,
-    check_interval,
-)
+from stso_jax.problems.common import LineTask, check_finite, check_interval
 from stso_jax.problems.registry import register_problem
 
 SCHEMES = ("exponential", "semi_implicit", "explicit")
 
 
 @dataclasses.dataclass(frozen=True)
-class EB1DConfig(ActuatorFields, MLPFields, TaskFields):
+class EB1DConfig(LineTask):
     """Physical and task parameters of eb1d (region bounds as fractions of ``a``).
 
     Attributes:
@@ -73,8 +67,6 @@ class EB1DConfig(ActuatorFields, MLPFields, TaskFields):
         region: ``(start, end)`` of the scored region ``S``, fractions of ``a``.
     """
 
-    n_points: int = 64
-    length: float = 1.0
     kelvin_voigt: float = 1e-4
     viscous_damping: float = 0.1
     mode: int = 3
@@ -85,8 +77,6 @@ class EB1DConfig(ActuatorFields, MLPFields, TaskFields):
 
     def __post_init__(self):
         super().__post_init__()
-        _checks.positive_int("n_points", self.n_points, minimum=4)
-        _checks.positive("length", self.length)
         for name in ("kelvin_voigt", "viscous_damping"):
             _checks.non_negative(name, getattr(self, name))
         _checks.positive_int("mode", self.mode)
@@ -129,12 +119,4 @@ def build(config: EB1DConfig) -> stso.Problem:
     cost = stso.region_tracking_cost(
         grid, [((low * a, high * a), 0.0)], kappa=config.kappa, n_channels=2, channel=0
     )
-    return stso.Problem(
-        spde,
-        config.gaussian_actuation(grid, a),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="eb1d",
-    )
+    return config.line_problem(grid, spde, cost, name="eb1d")

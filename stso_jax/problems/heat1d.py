@@ -18,14 +18,14 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ActuatorFields, MLPFields, TaskFields, check_regions
+from stso_jax.problems.common import LineTask, check_regions, interval_regions
 from stso_jax.problems.registry import register_problem
 
 SOLVERS = ("auto", "dense", "spectral")
 
 
 @dataclasses.dataclass(frozen=True)
-class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
+class Heat1DConfig(LineTask):
     """Physical and task parameters of heat1d (lengths in units of the rod length ``a``).
 
     Attributes:
@@ -39,8 +39,6 @@ class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
             docs/benchmarks.md), ``"dense"`` or ``"spectral"``.
     """
 
-    n_points: int = 64
-    length: float = 1.0
     diffusivity: float = 1.0
     regions: tuple[tuple[float, float, float], ...] = ((0.2, 0.3, 1.0), (0.7, 0.8, 1.0))
     actuator_gain: float = 40.0
@@ -48,9 +46,7 @@ class Heat1DConfig(ActuatorFields, MLPFields, TaskFields):
 
     def __post_init__(self):
         super().__post_init__()
-        _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive("diffusivity", self.diffusivity)
         check_regions(self.regions)
         _checks.one_of("solver", self.solver, SOLVERS)
 
@@ -65,14 +61,5 @@ def build(config: Heat1DConfig) -> stso.Problem:
     a = config.length
     grid = stso.Grid1D(config.n_points, a, "dirichlet")
     spde = stso.HeatEquation(grid, config.dt, diffusivity=config.diffusivity, solver=config.solver)
-    regions = [((lo * a, hi * a), target) for lo, hi, target in config.regions]
-    cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
-    return stso.Problem(
-        spde,
-        config.gaussian_actuation(grid, a),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="heat1d",
-    )
+    cost = stso.region_tracking_cost(grid, interval_regions(config.regions, a), kappa=config.kappa)
+    return config.line_problem(grid, spde, cost, name="heat1d")

@@ -115,8 +115,7 @@ class Heat2DConfig(ActuatorFields, TaskFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n", self.n, minimum=8)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "diffusivity")
         _checks.non_negative("init_amplitude", self.init_amplitude)
         _checks.positive_int("init_modes", self.init_modes)
         check_regions(self.regions, n_axes=2)
@@ -128,9 +127,7 @@ class Heat2DConfig(ActuatorFields, TaskFields):
                 _checks.positive_int(name, value)
         _checks.one_of("policy", self.policy, POLICIES)
         _checks.one_of("solver", self.solver, SOLVERS)
-        for name in ("use_time", "cnn_stencil"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        _checks.flags(self, "use_time", "cnn_stencil")
 
 
 def plot(problem, evaluation, figures_dir):

@@ -42,18 +42,12 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    TaskFields,
-    check_finite,
-    check_interval,
-)
+from stso_jax.problems.common import LineTask, check_finite, check_interval
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class Nagumo1DConfig(ActuatorFields, MLPFields, TaskFields):
+class Nagumo1DConfig(LineTask):
     """Physical and task parameters of nagumo1d (region bounds as fractions of ``a``).
 
     Attributes:
@@ -65,7 +59,6 @@ class Nagumo1DConfig(ActuatorFields, MLPFields, TaskFields):
         region: ``(start, end)`` of the suppressed region ``S``, fractions of ``a``.
     """
 
-    n_points: int = 64
     length: float = 20.0
     diffusivity: float = 1.0
     alpha: float = -0.5
@@ -79,9 +72,7 @@ class Nagumo1DConfig(ActuatorFields, MLPFields, TaskFields):
 
     def __post_init__(self):
         super().__post_init__()
-        _checks.positive_int("n_points", self.n_points, minimum=4)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive("diffusivity", self.diffusivity)
         check_finite("alpha", self.alpha)
         if not _checks.is_real(self.front_position) or not (
             0.0 <= self.front_position <= self.length
@@ -114,12 +105,4 @@ def build(config: Nagumo1DConfig) -> stso.Problem:
     )
     low, high = config.region
     cost = stso.region_tracking_cost(grid, [((low * a, high * a), 0.0)], kappa=config.kappa)
-    return stso.Problem(
-        spde,
-        config.gaussian_actuation(grid, a),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="nagumo1d",
-    )
+    return config.line_problem(grid, spde, cost, name="nagumo1d")

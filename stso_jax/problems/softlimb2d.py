@@ -120,22 +120,12 @@ class SoftLimb2DConfig:
     def __post_init__(self):
         _checks.positive_int("n_columns", self.n_columns, minimum=2)
         _checks.positive_int("n_rows", self.n_rows, minimum=2)
-        for name in (
-            "spacing",
-            "density",
-            "tensile",
-            "shear",
-            "retardation",
-            "dt",
-            "horizon",
-            "rho",
-            "kappa",
-            "actuator_width",
-            "actuator_gain",
-        ):
-            _checks.positive(name, getattr(self, name))
-        for name in ("gravity", "terminal_kappa"):
-            _checks.non_negative(name, getattr(self, name))
+        _checks.positive_fields(
+            self, "spacing", "density", "tensile", "shear", "retardation", "dt", "horizon"
+        )
+        _checks.positive_fields(self, "rho", "kappa", "actuator_width", "actuator_gain")
+        _checks.non_negative("gravity", self.gravity)
+        _checks.non_negative("terminal_kappa", self.terminal_kappa)
         _checks.positive_int("substeps", self.substeps)
         _checks.positive_int("n_actuators", self.n_actuators)
         check_finite("lift", self.lift)

@@ -14,6 +14,10 @@ Step kernels (one state, no batch axis; ``jax.vmap`` over rollouts):
 * ``"semi_implicit"`` Euler–Maruyama — stiff linear part implicit, nonlinear part explicit:
   ``X_{n+1} = (I - dt A)^{-1} [X_n + dt F(t_n, X_n) + G impulse_n]``;
 * ``"explicit"`` Euler–Maruyama: ``X_{n+1} = X_n + dt (A X_n + F(t_n, X_n)) + G impulse_n``;
+* ``"exponential"`` — the kicked state carried by the exact linear flow,
+  ``X_{n+1} = e^{hA} [X_n + h F(t_n, X_n) + G impulse_n]`` (a Lie splitting; for a linear SPDE,
+  ``F`` constant, the exact propagator of the deterministic part, no stability limit), with
+  ``e^{hA}`` from :meth:`AbstractSPDE.make_exponential_map` (dense by default);
 * ``"etd1"`` exponential Euler (exponential time differencing, Cox & Matthews 2002):
   ``X_{n+1} = e^{hA} X_n + h phi_1(hA) F(t_n, X_n) + phi_1(hA) G impulse_n``, ``h = dt``;
 * ``"etdrk2"`` (Cox & Matthews' ETD2RK): the stage ``a = e^{hA} X_n + h phi_1(hA) F(t_n, X_n)``,
@@ -52,10 +56,12 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from stso_jax import _checks
 from stso_jax.exponential import DENSE_MAX_SIZE, DensePropagator, SpectralPropagator
@@ -63,6 +69,7 @@ from stso_jax.grid import Grid
 from stso_jax.operators import dense_matrix
 from stso_jax.solvers import (
     DenseImplicitSolver,
+    DenseLinearMap,
     SeparableImplicitSolver,
     SpectralImplicitSolver,
     diagonal_symbol,
@@ -70,7 +77,7 @@ from stso_jax.solvers import (
 )
 from stso_jax.transforms import SpectralBasis
 
-SCHEMES = ("semi_implicit", "explicit", "etd1", "etdrk2")
+SCHEMES = ("semi_implicit", "explicit", "exponential", "etd1", "etdrk2")
 EXPONENTIAL_SCHEMES = ("etd1", "etdrk2")
 SOLVERS = ("auto", "dense", "spectral")
 
@@ -86,12 +93,25 @@ class AbstractSPDE(abc.ABC):
     Args:
         grid: the spatial grid.
         dt: time step (> 0), in the units of the equation's time.
-        scheme: ``"semi_implicit"`` (default), ``"explicit"``, ``"etd1"`` or ``"etdrk2"``
-            (module docstring).
+        scheme: ``"semi_implicit"`` (default), ``"explicit"``, ``"exponential"``, ``"etd1"``
+            or ``"etdrk2"`` (module docstring).
         n_channels: number of state channels (1 for a field, 2 for displacement + velocity).
         noise_channels: indices of the channels where control and noise enter (G).
         noise_gain: the constant in G (e.g. ``1 / rho_m`` for a force on a mass density).
+
+    Capabilities are declared as class attributes, which the engine reads instead of guessing
+    from the methods: :attr:`constant_drift`.
     """
+
+    #: ``F(t, X)`` is a constant (zero, or a forcing from boundary values), so a step is affine
+    #: in the state with a fixed offset. True for the base (``F = 0``); a subclass that
+    #: overrides :meth:`nonlinear` is False unless it declares the attribute itself.
+    constant_drift: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "nonlinear" in cls.__dict__ and "constant_drift" not in cls.__dict__:
+            cls.constant_drift = False
 
     def __init__(
         self,
@@ -103,9 +123,7 @@ class AbstractSPDE(abc.ABC):
         noise_channels: tuple[int, ...] = (0,),
         noise_gain: float = 1.0,
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
-        self.grid = grid
+        self.grid = check_grid(grid, type(self).__name__)
         self.dt = float(_checks.positive("dt", dt))
         self.scheme = _checks.one_of("scheme", scheme, SCHEMES)
         self.n_channels = _checks.positive_int("n_channels", n_channels)
@@ -128,6 +146,7 @@ class AbstractSPDE(abc.ABC):
                 f"(its stability limit on this grid), got {self.dt}"
             )
         self.implicit_solve = self.make_implicit_solver() if scheme == "semi_implicit" else None
+        self.exponential_map = self.make_exponential_map() if scheme == "exponential" else None
         self.exponential_propagator = (
             self.make_propagator() if scheme in EXPONENTIAL_SCHEMES else None
         )
@@ -142,9 +161,18 @@ class AbstractSPDE(abc.ABC):
         """The explicit part ``F(t, X)``, including constant boundary forcing. Default 0."""
         return jnp.zeros_like(x)
 
-    @abc.abstractmethod
+    #: ``X_0`` as :func:`parse_initial` leaves it: None (zero), an array of a state's values,
+    #: or ``key -> array``; read by the default :meth:`initial_state`.
+    initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None
+
     def initial_state(self, key: jax.Array) -> jax.Array:
-        """``X_0``, shape ``state_shape``; may use ``key`` for a random initial condition."""
+        """``X_0``, shape ``state_shape``; may use ``key`` for a random initial condition.
+        Default: from :attr:`initial` (zero if None)."""
+        if self.initial is None:
+            return jnp.zeros(self.state_shape)
+        if callable(self.initial):
+            return jnp.reshape(self.initial(key), self.state_shape)
+        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype).reshape(self.state_shape)
 
     def max_stable_dt(self) -> float | None:
         """Largest stable ``dt`` of the explicit scheme on this grid, or None if not known."""
@@ -177,6 +205,19 @@ class AbstractSPDE(abc.ABC):
                 return SpectralImplicitSolver(SpectralBasis(self.grid), symbol, self.dt)
         matrix = dense_matrix(self.linear, self.state_shape)
         return DenseImplicitSolver(matrix, self.dt, self.state_shape)
+
+    def make_exponential_map(self) -> Callable[[jax.Array], jax.Array]:
+        """Builds ``x -> e^{dt A} x`` for the ``"exponential"`` scheme. Default: the dense matrix
+        exponential of ``A``'s matrix (states of at most 2048 values)."""
+        size = int(np.prod(self.state_shape))
+        if size > DENSE_MAX_SIZE:
+            raise ValueError(
+                f"scheme 'exponential' needs a dense e^(dt A) here, at most {DENSE_MAX_SIZE} "
+                f"state values, got {size}; use 'etd1' or 'etdrk2' on a grid where A is "
+                "diagonal in the transform basis"
+            )
+        matrix = dense_matrix(self.linear, self.state_shape)
+        return DenseLinearMap(scipy.linalg.expm(self.dt * matrix), self.state_shape)
 
     def make_propagator(self) -> SpectralPropagator | DensePropagator:
         """``e^{hA}``, ``phi_1(hA)``, ``phi_2(hA)`` for the exponential schemes: spectral where
@@ -239,6 +280,8 @@ class AbstractSPDE(abc.ABC):
             )
         if self.scheme == "explicit":
             return self.inject(x + self.dt * self.drift(t, x), impulse)
+        if self.scheme == "exponential":
+            return self.exponential_map(self.inject(x + self.dt * self.nonlinear(t, x), impulse))
         if self.scheme in EXPONENTIAL_SCHEMES:
             return self._exponential_step(x, t, impulse)
         rhs = self.inject(x + self.dt * self.nonlinear(t, x), impulse)
@@ -307,8 +350,7 @@ class SemilinearSPDE(AbstractSPDE):
             raise ValueError(
                 f"nonlinear must be a callable or None, got {type(nonlinear).__name__}"
             )
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "SemilinearSPDE")
         state_shape = (_checks.positive_int("n_channels", n_channels), *grid.shape)
         x0 = jax.eval_shape(initial_state, jax.random.key(0))
         _checks.shape("initial_state(key)", x0.shape, state_shape)
@@ -354,6 +396,26 @@ class SemilinearSPDE(AbstractSPDE):
 
     def initial_state(self, key):
         return self._initial_state(key)
+
+
+def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:
+    """``grid`` if it is a :class:`~stso_jax.grid.Grid` (with ``ndim`` axes when given), else a
+    ``ValueError`` naming ``owner``."""
+    if not isinstance(grid, Grid):
+        raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+    if ndim is not None and grid.ndim != ndim:
+        raise ValueError(f"{owner} needs a {ndim}D grid, got shape {grid.shape}")
+    return grid
+
+
+def parse_initial(initial, shape: tuple[int, ...]):
+    """An SPDE's ``initial`` argument checked: None, ``key -> array``, or an array of
+    ``shape`` (returned as float64); ``ValueError`` naming ``initial`` otherwise."""
+    if initial is None or callable(initial):
+        return initial
+    initial = np.asarray(initial, dtype=np.float64)
+    _checks.shape("initial", initial.shape, tuple(shape))
+    return initial
 
 
 def check_linear(fn: Callable[[jax.Array], jax.Array], state_shape: tuple[int, ...]) -> None:

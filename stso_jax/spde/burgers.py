@@ -44,7 +44,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import BoundaryValues, boundary_pairs, laplacian, pad
-from stso_jax.spde.base import AbstractSPDE
+from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
 
 
 class BurgersEquation(AbstractSPDE):
@@ -77,10 +77,7 @@ class BurgersEquation(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
-        if grid.ndim != 1:
-            raise ValueError(f"BurgersEquation needs a 1D grid, got shape {grid.shape}")
+        check_grid(grid, "BurgersEquation", ndim=1)
         self.viscosity = float(_checks.positive("viscosity", viscosity))
         self.max_speed = float(_checks.positive("max_speed", max_speed))
         if boundary_values is None:
@@ -101,16 +98,8 @@ class BurgersEquation(AbstractSPDE):
                 f"central flux, got {peclet:.3g} (dx={dx:.4g}); refine the grid, raise "
                 "viscosity or lower max_speed"
             )
-        limit = dx / self.max_speed
-        if float(_checks.positive("dt", dt)) > limit:
-            raise ValueError(
-                f"dt must be <= dx / max_speed = {limit:.6g} (CFL limit of the explicit "
-                f"advection), got {dt}"
-            )
-        if initial is not None and not callable(initial):
-            initial = np.asarray(initial, dtype=np.float64)
-            _checks.shape("initial", initial.shape, grid.shape)
-        self.initial = initial
+        _checks.dt_limit(dt, dx / self.max_speed, "dx / max_speed (CFL limit of the advection)")
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
         self.boundary_forcing = np.asarray(
             self.viscosity * laplacian(jnp.zeros(grid.shape), grid, self.boundary_values)
@@ -127,13 +116,6 @@ class BurgersEquation(AbstractSPDE):
     def nonlinear(self, t, x):
         forcing = jnp.asarray(self.boundary_forcing, x.dtype)
         return (forcing - self.advection(x[0]))[None]
-
-    def initial_state(self, key):
-        if self.initial is None:
-            return jnp.zeros(self.state_shape)
-        if callable(self.initial):
-            return jnp.reshape(self.initial(key), self.state_shape)
-        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)[None]
 
     def max_stable_dt(self):
         return min(self.grid.dx**2 / (2 * self.viscosity), self.grid.dx / self.max_speed)

@@ -56,21 +56,10 @@ from stso_jax.operators import (
     fourth_derivative,
     second_difference_matrix,
 )
-from stso_jax.spde.base import AbstractSPDE
+from stso_jax.solvers import DenseLinearMap
+from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
 
 BEAM_SCHEMES = ("semi_implicit", "exponential", "explicit")
-
-
-class DenseLinearMap:
-    """``x -> M x`` on states of ``state_shape``, ``M`` a precomputed float64 matrix."""
-
-    def __init__(self, matrix: np.ndarray, state_shape: tuple[int, ...]):
-        self.matrix = np.asarray(matrix, dtype=np.float64)
-        self.state_shape = tuple(state_shape)
-
-    def __call__(self, x: jax.Array) -> jax.Array:
-        matrix = jnp.asarray(self.matrix, dtype=x.dtype)
-        return (matrix @ x.reshape(-1)).reshape(self.state_shape)
 
 
 class EulerBernoulliBeam(AbstractSPDE):
@@ -97,8 +86,7 @@ class EulerBernoulliBeam(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "EulerBernoulliBeam")
         if grid.ndim != 1 or grid.boundary not in ("dirichlet", "periodic"):
             raise ValueError(
                 "EulerBernoulliBeam needs a 1D grid with boundary='dirichlet' (simply supported "
@@ -116,16 +104,8 @@ class EulerBernoulliBeam(AbstractSPDE):
         else:
             second = second_difference_matrix(grid)
         self.stiffness_eigenvalues, self.modes = np.linalg.eigh(second @ second)
-        if initial is not None and not callable(initial):
-            initial = np.asarray(initial, dtype=np.float64)
-            _checks.shape("initial", initial.shape, (2, *grid.shape))
-        self.initial = initial
-        self._exact_propagator = scheme == "exponential"
-        # The base class builds its solver for "semi_implicit"; for "exponential" the same slot
-        # holds e^{A dt} (see make_implicit_solver), applied to X_n + G impulse_n.
-        base_scheme = "semi_implicit" if scheme == "exponential" else scheme
-        super().__init__(grid, dt, scheme=base_scheme, n_channels=2, noise_channels=(1,))
-        self.scheme = scheme
+        self.initial = parse_initial(initial, (2, *grid.shape))
+        super().__init__(grid, dt, scheme=scheme, n_channels=2, noise_channels=(1,))
 
     def stiffness(self, y: jax.Array) -> jax.Array:
         """``A_0 y = y_xxxx`` with simply supported (or periodic) ends; ``y`` of grid shape."""
@@ -137,13 +117,6 @@ class EulerBernoulliBeam(AbstractSPDE):
         y, v = x[0], x[1]
         force = -self.stiffness(y + self.kelvin_voigt * v) - self.viscous_damping * v
         return jnp.stack([v, force])
-
-    def initial_state(self, key):
-        if self.initial is None:
-            return jnp.zeros(self.state_shape)
-        if callable(self.initial):
-            return jnp.reshape(self.initial(key), self.state_shape)
-        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)
 
     def modal_blocks(self) -> np.ndarray:
         """``B_k = [[0, 1], [-lam_k, -(C_d lam_k + mu)]]`` per eigenmode of ``A_0``: ``(n, 2, 2)``.
@@ -164,10 +137,9 @@ class EulerBernoulliBeam(AbstractSPDE):
         exp_blocks = scipy.linalg.expm(self.dt * self.modal_blocks())
         return np.block([[(q * exp_blocks[:, i, j]) @ q.T for j in range(2)] for i in range(2)])
 
-    def make_implicit_solver(self):
-        if self._exact_propagator:
-            return DenseLinearMap(self.propagator(), self.state_shape)
-        return super().make_implicit_solver()
+    def make_exponential_map(self):
+        """The exact ``e^{A dt}``, assembled mode by mode (:meth:`propagator`)."""
+        return DenseLinearMap(self.propagator(), self.state_shape)
 
     def max_stable_dt(self):
         roots = np.linalg.eigvals(self.modal_blocks()).ravel()

@@ -21,6 +21,7 @@ spectral solve also give rollouts their modal coordinates (:attr:`HeatEquation.m
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ from stso_jax.solvers import (
     SpectralImplicitSolver,
     use_spectral,
 )
-from stso_jax.spde.base import AbstractSPDE
+from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
 from stso_jax.transforms import SpectralBasis
 
 SOLVERS = ("auto", "dense", "separable", "spectral")
@@ -66,6 +67,8 @@ class HeatEquation(AbstractSPDE):
             ``"separable"`` or ``"spectral"``.
     """
 
+    constant_drift: ClassVar[bool] = True  # F is the boundary forcing, a constant
+
     def __init__(
         self,
         grid: Grid,
@@ -79,13 +82,9 @@ class HeatEquation(AbstractSPDE):
     ):
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         self.solver = _checks.one_of("solver", solver, SOLVERS)
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "HeatEquation")
         self.boundary_values = boundary_pairs(grid, boundary_values)
-        if initial is not None and not callable(initial):
-            initial = np.asarray(initial, dtype=np.float64)
-            _checks.shape("initial", initial.shape, grid.shape)
-        self.initial = initial
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
         self.boundary_forcing = np.asarray(
             self.diffusivity * laplacian(jnp.zeros(grid.shape), grid, self.boundary_values)
@@ -99,20 +98,13 @@ class HeatEquation(AbstractSPDE):
             return jnp.zeros_like(x)
         return jnp.broadcast_to(jnp.asarray(self.boundary_forcing, x.dtype), x.shape)
 
-    def initial_state(self, key):
-        if self.initial is None:
-            return jnp.zeros(self.state_shape)
-        if callable(self.initial):
-            return jnp.reshape(self.initial(key), self.state_shape)
-        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)[None]
-
     def max_stable_dt(self):
         return min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity)
 
     def _without_forcing(self) -> bool:
         """``F = 0``: homogeneous boundary values and no subclass's term."""
         homogeneous = all(v == 0.0 for pair in self.boundary_values for v in pair)
-        return homogeneous and type(self).nonlinear is HeatEquation.nonlinear
+        return homogeneous and self.constant_drift
 
     @property
     def modal_solver(self):
@@ -120,7 +112,7 @@ class HeatEquation(AbstractSPDE):
         if (
             isinstance(solve, SeparableImplicitSolver | SpectralImplicitSolver)
             and not np.any(self.boundary_forcing)
-            and type(self).nonlinear is HeatEquation.nonlinear  # F = 0, not a subclass's term
+            and self.constant_drift  # F = 0: no subclass's term
         ):
             return solve
         return None

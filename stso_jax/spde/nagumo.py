@@ -33,7 +33,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import laplacian
-from stso_jax.spde.base import AbstractSPDE
+from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
 
 
 def wave_speed(diffusivity: float, alpha: float) -> float:
@@ -87,10 +87,7 @@ class NagumoEquation(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
-        if grid.ndim != 1:
-            raise ValueError(f"NagumoEquation needs a 1D grid, got shape {grid.shape}")
+        check_grid(grid, "NagumoEquation", ndim=1)
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         if (
             isinstance(alpha, bool)
@@ -99,16 +96,9 @@ class NagumoEquation(AbstractSPDE):
         ):
             raise ValueError(f"alpha must be a finite number, got {alpha!r}")
         self.alpha = float(alpha)
-        limit = 2.0 / reaction_lipschitz(self.alpha)
-        if float(_checks.positive("dt", dt)) > limit:
-            raise ValueError(
-                f"dt must be <= 2 / max|f'| = {limit:.6g} (stability of the explicit reaction "
-                f"at the stable states for alpha={self.alpha}), got {dt}"
-            )
-        if initial is not None and not callable(initial):
-            initial = np.asarray(initial, dtype=np.float64)
-            _checks.shape("initial", initial.shape, grid.shape)
-        self.initial = initial
+        reason = f"2 / max|f'| (stability of the explicit reaction for alpha={self.alpha})"
+        _checks.dt_limit(dt, 2.0 / reaction_lipschitz(self.alpha), reason)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def reaction(self, h: jax.Array) -> jax.Array:
@@ -120,13 +110,6 @@ class NagumoEquation(AbstractSPDE):
 
     def nonlinear(self, t, x):
         return self.reaction(x)
-
-    def initial_state(self, key):
-        if self.initial is None:
-            return jnp.zeros(self.state_shape)
-        if callable(self.initial):
-            return jnp.reshape(self.initial(key), self.state_shape)
-        return jnp.asarray(self.initial, dtype=jnp.zeros(()).dtype)[None]
 
     def max_stable_dt(self):
         return min(self.grid.dx**2 / (2 * self.diffusivity), 2.0 / reaction_lipschitz(self.alpha))

@@ -59,7 +59,7 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
-from stso_jax.spde.base import AbstractSPDE
+from stso_jax.spde.base import AbstractSPDE, check_grid
 
 GRAVITY = 9.81 * 100.0  # the paper's gravity, 100x normal, in length units (l) per time^2
 
@@ -239,8 +239,7 @@ class SoftLimb(AbstractSPDE):
         gravity: float = GRAVITY,
         substeps: int = 1,
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "SoftLimb")
         if grid.ndim != 2 or grid.boundary != "dirichlet" or not np.isclose(*grid.spacing):
             raise ValueError(
                 "grid must be a 2D Dirichlet grid with equal spacing on both axes "
