@@ -47,6 +47,7 @@ _EXPORTS = {
     "cylindrical_increment": "stso_jax.noise",
     # actuation, policies, costs, the problem
     "AbstractActuation": "stso_jax.actuation",
+    "ActuatorParameter": "stso_jax.actuation",
     "FootprintActuation": "stso_jax.actuation",
     "GaussianActuation": "stso_jax.actuation",
     "IndicatorActuation": "stso_jax.actuation",
@@ -159,6 +160,7 @@ def __dir__() -> list[str]:
 if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names load on use
     from stso_jax.actuation import (  # noqa: F401
         AbstractActuation,
+        ActuatorParameter,
         FootprintActuation,
         GaussianActuation,
         IndicatorActuation,

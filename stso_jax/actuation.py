@@ -18,6 +18,7 @@ state, e.g. a muscle changing rest lengths) fits the same interface.
 from __future__ import annotations
 
 import abc
+import dataclasses
 from typing import ClassVar
 
 import jax
@@ -28,6 +29,28 @@ from stso_jax import _checks
 from stso_jax.grid import Grid
 
 Params = dict
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorParameter:
+    """How one actuator parameter of the design (``design["actuators"][name]``) is learned.
+
+    Attributes:
+        learning_rate: the :class:`~stso_jax.config.OptimizerConfig` field that sets its Adam
+            learning rate (``"position_lr"``), or a default rate (a float) that
+            ``OptimizerConfig.learning_rates[name]`` overrides.
+        constraint: ``"grid"`` (kept on grid nodes by the grid snap, clipped or wrapped to the
+            domain), ``"min_width"`` (kept at or above ``OptimizerConfig.min_width``) or None.
+    """
+
+    learning_rate: str | float = 0.0
+    constraint: str | None = None
+
+    def __post_init__(self):
+        if self.constraint not in (None, "grid", "min_width"):
+            raise ValueError(
+                f"constraint must be 'grid', 'min_width' or None, got {self.constraint!r}"
+            )
 
 
 class AbstractActuation(abc.ABC):
@@ -80,6 +103,15 @@ class AbstractActuation(abc.ABC):
     def force_shape(self) -> tuple[int, ...]:
         """Shape of ``Phi``: ``(n_noise_channels, *grid.shape)``."""
         return (self.n_noise_channels, *self.grid.shape)
+
+    def parameters(self) -> dict[str, ActuatorParameter]:
+        """The learnable parameters :meth:`init_params` returns, and how each is learned: the
+        optimiser's groups, the metrics columns and the evaluation follow this. A subclass with
+        a parameter of its own adds it here, in :meth:`init_params` and where it is used."""
+        return {
+            "position": ActuatorParameter("position_lr", "grid"),
+            "width": ActuatorParameter("width_lr", "min_width"),
+        }
 
     def init_params(self, key: jax.Array) -> Params:
         """Initial parameters: uniform positions in the initial box, all widths ``width``."""

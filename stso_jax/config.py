@@ -45,6 +45,8 @@ class OptimizerConfig:
         min_width: smallest actuator width (> 0), null for half the smallest grid spacing.
         b1: Adam's first-moment decay rate, in [0, 1).
         b2: Adam's second-moment decay rate, in [0, 1).
+        learning_rates: learning rates of actuator parameters other than position and width,
+            by name (an actuation of one's own declares them; each >= 0).
     """
 
     policy_lr: float = 1e-3
@@ -54,6 +56,12 @@ class OptimizerConfig:
     min_width: float | None = None
     b1: float = 0.9
     b2: float = 0.999
+    learning_rates: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def __hash__(self):  # learning_rates is a dict: hash its items
+        values = dataclasses.asdict(self)
+        values["learning_rates"] = tuple(sorted(self.learning_rates.items()))
+        return hash(tuple(values.items()))
 
     def __post_init__(self):
         for name in ("policy_lr", "position_lr", "width_lr"):
@@ -65,6 +73,10 @@ class OptimizerConfig:
             value = getattr(self, name)
             if not _checks.is_real(value) or not 0.0 <= value < 1.0:
                 raise ValueError(f"{name} must be in [0, 1), got {value!r}")
+        if not isinstance(self.learning_rates, dict):
+            raise ValueError(f"learning_rates must be an object, got {self.learning_rates!r}")
+        for name, value in self.learning_rates.items():
+            _checks.non_negative(f"learning_rates.{name}", value)
 
 
 @dataclasses.dataclass(frozen=True)

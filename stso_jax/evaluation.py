@@ -77,6 +77,8 @@ class Evaluation:
         controlled, uncontrolled: the two systems on the same noise.
         position: actuator positions of the evaluated design, ``(N, ndim)``.
         width: actuator widths, ``(N,)``.
+        actuators: the design's other actuator parameters by name (an actuation of one's own
+            may have some; :meth:`~stso_jax.actuation.AbstractActuation.parameters`).
     """
 
     times: np.ndarray
@@ -84,6 +86,7 @@ class Evaluation:
     uncontrolled: RolloutStatistics
     position: np.ndarray
     width: np.ndarray
+    actuators: dict = dataclasses.field(default_factory=dict)
 
     @property
     def n_rollouts(self) -> int:
@@ -117,12 +120,14 @@ class Evaluation:
             "control_effort_per_actuator": np.mean(c.effort_per_actuator, axis=0).tolist(),
             "actuator_positions": self.position.tolist(),
             "actuator_widths": self.width.tolist(),
+            **{f"actuator_{name}": np.asarray(v).tolist() for name, v in self.actuators.items()},
             "eval_rollouts": self.n_rollouts,
         }
 
     def save(self, path) -> None:
         """Write as a compressed ``.npz``, atomically (a failed write leaves no file)."""
         arrays = {"times": self.times, "position": self.position, "width": self.width}
+        arrays.update({f"actuator.{name}": value for name, value in self.actuators.items()})
         for name in ("controlled", "uncontrolled"):
             for field in dataclasses.fields(RolloutStatistics):
                 arrays[f"{name}.{field.name}"] = getattr(getattr(self, name), field.name)
@@ -150,7 +155,18 @@ class Evaluation:
                 )
                 for name in ("controlled", "uncontrolled")
             }
-            return cls(data["times"], position=data["position"], width=data["width"], **systems)
+            actuators = {
+                name.removeprefix("actuator."): data[name]
+                for name in data.files
+                if name.startswith("actuator.")
+            }
+            return cls(
+                data["times"],
+                position=data["position"],
+                width=data["width"],
+                actuators=actuators,
+                **systems,
+            )
 
 
 def evaluate(
@@ -234,11 +250,12 @@ def evaluate(
     finally:
         bar.close()
     times = np.arange(n_frames) * save_every * problem.dt
-    actuators = jax.device_get(design["actuators"])
+    actuators = {k: np.asarray(v) for k, v in jax.device_get(design["actuators"]).items()}
     return Evaluation(
         times,
-        position=np.asarray(actuators["position"]),
-        width=np.asarray(actuators["width"]),
+        position=actuators.pop("position"),
+        width=actuators.pop("width"),
+        actuators=actuators,
         **systems,
     )
 

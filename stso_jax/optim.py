@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
+from stso_jax.actuation import ActuatorParameter
 from stso_jax.config import SNAP_MODES, OptimizerConfig
 from stso_jax.grid import Grid
 
@@ -82,18 +83,30 @@ def design_labels(design) -> dict:
     }
 
 
-def make_optimizer(grid: Grid, config: OptimizerConfig | None = None, *, lr_scale=1.0):
-    """The design optimiser: Adam per group, grid snap on positions, a floor on widths.
+DEFAULT_PARAMETERS = {
+    "position": ActuatorParameter("position_lr", "grid"),
+    "width": ActuatorParameter("width_lr", "min_width"),
+}
+
+
+def make_optimizer(
+    grid: Grid, config: OptimizerConfig | None = None, *, actuation=None, lr_scale=1.0
+):
+    """The design optimiser: Adam for the policy and for each actuator parameter, the grid snap
+    on positions, a floor on widths (what each parameter's
+    :class:`~stso_jax.actuation.ActuatorParameter` asks).
 
     Args:
         grid: the grid actuator positions snap to.
         config: learning rates and snap rule (default: :class:`OptimizerConfig`'s defaults).
+        actuation: the problem's actuation, whose :meth:`parameters` name the actuator
+            parameters (default: position and width).
         lr_scale: a factor on every learning rate (a float or a traced scalar: the training
             loop halves it after an update it had to skip); the optimiser's state does not
             depend on it.
     """
-
     config = OptimizerConfig() if config is None else config
+    parameters = DEFAULT_PARAMETERS if actuation is None else actuation.parameters()
 
     def adam(lr):
         if lr == 0:
@@ -101,9 +114,16 @@ def make_optimizer(grid: Grid, config: OptimizerConfig | None = None, *, lr_scal
         return optax.adam(lr * lr_scale, b1=config.b1, b2=config.b2)
 
     min_width = config.min_width if config.min_width is not None else 0.5 * min(grid.spacing)
-    transforms = {
-        "policy": adam(config.policy_lr),
-        "position": optax.chain(adam(config.position_lr), grid_snap(grid, config.snap)),
-        "width": optax.chain(adam(config.width_lr), keep_at_least(min_width)),
+    constraints = {
+        "grid": lambda: grid_snap(grid, config.snap),
+        "min_width": lambda: keep_at_least(min_width),
     }
+    transforms = {"policy": adam(config.policy_lr)}
+    for name, spec in parameters.items():
+        if isinstance(spec.learning_rate, str):
+            lr = getattr(config, spec.learning_rate)
+        else:
+            lr = config.learning_rates.get(name, spec.learning_rate)
+        steps = [adam(lr)] + ([constraints[spec.constraint]()] if spec.constraint else [])
+        transforms[name] = optax.chain(*steps)
     return optax.partition(transforms, design_labels)

@@ -81,7 +81,7 @@ def make_train(
         remat=config.remat,
         devices=list(mesh.devices.flat),
     )
-    optimizer = make_optimizer(problem.grid, config.optimizer)
+    optimizer = make_optimizer(problem.grid, config.optimizer, actuation=problem.actuation)
     sharding = replicated(mesh)
 
     def init_fn() -> TrainState:
@@ -105,7 +105,9 @@ def make_train(
 
     def step_fn(state: TrainState) -> tuple[TrainState, dict]:
         key = keys.train_key(config.seed, state.iteration)
-        scaled = make_optimizer(problem.grid, config.optimizer, lr_scale=state.lr_scale)
+        scaled = make_optimizer(
+            problem.grid, config.optimizer, actuation=problem.actuation, lr_scale=state.lr_scale
+        )
         design, opt_state, metrics = apply_update(
             loss_fn, scaled, state.design, state.opt_state, key
         )

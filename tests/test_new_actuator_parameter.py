@@ -1,0 +1,61 @@
+"""A new learnable actuator parameter takes one file: this one. ``AmplitudeGaussian`` gives each
+Gaussian footprint a learned strength ``a_i`` (``m_i = a_i exp(-|x - x_i|^2 / 2 s_i^2)``); it
+declares the parameter, initialises it and uses it, and nothing else in the library changes:
+the optimiser learns it, ``metrics.csv`` gets its columns, the evaluation and ``summary.json``
+carry it, and a checkpoint restores it."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import stso_jax as stso
+
+
+class AmplitudeGaussian(stso.GaussianActuation):
+    """Gaussian footprints with a learned amplitude per actuator (starting at 1)."""
+
+    def parameters(self):
+        return {**super().parameters(), "amplitude": stso.ActuatorParameter(learning_rate=0.05)}
+
+    def init_params(self, key):
+        params = super().init_params(key)
+        return {**params, "amplitude": jnp.ones((self.n_actuators,), params["width"].dtype)}
+
+    def footprints(self, params):
+        amplitude = params["amplitude"].reshape((self.n_actuators,) + (1,) * self.grid.ndim)
+        return amplitude * super().footprints(params)
+
+
+def problem():
+    grid = stso.Grid1D(12, 1.0, "dirichlet")
+    spde = stso.HeatEquation(grid, 0.1, diffusivity=0.5)
+    actuation = AmplitudeGaussian(grid, 2, gain=3.0, width=0.1)
+    cost = stso.region_tracking_cost(grid, [((0.2, 0.4), 1.0)], kappa=20.0)
+    return stso.Problem(spde, actuation, stso.MLP(2, hidden=(8,)), cost, horizon=0.5, rho=1.0)
+
+
+def test_a_new_actuator_parameter_is_learned_recorded_evaluated_and_restored(tmp_path):
+    out = tmp_path / "run"
+    options = dict(iterations=6, rollouts=8, devices=1, eval_rollouts=8, checkpoint_every=3)
+    result = stso.train(problem(), out=out, progress=False, **options)
+    assert result.status == "completed"
+    amplitude = np.asarray(result.design["actuators"]["amplitude"])
+    assert amplitude.shape == (2,) and not np.allclose(amplitude, 1.0)  # it was learned
+    history = result.history
+    assert history["amplitude_0"][0] == 1.0 and history["amplitude_1"][-1] != 1.0
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"amplitude_0", "amplitude_1", "position_0", "width_1"} <= set(header)
+    summary = json.loads((out / "summary.json").read_text())
+    np.testing.assert_allclose(summary["actuator_amplitude"], amplitude, rtol=1e-6)
+    evaluation = stso.Evaluation.load(out / "evaluation.npz")
+    np.testing.assert_allclose(evaluation.actuators["amplitude"], amplitude, rtol=1e-6)
+    restored = stso.load_run(out, problem=problem())
+    np.testing.assert_array_equal(restored.design["actuators"]["amplitude"], amplitude)
+    # its learning rate is an optimiser setting by name, 0 freezes it
+    frozen = stso.train(
+        problem(), progress=False, **options, **{"optimizer.learning_rates": {"amplitude": 0.0}}
+    )
+    np.testing.assert_array_equal(frozen.design["actuators"]["amplitude"], [1.0, 1.0])
+    assert jax.tree.structure(frozen.design) == jax.tree.structure(result.design)
