@@ -22,7 +22,8 @@ Design = typing.NewType("Design", dict)
 Design.__doc__ = """The design pytree that training optimises: a plain dict (a JAX pytree),
 
     {"policy": <flax params of Problem.policy>,
-     "actuators": {"position": (N, ndim) array, "width": (N,) array, ...}}
+     "actuators": {"position": (N, ndim) array, "width": (N,) array, ...},
+     "physics": {"diffusivity": scalar, ...}}     # optional, AbstractSPDE.bind
 
 with positions in the grid's length units. :meth:`Problem.init_design` makes a fresh one,
 :meth:`Problem.check_design` checks one; ``Design(d)`` is ``d`` itself."""
@@ -105,9 +106,20 @@ class Problem:
 
     def check_design(self, design: Design) -> None:
         """Host-side check of a concrete design (shapes, positions in range, widths > 0)."""
-        if not isinstance(design, dict) or set(design) != {"policy", "actuators"}:
-            raise ValueError("design must be a dict with keys 'policy' and 'actuators'")
+        if not isinstance(design, dict) or not (
+            {"policy", "actuators"} <= set(design) <= {"policy", "actuators", "physics"}
+        ):
+            raise ValueError(
+                "design must be a dict with keys 'policy' and 'actuators' (and 'physics')"
+            )
         self.actuation.check_params(design["actuators"])
+        unknown = set(design.get("physics", {})) - set(self.spde.coefficients())
+        if unknown:
+            raise ValueError(
+                f"design['physics'] names no coefficient of {type(self.spde).__name__}: "
+                f"{', '.join(sorted(unknown))} (it has: "
+                f"{', '.join(self.spde.coefficients()) or 'none'})"
+            )
         expected = jax.eval_shape(
             self.policy.init, jax.random.key(0), jnp.zeros(self.spde.state_shape), 0.0
         )

@@ -83,8 +83,9 @@ class _StateCoordinates:
 
     modal = False
 
-    def __init__(self, problem: Problem):
-        self.spde, self.actuation = problem.spde, problem.actuation
+    def __init__(self, problem: Problem, spde: AbstractSPDE | None = None):
+        self.spde = problem.spde if spde is None else spde
+        self.actuation = problem.actuation
         self.noise_shape = self.spde.noise_shape
 
     def encode(self, x):
@@ -131,14 +132,18 @@ class _ModalCoordinates(_StateCoordinates):
         return jnp.asarray(self.solver.modal_symbol, z.dtype) * (z + impulse)
 
 
-def state_coordinates(problem: Problem) -> _StateCoordinates:
-    """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
-    ``modal_solver`` (one channel, by its contract) and the actuation is a
+def state_coordinates(problem: Problem, spde: AbstractSPDE | None = None) -> _StateCoordinates:
+    """The coordinates a rollout of ``problem`` (with ``spde`` in place of its own, e.g. one
+    bound to traced coefficients) steps in: modal where the SPDE has a ``modal_solver`` (one
+    channel, by its contract) and the actuation is a
     :class:`~stso_jax.actuation.FootprintActuation` with its linear force ``m^T u``, the state
     otherwise."""
     actuation = problem.actuation
+    spde = problem.spde if spde is None else spde
+    if spde is not problem.spde:
+        return _StateCoordinates(problem, spde)
     if (
-        problem.spde.modal_solver is not None
+        spde.modal_solver is not None
         and isinstance(actuation, FootprintActuation)
         and actuation.linear_force
     ):
@@ -201,10 +206,12 @@ def rollout(
     if save_every is not None and n_steps % save_every:
         raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
     spde, actuation, cost = problem.spde, problem.actuation, problem.cost
+    if "physics" in design:  # physical coefficients as design variables (AbstractSPDE.bind)
+        spde = spde.bind(design["physics"])
     dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
     sqrt_rho = math.sqrt(rho)
     sg = jax.lax.stop_gradient
-    coords = state_coordinates(problem)
+    coords = state_coordinates(problem, spde)
 
     key_init, key_noise = jax.random.split(key)
     x0 = spde.initial_state(key_init)

@@ -178,6 +178,32 @@ class AbstractSPDE(abc.ABC):
         """Largest stable ``dt`` of the explicit scheme on this grid, or None if not known."""
         return None
 
+    # -- physical coefficients as traced values ---------------------------------------------
+
+    def coefficients(self) -> dict[str, float]:
+        """The physical coefficients that :meth:`bind` can replace by traced values (e.g.
+        ``{"diffusivity": 0.1}``); none by default."""
+        return {}
+
+    def bind(self, values: dict) -> AbstractSPDE:
+        """This SPDE with some of its :meth:`coefficients` set to ``values`` (JAX scalars,
+        traced under ``jit``, ``vmap`` or ``grad``): a copy whose step is a differentiable
+        function of them. A rollout binds ``design["physics"]`` this way, so a study can
+        ``vmap`` over coefficients, or ``jax.grad`` a loss with respect to one (the co-design of
+        physical parameters)."""
+        known = self.coefficients()
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__} has no traceable coefficient(s) {', '.join(unknown)}; "
+                f"it has: {', '.join(known) or 'none'}"
+            )
+        return self._bound(dict(values))
+
+    def _bound(self, values: dict) -> AbstractSPDE:
+        """The copy :meth:`bind` returns; a subclass with coefficients implements it."""
+        raise NotImplementedError
+
     @property
     def modal_solver(self) -> SeparableImplicitSolver | SpectralImplicitSolver | None:
         """A solver whose orthonormal modal coordinates ``c = Q^T X`` make the whole step

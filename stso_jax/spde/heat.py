@@ -20,6 +20,7 @@ spectral solve also give rollouts their modal coordinates (:attr:`HeatEquation.m
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -94,12 +95,45 @@ class HeatEquation(AbstractSPDE):
         return self.diffusivity * laplacian(x[0], self.grid)[None]
 
     def nonlinear(self, t, x):
+        if self.boundary_forcing is None:  # bound to a traced diffusivity
+            per = self._forcing_per_diffusivity
+            if not np.any(per):
+                return jnp.zeros_like(x)
+            return jnp.broadcast_to(self.diffusivity * jnp.asarray(per, x.dtype), x.shape)
         if not np.any(self.boundary_forcing):
             return jnp.zeros_like(x)
         return jnp.broadcast_to(jnp.asarray(self.boundary_forcing, x.dtype), x.shape)
 
     def max_stable_dt(self):
         return min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity)
+
+    def coefficients(self):
+        return {"diffusivity": self.diffusivity}
+
+    def _bound(self, values):
+        """The diffusivity traced: the implicit solve is the eigen-solve of the Laplacian,
+        ``Q diag(1 / (1 - dt eps lambda)) Q^T``, a differentiable function of ``eps`` (state
+        coordinates; the boundary forcing scales with ``eps`` too)."""
+        if self.scheme not in ("semi_implicit", "explicit"):
+            raise ValueError(
+                f"a traced diffusivity needs scheme 'semi_implicit' or 'explicit', got "
+                f"{self.scheme!r}"
+            )
+        bound = copy.copy(self)
+        eps = values.get("diffusivity", self.diffusivity)
+        bound.diffusivity = eps
+        bound.boundary_forcing = None
+        bound._forcing_per_diffusivity = self.boundary_forcing / self.diffusivity
+        if self.scheme == "semi_implicit":
+            bound.implicit_solve = _EigenSolve(self._laplacian_eigen(), eps, self.dt)
+        return bound
+
+    def _laplacian_eigen(self) -> tuple[np.ndarray, np.ndarray]:
+        """Eigenvalues and orthonormal eigenvectors of the grid's Laplacian (float64)."""
+        if not hasattr(self, "_eigen"):
+            matrix = dense_matrix(lambda x: laplacian(x[0], self.grid)[None], self.state_shape)
+            self._eigen = np.linalg.eigh(0.5 * (matrix + matrix.T))
+        return self._eigen
 
     def _without_forcing(self) -> bool:
         """``F = 0``: homogeneous boundary values and no subclass's term."""
@@ -111,6 +145,7 @@ class HeatEquation(AbstractSPDE):
         solve = self.implicit_solve
         if (
             isinstance(solve, SeparableImplicitSolver | SpectralImplicitSolver)
+            and self.boundary_forcing is not None
             and not np.any(self.boundary_forcing)
             and self.constant_drift  # F = 0: no subclass's term
         ):
@@ -137,3 +172,18 @@ class HeatEquation(AbstractSPDE):
             for axis in range(self.grid.ndim)
         ]
         return SeparableImplicitSolver(matrices, self.dt, n_channels=1)
+
+
+class _EigenSolve:
+    """``rhs -> Q diag(1 / (1 - dt eps lambda)) Q^T rhs`` for a traced ``eps`` (one channel):
+    the semi-implicit solve of a heat equation whose diffusivity is a design variable."""
+
+    def __init__(self, eigen: tuple[np.ndarray, np.ndarray], diffusivity, dt: float):
+        self.eigenvalues, self.basis = eigen
+        self.diffusivity, self.dt = diffusivity, dt
+
+    def __call__(self, rhs: jax.Array) -> jax.Array:
+        q = jnp.asarray(self.basis, rhs.dtype)
+        lam = jnp.asarray(self.eigenvalues, rhs.dtype)
+        symbol = 1.0 / (1.0 - self.dt * self.diffusivity * lam)
+        return (q @ (symbol * (q.T @ rhs.reshape(-1)))).reshape(rhs.shape)
