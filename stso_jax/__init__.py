@@ -54,7 +54,7 @@ _EXPORTS = {
     "footprint_offsets": "stso_jax.actuation",
     "gram_matrix": "stso_jax.actuation",
     "project": "stso_jax.actuation",
-    "HydrostatActuation": "stso_jax.hydrostat",
+    "HydrostatActuation": "stso_jax.actuation",
     "CNN": "stso_jax.policies",
     "MLP": "stso_jax.policies",
     "TimeVaryingAffine": "stso_jax.policies",
@@ -122,7 +122,6 @@ _SUBMODULES = (
     "cost",
     "evaluation",
     "grid",
-    "hydrostat",
     "loss",
     "noise",
     "operators",
@@ -163,6 +162,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         ActuatorParameter,
         FootprintActuation,
         GaussianActuation,
+        HydrostatActuation,  # noqa: F401
         IndicatorActuation,
         footprint_offsets,
         gram_matrix,
@@ -193,7 +193,6 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.evaluation import Evaluation, evaluate  # noqa: F401
     from stso_jax.exponential import DensePropagator, SpectralPropagator  # noqa: F401
     from stso_jax.grid import Grid, Grid1D, Grid2D, Grid3D  # noqa: F401
-    from stso_jax.hydrostat import HydrostatActuation  # noqa: F401
     from stso_jax.loss import (  # noqa: F401
         AbstractEstimator,
         Direct,

@@ -175,7 +175,7 @@ def main(argv=None) -> int:
 
 
 def cmd_list(args) -> int:
-    from stso_jax.problems import registry
+    from stso_jax.problems import registry  # on use: --help imports no problem module
 
     names = registry.names()
     width = max((len(n) for n in names), default=0)
@@ -185,7 +185,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_show(args) -> int:
-    from stso_jax.training.run_config import RunConfig
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
     run_config = _inputs(lambda: RunConfig.default(args.problem))
     entry = run_config.entry
@@ -206,7 +206,7 @@ def cmd_show(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from stso_jax.training.run_config import RunConfig
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
     overrides = {}
     for flag in FLAGS:
@@ -321,7 +321,7 @@ def cmd_plot(args) -> int:
 
 
 def _check_run_dir(directory) -> None:
-    from stso_jax.training.run_config import RunConfig
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
     path = pathlib.Path(directory) / "config.json"
     if not path.is_file():

@@ -154,7 +154,7 @@ class Grid:
         periodic axis positions first wrap into ``[0, L)`` (:meth:`wrap`), so one just below
         ``L`` snaps to the node at 0.
         """
-        import jax.numpy as jnp
+        import jax.numpy as jnp  # on use: problem configs import grids, stso show no JAX
 
         lower = jnp.asarray(self.lower, dtype=jnp.result_type(position))
         spacing = jnp.asarray(self.spacing, dtype=lower.dtype)
@@ -171,7 +171,7 @@ class Grid:
     def wrap(self, position):
         """Positions ``(..., ndim)`` (jnp) with each periodic coordinate mapped into
         ``[0, L)``; the other coordinates unchanged."""
-        import jax.numpy as jnp
+        import jax.numpy as jnp  # on use: problem configs import grids, stso show no JAX
 
         if not any(self.periodic):
             return position
@@ -184,7 +184,7 @@ class Grid:
     def clip(self, position):
         """Positions ``(..., ndim)`` (jnp) kept in the domain: clipped to the node range on a
         wall axis, wrapped into ``[0, L)`` on a periodic one (:meth:`wrap`)."""
-        import jax.numpy as jnp
+        import jax.numpy as jnp  # on use: problem configs import grids, stso show no JAX
 
         dtype = jnp.result_type(position)
         clipped = jnp.clip(position, jnp.asarray(self.lower, dtype), jnp.asarray(self.upper, dtype))
@@ -195,7 +195,7 @@ class Grid:
     def minimum_image(self, offset):
         """Offsets ``(..., ndim)`` (jnp) between two positions, each periodic component
         replaced by its image nearest to zero, in ``[-L/2, L/2]``; others unchanged."""
-        import jax.numpy as jnp
+        import jax.numpy as jnp  # on use: problem configs import grids, stso show no JAX
 
         if not any(self.periodic):
             return offset

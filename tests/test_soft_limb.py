@@ -7,7 +7,7 @@ import pytest
 
 import stso_jax as stso
 from stso_jax import problems
-from stso_jax.hydrostat import HydrostatActuation, rest_lengths
+from stso_jax.actuation.hydrostat import HydrostatActuation, rest_lengths
 from stso_jax.problems.softlimb2d import SoftLimb2DConfig
 from stso_jax.spde import soft_limb
 from stso_jax.spde.soft_limb import SoftLimb, limb_grid

@@ -3,7 +3,7 @@
 The continuum-elastic SPDE of :mod:`stso_jax.spde.soft_limb` on a 9 x 3 lattice of free
 particles (spacing ``l = 1``, the root column clamped; 108 states), stepped by explicit
 symplectic Euler, driven by ten muscular-hydrostat actuators
-(:class:`~stso_jax.hydrostat.HydrostatActuation`) snapped to particles and initialised uniformly
+(:class:`~stso_jax.actuation.HydrostatActuation`) snapped to particles and initialised uniformly
 over the body, with the paper's CNN policy (dense output layer zero-initialised, so training
 starts from the uncontrolled limb). The limb starts straight, level and at rest. Cost, on the
 tip column's displacement ``d``:

@@ -24,7 +24,7 @@ areas (bilinear cells with lumped masses): ``l^2`` per cell, ``l^2 / 2`` times t
 cells a member borders, particle masses ``rho_m l^2 / 4`` times the number of cells a particle
 touches. Forces are ``-dE/dx``; the damping force is ``-J^T (tau C w) J v`` with ``J = d eps/dx``.
 Actuators change the members' rest lengths ``L_m`` (``eps = (|Delta|^2 / L_m^2 - 1) / 2``, see
-:mod:`stso_jax.hydrostat`); the shear term measures angles against the nominal ``l``.
+:mod:`stso_jax.actuation.hydrostat`); the shear term measures angles against the nominal ``l``.
 
 State ``(4, nx, ny)`` over the free particles: displacement ``d = s - r`` (x, y) and velocity
 (x, y) — the paper's ``Z = [d, v]``, 108 states for the 9 x 3 lattice. Noise and control are

@@ -12,6 +12,7 @@ import dataclasses
 import warnings
 from typing import Any
 
+from stso_jax import __version__
 from stso_jax import config as configs
 from stso_jax.config import TrainConfig
 from stso_jax.problems import registry
@@ -121,8 +122,6 @@ class RunConfig:
     # -- JSON -------------------------------------------------------------------------------
 
     def to_dict(self) -> dict:
-        from stso_jax import __version__
-
         return {
             "stso_jax_version": __version__,
             "problem": self.problem,
@@ -138,8 +137,6 @@ class RunConfig:
     def from_dict(cls, data: dict, *, origin: str = "run config") -> RunConfig:
         """Rebuild from :meth:`to_dict` output; ``ValueError`` naming ``origin`` if it is not
         a run config (and the version that wrote it, if another)."""
-        from stso_jax import __version__
-
         if not isinstance(data, dict):
             raise ValueError(f"{origin} must be a JSON object, got {type(data).__name__}")
         written_by = data.get("stso_jax_version")

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from stso_jax import _checks
-from stso_jax.actuation import AbstractActuation, GaussianActuation, Params
+from stso_jax.actuation.footprints import AbstractActuation, GaussianActuation, Params
 from stso_jax.spde.soft_limb import SoftLimb
 
 

@@ -1,0 +1,44 @@
+"""The package's layers: plotting draws from data and imports nothing above it, and an import
+inside a function says why it is there."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent.parent / "stso_jax"
+
+
+def test_plotting_imports_no_training_problems_or_config_module():
+    script = (
+        "import sys, stso_jax.plotting\n"
+        "bad = [m for m in sys.modules if m.startswith(('stso_jax.training', 'stso_jax.problems'))"
+        " or m == 'stso_jax.config']\n"
+        "assert not bad, bad\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_every_import_inside_a_function_says_why():
+    """An import of the package (or of JAX) in a function body needs a comment on its line or
+    the line above (what it avoids at import time)."""
+    silent = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        lines = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for inner in ast.walk(node):
+                if isinstance(inner, ast.ImportFrom):
+                    module = inner.module or ""
+                elif isinstance(inner, ast.Import):
+                    module = inner.names[0].name
+                else:
+                    continue
+                if module.split(".")[0] not in ("stso_jax", "jax"):
+                    continue
+                nearby = lines[max(0, inner.lineno - 2) : inner.lineno]
+                if not any("#" in line for line in nearby):
+                    silent.append(f"{path.relative_to(PACKAGE)}:{inner.lineno} {module}")
+    assert not silent, silent
