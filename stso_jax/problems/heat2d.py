@@ -36,8 +36,7 @@ Parameter choices the paper leaves open:
   the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
   4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
   and under half a region's side (0.2 a, 5 nodes). It makes an update 1.6-2.3x faster than
-  strides ``(1, 1)`` at a similar held-out cost (ratios 0.054-0.076 over three seeds, against
-  0.049-0.073 for the stride-1 network trained with ``pathwise``; docs/results_2d.md).
+  strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
 * trained with the ``direct`` estimator (the library default): with this CNN it reached the
   same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075), and it is the update
   ``benchmarks/bench_update.py --workload heat2d`` times.

@@ -32,8 +32,8 @@ Parameter choices the paper leaves open:
 * training (``train_defaults``): a position learning rate of 0.1 (a third of a cell per step
   at most; the leftmost actuator travels from ~8 to ~4), with the library's default ``direct``
   estimator. At ``rho = 1000`` the Gibbs weights collapse (effective sample size 1), and the
-  pathwise estimator reduces to the gradient of the single best rollout: measured after 300
-  updates, held-out cost ratio 0.14 (pathwise) vs 0.03 (direct); see ``docs/results.md``.
+  pathwise estimator reduces to the gradient of the single best rollout, and trains less far
+  than ``direct`` (``docs/results.md`` §5).
 """
 
 from __future__ import annotations
