@@ -25,6 +25,7 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
+from stso_jax.placement import PLACEMENTS, even_positions
 
 Params = dict
 
@@ -40,6 +41,9 @@ class AbstractActuation(abc.ABC):
         init_low, init_high: initial positions are drawn uniformly in
             ``[init_low * L, init_high * L]`` per axis (fractions of the side lengths, in [0, 1]),
             then clipped to the node range (wrapped into ``[0, L)`` on a periodic axis).
+        placement: ``"random"`` (the draw above) or ``"even"``: at the centres of equal
+            segments of the whole domain (:func:`~stso_jax.placement.even_positions`; the box
+            is not used).
         n_noise_channels: number of channels the force has (``len(spde.noise_channels)``).
         channel: which of those channels the footprint force enters.
     """
@@ -55,6 +59,7 @@ class AbstractActuation(abc.ABC):
         init_high: float = 0.6,
         n_noise_channels: int = 1,
         channel: int = 0,
+        placement: str = "random",
     ):
         if not isinstance(grid, Grid):
             raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
@@ -74,6 +79,9 @@ class AbstractActuation(abc.ABC):
         if not 0 <= channel < n_noise_channels:
             raise ValueError(f"channel must be in [0, {n_noise_channels - 1}], got {channel}")
         self.channel = channel
+        self.placement = _checks.one_of("placement", placement, PLACEMENTS)
+        if placement == "even":
+            even_positions(grid, self.n_actuators)  # checks the count before any tracing
 
     @property
     def force_shape(self) -> tuple[int, ...]:
@@ -81,12 +89,20 @@ class AbstractActuation(abc.ABC):
         return (self.n_noise_channels, *self.grid.shape)
 
     def init_params(self, key: jax.Array) -> Params:
-        """Initial parameters: uniform positions in the initial box, all widths ``width``."""
-        lengths = jnp.asarray(self.grid.lengths)
-        unit = jax.random.uniform(
-            key, (self.n_actuators, self.grid.ndim), minval=self.init_low, maxval=self.init_high
-        )
-        position = self.grid.clip(unit * lengths)
+        """Initial parameters: positions by ``placement`` (uniform in the initial box, or
+        evenly spaced; ``key`` unused then), all widths ``width``."""
+        if self.placement == "even":
+            even = even_positions(self.grid, self.n_actuators)
+            position = self.grid.clip(jnp.asarray(even, dtype=jnp.zeros(()).dtype))
+        else:
+            lengths = jnp.asarray(self.grid.lengths)
+            unit = jax.random.uniform(
+                key,
+                (self.n_actuators, self.grid.ndim),
+                minval=self.init_low,
+                maxval=self.init_high,
+            )
+            position = self.grid.clip(unit * lengths)
         width = jnp.full((self.n_actuators,), self.width, dtype=position.dtype)
         return {"position": position, "width": width}
 

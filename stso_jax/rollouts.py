@@ -9,7 +9,10 @@ Per step ``n`` (time ``t_n = n dt``), for one rollout:
     J += running_cost(t_{n+1}, X_{n+1}) dt,  N += <Phi_n, dW_n> dV,  P += |Phi_n|^2 dV dt
 
 and ``J += terminal_cost(X_K)`` at the end. ``exp(-sqrt(rho) N - rho/2 P)`` is then exactly the
-density of the uncontrolled chain over the controlled one along the sampled path.
+density of the uncontrolled chain over the controlled one along the sampled path. Under
+coloured noise (:meth:`~stso_jax.spde.base.AbstractSPDE.with_noise_covariance`) the step
+draws the white coefficients ``xi_n = B^T dW_n``, the impulse carries ``Q^{1/2} dW_n`` and
+``N``, ``P`` pair ``Q^{-1/2} Phi_n`` with ``dW_n`` (:mod:`stso_jax.coloured_noise`).
 
 Modal coordinates. When the SPDE has a :attr:`~stso_jax.spde.base.AbstractSPDE.modal_solver`
 (a semi-implicit step that is diagonal in an orthonormal basis ``Q``, e.g. the heat equation
@@ -44,9 +47,10 @@ from jax.sharding import Mesh
 
 from stso_jax import _checks
 from stso_jax.actuation import FootprintActuation
-from stso_jax.noise import cylindrical_increment
+from stso_jax.coloured_noise import noise_model
 from stso_jax.problem import Design, Problem
 from stso_jax.sharding import check_divisible, shard_rollouts
+from stso_jax.solvers import SpectralImplicitSolver
 from stso_jax.spde.base import AbstractSPDE
 
 # Named scopes of the parts of a step; they label the compiled ops, forward and backward, for
@@ -134,12 +138,15 @@ def state_coordinates(problem: Problem) -> _StateCoordinates:
     """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
     ``modal_solver`` (one channel, by its contract) and the actuation is a
     :class:`~stso_jax.actuation.FootprintActuation` with its linear force ``m^T u``, the state
-    otherwise."""
+    otherwise. Under coloured noise only a spectral modal solver qualifies (its basis is the
+    covariance's)."""
     actuation = problem.actuation
+    solver = problem.spde.modal_solver
     if (
-        problem.spde.modal_solver is not None
+        solver is not None
         and isinstance(actuation, FootprintActuation)
         and type(actuation).force is FootprintActuation.force
+        and (problem.spde.noise_covariance is None or isinstance(solver, SpectralImplicitSolver))
     ):
         return _ModalCoordinates(problem)
     return _StateCoordinates(problem)
@@ -186,6 +193,7 @@ def rollout(
     sqrt_rho = math.sqrt(rho)
     sg = jax.lax.stop_gradient
     coords = state_coordinates(problem)
+    noise_law = noise_model(spde, coords.noise_shape, modal=coords.modal)
 
     key_init, key_noise = jax.random.split(key)
     x0 = spde.initial_state(key_init)
@@ -207,12 +215,11 @@ def rollout(
             u = jnp.zeros((actuation.n_actuators,), dtype)
             phi = jnp.zeros(coords.noise_shape, dtype)
         with jax.named_scope(NOISE):
-            dw = checkpoint_name(
-                cylindrical_increment(key_noise, n, coords.noise_shape, dt, dV, dtype), "noise"
-            )
+            dw = checkpoint_name(noise_law.increment(key_noise, n, dt, dV, dtype), "noise")
+            kick = noise_law.kick(dw)
         phi_dynamics = sg(phi) if score_function else phi
         with jax.named_scope(DYNAMICS):
-            z_next = coords.advance(z, t, dt * phi_dynamics + dw / sqrt_rho)
+            z_next = coords.advance(z, t, dt * phi_dynamics + kick / sqrt_rho)
         with jax.named_scope(COST):
             if coords.modal:
                 # a modal step does not form X_{n+1}: the cost of X_n (n >= 1) here and X_K's
@@ -221,12 +228,16 @@ def rollout(
             else:
                 j = j + cost.running(t + dt, z_next) * dt
         with jax.named_scope(GIRSANOV):
-            noise = noise + jnp.sum(phi_dynamics * dw) * dV
-            energy = energy + jnp.sum(phi_dynamics**2) * dV * dt
+            # Phi as it pairs with dW: Phi itself under white noise, Q^{-1/2} Phi under coloured
+            paired = noise_law.cameron_martin(phi_dynamics)
+            noise = noise + jnp.sum(paired * dw) * dV
+            energy = energy + jnp.sum(paired**2) * dV * dt
             if score_function:
-                shifted = dw + sqrt_rho * phi_dynamics * dt
+                shifted = dw + sqrt_rho * paired * dt
+                paired_phi = noise_law.cameron_martin(phi)
                 surrogate = surrogate + (
-                    -sqrt_rho * jnp.sum(phi * shifted) * dV + 0.5 * rho * jnp.sum(phi**2) * dV * dt
+                    -sqrt_rho * jnp.sum(paired_phi * shifted) * dV
+                    + 0.5 * rho * jnp.sum(paired_phi**2) * dV * dt
                 )
         return (z_next, (j, noise, energy, surrogate)), u
 
@@ -337,14 +348,14 @@ def integrate(
         raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
     _checks.positive("rho", rho)
     scale = 1.0 / math.sqrt(rho)
+    noise_law = noise_model(spde, spde.noise_shape, modal=False)
 
     def step(x, n):
         if key is None:
             impulse = jnp.zeros(spde.noise_shape, x.dtype)
         else:
-            impulse = scale * cylindrical_increment(
-                key, n, spde.noise_shape, spde.dt, spde.grid.dV, x.dtype
-            )
+            dw = noise_law.increment(key, n, spde.dt, spde.grid.dV, x.dtype)
+            impulse = scale * noise_law.kick(dw)
         return spde.step(x, n * spde.dt, impulse), None
 
     def chunk(x, steps):

@@ -19,6 +19,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
+from stso_jax.placement import PLACEMENTS
 
 
 class _Validated:
@@ -58,6 +59,10 @@ class ActuatorFields(_Validated):
         actuator_gain: scale on the policy output, ``u = gain * policy(X)`` (> 0).
         init_low, init_high: initial positions uniform in ``[init_low, init_high]`` times
             the domain length, per axis (0 <= init_low <= init_high <= 1).
+        placement: initial positions ``"random"`` (uniform in the box above) or ``"even"``
+            (centres of equal segments of the whole domain, as controlgym places its fixed
+            actuators; ``n_actuators`` a square or cube on a 2D or 3D grid). With
+            ``position_lr=0`` the even placement is the fixed-actuator baseline.
     """
 
     n_actuators: int = 4
@@ -65,6 +70,7 @@ class ActuatorFields(_Validated):
     actuator_gain: float = 10.0
     init_low: float = 0.4
     init_high: float = 0.6
+    placement: str = "random"
 
     def __post_init__(self):
         super().__post_init__()
@@ -72,6 +78,7 @@ class ActuatorFields(_Validated):
         for name in ("actuator_width", "actuator_gain"):
             _checks.positive(name, getattr(self, name))
         _checks.init_box(self.init_low, self.init_high)
+        _checks.one_of("placement", self.placement, PLACEMENTS)
 
     def gaussian_actuation(self, grid, length: float, **options):
         """The :class:`~stso_jax.actuation.GaussianActuation` these fields describe on
@@ -83,6 +90,7 @@ class ActuatorFields(_Validated):
             width=self.actuator_width * length,
             init_low=self.init_low,
             init_high=self.init_high,
+            placement=self.placement,
             **options,
         )
 

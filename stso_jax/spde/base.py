@@ -23,7 +23,9 @@ with ``impulse_n = dt Phi_n + rho^{-1/2} dW_n`` and ``phi_k`` as in :mod:`stso_j
 The step never sees ``rho``: the rollout forms the impulse, so one kernel serves controlled,
 uncontrolled and noise-free runs. Since the map from ``impulse_n`` to ``X_{n+1}`` is affine and
 injective, the Girsanov density of the discrete chain is exactly
-``exp(-sqrt(rho) N - rho/2 P)`` (docs/concepts.md §4).
+``exp(-sqrt(rho) N - rho/2 P)`` (docs/concepts.md §4). :meth:`AbstractSPDE.with_noise_covariance`
+swaps the white noise for spatially coloured Q-Wiener noise (:mod:`stso_jax.coloured_noise`),
+with the Girsanov terms of its Cameron–Martin norm.
 
 The exponential schemes keep that form by adding the impulse *outside* the nonlinear stages:
 the deterministic step is the ETD (or ETDRK2) step, and the impulse enters through the fixed,
@@ -51,6 +53,7 @@ usual stabilising split of ``Δ(u^3 - u)`` (tests/test_schemes.py).
 from __future__ import annotations
 
 import abc
+import copy
 from collections.abc import Callable
 
 import jax
@@ -58,6 +61,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
+from stso_jax.coloured_noise import SpectralCovariance
 from stso_jax.exponential import DENSE_MAX_SIZE, DensePropagator, SpectralPropagator
 from stso_jax.grid import Grid
 from stso_jax.operators import dense_matrix
@@ -149,6 +153,35 @@ class AbstractSPDE(abc.ABC):
     def max_stable_dt(self) -> float | None:
         """Largest stable ``dt`` of the explicit scheme on this grid, or None if not known."""
         return None
+
+    # -- noise ------------------------------------------------------------------------------
+
+    noise_covariance = None  # None: cylindrical (white) noise; see with_noise_covariance
+
+    def with_noise_covariance(self, covariance) -> AbstractSPDE:
+        """A copy of this SPDE driven by Q-Wiener noise ``Q^{1/2} dW`` instead of white noise.
+
+        Args:
+            covariance: a :class:`~stso_jax.coloured_noise.SpectralCovariance` on this SPDE's
+                grid (the same ``Q`` on every noise channel), or None for white noise.
+        Returns:
+            a shallow copy (grid, solvers and operators shared) whose rollouts draw coloured
+            noise and weigh the control by its Cameron–Martin norm under ``Q``
+            (:mod:`stso_jax.coloured_noise`); this SPDE is unchanged.
+        """
+        if covariance is not None:
+            if not isinstance(covariance, SpectralCovariance):
+                raise ValueError(
+                    "covariance must be a stso_jax.SpectralCovariance or None, got "
+                    f"{type(covariance).__name__}"
+                )
+            if covariance.grid != self.grid:
+                raise ValueError(
+                    f"covariance must be on the SPDE's grid {self.grid}, got {covariance.grid}"
+                )
+        other = copy.copy(self)
+        other.noise_covariance = covariance
+        return other
 
     @property
     def modal_solver(self) -> SeparableImplicitSolver | SpectralImplicitSolver | None:

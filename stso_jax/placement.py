@@ -1,0 +1,33 @@
+"""Initial actuator placements: a uniform random draw in a box, or evenly spaced.
+
+``"random"`` draws each coordinate uniformly in ``[init_low L, init_high L]``
+(:meth:`~stso_jax.actuation.AbstractActuation.init_params`). ``"even"`` puts the actuators at
+the centres of equal segments of the whole domain, as controlgym places its fixed actuators:
+on an axis of length ``L`` with ``m`` actuators, ``x_i = (i + 1/2) L / m``, ``i = 0..m-1``; on a
+``d``-dimensional grid ``N = m^d`` actuators form the tensor lattice of those centres. With the
+position learning rate at 0 this is the fixed-actuator baseline a co-design is compared with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stso_jax.grid import Grid
+
+PLACEMENTS = ("random", "even")
+
+
+def even_positions(grid: Grid, n_actuators: int) -> np.ndarray:
+    """``(n_actuators, grid.ndim)`` float64 positions at the centres of ``m`` equal segments
+    per axis (module docstring), ``n_actuators = m^ndim``; ``ValueError`` naming
+    ``n_actuators`` if it is not such a power."""
+    m = round(n_actuators ** (1.0 / grid.ndim))
+    if m < 1 or m**grid.ndim != n_actuators:
+        raise ValueError(
+            f"n_actuators must be a {grid.ndim}-th power (m^{grid.ndim} actuators on an even "
+            f"lattice of m per axis) for placement='even' on a {grid.ndim}-axis grid, got "
+            f"{n_actuators}"
+        )
+    centres = [(np.arange(m) + 0.5) * length / m for length in grid.lengths]
+    lattice = np.meshgrid(*centres, indexing="ij")
+    return np.stack([axis.reshape(-1) for axis in lattice], axis=-1)
