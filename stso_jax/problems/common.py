@@ -1,5 +1,5 @@
 """Config pieces the problems share: the task's time and temperature, the Gaussian actuators, the
-MLP policy, and the checks of target regions.
+process noise, the MLP policy, and the checks of target regions.
 
 A problem config inherits the pieces it has and redeclares a field to change its default::
 
@@ -93,6 +93,33 @@ class ActuatorFields(_Validated):
             placement=self.placement,
             **options,
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseFields(_Validated):
+    """White or spatially coloured (Q-Wiener) process noise.
+
+    Attributes:
+        noise_alpha: null for white (cylindrical) noise; a number ``alpha >= 0`` for Q-Wiener
+            noise with covariance eigenvalues ``q_k = (1 + lambda_k / lambda_1)^(-alpha)`` in
+            the grid's transform basis (``lambda_k`` those of ``-Δ``; docs/concepts.md,
+            "Coloured noise").
+    """
+
+    noise_alpha: float | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.noise_alpha is not None:
+            _checks.non_negative("noise_alpha", self.noise_alpha)
+
+    def with_noise(self, spde):
+        """``spde`` driven by the noise these fields describe (itself for white noise)."""
+        if self.noise_alpha is None:
+            return spde
+        from stso_jax.coloured_noise import SpectralCovariance  # the engine, at build time only
+
+        return spde.with_noise_covariance(SpectralCovariance.power_law(spde.grid, self.noise_alpha))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Random initial conditions whose law is known exactly.
+"""Initial conditions: random fields whose law is known exactly, banks of states, and the
+checks of an SPDE's ``initial`` argument.
 
 A random initial state ``X_0 = initial(key)`` of an SPDE (``HeatEquation(initial=...)``) can be
 any function of a key; one that also states its mean and covariance (:meth:`moments`) can be
@@ -48,3 +49,74 @@ class RandomSineField:
         """Mean ``(nx, ny)`` and covariance ``(nx ny, nx ny)`` of ``h_0`` (float64, exact)."""
         linear = (self.amplitude / self.modes) * np.kron(*self.basis)
         return np.zeros(self.grid_shape), linear @ linear.T
+
+
+class UniformMixture:
+    """``key -> h_0 = m + s z``, ``z ~ N(0, I)`` of ``grid.shape``: a uniform state ``m`` with
+    independent perturbations of standard deviation ``s`` per node (a quenched mixture, the
+    usual start of spinodal decomposition). Gaussian with mean ``m`` and covariance ``s^2 I``
+    (:meth:`moments`).
+
+    Args:
+        grid: any grid.
+        mean: ``m`` (finite).
+        std: ``s >= 0``.
+    """
+
+    def __init__(self, grid, mean: float, std: float):
+        if not np.isfinite(mean) or not np.isfinite(std) or std < 0:
+            raise ValueError(f"mean must be finite and std >= 0, got mean={mean!r}, std={std!r}")
+        self.grid_shape = tuple(grid.shape)
+        self.mean, self.std = float(mean), float(std)
+
+    def __call__(self, key: jax.Array) -> jax.Array:
+        z = jax.random.normal(key, self.grid_shape)
+        return self.mean + self.std * z
+
+    def moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``grid.shape`` and covariance ``(N, N)`` of ``h_0`` (float64, exact)."""
+        size = int(np.prod(self.grid_shape))
+        return np.full(self.grid_shape, self.mean), self.std**2 * np.eye(size)
+
+
+class StateBank:
+    """``key -> states[k]`` with ``k`` uniform over the bank: an initial condition drawn from a
+    fixed set of states (e.g. snapshots of an attractor).
+
+    Args:
+        states: ``(M, *field_shape)`` float array, ``M >= 1``.
+    """
+
+    def __init__(self, states):
+        states = np.asarray(states, dtype=np.float64)
+        if states.ndim < 2 or states.shape[0] < 1 or not np.all(np.isfinite(states)):
+            raise ValueError(
+                f"states must be a finite (M, *field_shape) array with M >= 1, got shape "
+                f"{states.shape}"
+            )
+        self.states = states
+
+    def __call__(self, key: jax.Array) -> jax.Array:
+        index = jax.random.randint(key, (), 0, self.states.shape[0])
+        return jnp.asarray(self.states, dtype=jnp.zeros(()).dtype)[index]
+
+
+def check_initial(initial, grid):
+    """``initial`` as an SPDE stores it: None (zero), a float64 field of ``grid.shape``, or a
+    callable ``key -> field``; ``ValueError`` naming ``initial`` for a field of another
+    shape."""
+    if initial is None or callable(initial):
+        return initial
+    initial = np.asarray(initial, dtype=np.float64)
+    if initial.shape != tuple(grid.shape):
+        raise ValueError(f"initial must have shape {tuple(grid.shape)}, got {initial.shape}")
+    return initial
+
+
+def initial_field_state(initial, state_shape: tuple[int, ...], key: jax.Array) -> jax.Array:
+    """The one-channel state ``(1, *grid.shape)`` of an ``initial`` from :func:`check_initial`."""
+    if initial is None:
+        return jnp.zeros(state_shape)
+    if callable(initial):
+        return jnp.reshape(initial(key), state_shape)
+    return jnp.asarray(initial, dtype=jnp.zeros(()).dtype)[None]

@@ -1,0 +1,115 @@
+"""heat3d — heat two boxes inside a cube under coloured noise: the 3D path of the library.
+
+    h_t = eps Δh + sum_i m_i(x) u_i + rho^{-1/2} Q^{1/2} dW/dt,  h = 0 on the boundary,
+
+on ``[0, a]^3`` with 16 x 16 x 16 interior nodes, semi-implicit Euler–Maruyama with
+``dt = 0.02`` up to ``T = 1``. The implicit solve is the sine-transform solve of
+:class:`~stso_jax.solvers.SpectralImplicitSolver` (``solver="spectral"``), so rollouts step in
+its modal coordinates (one 3D transform per step), where the coloured noise is a pointwise
+product. The noise is Q-Wiener with ``q_k = (1 + lambda_k / lambda_1)^(-2)``
+(:mod:`stso_jax.coloured_noise`). Cost
+``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on
+``[0.2, 0.45]^3 a`` and ``h_des = 0.5`` on ``[0.55, 0.8]^3 a``. Eight Gaussian actuators start
+uniformly in the cube; the policy is an MLP with one hidden layer of 32 ReLU units on the
+4096 nodal values.
+
+Parameter choices:
+
+* 16^3 nodes: the smallest grid on which a box of side ``0.25 a`` holds 4^3 nodes; the update
+  stays within the zoo's budget (about 0.2 s with 32 rollouts on the 2-core CPU).
+* coloured noise, ``alpha = 2``: white noise has a pointwise variance that grows with the
+  grid (``1 / dV`` per unit time) and, in 3D, is not a function in the limit; for
+  ``alpha > d / 2 = 1.5`` the covariance is trace class and the noise a field with bounded
+  pointwise variance. It also shows the option in a default run.
+* ``eps = 0.05``: the lowest mode of a box of side 0.25 decays at ``3 eps (pi / 0.25)^2 = 2.4``
+  per unit time, so holding the targets takes sustained forcing (trained ``|u|`` up to ~5
+  with width ``0.1 a`` footprints), hence ``gain = 20``.
+* ``kappa = 1e4``: the boxes are 1.6 % of the volume each, so the uncontrolled ``J`` is
+  ``kappa x 0.0195``; at ``kappa = 100`` it was below the control energy the task needs and
+  the policy learned to do nothing.
+* eight actuators (the even placement's 2 x 2 x 2 lattice); one hidden layer of 32 units, as
+  the first layer's 4096 x 32 weights already are the bulk of the policy.
+* training: 300 updates of 32 rollouts, policy learning rate ``3e-3``, position learning rate
+  0.02 (a third of a cell per step).
+
+Target: held-out ratio ``<= TARGET`` for the default ``stso train heat3d``
+(docs/results_zoo.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import stso_jax as stso
+from stso_jax import _checks
+from stso_jax.problems.common import (
+    ActuatorFields,
+    MLPFields,
+    NoiseFields,
+    TaskFields,
+    check_regions,
+)
+from stso_jax.problems.registry import register_problem
+
+DEFAULT_REGIONS = ((0.2, 0.45, 0.2, 0.45, 0.2, 0.45, 1.0), (0.55, 0.8, 0.55, 0.8, 0.55, 0.8, 0.5))
+
+
+@dataclasses.dataclass(frozen=True)
+class Heat3DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+    """Physical and task parameters of heat3d (lengths as fractions of the side ``a``).
+
+    Attributes:
+        n: interior nodes per axis (>= 4).
+        length: side ``a`` (> 0).
+        diffusivity: ``eps`` (> 0).
+        regions: ``(x0, x1, y0, y1, z0, z1, target)`` boxes, fractions of ``a``.
+    """
+
+    n: int = 16
+    length: float = 1.0
+    diffusivity: float = 0.05
+    regions: tuple[tuple[float, float, float, float, float, float, float], ...] = DEFAULT_REGIONS
+    dt: float = 0.02
+    rho: float = 100.0
+    kappa: float = 1e4
+    noise_alpha: float | None = 2.0
+    n_actuators: int = 8
+    actuator_width: float = 0.1
+    actuator_gain: float = 20.0
+    init_low: float = 0.0
+    init_high: float = 1.0
+    hidden: tuple[int, ...] = (32,)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _checks.positive_int("n", self.n, minimum=4)
+        for name in ("length", "diffusivity"):
+            _checks.positive(name, getattr(self, name))
+        check_regions(self.regions, n_axes=3)
+
+
+@register_problem(
+    "heat3d",
+    description="3D stochastic heat equation in a cube, coloured noise: heat one box to 1 and "
+    "another to 0.5",
+    train_defaults={"iterations": 300, "rollouts": 32, "policy_lr": 3e-3, "position_lr": 0.02},
+)
+def build(config: Heat3DConfig) -> stso.Problem:
+    """The heat3d :class:`~stso_jax.problem.Problem` for ``config``."""
+    a = config.length
+    grid = stso.Grid3D(config.n, config.n, config.n, a, a, a, "dirichlet")
+    spde = stso.HeatEquation(grid, config.dt, diffusivity=config.diffusivity, solver="spectral")
+    regions = [
+        (((x0 * a, x1 * a), (y0 * a, y1 * a), (z0 * a, z1 * a)), target)
+        for x0, x1, y0, y1, z0, z1, target in config.regions
+    ]
+    cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
+    return stso.Problem(
+        config.with_noise(spde),
+        config.gaussian_actuation(grid, a),
+        config.mlp(config.n_actuators),
+        cost,
+        horizon=config.horizon,
+        rho=config.rho,
+        name="heat3d",
+    )

@@ -1,0 +1,123 @@
+"""The stochastic Kuramoto–Sivashinsky equation on a periodic line.
+
+    du = (-u_xx - nu u_xxxx - u u_x) dt + Phi dt + rho^{-1/2} dW,    periodic on [0, L),
+
+the standard model of spatiotemporal chaos in flame fronts and thin films. In Fourier mode
+``q = 2 pi k / L`` the linear part has the eigenvalue ``q^2 - nu q^4``: long waves
+(``q < 1 / sqrt(nu)``) grow, short ones decay fast, and the advection ``u u_x`` moves energy
+between them. With ``nu = 1``, ``L = 22`` has three unstable wavenumber pairs (growth rates
+0.075, 0.22, 0.19 at ``k = 1, 2, 3``) and a chaotic attractor of low dimension.
+
+Discretisation: ``u_xx`` and ``u_xxxx`` are the periodic second and fourth differences
+(:func:`~stso_jax.operators.fourth_derivative`), both diagonal in the real Fourier basis, so
+the linear part is taken exactly by the exponential schemes; ``u u_x = (u^2 / 2)_x`` by the
+central difference of ``u^2 / 2``, explicit. The central difference of a periodic field sums
+to zero, so the spatial mean is changed only by the impulse (``sum_j u_j dx`` is kept
+exactly without control and noise).
+
+Limits: ETDRK2 (the default) is stable on the attractor of ``L = 22`` with 64 nodes for
+``dt = 0.05 .. 0.25`` (tests/test_schemes.py), ETD1 below about 0.2; the explicit limit of
+the fourth difference is ``dt <= dx^4 / (8 nu)`` (1.7e-3 there). The semi-implicit step works too
+(``scheme="semi_implicit"``) but damps the unstable modes less faithfully at large ``dt``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.grid import Grid
+from stso_jax.operators import derivative, fourth_derivative, laplacian
+from stso_jax.spde.base import AbstractSPDE
+from stso_jax.spde.initial import check_initial, initial_field_state
+
+
+class KuramotoSivashinsky(AbstractSPDE):
+    """Stochastic Kuramoto–Sivashinsky equation ``u_t = -u_xx - nu u_xxxx - u u_x + Phi +
+    rho^{-1/2} dW/dt`` on a periodic 1D grid.
+
+    Args:
+        grid: 1D periodic grid.
+        dt: time step (> 0; module docstring for the stable range).
+        hyperviscosity: ``nu`` (> 0), in length^4 / time.
+        initial: ``u_0`` — None for zero, a field of shape ``grid.shape``, or ``key -> field``
+            (e.g. a :class:`~stso_jax.spde.initial.StateBank` of attractor states).
+        scheme: ``"etdrk2"`` (default), ``"etd1"``, ``"semi_implicit"`` or ``"explicit"``
+            (:mod:`stso_jax.spde.base`).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        dt: float,
+        *,
+        hyperviscosity: float = 1.0,
+        initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
+        scheme: str = "etdrk2",
+    ):
+        if not isinstance(grid, Grid):
+            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        if grid.ndim != 1 or grid.boundary != "periodic":
+            raise ValueError(
+                f"KuramotoSivashinsky needs a 1D periodic grid, got shape {grid.shape} with "
+                f"boundary {grid.boundary!r}"
+            )
+        self.hyperviscosity = float(_checks.positive("hyperviscosity", hyperviscosity))
+        self.initial = check_initial(initial, grid)
+        super().__init__(grid, dt, scheme=scheme)
+
+    def linear(self, x):
+        u = x[0]
+        return (-laplacian(u, self.grid) - self.hyperviscosity * fourth_derivative(u, self.grid))[
+            None
+        ]
+
+    def nonlinear(self, t, x):
+        return -0.5 * derivative(x[0] ** 2, self.grid)[None]
+
+    def initial_state(self, key):
+        return initial_field_state(self.initial, self.state_shape, key)
+
+    def max_stable_dt(self):
+        return self.grid.dx**4 / (8 * self.hyperviscosity)
+
+
+def attractor_states(
+    grid: Grid,
+    dt: float,
+    *,
+    count: int,
+    burn_in: float,
+    spacing: float,
+    hyperviscosity: float = 1.0,
+) -> np.ndarray:
+    """``(count, n)`` float64 snapshots of one noise-free ETDRK2 trajectory of the equation on
+    ``grid``: from ``u_0 = cos(2 pi x / L) (1 + sin(2 pi x / L))`` (a standard start that
+    leaves the unstable zero state), after ``burn_in`` time units, then every ``spacing``.
+    Integrated in float64, so the bank is the same on every run of one machine.
+
+    Args:
+        grid: 1D periodic grid.
+        dt: the ETDRK2 step (> 0).
+        count: number of snapshots (>= 1).
+        burn_in, spacing: times (> 0), whole numbers of steps are used (rounded).
+        hyperviscosity: ``nu``.
+    """
+    _checks.positive_int("count", count)
+    for name, value in (("burn_in", burn_in), ("spacing", spacing)):
+        _checks.positive(name, value)
+    from stso_jax.rollouts import integrate  # the rollouts import the SPDE base
+
+    phase = 2 * np.pi * grid.x / grid.lengths[0]
+    u0 = np.cos(phase) * (1 + np.sin(phase))
+    burn = max(1, round(burn_in / dt))
+    every = max(1, round(spacing / dt))
+    with jax.enable_x64(True):
+        spde = KuramotoSivashinsky(grid, dt, hyperviscosity=hyperviscosity, scheme="etdrk2")
+        start = integrate(spde, jnp.asarray(u0)[None], burn, save_every=burn)[-1]
+        states = integrate(spde, start, every * count, save_every=every)[1:]
+        return np.asarray(states[:, 0], dtype=np.float64)
