@@ -4,11 +4,35 @@ Tests that need float64 tolerances wrap their body in ``jax.enable_x64(True)`` s
 the suite runs in the library's default float32.
 """
 
-import jax.numpy as jnp
-import numpy as np
-import pytest
+import os
+import shutil
+import tempfile
 
-import stso_jax as stso
+# One persistent compilation cache per test run, shared by the two xdist workers and by the CLI
+# subprocesses the tests start (which inherit the environment): a run that is trained, killed,
+# resumed and evaluated in fresh processes compiles the same programs each time, and without
+# the cache that is about a quarter of the suite's time. The controller creates the directory
+# before it starts the workers and deletes it at the end; the size limit turns on JAX's file
+# lock, so concurrent writers do not race. A cache the user configured is left alone.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="stso-tests-jax-cache-")
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(4 * 2**30)
+
+import jax  # noqa: E402  (after the cache's environment)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import stso_jax as stso  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE and not hasattr(config, "workerinput"):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 def small_heat_problem(

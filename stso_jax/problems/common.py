@@ -1,5 +1,5 @@
 """Config pieces the problems share: the task's time and temperature, the Gaussian actuators, the
-MLP policy, and the checks of target regions.
+process noise, the MLP policy, and the checks of target regions.
 
 A problem config inherits the pieces it has and redeclares a field to change its default::
 
@@ -19,6 +19,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
+from stso_jax.placement import PLACEMENTS
 
 
 class _Validated:
@@ -64,6 +65,10 @@ class ActuatorFields(_Validated):
         actuator_gain: scale on the policy output, ``u = gain * policy(X)`` (> 0).
         init_low, init_high: initial positions uniform in ``[init_low, init_high]`` times
             the domain length, per axis (0 <= init_low <= init_high <= 1).
+        placement: initial positions ``"random"`` (uniform in the box above) or ``"even"``
+            (centres of equal segments of the whole domain, as controlgym places its fixed
+            actuators; ``n_actuators`` a square or cube on a 2D or 3D grid). With
+            ``position_lr=0`` the even placement is the fixed-actuator baseline.
     """
 
     n_actuators: int = 4
@@ -71,12 +76,14 @@ class ActuatorFields(_Validated):
     actuator_gain: float = 10.0
     init_low: float = 0.4
     init_high: float = 0.6
+    placement: str = "random"
 
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_actuators", self.n_actuators)
         _checks.positive_fields(self, "actuator_width", "actuator_gain")
         _checks.init_box(self.init_low, self.init_high)
+        _checks.one_of("placement", self.placement, PLACEMENTS)
 
     def gaussian_actuation(self, grid, length: float, **options):
         """The :class:`~stso_jax.actuation.GaussianActuation` these fields describe on
@@ -88,8 +95,36 @@ class ActuatorFields(_Validated):
             width=self.actuator_width * length,
             init_low=self.init_low,
             init_high=self.init_high,
+            placement=self.placement,
             **options,
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseFields(_Validated):
+    """White or spatially coloured (Q-Wiener) process noise.
+
+    Attributes:
+        noise_alpha: null for white (cylindrical) noise; a number ``alpha >= 0`` for Q-Wiener
+            noise with covariance eigenvalues ``q_k = (1 + lambda_k / lambda_1)^(-alpha)`` in
+            the grid's transform basis (``lambda_k`` those of ``-Δ``; docs/concepts.md,
+            "Coloured noise").
+    """
+
+    noise_alpha: float | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.noise_alpha is not None:
+            _checks.non_negative("noise_alpha", self.noise_alpha)
+
+    def with_noise(self, spde):
+        """``spde`` driven by the noise these fields describe (itself for white noise)."""
+        if self.noise_alpha is None:
+            return spde
+        from stso_jax.coloured_noise import SpectralCovariance  # the engine, at build time only
+
+        return spde.with_noise_covariance(SpectralCovariance.power_law(spde.grid, self.noise_alpha))
 
 
 @dataclasses.dataclass(frozen=True)
