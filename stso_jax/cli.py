@@ -396,8 +396,8 @@ def _print_gaps(gaps: dict) -> None:
         f"± {gaps['objective_trained_se']:.2g}; LQ optimum at these actuators "
         f"{gaps['lq_optimum']:.4g} (policy gap {100 * gaps['policy_gap_paired']:+.1f} % "
         f"± {100 * gaps['policy_gap_paired_se']:.1f}); LQ co-design optimum "
-        f"{gaps['lq_codesign_snapped_optimum']:.4g} (design gap "
-        f"{100 * gaps['design_gap_snapped']:+.1f} %) with actuators at {positions}"
+        f"{gaps['lq_codesign_optimum']:.4g} (design gap {100 * gaps['design_gap_paired']:+.1f} % "
+        f"± {100 * gaps['design_gap_paired_se']:.1f}) with actuators at {positions} (snapped)"
     )
 
 

@@ -9,8 +9,8 @@ problem's defaults (its config and registered training defaults):
 
 Each run is evaluated by the library on 1000 held-out rollouts (the run directory's
 ``summary.json``), so a row here is exactly what the command gives. Run directories go to
-``runs/zoo/NAME-VARIANT-SEED`` (a finished one is read, not retrained); the table is printed as
-Markdown.
+``runs/zoo/NAME-VARIANT-SEED`` (a finished one with the problem's current default config is
+read, not retrained); the table is printed as Markdown.
 
     .venv/bin/python studies/zoo.py [--problems ks1d heat3d] [--seeds 0 1 2] [--report]
 """
@@ -18,6 +18,7 @@ Markdown.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -31,13 +32,21 @@ VARIANTS = {"codesign": {}, "even": {"placement": "even", "position_lr": 0.0}}
 RUNS = Path("runs/zoo")
 
 
-def run_one(name: str, variant: str, seed: int) -> dict:
-    """The ``summary.json`` of one run, training it first unless it has completed."""
+def run_one(name: str, variant: str, seed: int, report_only: bool = False) -> dict:
+    """The ``summary.json`` of one run, training it first unless it has finished with the
+    current default config (``report_only``: as it is)."""
     out = RUNS / f"{name}-{variant}-{seed}"
     summary = out / "summary.json"
+    expected = stso.RunConfig.default(name).with_overrides({**VARIANTS[variant], "seed": seed})
     if summary.exists():
         record = json.loads(summary.read_text())
-        if record.get("status") == "completed":
+        # the recorded problem config, field for field (a run from before a field existed is
+        # stale, though it would load with the field's default), and the training config
+        recorded = json.loads((out / "config.json").read_text())["problem_config"]
+        fields = json.loads(json.dumps(dataclasses.asdict(expected.problem_config)))
+        train = stso.RunConfig.load(out / "config.json").train
+        current = recorded == fields and train == expected.train
+        if report_only or (current and record.get("status") in ("completed", "non_finite")):
             return record
     start = time.perf_counter()
     stso.train(
@@ -50,17 +59,21 @@ def run_one(name: str, variant: str, seed: int) -> dict:
         **VARIANTS[variant],
     )
     record = json.loads(summary.read_text())
+    outcome = (
+        f"ratio {record['state_cost_ratio']:.3f}"
+        if record["status"] == "completed"
+        else record["message"]
+    )
     print(
-        f"{name} {variant} seed {seed}: ratio {record['state_cost_ratio']:.3f} "
-        f"({time.perf_counter() - start:.0f} s)",
+        f"{name} {variant} seed {seed}: {outcome} ({time.perf_counter() - start:.0f} s)",
         flush=True,
     )
     return record
 
 
 def report(rows: dict) -> str:
-    """A Markdown table: per problem, the held-out ratio of each seed and the median, for both
-    variants."""
+    """A Markdown table: per problem, the held-out ratio of each seed and the median of the
+    finished ones, for both variants ("NaN" for a run the guard stopped)."""
     lines = [
         "| problem | co-design, seeds 0/1/2 | median | even, seeds 0/1/2 | median |",
         "|---|---|---|---|---|",
@@ -68,9 +81,10 @@ def report(rows: dict) -> str:
     for name, variants in rows.items():
         cells = [name]
         for variant in VARIANTS:
-            ratios = [r["state_cost_ratio"] for r in variants.get(variant, [])]
-            cells.append(" / ".join(f"{r:.3f}" for r in ratios) or "–")
-            cells.append(f"{statistics.median(ratios):.3f}" if ratios else "–")
+            ratios = [r.get("state_cost_ratio") for r in variants.get(variant, [])]
+            cells.append(" / ".join("NaN" if r is None else f"{r:.3f}" for r in ratios) or "–")
+            finished = [r for r in ratios if r is not None]
+            cells.append(f"{statistics.median(finished):.3f}" if finished else "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -82,7 +96,6 @@ def main():
     parser.add_argument("--variants", nargs="+", default=tuple(VARIANTS), choices=VARIANTS)
     parser.add_argument("--report", action="store_true", help="only print the finished runs")
     args = parser.parse_args()
-    stso.configure_devices()
     rows = {}
     for name in args.problems:
         rows[name] = {}
@@ -91,7 +104,8 @@ def main():
                 done = RUNS / f"{name}-{variant}-{seed}" / "summary.json"
                 if args.report and not done.exists():
                     continue
-                rows[name].setdefault(variant, []).append(run_one(name, variant, seed))
+                record = run_one(name, variant, seed, report_only=args.report)
+                rows[name].setdefault(variant, []).append(record)
     print(report(rows))
 
 

@@ -14,6 +14,7 @@ import stso_jax as stso
 from stso_jax.problems.burgers1d import Burgers1DConfig
 
 
+@pytest.mark.slow
 def test_the_boundary_value_is_an_exact_fixed_point():
     # h = g everywhere: the ghost nodes equal the field, so both the diffusion forcing and the
     # flux difference cancel exactly; any error in how g enters would show above round-off.
@@ -46,6 +47,7 @@ def test_steady_viscous_shock_converges_at_second_order():
         assert np.log2(errors[0] / errors[1]) == pytest.approx(2.0, abs=0.1)
 
 
+@pytest.mark.slow
 def test_smooth_solution_converges_to_a_refined_grid_at_second_order():
     # h_0 = 1 + sin(pi x) / 2 (compatible with h = 1 at both ends), T = 0.25, the same dt on
     # every grid, so the time error is common to all and cancels against the reference; what
@@ -116,6 +118,7 @@ def test_bad_inputs_raise_before_any_compilation(caplog):
     assert not compiled, compiled
 
 
+@pytest.mark.slow
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     # burgers1d's default task on a 32-node grid (dt = 0.01 keeps the CFL number at 0.99),
     # 100 iterations with the registered rates and estimator (measured ratio 0.23); held-out
@@ -125,6 +128,7 @@ def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     assert controlled <= 0.5 * uncontrolled, (controlled, uncontrolled)
 
 
+@pytest.mark.slow
 def test_on_a_periodic_grid_the_default_has_no_boundary_and_the_integral_is_kept():
     """The default boundary values follow the grid (1 on Dirichlet ends, none on a periodic
     grid); with no boundary fluxes the flux form keeps sum_j h_j dx to round-off, with any

@@ -46,6 +46,7 @@ def test_keeps_the_latest_few_and_the_best(tmp_path):
         assert ckpt.best_step() == 2
 
 
+@pytest.mark.slow
 def test_round_trip_is_exact(tmp_path):
     problem = small_heat_problem()
     state = _state(problem, seed=3)

@@ -82,6 +82,7 @@ def test_list_prints_every_problem_with_its_description(capsys):
         assert problems.get(name).description in line
 
 
+@pytest.mark.slow
 def test_train_writes_the_run_directory(run_dir):
     config = json.loads((run_dir / "config.json").read_text())
     assert config["problem"] == "heat1d"
@@ -109,6 +110,7 @@ def test_train_writes_the_run_directory(run_dir):
         assert (run_dir / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_config_json_reproduces_the_run(run_dir, tmp_path):
     again = tmp_path / "again"
     argv = ["train", "--config", str(run_dir / "config.json"), "--out", str(again), "--quiet"]
@@ -179,6 +181,7 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert "config.json does not exist" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_eval_uses_fresh_noise_from_its_own_stream_and_keeps_the_training_results(run_copy, capsys):
     before = {name: (run_copy / name).read_bytes() for name in ("summary.json", "evaluation.npz")}
     assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 0
@@ -252,6 +255,7 @@ DEFAULT_SIGINT = [
 ]
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     out = tmp_path / "run"
     argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
@@ -290,6 +294,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     assert RunDirectory(out).read_metrics()["iteration"] == list(range(done + 2))
 
 
+@pytest.mark.slow
 def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     argv = ["eval", str(run_copy), "--rollouts", "32", "--baseline", "lqr", "--quiet"]
     assert cli.main(argv) == 0
@@ -303,6 +308,7 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert gaps["design_gap"] >= gaps["policy_gap"]
 
 
+@pytest.mark.slow
 def test_the_lq_baseline_refuses_a_nonlinear_problem(tmp_path, capsys):
     out = tmp_path / "burgers"
     argv = ["train", "burgers1d", "--out", str(out), "--devices", "1", "--quiet", "--no-eval"]

@@ -101,6 +101,7 @@ def test_one_step_of_coloured_noise_has_the_covariance_dt_over_dv_q(grid):
         assert np.max(np.abs(np.diag(empirical) - white) / np.diag(se)) > 10.0
 
 
+@pytest.mark.slow
 def test_in_modal_coordinates_unit_eigenvalues_give_the_white_noise_trajectory():
     """Where the rollout steps in the spectral basis, the coloured kick is sqrt(q) xi and the
     pairing q^{-1/2} Phi of the same white coefficients xi: with q = 1 the trajectory is the
@@ -115,11 +116,15 @@ def test_in_modal_coordinates_unit_eigenvalues_give_the_white_noise_trajectory()
     coloured = stso.Problem(unit, actuation, white.policy, cost, horizon=0.5, rho=2.0)
     assert rollouts.state_coordinates(coloured).modal
     design = white.init_design(jax.random.key(0))
-    a, b = (stso.rollout(p, design, jax.random.key(3), save_every=5) for p in (white, coloured))
+    a, b = (
+        stso.rollout(p, design, jax.random.key(3), options=stso.RolloutOptions(save_every=5))
+        for p in (white, coloured)
+    )
     for name in ("state_cost", "noise_term", "energy_term", "controls", "states"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_separable_modal_solver_falls_back_to_state_coordinates_under_coloured_noise():
     """The separable eigen-solve's basis is not the covariance's: rollouts then step in the
     state, where the covariance is applied by its own transforms."""
@@ -165,9 +170,15 @@ N_PATHS = 20000
 
 
 def _simulate(problem, design, key, controlled):
+    """Per path: N, P, and the statistic F: the time sums of the coefficients of the four lowest
+    modes of the grid's transform basis, ``sum_n B^T X_n`` over steps 1..K."""
+    basis = SpectralBasis(problem.grid)
+
     def one(k):
-        traj = stso.rollout(problem, design, k, controlled=controlled, save_every=problem.n_steps)
-        return traj.noise_term, traj.energy_term, traj.states[-1, 0]
+        options = stso.RolloutOptions(controlled=controlled, save_every=1)
+        traj = stso.rollout(problem, design, k, options=options)
+        coefficients = basis.forward(traj.states[1:, 0]).reshape(problem.n_steps, -1)
+        return traj.noise_term, traj.energy_term, coefficients[:, :4].sum(axis=0)
 
     return jax.jit(jax.vmap(one))(jax.random.split(key, N_PATHS))
 
@@ -204,7 +215,7 @@ def _ring(rho):
         solver="spectral",
     )
     cost = stso.region_tracking_cost(grid, [((0.0, 0.3), 1.0)], kappa=10.0)
-    actuation = stso.GaussianActuation(grid, 2, gain=3.0, width=0.15, init_low=0.0, init_high=0.1)
+    actuation = stso.GaussianActuation(grid, 2, gain=6.0, width=0.15, init_low=0.0, init_high=0.1)
     return stso.Problem(spde, actuation, stso.MLP(2, hidden=(8, 8)), cost, horizon=0.5, rho=rho)
 
 
@@ -227,31 +238,39 @@ CASES = {
 }
 
 
+ALPHAS = {"dirichlet-dense": 1.0, "periodic-allen-cahn": 2.0, "periodic-modal": 2.0}
+
+
 def _girsanov_check(case, monkeypatch):
+    """The identities within 4 Monte Carlo standard errors: the weight's mean, and each of the
+    four statistics of F (4.5 expected misses in 1e5 if the density is right). F is the
+    power: the control moves it by > 8 standard errors, and the white-noise pairing on the same
+    paths removes only a fraction sqrt(q_k) of the control's drift from mode k (q_k = 1/2 or
+    1/4 on the first nonzero mode here), which leaves that mode's statistic 8 to 17 standard
+    errors off (measured), far beyond the 4 the check allows."""
     rho = 2.0
-    problem = _coloured(CASES[case](rho), alpha=1.0)
+    problem = _coloured(CASES[case](rho), alpha=ALPHAS[case])
     design = problem.init_design(jax.random.key(0))
     traj = stso.rollout(problem, design, jax.random.key(9))
     assert float(jnp.std(traj.controls[:, 0])) > 0.05  # a feedback policy
     assert rollouts.state_coordinates(problem).modal == (case == "periodic-modal")
 
-    noise, energy, final = _simulate(problem, design, jax.random.key(1), controlled=True)
-    _, _, final_free = _simulate(problem, design, jax.random.key(2), controlled=False)
+    noise, energy, stats = _simulate(problem, design, jax.random.key(1), controlled=True)
+    _, _, stats_free = _simulate(problem, design, jax.random.key(2), controlled=False)
     noise, energy = np.asarray(noise), np.asarray(energy)
+    stats, stats_free = np.asarray(stats), np.asarray(stats_free)
     ratio = np.exp(-np.sqrt(rho) * noise - 0.5 * rho * energy)
-    assert 0.05 < energy.mean() * rho < 2.0  # control is felt, weights stay estimable
+    assert 0.05 < energy.mean() * rho < 12.0  # control is felt, weights stay estimable
 
-    def within(samples, value, other=None):
-        se = samples.std() / np.sqrt(samples.size)
-        if other is not None:
-            se = np.hypot(se, other.std() / np.sqrt(other.size))
-        return abs(samples.mean() - value) < 4 * se
+    def z_scores(weights):
+        """(weighted controlled mean - uncontrolled mean) / standard error, per statistic."""
+        weighted = weights[:, None] * stats
+        se = np.hypot(weighted.std(axis=0), stats_free.std(axis=0)) / np.sqrt(N_PATHS)
+        return (weighted.mean(axis=0) - stats_free.mean(axis=0)) / se
 
-    assert within(ratio, 1.0)
-    f = np.asarray(final).sum(axis=1) * problem.grid.dV
-    f_free = np.asarray(final_free).sum(axis=1) * problem.grid.dV
-    assert abs(f.mean() - f_free.mean()) > 8 * f.std() / np.sqrt(N_PATHS)  # control moves f
-    assert within(ratio * f, f_free.mean(), other=f_free)
+    assert abs(ratio.mean() - 1.0) < 4 * ratio.std() / np.sqrt(N_PATHS)
+    assert np.max(np.abs(z_scores(np.ones(N_PATHS)))) > 8  # the control moves F
+    assert np.all(np.abs(z_scores(ratio)) < 4)
 
     # power: the same coloured paths weighed with the white-noise terms
     def white_pairing(spde, shape, *, modal):
@@ -259,15 +278,16 @@ def _girsanov_check(case, monkeypatch):
         return _WhitePairing(law.covariance, shape[0], modal=modal)
 
     monkeypatch.setattr(rollouts, "noise_model", white_pairing)
-    noise_w, energy_w, final_w = _simulate(problem, design, jax.random.key(1), controlled=True)
-    np.testing.assert_array_equal(final_w, final)  # the same paths, other weights
+    noise_w, energy_w, stats_w = _simulate(problem, design, jax.random.key(1), controlled=True)
+    np.testing.assert_array_equal(stats_w, stats)  # the same paths, other weights
     wrong = np.exp(-np.sqrt(rho) * np.asarray(noise_w) - 0.5 * rho * np.asarray(energy_w))
-    assert not within(wrong, 1.0) or not within(wrong * f, f_free.mean(), other=f_free)
+    assert np.max(np.abs(z_scores(wrong))) > 4
 
 
+@pytest.mark.slow
 def test_discrete_girsanov_identity_under_coloured_noise(monkeypatch):
-    """Dirichlet heat, dense solve, state coordinates, alpha = 1: within 4 Monte Carlo standard
-    errors over 20000 paths; the white-noise terms on the same paths fail."""
+    """Dirichlet heat, dense solve, state coordinates, alpha = 1, 20000 paths; the white-noise
+    terms on the same paths fail."""
     with jax.enable_x64(True):
         _girsanov_check("dirichlet-dense", monkeypatch)
 
@@ -276,6 +296,6 @@ def test_discrete_girsanov_identity_under_coloured_noise(monkeypatch):
 @pytest.mark.parametrize("case", ["periodic-allen-cahn", "periodic-modal"])
 def test_discrete_girsanov_identity_under_coloured_noise_on_a_periodic_grid(case, monkeypatch):
     """The same on a periodic ring: Allen–Cahn with the spectral solve (state coordinates), and
-    the heat equation in modal coordinates. Slow (~5 s each): three batches of 20000 rollouts."""
+    the heat equation in modal coordinates, alpha = 2. Three batches of 20000 rollouts each."""
     with jax.enable_x64(True):
         _girsanov_check(case, monkeypatch)

@@ -20,6 +20,7 @@ STENCIL_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape, strides", STENCIL_CASES)
 def test_stencil_cnn_equals_the_flax_cnn(shape, strides):
     """heat2d's CNN evaluates its convolutions as shifted-slice sums (``stencil=True``); with
@@ -46,6 +47,7 @@ def test_stencil_cnn_equals_the_flax_cnn(shape, strides):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape, strides", STENCIL_CASES)
 def test_stencil_cnn_under_vmap_equals_the_flax_cnn(shape, strides):
     """Under vmap the stencil CNN runs rollouts-minor (its own batching rule, forward and

@@ -68,6 +68,7 @@ API_MODULES = ["stso_jax", "stso_jax.training", "stso_jax.problems", "stso_jax.s
 API_MODULES += ["stso_jax.plotting"]
 
 
+@pytest.mark.slow
 def test_the_api_reference_builds_without_warnings_and_lists_every_public_name(tmp_path):
     import pdoc
 

@@ -2,12 +2,14 @@
 
 import jax
 import numpy as np
+import pytest
 
 import stso_jax as stso
 from stso_jax import problems
 from stso_jax.problems.heat1d import Heat1DConfig
 
 
+@pytest.mark.slow
 def test_small_heat1d_run_lowers_the_state_cost_by_at_least_half():
     config = Heat1DConfig(n_points=32, dt=0.02, hidden=(32, 32))
     problem = problems.build("heat1d", config)

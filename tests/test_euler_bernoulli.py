@@ -181,6 +181,7 @@ def test_bad_inputs_raise_before_any_compilation(caplog):
     assert not compiled, compiled
 
 
+@pytest.mark.slow
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     # eb1d's default task (64 nodes, dt = 0.01) with 32-wide hidden layers, 32 rollouts, 150
     # iterations with the registered rates and estimator (measured ratio 0.32); held-out noise

@@ -4,6 +4,7 @@ per-actuator effort matches its definition, and both systems see the same noise.
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
@@ -21,6 +22,7 @@ def _setup(width=0.1):
     return problem, design
 
 
+@pytest.mark.slow
 def test_chunked_statistics_equal_the_unchunked_ones():
     problem, design = _setup()
     key = jax.random.key(5)
@@ -41,6 +43,7 @@ def test_chunked_statistics_equal_the_unchunked_ones():
     np.testing.assert_allclose(ev.times, np.arange(6) * 0.1, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_effort_per_actuator_and_common_noise():
     # actuators 0.6 apart with width 0.05: the footprints' overlap exp(-0.36 / (4 * 0.0025))
     # ~ e^-36 is far below float32 resolution, so M is diagonal and sum_i P_i = P

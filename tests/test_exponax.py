@@ -144,6 +144,7 @@ def test_observed_order_in_dt_against_exponax_on_our_semi_discrete_system(name):
             assert abs(observed - order) < 0.15, (scheme, errors, observed)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", EQUATIONS)
 def test_observed_order_in_dx_against_exponax_spectral_solution(name):
     with jax.enable_x64(True):

@@ -6,6 +6,7 @@ so each summary measure is recomputed here from the sample trajectories.
 
 import jax
 import numpy as np
+import pytest
 from PIL import Image
 
 from stso_jax import problems
@@ -25,6 +26,7 @@ def _evaluation(name, config):
     return problem, evaluation
 
 
+@pytest.mark.slow
 def test_heat2d_region_means_and_contour_figure(tmp_path):
     problem, evaluation = _evaluation("heat2d", Heat2DConfig(n=12, horizon=0.1))
     metrics = problems.get("heat2d").metrics(problem, evaluation)
@@ -48,6 +50,7 @@ def test_heat2d_region_means_and_contour_figure(tmp_path):
         assert image.format == "PNG" and min(image.size) > 200
 
 
+@pytest.mark.slow
 def test_softlimb_tip_measures_shapes_and_animation(tmp_path):
     problem, evaluation = _evaluation("softlimb2d", SoftLimb2DConfig(horizon=0.015))
     metrics = problems.get("softlimb2d").metrics(problem, evaluation)

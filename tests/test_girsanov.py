@@ -31,6 +31,7 @@ def _simulate(problem, design, key, controlled):
     return jax.jit(jax.vmap(one))(jax.random.split(key, N_PATHS))
 
 
+@pytest.mark.slow
 def test_discrete_girsanov_identity_with_a_feedback_policy():
     with jax.enable_x64(True):
         rho = 2.0

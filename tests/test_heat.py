@@ -44,6 +44,7 @@ def test_time_stepping_error_is_first_order_in_dt():
         np.testing.assert_allclose(orders, 1.0, atol=0.05)
 
 
+@pytest.mark.slow
 def test_separable_2d_solve_equals_the_dense_solve_to_round_off():
     with jax.enable_x64(True):
         grid = stso.Grid2D(9, 7, 1.0, 1.5)
@@ -85,6 +86,7 @@ def test_separable_solver_equals_the_kronecker_sum_inverse_on_any_number_of_axes
         )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("boundary", ["neumann", "periodic"])
 def test_separable_solve_handles_every_boundary(boundary):
     with jax.enable_x64(True):

@@ -86,6 +86,7 @@ def test_cost_weighs_the_five_regions_with_their_targets():
     np.testing.assert_allclose(float(cost.running(0.0, zero)), expected, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_affine_policy_is_affine_in_the_whole_field():
     problem = problems.build("heat2d", Heat2DConfig(n=10, policy="affine"))
     design = problem.init_design(jax.random.key(0))
@@ -104,6 +105,7 @@ def test_affine_policy_is_affine_in_the_whole_field():
         Heat2DConfig(policy="mlp")
 
 
+@pytest.mark.slow
 def test_cnn_strides_set_the_policy():
     # default (2, 1): 25 -> conv 13 -> pool 7 -> conv 7 -> pool 4, so 4 x 4 x 4 features;
     # stride 1 twice: 25 -> 25 -> 13 -> 13 -> 7
@@ -127,6 +129,7 @@ def test_cnn_strides_set_the_policy():
             stso.CNN(3, features=(2, 3), strides=2, stencil=stencil).init(key, x, 0.0)
 
 
+@pytest.mark.slow
 def test_shortened_default_run_lowers_the_state_cost():
     # the default problem and its registered estimator (direct), shortened: T = 0.5, 32
     # rollouts, 40 iterations at a policy rate of 3e-3 instead of 1e-3 (measured: 114 -> 42;

@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parent.parent / "stso_jax"
 
 
+@pytest.mark.slow
 def test_plotting_imports_no_training_problems_or_config_module():
     script = (
         "import sys, stso_jax.plotting\n"

@@ -48,6 +48,7 @@ def _directional_check(value_fn, grad_fn, design, seed):
     np.testing.assert_allclose(analytic, numeric, rtol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("group", ["policy", "position", "width"])
 def test_pathwise_gradient_equals_finite_differences(group):
     with jax.enable_x64(True):
@@ -74,6 +75,7 @@ def test_pathwise_gradient_equals_finite_differences(group):
         _directional_check(value, grad, _part(design, group), seed=2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("group", ["policy", "position", "width"])
 def test_direct_gradient_equals_finite_differences(group):
     with jax.enable_x64(True):
@@ -90,6 +92,7 @@ def test_direct_gradient_equals_finite_differences(group):
         _directional_check(value_fn, grad_fn, _part(design, group), seed=5)
 
 
+@pytest.mark.slow
 def test_likelihood_ratio_gradient_equals_its_closed_form():
     """grad = -sqrt(rho) sum_r w_r sum_n <dPhi/dTheta (X_n), dW_n> dV, states and noise fixed."""
     with jax.enable_x64(True):
@@ -135,6 +138,7 @@ def test_likelihood_ratio_gradient_equals_its_closed_form():
             np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_all_stso_estimators_report_the_papers_loss_value():
     problem = _problem()
     design = problem.init_design(jax.random.key(8))
@@ -174,6 +178,7 @@ def _restrict(value_fn, grad_fn, design, group):
     return (lambda part: value_fn(rebuild(part)), lambda part: _part(grad_fn(rebuild(part)), group))
 
 
+@pytest.mark.slow
 def test_estimators_are_objects_named_as_the_config_names_them():
     from stso_jax.config import ESTIMATORS
     from stso_jax.loss import get_estimator

@@ -270,6 +270,7 @@ def test_lq_value_gradient_equals_finite_differences_and_autodiff(kind):
             )
 
 
+@pytest.mark.slow
 def test_coincident_actuators_act_as_one():
     """Two footprints at one node with one width are one actuator: P and the force depend on
     u_1 + u_2 only, so the optimum equals that of a single actuator (H is singular; the
@@ -389,6 +390,13 @@ def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
     assert fresh["policy_gap_paired"] > 4 * fresh["policy_gap_paired_se"]
     assert fresh["lq_codesign_optimum"] <= fresh["lq_optimum"]
     assert fresh["design_gap"] >= fresh["policy_gap"]
+    # the paired design gap is the paired policy gap moved from V(a) to V*: V(a)(1 + g) = V*(1 + G)
+    np.testing.assert_allclose(
+        fresh["lq_optimum"] * (1 + fresh["policy_gap_paired"]),
+        fresh["lq_codesign_optimum"] * (1 + fresh["design_gap_paired"]),
+        rtol=1e-12,
+    )
+    assert fresh["design_gap_paired"] >= fresh["policy_gap_paired"]
 
 
 def test_heat2d_initial_field_states_its_law():

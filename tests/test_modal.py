@@ -51,6 +51,7 @@ def test_modal_change_of_basis_is_orthogonal_and_diagonalises_the_solve():
         )
 
 
+@pytest.mark.slow
 def test_rollouts_step_in_modal_coordinates_only_where_the_step_is_diagonal():
     assert state_coordinates(non_square_heat_problem()).noise_shape == (1, 7, 9)
     assert state_coordinates(problems.build("heat2d")).modal
@@ -110,6 +111,7 @@ def physical_chain(problem, design, key, *, controlled=True, score_function=Fals
     return jnp.stack(states), j, noise, energy, surrogate
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controlled", [True, False])
 def test_modal_rollout_is_the_physical_chain_driven_by_the_rotated_noise(controlled):
     with jax.enable_x64(True):
@@ -132,6 +134,7 @@ def test_modal_rollout_is_the_physical_chain_driven_by_the_rotated_noise(control
         np.testing.assert_allclose(every.states, states[::5], rtol=1e-11, atol=1e-13)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("score_function", [False, True])
 @pytest.mark.parametrize("remat", [False, True])
 def test_modal_rollout_gradient_is_the_physical_chains(remat, score_function):

@@ -106,6 +106,7 @@ def workers(tmp_path_factory):
     return results
 
 
+@pytest.mark.slow
 def test_processes_joined_one_global_mesh(workers):
     for result in workers:
         assert int(result["process_count"]) == N_PROCESSES
@@ -115,6 +116,7 @@ def test_processes_joined_one_global_mesh(workers):
         )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("estimator", ESTIMATORS)
 def test_two_processes_compute_the_one_process_update(workers, estimator):
     reference = [
@@ -128,6 +130,7 @@ def test_two_processes_compute_the_one_process_update(workers, estimator):
             )
 
 
+@pytest.mark.slow
 def test_per_process_normalisation_would_be_caught():
     """Power of the check above: process p holds rollouts 8p .. 8p+7, and their total Gibbs
     weight is far from 1/2, so weights normalised per process would change the update by far

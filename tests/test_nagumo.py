@@ -33,6 +33,7 @@ def test_travelling_wave_solves_the_equation(alpha):
         np.testing.assert_allclose(jax.vmap(residual, (0, None))(xs, 0.8), 0.0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_zero_flux_step_changes_the_integral_by_exactly_reaction_plus_impulse():
     # The mirror-ghost Laplacian has zero column sums, so 1^T (I - dt A)^{-1} = 1^T: one
     # semi-implicit step moves sum h dx by dt sum f(h) dx + sum impulse dx, to round-off, for
@@ -113,6 +114,7 @@ def test_bad_inputs_raise_before_any_compilation(caplog):
     assert not compiled, compiled
 
 
+@pytest.mark.slow
 def test_shortened_default_run_lowers_the_state_cost_well_below_uncontrolled():
     # nagumo1d's default task on its default grid with 32-wide hidden layers, 32 rollouts, 150
     # iterations with the registered rates and estimator (measured ratio 0.07); held-out noise

@@ -9,6 +9,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import stso_jax as stso
 
@@ -36,6 +37,7 @@ def problem():
     return stso.Problem(spde, actuation, stso.MLP(2, hidden=(8,)), cost, horizon=0.5, rho=1.0)
 
 
+@pytest.mark.slow
 def test_a_new_actuator_parameter_is_learned_recorded_evaluated_and_restored(tmp_path):
     out = tmp_path / "run"
     options = dict(iterations=6, rollouts=8, devices=1, eval_rollouts=8, checkpoint_every=3)

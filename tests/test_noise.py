@@ -45,6 +45,7 @@ def test_standard_normal_uses_the_hash_words_unchanged():
     np.testing.assert_array_equal(np.asarray(got), np.asarray(plain(key)))
 
 
+@pytest.mark.slow
 def test_standard_normal_moments_and_independence_across_steps_and_keys():
     key = jax.random.key(3)
     z = jax.vmap(lambda n: standard_normal(key, n, (1000,)))(jnp.arange(100))
@@ -83,6 +84,7 @@ def test_same_key_and_step_give_the_same_noise():
     assert not np.allclose(a, standard_normal(key, 6, (3, 4)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [1, 3])
 def test_stationary_variance_of_a_heat_eigenmode_matches_the_schemes_closed_form(k):
     """Mode c = <h, e_k> obeys c' = (c + rho^-1/2 xi) / (1 + q), xi ~ N(0, dt), q = dt eps lam_k,

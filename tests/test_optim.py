@@ -49,6 +49,7 @@ def test_applied_positions_stay_on_the_grid_and_inside_the_domain():
     assert back[-1, 0] < grid.upper[0]  # clipped v does not keep drifting outside
 
 
+@pytest.mark.slow
 def test_design_optimizer_keeps_positions_on_grid_and_widths_above_the_floor():
     problem = small_heat_problem()
     grid = problem.grid
@@ -66,6 +67,7 @@ def test_design_optimizer_keeps_positions_on_grid_and_widths_above_the_floor():
         assert np.isfinite(float(metrics["loss"]))
 
 
+@pytest.mark.slow
 def test_zero_learning_rate_freezes_a_group():
     problem = small_heat_problem()
     design = problem.init_design(jax.random.key(0))

@@ -168,6 +168,7 @@ def _problem_object(problem_file):
     return module.build(module.AllenCahnConfig())
 
 
+@pytest.mark.slow
 def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, tmp_path, capsys):
     problem = _problem_object(problem_file)
     out = tmp_path / "object"
@@ -200,6 +201,7 @@ def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, t
         assert len(err) == 1 and "Problem object" in err[0] and "file.py:build" in err[0]
 
 
+@pytest.mark.slow
 def test_a_registered_factory_runs_by_name(problem_file, tmp_path):
     source = problem_file.read_text().replace(
         "def build(",

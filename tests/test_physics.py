@@ -11,6 +11,7 @@ from conftest import small_heat_problem
 import stso_jax as stso
 
 
+@pytest.mark.slow
 def test_a_rollout_vmaps_over_diffusivities_and_the_loss_differentiates_in_one():
     with jax.enable_x64(True):
         problem = small_heat_problem(n_points=12, dt=0.05, horizon=0.3, hidden=(8,))

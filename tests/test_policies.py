@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import stso_jax as stso
 
@@ -32,6 +33,7 @@ def test_xavier_uniform_bounds_of_the_hidden_layers():
     np.testing.assert_array_equal(params["Dense_1"]["bias"], 0.0)
 
 
+@pytest.mark.slow
 def test_cnn_on_a_2d_field_with_channels_and_on_a_small_particle_lattice():
     cnn = stso.CNN(5)
     for shape in [(1, 25, 25), (4, 3, 9)]:
@@ -43,6 +45,7 @@ def test_cnn_on_a_2d_field_with_channels_and_on_a_small_particle_lattice():
     np.testing.assert_array_equal(zero.apply(zero.init(jax.random.key(0), x, 0.0), x, 0.0), 0.0)
 
 
+@pytest.mark.slow
 def test_cnn_input_scale_multiplies_each_channel_before_the_network():
     x = jnp.asarray(np.random.default_rng(0).normal(size=(4, 9, 3)))
     scale = (1.0, 2.0, 0.02, -0.5)

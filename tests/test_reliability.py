@@ -115,6 +115,7 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
 # -- exit codes and signals -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_signal_right_after_a_checkpoint_is_committed_exits_130(tmp_path, monkeypatch, capsys):
     real_save = checkpoints_module.Checkpoints.save
 
@@ -136,6 +137,7 @@ def test_a_signal_right_after_a_checkpoint_is_committed_exits_130(tmp_path, monk
     assert cli.main(["train", "--resume", str(out), "--no-eval"]) == 0
 
 
+@pytest.mark.slow
 def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(tmp_path, capsys):
     out = tmp_path / "run"
     argv = train_args(out, "--iterations", "10", "--rollouts", "8", "--set", *TINY)
@@ -169,6 +171,7 @@ def test_a_failing_write_leaves_the_previous_file_and_no_partial_one(tmp_path, m
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
 
 
+@pytest.mark.slow
 def test_a_full_disk_during_eval_exits_74_and_writes_nothing(run_copy, monkeypatch, capsys):
     before = sorted(p.name for p in run_copy.iterdir())
 
@@ -250,6 +253,7 @@ def test_bad_files_and_paths_exit_2_with_one_line(tmp_path, finished, capsys):
     assert "not a run directory" in one_line(capsys)
 
 
+@pytest.mark.slow
 def test_an_older_versions_run_warns_and_says_why_it_does_not_load(finished, tmp_path, capsys):
     old = tmp_path / "old"
     shutil.copytree(finished, old)

@@ -12,6 +12,7 @@ from stso_jax.rollouts import STEP_SCOPES
 SAVE_1, SAVE_2 = stso.RolloutOptions(save_every=1), stso.RolloutOptions(save_every=2)
 
 
+@pytest.mark.slow
 def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     key = jax.random.key(1)
@@ -21,6 +22,7 @@ def test_vmapped_rollouts_equal_a_loop_of_single_rollouts(small_problem):
         tree_allclose(jax.tree.map(lambda a, r=r: a[r], batch), single, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_jit_and_eager_agree(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     key = jax.random.key(2)
@@ -31,6 +33,7 @@ def test_jit_and_eager_agree(small_problem):
     tree_allclose(eager, jitted, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_saved_states_cost_and_terms_are_the_quadratures_of_the_path():
     with jax.enable_x64(True):
         problem = small_heat_problem()
@@ -69,6 +72,7 @@ def test_uncontrolled_rollout_has_zero_control_terms_and_same_noise(small_proble
     np.testing.assert_allclose(free.states, states, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_remat_changes_nothing_but_memory(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     loss = stso.make_loss(small_problem, n_rollouts=4, remat=False)
@@ -89,6 +93,7 @@ def test_save_every_must_divide_the_horizon(small_problem):
         stso.batch_rollout(small_problem, design, jax.random.key(0), 0)
 
 
+@pytest.mark.slow
 def test_compiled_update_ops_carry_the_step_scopes_the_profiler_groups_by(small_problem):
     # benchmarks/profile_update.py charges op time to these scopes, forward and backward
     optimizer = stso.make_optimizer(small_problem.grid, stso.OptimizerConfig())

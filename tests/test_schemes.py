@@ -60,6 +60,7 @@ def test_without_forcing_the_exponential_schemes_are_exact(scheme):
         np.testing.assert_allclose(states, expected, atol=1e-13)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scheme", ["etd1", "etdrk2"])
 @pytest.mark.parametrize("propagator", ["spectral", "dense"])
 def test_the_impulse_enters_through_phi_1_of_the_linear_part(scheme, propagator):

@@ -105,6 +105,7 @@ def sharded(tmp_path_factory):
         return dict(data)
 
 
+@pytest.mark.slow
 def test_subprocess_had_four_devices(sharded):
     assert int(sharded["n_devices"]) == N_DEVICES
 
@@ -188,6 +189,7 @@ def test_bad_device_count_is_a_value_error(small_problem, devices):
         stso.make_update(small_problem, optimizer, n_rollouts=4, devices=devices)
 
 
+@pytest.mark.slow
 def test_cli_devices_not_dividing_rollouts_exits_2_with_one_line(tmp_path):
     """``stso train --devices 2 --rollouts 3``: status 2 and one line, before any training."""
     proc = subprocess.run(

@@ -53,6 +53,7 @@ def equilibrium_solver(nx, ny, spacing, free, tensile, shear, gravity=0.0, itera
 # -- equilibrium and forces ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rest_state_is_an_equilibrium_without_gravity_noise_or_control():
     with jax.enable_x64(True):
         grid = limb_grid(9, 3, spacing=0.7)
@@ -72,6 +73,7 @@ def test_rest_state_is_an_equilibrium_without_gravity_noise_or_control():
         assert float(jnp.max(jnp.abs(limb.forces(d, jnp.zeros_like(d))))) > 1e3
 
 
+@pytest.mark.slow
 def test_forces_are_the_energy_gradient_plus_a_dissipative_damping():
     with jax.enable_x64(True):
         limb = make_limb(0.5, gravity=0.0)
@@ -173,6 +175,7 @@ def test_stability_limit_is_where_the_step_stops_contracting_the_energy():
             SoftLimb(limb.grid, 1.01 * h / 0.999, gravity=0.0, **PHYSICS)
 
 
+@pytest.mark.slow
 def test_mechanical_energy_never_increases_with_damping_and_no_forcing():
     with jax.enable_x64(True):
         config = SoftLimb2DConfig()
@@ -205,6 +208,7 @@ def area_changes(free):
     return lambda patterns, amplitude: np.asarray(batched(patterns, amplitude))
 
 
+@pytest.mark.slow
 def test_small_actuation_changes_the_enclosed_area_at_second_order():
     with jax.enable_x64(True):
         free = np.ones((10, 3, 2), bool)
@@ -274,6 +278,7 @@ def lattice_tip_deflection(nx, ny, spacing, tensile, shear, density, gravity):
     return -float(np.mean(positions[-1, :, 1] - rest[-1, :, 1]))
 
 
+@pytest.mark.slow
 def test_static_sag_agrees_with_the_cantilever_formula():
     with jax.enable_x64(True):
         # small load (linear): Timoshenko theory misses only the end effects at the clamp and
@@ -367,6 +372,7 @@ def test_the_policy_sees_scaled_velocities_unless_told_otherwise():
     assert problems.build("softlimb2d", raw).policy.input_scale is None
 
 
+@pytest.mark.slow
 def test_shortened_default_run_lowers_the_state_cost():
     # the default problem and training config (direct estimator, its learning rates),
     # shortened: T = 0.06 (40 control steps), 8 rollouts, 60 iterations (measured: 0.37x)

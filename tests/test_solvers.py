@@ -115,6 +115,7 @@ def test_operators_that_are_not_diagonal_in_the_basis_are_detected():
     assert diagonal_symbol(lambda x: x, basis, (2, 16)) is None
 
 
+@pytest.mark.slow
 def test_the_default_solve_is_dense_on_small_1d_grids_and_spectral_on_large_ones():
     def allen_cahn(n, boundary="periodic", **kwargs):
         grid = stso.Grid1D(n, 10.0, boundary)
@@ -155,6 +156,7 @@ def test_the_default_solve_is_dense_on_small_1d_grids_and_spectral_on_large_ones
     assert isinstance(spde2.implicit_solve, SpectralImplicitSolver)
 
 
+@pytest.mark.slow
 def test_documented_default_runs_keep_their_solves():
     """heat1d (64 nodes) keeps the dense inverse, heat2d (25 x 25) the separable solve with
     modal rollouts: their results stay bit-identical to those before the spectral solves."""

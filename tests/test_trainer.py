@@ -47,6 +47,7 @@ def assert_trees_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_interrupted_and_resumed_run_ends_bit_identical(tmp_path):
     run_config = tiny_run_config()
     straight = trainer(run_config, tmp_path / "straight").fit()
@@ -104,6 +105,7 @@ def steps_in(run_dir):
     return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
 
 
+@pytest.mark.slow
 def test_a_non_finite_loss_undoes_the_update_before_it_until_the_run_stops(tmp_path, monkeypatch):
     # iterations 6, 7, 8 give NaN losses: design_6 (made by update 5) is bad, so each undoes
     # update 5 (back to design_5, which checkpoint 5 holds); after the third the run stops
@@ -125,6 +127,7 @@ def test_a_non_finite_loss_undoes_the_update_before_it_until_the_run_stops(tmp_p
     assert len(RunDirectory(run_dir).read_metrics()["loss"]) == 9
 
 
+@pytest.mark.slow
 def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, monkeypatch):
     # the update of iterations 6, 7, 8 gives an infinite design: each is skipped (design_6
     # stays, its loss was finite) and halves the learning rates; the run stops after the third
@@ -143,6 +146,7 @@ def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, 
     assert_trees_equal(restored.design, result.design)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", ["loss", "cost"])
 def test_one_bad_design_is_undone_and_the_run_goes_on(tmp_path, monkeypatch, what):
     poison_from(monkeypatch, 6, what, last=7)
@@ -160,6 +164,7 @@ def test_one_bad_design_is_undone_and_the_run_goes_on(tmp_path, monkeypatch, wha
         assert result.history[column][7] == result.history[column][6]
 
 
+@pytest.mark.slow
 def test_a_run_whose_first_design_is_bad_keeps_no_checkpoint(tmp_path, monkeypatch):
     poison_from(monkeypatch, 0, "loss")
     run_dir = tmp_path / "run"
@@ -170,6 +175,7 @@ def test_a_run_whose_first_design_is_bad_keeps_no_checkpoint(tmp_path, monkeypat
     assert RunDirectory(run_dir).read_metrics()["loss"] == []
 
 
+@pytest.mark.slow
 def test_a_resume_may_not_lower_the_iterations(tmp_path):
     run_config = tiny_run_config(iterations=6)
     trainer(run_config, tmp_path / "run").fit()
@@ -178,6 +184,7 @@ def test_a_resume_may_not_lower_the_iterations(tmp_path):
         trainer(fewer, tmp_path / "run").fit(resume=True)
 
 
+@pytest.mark.slow
 def test_the_best_checkpoint_of_a_resumed_run_is_the_uninterrupted_runs(tmp_path):
     run_config = tiny_run_config(iterations=20, checkpoint_every=4, keep_checkpoints=1)
     trainer(run_config, tmp_path / "straight").fit()
@@ -193,6 +200,7 @@ def test_the_best_checkpoint_of_a_resumed_run_is_the_uninterrupted_runs(tmp_path
             assert a.best_step() == b.best_step() and a.best_step() is not None
 
 
+@pytest.mark.slow
 def test_python_train_returns_history_design_and_validation():
     result = stso.train(
         "heat1d", progress=False, devices=1, **{**TINY, "iterations": 3, "eval_every": 2}

@@ -84,6 +84,7 @@ def test_each_transform_diagonalises_its_second_difference(boundary, n):
     ],
     ids=["2d-mixed", "3d-mixed"],
 )
+@pytest.mark.slow
 def test_basis_fft_and_matrix_methods_agree_and_invert(grid):
     with jax.enable_x64(True):
         x = jnp.asarray(np.random.default_rng(0).normal(size=(2, *grid.shape)))

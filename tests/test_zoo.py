@@ -32,6 +32,7 @@ def _small(name, **extra):
     return entry.build(entry.config_type(**{**SMALL[name], **extra}))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SMALL))
 def test_every_zoo_problem_is_registered_and_rolls_out_finite(name):
     """Registered with a description and training defaults; at a reduced size one controlled
@@ -101,6 +102,7 @@ def test_bistable_and_logistic_fixed_points_are_kept_by_the_step():
     assert np.all(np.asarray(fk.reaction(jnp.array([-0.5, -0.1]))) == pytest.approx([-0.5, -0.1]))
 
 
+@pytest.mark.slow
 def test_convection_diffusion_reaction_step_is_the_exact_exponential_of_its_symbol():
     """The whole equation is linear and periodic, so the noise-free ETD1 step multiplies a
     Fourier mode e^{ikx} by exp(dt (-D (4/dx^2) sin^2(k dx/2) - i c sin(k dx)/dx + r)), the
@@ -141,6 +143,7 @@ def test_even_placement_is_the_centres_of_equal_segments():
     np.testing.assert_allclose(np.asarray(a)[:, 0], [2.75, 8.25, 13.75, 19.25], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_even_placement_with_frozen_positions_is_a_fixed_actuator_baseline():
     """placement="even" with position_lr = 0 trains the policy and leaves every actuator at its
     even position (snapped to the nearest node: within dx / 2)."""

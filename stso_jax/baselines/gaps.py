@@ -10,6 +10,14 @@ and ``V* = min_a V(a)`` the LQ co-design optimum (:func:`~stso_jax.baselines.lq_
 ``V(a)`` is the least expected cost any policy can reach with those actuators, so the policy
 gap is >= 0 up to Monte Carlo error, and the design gap >= the policy gap.
 
+The *paired* estimates replace ``O - V(a)`` by the mean per-rollout difference between the
+trained design and the LQR on the same noise (whose expectation is the same, since the LQR's
+expected objective is exactly ``V(a)``): ``policy_gap_paired = mean(O_r - O^LQR_r) / V(a)`` and
+``design_gap_paired = (mean(O_r - O^LQR_r) + V(a) - V*) / V*``. Both systems feel the same
+noise, so the difference has a standard error tens of times smaller than ``O``'s own (heat1d:
+0.02 % against 0.5 % of the objective over 1000 rollouts); these are the gaps ``stso eval
+--baseline lqr`` prints.
+
 Rollout ``r`` uses the key of rollout ``r`` of a batch
 (:func:`~stso_jax.rollouts.rollout_keys`), as :func:`stso_jax.evaluation.evaluate` does, so
 with the evaluation's key the trained objective is that of ``stso eval``'s held-out rollouts,
@@ -97,7 +105,8 @@ def lq_gaps(
         ``_se`` (from the per-rollout differences), ``lq_codesign_optimum``,
         ``lq_codesign_position``, ``lq_codesign_width``, ``lq_codesign_snapped_optimum``,
         ``lq_codesign_snapped_position``, ``lq_codesign_start_values``, ``design_gap`` and
-        ``_se``, ``design_gap_snapped``, the trained ``actuator_positions`` and
+        ``_se``, ``design_gap_paired`` and ``_se``, ``design_gap_snapped``, the trained
+        ``actuator_positions`` and
         ``actuator_widths``, ``rollouts``, and the seconds the LQ computations took.
     """
     _checks.positive_int("rollouts", rollouts, minimum=2)
@@ -155,6 +164,8 @@ def lq_gaps(
         "lq_codesign_start_values": codesign.start_values.tolist(),
         "design_gap": (mean - best) / best,
         "design_gap_se": se(trained) / best,
+        "design_gap_paired": (float(np.mean(difference)) + value - best) / best,
+        "design_gap_paired_se": se(difference) / best,
         "design_gap_snapped": (mean - codesign.snapped_value) / codesign.snapped_value,
         "actuator_positions": np.asarray(design["actuators"]["position"]).tolist(),
         "actuator_widths": np.asarray(design["actuators"]["width"]).tolist(),

@@ -29,7 +29,7 @@ Parameter choices:
 * training: 300 updates of 64 rollouts, position learning rate 0.02 (1.3 cells per step at
   most).
 
-Target: held-out ratio ``<= TARGET`` for the default ``stso train allen_cahn1d``
+Target: held-out ratio ``<= 0.20`` for the default ``stso train allen_cahn1d``
 (docs/results_zoo.md).
 """
 

@@ -21,7 +21,9 @@ Parameter choices:
   fastest spinodal mode grows at ``1 / (4 gamma) = 250`` per unit time, so the first few steps
   decide the pattern, and the policy has to act in them.
 * ``rho = 100``, ``kappa = 10``, ``gain = 5``: the uncontrolled ``J`` is about 16; the noise
-  seeds the separation as much as the initial mixture does.
+  seeds the separation as much as the initial mixture does. The policy starts from a zero
+  output layer (``zero_init_output``): from a random feedback at this gain the explicit
+  ``Δ(u^3)`` of some seeds' first rollouts is not finite, and nothing can be learned.
 * control and noise are not conservative: they move the mean (the equation's mass), which
   a forcing that writes a pattern needs.
 * training: 300 updates of 64 rollouts, the library's learning rates.
@@ -73,6 +75,7 @@ class CahnHilliard1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
     actuator_gain: float = 5.0
     init_low: float = 0.0
     init_high: float = 1.0
+    zero_init_output: bool = True
 
     def __post_init__(self):
         super().__post_init__()

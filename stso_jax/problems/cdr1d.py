@@ -24,7 +24,7 @@ Parameter choices:
   unit time at the start); the trained controls are ``|u| ~ 2``.
 * training: 300 updates of 64 rollouts, the library's learning rates.
 
-Target: held-out ratio ``<= TARGET`` for the default ``stso train cdr1d``
+Target: held-out ratio ``<= 0.08`` for the default ``stso train cdr1d``
 (docs/results_zoo.md).
 """
 

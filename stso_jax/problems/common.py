@@ -134,10 +134,13 @@ class MLPFields(_Validated):
     Attributes:
         hidden: MLP hidden layer widths (each >= 1).
         use_time: give the policy ``t / T`` as an extra input (a time-varying feedback).
+        zero_init_output: start from a zero output layer, so the first iteration's controls
+            are 0 (the uncontrolled system) instead of a random feedback.
     """
 
     hidden: tuple[int, ...] = (64, 64)
     use_time: bool = False
+    zero_init_output: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -145,11 +148,16 @@ class MLPFields(_Validated):
             raise ValueError(f"hidden must be a list of layer widths, got {self.hidden!r}")
         for width in self.hidden:
             _checks.positive_int("hidden", width)
-        _checks.flags(self, "use_time")
+        _checks.flags(self, "use_time", "zero_init_output")
 
     def mlp(self, n_outputs: int):
         """The :class:`~stso_jax.policies.MLP` these fields describe."""
-        return stso.MLP(n_outputs, hidden=tuple(self.hidden), use_time=self.use_time)
+        return stso.MLP(
+            n_outputs,
+            hidden=tuple(self.hidden),
+            use_time=self.use_time,
+            zero_init_output=self.zero_init_output,
+        )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,7 +26,7 @@ Parameter choices:
 * training: 300 updates of 64 rollouts, position learning rate 0.05 (a sixth of a cell per
   step).
 
-Target: held-out ratio ``<= TARGET`` for the default ``stso train fisher_kpp1d``
+Target: held-out ratio ``<= 0.05`` for the default ``stso train fisher_kpp1d``
 (docs/results_zoo.md).
 """
 

@@ -30,7 +30,8 @@ Parameter choices:
 * eight actuators (the even placement's 2 x 2 x 2 lattice); one hidden layer of 32 units, as
   the first layer's 4096 x 32 weights already are the bulk of the policy.
 * training: 300 updates of 32 rollouts, policy learning rate ``3e-3``, position learning rate
-  0.02 (a third of a cell per step).
+  0.05 (at most 0.85 of a cell per step; at 0.02 an actuator that starts far from a box may
+  not reach it within the 300 updates, and its seed ends with a ratio several times larger).
 
 Target: held-out ratio ``<= TARGET`` for the default ``stso train heat3d``
 (docs/results_zoo.md).
@@ -92,7 +93,7 @@ class Heat3DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
     "heat3d",
     description="3D stochastic heat equation in a cube, coloured noise: heat one box to 1 and "
     "another to 0.5",
-    train_defaults={"iterations": 300, "rollouts": 32, "policy_lr": 3e-3, "position_lr": 0.02},
+    train_defaults={"iterations": 300, "rollouts": 32, "policy_lr": 3e-3, "position_lr": 0.05},
 )
 def build(config: Heat3DConfig) -> stso.Problem:
     """The heat3d :class:`~stso_jax.problem.Problem` for ``config``."""

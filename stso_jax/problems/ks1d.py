@@ -20,20 +20,21 @@ Parameter choices:
 * ETDRK2 at ``dt = 0.1`` takes the stiff ``u_xxxx`` exactly (the explicit limit is
   ``1.7e-3``); it is stable on the attractor to ``dt = 0.25`` (tests/test_schemes.py), and 0.1
   leaves a margin for controlled and noisy states.
-* ``T = 20``: about four e-foldings of the fastest unstable mode; the trained controllers
-  reach the small-amplitude state in 5–8 time units, so most of the horizon is holding it.
+* ``T = 20``: about four e-foldings of the fastest unstable mode, so a controller must both
+  bring the chaos down and hold it there.
 * ``rho = 100``: the mean of ``u`` is neutral (every term but the impulse is a derivative) and
   random-walks with variance ``t / (rho L)``; at ``rho = 10`` the held state's cost was three
   times larger and the task mostly noise rejection.
-* ``kappa = 1``: the uncontrolled ``J`` is about 480 (``int u^2 dx`` 21 on the attractor,
-  growing to 31 under the noise), the trained controls spend ``P / 2 ~ 10``.
-* ``gain = 0.5``, width ``0.05 L``: a fresh Xavier MLP's random feedback at gain 1 drives the
-  explicit advection unstable within the horizon (non-finite costs); at 0.5 it does not, and
-  the trained controls are ``|u| ~ 0.2``.
+* ``kappa = 1``: the uncontrolled ``J`` is about 630 (``int u^2 dx`` about 32 on the
+  attractor under the noise), the trained controls spend ``P / 2 ~ 16``.
+* ``gain = 0.5``, width ``0.05 L``, and a policy that starts from a zero output layer
+  (``zero_init_output``, the uncontrolled system at iteration 0): a fresh Xavier MLP's random
+  feedback can drive the explicit advection unstable within the horizon (non-finite costs
+  from the first iterations on, at gain 1 on most seeds, at 0.5 on some placements).
 * training (``train_defaults``): 300 updates of 64 rollouts, policy learning rate ``3e-3``,
   position learning rate 0.05 (length units per step: a seventh of a cell).
 
-Target: held-out ratio (controlled / uncontrolled state cost) ``<= TARGET`` for the default
+Target: held-out ratio (controlled / uncontrolled state cost) ``<= 0.25`` for the default
 ``stso train ks1d`` (docs/results_zoo.md).
 """
 
@@ -77,6 +78,7 @@ class KS1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
     actuator_gain: float = 0.5
     init_low: float = 0.0
     init_high: float = 1.0
+    zero_init_output: bool = True
 
     def __post_init__(self):
         super().__post_init__()
