@@ -8,26 +8,37 @@ import os
 import shutil
 import tempfile
 
-# One persistent compilation cache per test run, shared by the two xdist workers and by the CLI
-# subprocesses the tests start (which inherit the environment): a run that is trained, killed,
-# resumed and evaluated in fresh processes compiles the same programs each time, and without
-# the cache that is about a quarter of the suite's time. The controller creates the directory
-# before it starts the workers and deletes it at the end; the size limit turns on JAX's file
-# lock, so concurrent writers do not race. A cache the user configured is left alone.
-_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
-if _OWN_CACHE:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="stso-tests-jax-cache-")
-    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
-    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(4 * 2**30)
+# The suite's time is mostly XLA compiling small programs, once each. LLVM's optimisation passes
+# are most of a compile and buy little for programs that run for milliseconds, so the tests
+# compile at level 0 (about a third less time for compile-bound files such as
+# test_convolution.py, a tenth more for the few long trainings). It changes no semantics: every
+# comparison in the suite is against a closed form, a tolerance, or another run made the same
+# way. Workers and the CLI subprocesses the tests start inherit the flag.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
-import jax  # noqa: E402  (after the cache's environment)
+import jax  # noqa: E402  (after XLA_FLAGS)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import stso_jax as stso  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+# One persistent compilation cache per test run for the CLI subprocesses the tests start (they
+# inherit the environment; this process imported JAX above, so it does not use it): a run that
+# is trained, killed, resumed and evaluated in fresh processes compiles the same programs each
+# time (tests/test_own_problem.py: 96 s without the cache, 70 s with it, on the 2-core machine).
+# In-process compiles are not cached: each runs once, and writing it would only cost time. The
+# controller creates the directory before it starts the workers, which inherit it, and deletes
+# it at the end; the size limit turns on JAX's file lock (filelock), so concurrent writers do
+# not race. A cache the user configured is left alone.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="stso-tests-jax-cache-")
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(4 * 2**30)
 
 
 def pytest_unconfigure(config):
@@ -53,7 +64,6 @@ def small_problem():
 
 
 def tree_allclose(a, b, rtol=1e-6, atol=0.0):
-    import jax
 
     leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
     assert len(leaves_a) == len(leaves_b)
@@ -62,7 +72,6 @@ def tree_allclose(a, b, rtol=1e-6, atol=0.0):
 
 
 def as_float64(tree):
-    import jax
 
     return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), tree)
 
@@ -71,7 +80,6 @@ def short_default_run(name, config, *, iterations, rollouts=32, eval_rollouts=20
     """Train problem ``name`` (a shortened ``config``) with its registered learning rates and
     the default estimator; returns the mean state cost of the controlled and the uncontrolled
     system on held-out noise (the same per-rollout keys for both)."""
-    import jax
 
     from stso_jax import problems
 

@@ -110,6 +110,7 @@ def test_subprocess_had_four_devices(sharded):
     assert int(sharded["n_devices"]) == N_DEVICES
 
 
+@pytest.mark.slow  # its fixture runs a four-device subprocess (25 s)
 @pytest.mark.parametrize("estimator", stso.ESTIMATORS)
 def test_update_on_four_devices_equals_one_device(sharded, estimator):
     """Design, optimizer state (Adam's moments hold the gradient: mu = 0.1 g) and metrics."""

@@ -36,8 +36,9 @@ def _small(name, **extra):
 @pytest.mark.parametrize("name", sorted(SMALL))
 def test_every_zoo_problem_is_registered_and_rolls_out_finite(name):
     """Registered with a description and training defaults; at a reduced size one controlled
-    rollout has finite costs, a positive state cost, and controls that are not all zero (the
-    policy acts through every actuator)."""
+    rollout has finite costs and a positive state cost, and its controls are exactly zero where
+    the problem starts its policy from a zero output layer (ks1d, cahn_hilliard1d), nonzero on
+    every actuator otherwise."""
     entry = problems.get(name)
     assert entry.description and entry.train_defaults["iterations"] > 0
     problem = _small(name)
@@ -46,7 +47,11 @@ def test_every_zoo_problem_is_registered_and_rolls_out_finite(name):
     assert np.isfinite(float(traj.state_cost)) and float(traj.state_cost) > 0
     assert np.isfinite(float(traj.energy_term))
     assert traj.controls.shape == (problem.n_steps, problem.actuation.n_actuators)
-    assert np.all(np.abs(np.asarray(traj.controls)).max(axis=0) > 0)
+    largest = np.abs(np.asarray(traj.controls)).max(axis=0)
+    if problems.get(name).config_type().zero_init_output:
+        np.testing.assert_array_equal(largest, 0.0)
+    else:
+        assert np.all(largest > 0)
 
 
 def test_zoo_configs_refuse_bad_values_naming_the_field():

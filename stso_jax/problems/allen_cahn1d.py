@@ -39,18 +39,12 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    NoiseFields,
-    TaskFields,
-    check_regions,
-)
+from stso_jax.problems.common import ZooFields, check_regions
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class AllenCahn1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class AllenCahn1DConfig(ZooFields):
     """Physical and task parameters of allen_cahn1d (lengths as fractions of ``L``).
 
     Attributes:
@@ -98,12 +92,4 @@ def build(config: AllenCahn1DConfig) -> stso.Problem:
     # the whole ring is tracked: -1 everywhere, overwritten by the regions' targets
     regions = [((0.0, L), -1.0)] + [((lo * L, hi * L), target) for lo, hi, target in config.regions]
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, L),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="allen_cahn1d",
-    )
+    return config.problem(spde, cost, length=L, name="allen_cahn1d")

@@ -28,7 +28,7 @@ Parameter choices:
   a forcing that writes a pattern needs.
 * training: 300 updates of 64 rollouts, the library's learning rates.
 
-Target: held-out ratio ``<= TARGET`` for the default ``stso train cahn_hilliard1d``
+Target: held-out ratio ``<= 0.25`` for the default ``stso train cahn_hilliard1d``
 (docs/results_zoo.md).
 """
 
@@ -38,18 +38,12 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    NoiseFields,
-    TaskFields,
-    check_regions,
-)
+from stso_jax.problems.common import ZooFields, check_regions
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class CahnHilliard1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class CahnHilliard1DConfig(ZooFields):
     """Physical and task parameters of cahn_hilliard1d (lengths as fractions of ``L``).
 
     Attributes:
@@ -106,12 +100,4 @@ def build(config: CahnHilliard1DConfig) -> stso.Problem:
     )
     regions = [((0.0, L), -1.0)] + [((lo * L, hi * L), target) for lo, hi, target in config.regions]
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, L),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="cahn_hilliard1d",
-    )
+    return config.problem(spde, cost, length=L, name="cahn_hilliard1d")

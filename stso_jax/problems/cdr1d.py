@@ -36,18 +36,12 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    NoiseFields,
-    TaskFields,
-    check_finite,
-)
+from stso_jax.problems.common import ZooFields, check_finite
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class CDR1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class CDR1DConfig(ZooFields):
     """Physical and task parameters of cdr1d (lengths as fractions of ``L``).
 
     Attributes:
@@ -104,12 +98,4 @@ def build(config: CDR1DConfig) -> stso.Problem:
         initial=u0,
     )
     cost = stso.region_tracking_cost(grid, [((0.0, L), 0.0)], kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, L),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="cdr1d",
-    )
+    return config.problem(spde, cost, length=L, name="cdr1d")

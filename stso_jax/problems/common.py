@@ -161,6 +161,26 @@ class MLPFields(_Validated):
 
 
 @dataclasses.dataclass(frozen=True)
+class ZooFields(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+    """What every zoo problem (ks1d, allen_cahn1d, ..., heat3d) is made of: a task, white or
+    coloured noise, an MLP policy of the whole state and Gaussian actuators."""
+
+    def problem(self, spde, cost, *, length: float, name: str):
+        """The :class:`~stso_jax.problem.Problem` of ``spde`` (under these fields' noise) and
+        ``cost``, with these fields' actuators (sized in units of ``length``), MLP, horizon and
+        ``rho``."""
+        return stso.Problem(
+            self.with_noise(spde),
+            self.gaussian_actuation(spde.grid, length),
+            self.mlp(self.n_actuators),
+            cost,
+            horizon=self.horizon,
+            rho=self.rho,
+            name=name,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
 class LineFields(_Validated):
     """A 1D domain ``[0, a]``.
 

@@ -36,18 +36,12 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    NoiseFields,
-    TaskFields,
-    check_interval,
-)
+from stso_jax.problems.common import ZooFields, check_interval
 from stso_jax.problems.registry import register_problem
 
 
 @dataclasses.dataclass(frozen=True)
-class FisherKPP1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class FisherKPP1DConfig(ZooFields):
     """Physical and task parameters of fisher_kpp1d (lengths as fractions of ``L``).
 
     Attributes:
@@ -98,12 +92,4 @@ def build(config: FisherKPP1DConfig) -> stso.Problem:
     )
     low, high = config.corridor
     cost = stso.region_tracking_cost(grid, [((low * L, high * L), 0.0)], kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, L),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="fisher_kpp1d",
-    )
+    return config.problem(spde, cost, length=L, name="fisher_kpp1d")

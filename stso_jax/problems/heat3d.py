@@ -16,7 +16,8 @@ uniformly in the cube; the policy is an MLP with one hidden layer of 32 ReLU uni
 Parameter choices:
 
 * 16^3 nodes: the smallest grid on which a box of side ``0.25 a`` holds 4^3 nodes; the update
-  stays within the zoo's budget (about 0.2 s with 32 rollouts on the 2-core CPU).
+  stays within the zoo's budget (about 0.1 s with 32 rollouts on the 2-core CPU: 300 updates
+  in 30 s).
 * coloured noise, ``alpha = 2``: white noise has a pointwise variance that grows with the
   grid (``1 / dV`` per unit time) and, in 3D, is not a function in the limit; for
   ``alpha > d / 2 = 1.5`` the covariance is trace class and the noise a field with bounded
@@ -24,8 +25,8 @@ Parameter choices:
 * ``eps = 0.05``: the lowest mode of a box of side 0.25 decays at ``3 eps (pi / 0.25)^2 = 2.4``
   per unit time, so holding the targets takes sustained forcing (trained ``|u|`` up to ~5
   with width ``0.1 a`` footprints), hence ``gain = 20``.
-* ``kappa = 1e4``: the boxes are 1.6 % of the volume each, so the uncontrolled ``J`` is
-  ``kappa x 0.0195``; at ``kappa = 100`` it was below the control energy the task needs and
+* ``kappa = 1e4``: the boxes hold 4^3 nodes each, 1.3 % of the volume, so the uncontrolled
+  ``J`` is about ``kappa x (1 + 0.25) x 0.013 = 163``; at ``kappa = 100`` it was below the control energy the task needs and
   the policy learned to do nothing.
 * eight actuators (the even placement's 2 x 2 x 2 lattice); one hidden layer of 32 units, as
   the first layer's 4096 x 32 weights already are the bulk of the policy.
@@ -33,7 +34,7 @@ Parameter choices:
   0.05 (at most 0.85 of a cell per step; at 0.02 an actuator that starts far from a box may
   not reach it within the 300 updates, and its seed ends with a ratio several times larger).
 
-Target: held-out ratio ``<= TARGET`` for the default ``stso train heat3d``
+Target: held-out ratio ``<= 0.15`` for the default ``stso train heat3d``
 (docs/results_zoo.md).
 """
 
@@ -43,20 +44,14 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import (
-    ActuatorFields,
-    MLPFields,
-    NoiseFields,
-    TaskFields,
-    check_regions,
-)
+from stso_jax.problems.common import ZooFields, check_regions
 from stso_jax.problems.registry import register_problem
 
 DEFAULT_REGIONS = ((0.2, 0.45, 0.2, 0.45, 0.2, 0.45, 1.0), (0.55, 0.8, 0.55, 0.8, 0.55, 0.8, 0.5))
 
 
 @dataclasses.dataclass(frozen=True)
-class Heat3DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class Heat3DConfig(ZooFields):
     """Physical and task parameters of heat3d (lengths as fractions of the side ``a``).
 
     Attributes:
@@ -105,12 +100,4 @@ def build(config: Heat3DConfig) -> stso.Problem:
         for x0, x1, y0, y1, z0, z1, target in config.regions
     ]
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, a),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="heat3d",
-    )
+    return config.problem(spde, cost, length=a, name="heat3d")

@@ -44,14 +44,14 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ActuatorFields, MLPFields, NoiseFields, TaskFields
+from stso_jax.problems.common import ZooFields
 from stso_jax.problems.registry import register_problem
 
 SCHEMES = ("etdrk2", "etd1")
 
 
 @dataclasses.dataclass(frozen=True)
-class KS1DConfig(ActuatorFields, NoiseFields, MLPFields, TaskFields):
+class KS1DConfig(ZooFields):
     """Physical and task parameters of ks1d (actuator sizes as fractions of ``L``).
 
     Attributes:
@@ -114,12 +114,4 @@ def build(config: KS1DConfig) -> stso.Problem:
         scheme=config.scheme,
     )
     cost = stso.region_tracking_cost(grid, [((0.0, L), 0.0)], kappa=config.kappa)
-    return stso.Problem(
-        config.with_noise(spde),
-        config.gaussian_actuation(grid, L),
-        config.mlp(config.n_actuators),
-        cost,
-        horizon=config.horizon,
-        rho=config.rho,
-        name="ks1d",
-    )
+    return config.problem(spde, cost, length=L, name="ks1d")
