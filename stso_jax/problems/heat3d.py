@@ -26,8 +26,8 @@ Parameter choices:
   per unit time, so holding the targets takes sustained forcing (trained ``|u|`` up to ~5
   with width ``0.1 a`` footprints), hence ``gain = 20``.
 * ``kappa = 1e4``: the boxes hold 4^3 nodes each, 1.3 % of the volume, so the uncontrolled
-  ``J`` is about ``kappa x (1 + 0.25) x 0.013 = 163``; at ``kappa = 100`` it was below the control energy the task needs and
-  the policy learned to do nothing.
+  ``J`` is about ``kappa x (1 + 0.25) x 0.013 = 163``; at ``kappa = 100`` it was below the
+  control energy the task needs and the policy learned to do nothing.
 * eight actuators (the even placement's 2 x 2 x 2 lattice); one hidden layer of 32 units, as
   the first layer's 4096 x 32 weights already are the bulk of the policy.
 * training: 300 updates of 32 rollouts, policy learning rate ``3e-3``, position learning rate
