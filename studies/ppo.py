@@ -1,0 +1,101 @@
+"""Study — PPO (rejax) on a problem's environment view against the library's co-design.
+
+For a problem's default run (``runs/baselines/NAME-0``, or ``--run``), PPO trains a feedback on
+two fixed layouts: the co-designed actuators of that run, and evenly spaced ones
+(``placement="even"``). Its budget is the co-design's own number of simulated steps
+(iterations x rollouts x steps per rollout). Every policy is then scored on the same 1000
+held-out noise paths (the keys of ``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]``
+of PPO's deterministic policy, and of the co-designed policy on its actuators.
+
+    .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0]
+
+Results: ``studies/results/ppo/<problem>.json``; a Markdown row is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import stso_jax as stso
+from stso_jax.baselines.env import ProblemEnv, episode_objectives
+from stso_jax.baselines.ppo import make_ppo, mean_policy
+from stso_jax.keys import evaluation_key
+from stso_jax.placement import even_positions
+from stso_jax.rollouts import rollout_keys
+
+RESULTS = Path(__file__).parent / "results" / "ppo"
+HELD_OUT = 1000
+
+
+def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, float]:
+    """``J + P/2`` per held-out key of PPO trained for ``steps`` environment steps on
+    ``actuators``, and the training's seconds."""
+    env = ProblemEnv(problem, actuators, observe_time=True)
+    algo = make_ppo(
+        env,
+        total_timesteps=steps,
+        eval_freq=steps,
+        num_envs=64,
+        num_steps=problem.n_steps,
+        num_minibatches=8,
+        num_epochs=4,
+        learning_rate=3e-4,
+    )
+    start = time.perf_counter()
+    train_state, _ = jax.block_until_ready(jax.jit(algo.train)(jax.random.key(0)))
+    seconds = time.perf_counter() - start
+    objectives = episode_objectives(env, mean_policy(algo, train_state), keys)
+    return np.asarray(objectives, np.float64), seconds
+
+
+def summary(samples: np.ndarray) -> dict:
+    return {"mean": float(samples.mean()), "se": float(samples.std(ddof=1) / np.sqrt(samples.size))}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problem", default="heat1d")
+    parser.add_argument("--run", help="run directory of the co-design (default runs/baselines)")
+    parser.add_argument("--budget-fraction", type=float, default=1.0)
+    args = parser.parse_args()
+    run = stso.load_run(args.run or f"runs/baselines/{args.problem}-0")
+    problem, train = run.problem, run.config.train
+    budget = int(args.budget_fraction * train.iterations * train.rollouts * problem.n_steps)
+    keys = rollout_keys(evaluation_key(train.seed, 0), HELD_OUT)
+    codesigned = jax.device_get(run.state.design["actuators"])
+    even = {
+        "position": even_positions(problem.grid, problem.actuation.n_actuators),
+        "width": np.asarray(codesigned["width"]),
+    }
+    record = {
+        "problem": args.problem,
+        "budget_steps": budget,
+        "codesign": summary(_codesign_objectives(problem, run.state.design, keys)),
+    }
+    for name, actuators in (("ppo_codesigned_actuators", codesigned), ("ppo_even", even)):
+        samples, seconds = ppo_objective(problem, actuators, budget, keys)
+        record[name] = {**summary(samples), "seconds": seconds}
+        print(
+            f"{args.problem} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
+            f"({seconds:.0f} s)",
+            flush=True,
+        )
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{args.problem}.json").write_text(json.dumps(record, indent=1))
+    print(json.dumps(record))
+
+
+def _codesign_objectives(problem, design, keys) -> np.ndarray:
+    """``J + P/2`` of the co-design on each of ``keys``."""
+    traj = jax.jit(jax.vmap(lambda k: stso.rollout(problem, design, k)))(keys)
+    return np.asarray(traj.state_cost + 0.5 * traj.energy_term, np.float64)
+
+
+if __name__ == "__main__":
+    main()
