@@ -173,3 +173,17 @@ def test_heat3d_steps_in_spectral_modal_coordinates_under_its_coloured_noise():
     problem = _small("heat3d")
     assert problem.spde.noise_covariance is not None
     assert rollouts.state_coordinates(problem).modal
+
+
+@pytest.mark.slow
+def test_a_3d_run_draws_its_final_field_on_three_planes(tmp_path):
+    """draw_run_figures gives a 3D problem final_slices.png (a PNG) and none of the 1D
+    figures (no history given: no convergence figures either)."""
+    from stso_jax.plotting import draw_run_figures
+
+    problem = _small("heat3d")
+    design = problem.init_design(jax.random.key(0))
+    evaluation = stso.evaluate(problem, design, rollouts=4, seed=0)
+    written = draw_run_figures(problem, evaluation, {}, {}, tmp_path)
+    assert [p.name for p in written] == ["final_slices.png"]
+    assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

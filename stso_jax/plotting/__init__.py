@@ -6,6 +6,8 @@ directory and calls :func:`draw_run_figures`; this package reads no files itself
   space-time contours with the actuator positions (1D problems);
 * ``final_snapshot.png`` — mean ±2σ of the final state over the held-out rollouts, controlled
   and uncontrolled, desired regions shaded (1D problems);
+* ``final_slices.png`` — the mean final state, controlled and uncontrolled, on the three
+  axis-aligned planes through its largest value (3D problems);
 * ``convergence.png`` — loss, state cost and effective sample size per iteration;
 * ``actuators.png`` — actuator positions over the iterations;
 * whatever the problem's own ``plot`` hook draws (:class:`~stso_jax.problems.ProblemEntry`):
@@ -18,12 +20,14 @@ import pathlib
 
 from stso_jax.plotting.fields import final_snapshot, space_time
 from stso_jax.plotting.fields_2d import heat2d_figures, softlimb_figures
+from stso_jax.plotting.fields_3d import final_slices
 from stso_jax.plotting.history import actuator_positions, convergence
 from stso_jax.plotting.style import cost_channels, new_figure
 
 __all__ = [
     "actuator_positions",
     "convergence",
+    "final_slices",
     "final_snapshot",
     "heat2d_figures",
     "softlimb_figures",
@@ -54,6 +58,11 @@ def draw_run_figures(
         written.append(space_time(problem, evaluation, figures / "spacetime.png", channel=channel))
         written.append(
             final_snapshot(problem, evaluation, figures / "final_snapshot.png", channel=channel)
+        )
+    if problem.grid.ndim == 3:
+        channel = cost_channels(problem)[0]
+        written.append(
+            final_slices(problem, evaluation, figures / "final_slices.png", channel=channel)
         )
     if len(history.get("iteration", [])):
         written.append(convergence(problem, history, figures / "convergence.png", summary))
