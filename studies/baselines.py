@@ -29,6 +29,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from study_runs import study_run
 
 import stso_jax as stso
 from stso_jax.baselines import lq_codesign, lq_gaps, lq_model
@@ -44,22 +45,10 @@ POLICY_FIELDS = {"use_time", "policy", "hidden", "features", "strides", "init_lo
 
 
 def trained_run(name: str, seed: int, overrides: dict, tag: str):
-    """The finished run of ``name`` and ``seed`` at the defaults changed by ``overrides``
-    (trained first if needed)."""
+    """The run of ``name`` and ``seed`` at the defaults changed by ``overrides`` (trained first
+    unless current)."""
     out = RUNS / f"{name}{tag}-{seed}"
-    summary = out / "summary.json"
-    if not (summary.exists() and json.loads(summary.read_text()).get("status") == "completed"):
-        start = time.perf_counter()
-        stso.train(
-            name,
-            out=out,
-            seed=seed,
-            force=out.exists(),
-            progress=False,
-            plot=False,
-            **overrides,
-        )
-        print(f"{name} seed {seed}: trained in {time.perf_counter() - start:.0f} s", flush=True)
+    study_run(name, out, seed=seed, overrides=overrides)
     return stso.load_run(out)
 
 

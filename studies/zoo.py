@@ -18,13 +18,11 @@ read, not retrained); the table is printed as Markdown.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import statistics
-import time
 from pathlib import Path
 
-import stso_jax as stso
+from study_runs import study_run
 
 PROBLEMS = ("ks1d", "allen_cahn1d", "fisher_kpp1d", "cahn_hilliard1d", "cdr1d", "heat3d")
 SEEDS = (0, 1, 2)
@@ -33,42 +31,13 @@ RUNS = Path("runs/zoo")
 
 
 def run_one(name: str, variant: str, seed: int, report_only: bool = False) -> dict:
-    """The ``summary.json`` of one run, training it first unless it has finished with the
-    current default config (``report_only``: as it is)."""
+    """The ``summary.json`` of one run, training it first unless it is current
+    (``report_only``: as it is)."""
     out = RUNS / f"{name}-{variant}-{seed}"
-    summary = out / "summary.json"
-    expected = stso.RunConfig.default(name).with_overrides({**VARIANTS[variant], "seed": seed})
-    if summary.exists():
-        record = json.loads(summary.read_text())
-        # the recorded problem config, field for field (a run from before a field existed is
-        # stale, though it would load with the field's default), and the training config
-        recorded = json.loads((out / "config.json").read_text())["problem_config"]
-        fields = json.loads(json.dumps(dataclasses.asdict(expected.problem_config)))
-        train = stso.RunConfig.load(out / "config.json").train
-        current = recorded == fields and train == expected.train
-        if report_only or (current and record.get("status") in ("completed", "non_finite")):
-            return record
-    start = time.perf_counter()
-    stso.train(
-        name,
-        out=out,
-        seed=seed,
-        force=out.exists(),
-        progress=False,
-        plot=variant == "codesign" and seed == 0,
-        **VARIANTS[variant],
-    )
-    record = json.loads(summary.read_text())
-    outcome = (
-        f"ratio {record['state_cost_ratio']:.3f}"
-        if record["status"] == "completed"
-        else record["message"]
-    )
-    print(
-        f"{name} {variant} seed {seed}: {outcome} ({time.perf_counter() - start:.0f} s)",
-        flush=True,
-    )
-    return record
+    if report_only:
+        return json.loads((out / "summary.json").read_text())
+    plot = variant == "codesign" and seed == 0
+    return study_run(name, out, seed=seed, overrides=VARIANTS[variant], plot=plot)
 
 
 def report(rows: dict) -> str:
