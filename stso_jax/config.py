@@ -179,6 +179,27 @@ def from_dict(config_type: type, data: dict):
     return config_type(**{k: coerce_field(k, hints.get(k, Any), v) for k, v in data.items()})
 
 
+def missing_fields(config_type: type, data: dict, prefix: str = "") -> dict[str, Any]:
+    """``{dotted field name: default}`` of the fields of ``config_type`` that ``data`` (as
+    :func:`from_dict` reads it) leaves out, nested configs included: the values a config file
+    written before those fields existed silently takes from today's defaults."""
+    if not isinstance(data, dict):
+        return {}
+    hints = typing.get_type_hints(config_type)
+    out = {}
+    for field in dataclasses.fields(config_type):
+        name = prefix + field.name
+        hint = hints.get(field.name)
+        if field.name not in data:
+            if field.default is not dataclasses.MISSING:
+                out[name] = field.default
+            elif field.default_factory is not dataclasses.MISSING:
+                out[name] = field.default_factory()
+        elif dataclasses.is_dataclass(hint) and isinstance(hint, type):
+            out.update(missing_fields(hint, data[field.name], name + "."))
+    return out
+
+
 def coerce_field(name: str, hint, value):
     """``value`` (parsed from JSON) as the annotated type ``hint`` of field ``name``.
 

@@ -1,6 +1,8 @@
 """Configs: the JSON round trip of every registered problem's, overrides by (dotted) field
 name, one-line errors naming the field, and the field descriptions ``stso show`` prints."""
 
+import warnings
+
 import pytest
 
 from stso_jax.config import (
@@ -14,7 +16,7 @@ from stso_jax.config import (
 )
 from stso_jax.problems import registry
 from stso_jax.problems.heat1d import Heat1DConfig
-from stso_jax.training.run_config import RunConfig
+from stso_jax.training.run_config import RunConfig, RunVersionWarning
 
 
 def test_every_registered_config_round_trips_through_json(tmp_path):
@@ -40,6 +42,27 @@ def test_every_registered_config_round_trips_through_json(tmp_path):
     assert changed.train.estimator == "direct" and changed.train.eval_every == 3
     changed.save(tmp_path / "changed.json")
     assert RunConfig.load(tmp_path / "changed.json") == changed
+
+
+def test_a_config_file_without_a_field_warns_naming_it_and_the_default_it_takes(tmp_path):
+    """A run saved before a field existed loads with that field's current default: the load
+    says which fields and which values, so a resumed or evaluated run does not silently differ
+    from the one that was trained."""
+    run_config = RunConfig.default("heat1d").with_overrides({"kappa": 500, "b2": 0.99})
+    data = run_config.to_dict()
+    del data["problem_config"]["use_time"]
+    del data["train_config"]["optimizer"]["b1"]
+    with pytest.warns(RunVersionWarning) as caught:
+        loaded = RunConfig.from_dict(data, origin="old/config.json")
+    (message,) = [str(w.message) for w in caught]
+    assert "old/config.json has no value for" in message
+    assert "problem_config.use_time = False" in message
+    assert "train_config.optimizer.b1 = 0.9" in message
+    assert "kappa" not in message and "b2" not in message
+    assert loaded.problem_config.kappa == 500.0 and loaded.train.optimizer.b2 == 0.99
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a complete file loads without a word
+        assert RunConfig.from_dict(run_config.to_dict()) == run_config
 
 
 def test_overrides_reach_every_field():

@@ -2,7 +2,8 @@
 
 A run directory's ``config.json`` is :meth:`RunConfig.to_dict`; ``stso train --config FILE``
 rebuilds the run from it. It records the library version that wrote it: loading a run written
-by another version warns, and says so when the file no longer loads. This module imports no
+by another version warns, and says so when the file no longer loads; a file without a field
+the config now has warns naming the field and the default it takes. This module imports no
 JAX.
 """
 
@@ -149,7 +150,7 @@ class RunConfig:
                 stacklevel=3,
             )
         try:
-            return cls._parse(data)
+            config, missing = cls._parse(data)
         except ValueError as error:
             if other_version:
                 raise ValueError(
@@ -157,9 +158,20 @@ class RunConfig:
                     f"{__version__}) does not load: {error}"
                 ) from None
             raise ValueError(f"{origin}: {error}") from None
+        if missing:
+            listed = ", ".join(f"{name} = {value!r}" for name, value in missing.items())
+            warnings.warn(
+                f"{origin} has no value for {listed}: written before these fields existed, "
+                "it takes today's defaults, which may not be what the run was trained with",
+                RunVersionWarning,
+                stacklevel=3,
+            )
+        return config
 
     @classmethod
-    def _parse(cls, data: dict) -> RunConfig:
+    def _parse(cls, data: dict) -> tuple[RunConfig, dict[str, Any]]:
+        """The run config and the fields ``data`` leaves out (:func:`configs.missing_fields`,
+        prefixed ``train_config.`` / ``problem_config.``)."""
         missing = [k for k in ("problem", "problem_config", "train_config") if k not in data]
         if missing:
             raise ValueError(f"it lacks {', '.join(missing)}")
@@ -172,11 +184,15 @@ class RunConfig:
         if fingerprint is not None and not isinstance(fingerprint, dict):
             raise ValueError(f"fingerprint must be an object, got {fingerprint!r}")
         train = configs.from_dict(TrainConfig, data["train_config"])
+        missing = configs.missing_fields(TrainConfig, data["train_config"], "train_config.")
         if problem is None:
-            return cls(None, None, train, None, fingerprint)
+            return cls(None, None, train, None, fingerprint), missing
         entry = registry.resolve(problem, source=source)
         problem_config = configs.from_dict(entry.config_type, data["problem_config"])
-        return cls(problem, problem_config, train, source or entry.source, fingerprint)
+        missing.update(
+            configs.missing_fields(entry.config_type, data["problem_config"], "problem_config.")
+        )
+        return cls(problem, problem_config, train, source or entry.source, fingerprint), missing
 
     def save(self, path) -> None:
         """Write ``config.json`` atomically."""
