@@ -63,6 +63,23 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
     return optax.GradientTransformation(init_fn, update_fn)
 
 
+def drop_subcell_progress(opt_state, grid: Grid):
+    """``opt_state`` with the virtual positions of every :func:`grid_snap` state moved onto
+    their snapped nodes (the sub-cell progress dropped).
+
+    The training guard applies this when it undoes an update: a virtual position just short of
+    a cell boundary would otherwise cross it again with the next step however small the guard
+    makes it, and the actuator jump the guard rejected would be retried at every iteration.
+    """
+
+    def reset(node):
+        if isinstance(node, GridSnapState):
+            return GridSnapState(virtual=jax.tree.map(grid.snap, node.virtual))
+        return node
+
+    return jax.tree.map(reset, opt_state, is_leaf=lambda node: isinstance(node, GridSnapState))
+
+
 def keep_at_least(minimum: float) -> optax.GradientTransformation:
     """Project ``params + update`` onto ``[minimum, inf)`` (keeps widths positive)."""
     _checks.positive("min_width", minimum)

@@ -8,6 +8,7 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
+from stso_jax.optim import GridSnapState, drop_subcell_progress
 
 
 def _run(transform, position, step, n):
@@ -113,3 +114,33 @@ def test_on_a_periodic_axis_snapped_positions_travel_round_the_domain():
     expected_x = np.round((0.8 + 0.06 * np.arange(1, 7)) / 0.1) % 10 * 0.1
     np.testing.assert_allclose(history[:, 0], expected_x, atol=1e-6)  # 0.9, 0.9, 0, 0, 0.1, 0.2
     np.testing.assert_allclose(history[-1, 1], grid.upper[1], atol=1e-6)  # y stops at 0.9
+
+
+def _snap_state(opt_state):
+    (state,) = [
+        node
+        for node in jax.tree.leaves(opt_state, is_leaf=lambda n: isinstance(n, GridSnapState))
+        if isinstance(node, GridSnapState)
+    ]
+    return state
+
+
+def test_dropping_the_subcell_progress_puts_every_virtual_position_on_its_node():
+    grid = stso.Grid1D(19, 1.0)  # dx = 0.05
+    design = {"policy": {"w": jnp.ones(3)}, "actuators": {"position": jnp.array([[0.5], [0.25]])}}
+    opt = stso.make_optimizer(grid, stso.OptimizerConfig(position_lr=0.012))
+    state = opt.init(design)
+    grads = {"policy": {"w": jnp.ones(3)}, "actuators": {"position": -jnp.ones((2, 1))}}
+    for _ in range(3):  # three Adam steps of 0.012: virtual +0.036, applied one node (0.05) on
+        updates, state = opt.update(grads, state, design)
+        design = optax.apply_updates(design, updates)
+    applied = np.asarray(design["actuators"]["position"])
+    np.testing.assert_allclose(applied[:, 0], [0.55, 0.30], atol=1e-6)
+    virtual = np.asarray(_snap_state(state).virtual["actuators"]["position"])
+    np.testing.assert_allclose(virtual[:, 0], [0.536, 0.286], atol=1e-5)
+    dropped = drop_subcell_progress(state, grid)
+    np.testing.assert_array_equal(_snap_state(dropped).virtual["actuators"]["position"], applied)
+    adam = [x for x in jax.tree.leaves(state) if np.shape(x) == (3,)]
+    assert len(adam) == 2  # the policy's first and second moments, untouched
+    for a, b in zip(adam, [x for x in jax.tree.leaves(dropped) if np.shape(x) == (3,)]):
+        np.testing.assert_array_equal(a, b)

@@ -217,3 +217,49 @@ def test_python_train_returns_history_design_and_validation():
     initial = core.make_train(problem, run_config.train)[0]().design
     costs = stso.batch_rollout(problem, initial, keys.validation_key(0), 16).state_cost
     np.testing.assert_allclose(validation[0], float(np.mean(costs)), rtol=1e-6)
+
+
+def test_init_from_a_given_design_starts_there_with_a_fresh_optimizer_state():
+    run_config = tiny_run_config(devices=1)
+    problem = problems.build("heat1d", run_config.problem_config)
+    init_fn, step_fn = core.make_train(problem, run_config.train)
+    drawn = init_fn()
+    assert_trees_equal(init_fn(drawn.design), drawn)
+    moved = jax.tree.map(lambda x: x, drawn.design)
+    moved["actuators"]["position"] = jnp.asarray([[0.25], [0.75]], jnp.float32)
+    state = init_fn(moved)
+    assert_trees_equal(state.design, moved)
+    assert_trees_equal(state.fallback_design, moved)
+    # the grid snap's virtual positions start at the given design, not the drawn one
+    snap_state = [x for x in jax.tree.leaves(state.opt_state) if np.shape(x) == (2, 1)]
+    assert any(np.array_equal(np.asarray(x), [[0.25], [0.75]]) for x in snap_state)
+    after, metrics = step_fn(state)
+    assert int(after.iteration) == 1 and not bool(metrics["skipped"])
+
+
+def test_an_undone_update_drops_the_subcell_progress_of_the_positions(monkeypatch):
+    # iteration 4's loss is NaN: update 3 is undone, and the virtual positions restored with
+    # it sit on their nodes, so a step of any size does not at once repeat update 3's jumps
+    poison_from(monkeypatch, 4, "loss", last=5)
+    run_config = tiny_run_config(devices=1, position_lr=0.02)
+    problem = problems.build("heat1d", run_config.problem_config)
+    init_fn, step_fn = core.make_train(problem, run_config.train)
+    state = init_fn()
+
+    def virtual(state):
+        (snap,) = [
+            node
+            for node in jax.tree.leaves(
+                state.opt_state, is_leaf=lambda n: isinstance(n, stso.GridSnapState)
+            )
+            if isinstance(node, stso.GridSnapState)
+        ]
+        return np.asarray(snap.virtual["actuators"]["position"])
+
+    for _ in range(4):
+        state, metrics = step_fn(state)
+    assert not np.array_equal(virtual(state), np.asarray(state.design["actuators"]["position"]))
+    state, metrics = step_fn(state)
+    assert bool(metrics["undone"])
+    np.testing.assert_array_equal(virtual(state), state.design["actuators"]["position"])
+    np.testing.assert_array_equal(virtual(state), np.asarray(problem.grid.snap(virtual(state))))

@@ -10,7 +10,9 @@ scale each time it intervenes (it grows back by ``lr_recovery`` per accepted upd
   state cost exceeds ``max_cost_jump`` times its running average (an exponential average over
   the accepted iterations) — so the last update made a design worse than any before it: that
   update is undone (design and optimizer state go back to ``state.fallback_*``, the state the
-  last applied update started from);
+  last applied update started from, with the sub-cell progress of the virtual actuator
+  positions dropped, :func:`~stso_jax.optim.drop_subcell_progress`, so that the next step does
+  not at once repeat an actuator's jump to the next node);
 * the gradient or the updated design is not finite: the update is skipped (the design, whose
   loss was fine, stays).
 
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 
 from stso_jax import keys
 from stso_jax.config import TrainConfig
-from stso_jax.optim import make_optimizer
+from stso_jax.optim import drop_subcell_progress, make_optimizer
 from stso_jax.problem import Problem
 from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training.devices import rollout_device_count
@@ -64,7 +66,8 @@ def make_train(
 ) -> tuple[Callable[[], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
     """``(init_fn, step_fn)`` for ``problem`` under ``config``.
 
-    ``init_fn()`` draws the initial design from the init key; ``step_fn(state)`` runs iteration
+    ``init_fn()`` draws the initial design from the init key (``init_fn(design)`` starts from
+    a given design instead, with a fresh optimizer state); ``step_fn(state)`` runs iteration
     ``state.iteration`` with key ``train_key(seed, state.iteration)`` and returns the new state
     and the metrics of :func:`~stso_jax.update.make_update` (measured on the design *before*
     the step) plus ``skipped`` (the update was not applied), ``lr_scale`` (after the step) and
@@ -84,12 +87,12 @@ def make_train(
     optimizer = make_optimizer(problem.grid, config.optimizer, actuation=problem.actuation)
     sharding = replicated(mesh)
 
-    def init_fn() -> TrainState:
+    def init_fn(design: dict | None = None) -> TrainState:
+        if design is None:
+            design = problem.init_design(keys.init_key(config.seed))
         # Strong dtypes (an actuator init may be weakly typed), so that the state going in
         # has the avals of the state coming out and step_fn compiles once.
-        design = jax.tree.map(
-            lambda x: jnp.asarray(x, x.dtype), problem.init_design(keys.init_key(config.seed))
-        )
+        design = jax.tree.map(lambda x: jnp.asarray(x, x.dtype), design)
         opt_state = optimizer.init(design)
         state = TrainState(
             design,
@@ -135,9 +138,10 @@ def make_train(
             "lr_scale": lr_scale,
             **{f"actuator_{name}": value for name, value in state.design["actuators"].items()},
         }
+        undone_opt_state = drop_subcell_progress(state.fallback_opt_state, problem.grid)
         new_state = TrainState(
             pick(design, state.design, state.fallback_design),
-            pick(opt_state, state.opt_state, state.fallback_opt_state),
+            pick(opt_state, state.opt_state, undone_opt_state),
             state.iteration + 1,
             lr_scale,
             jnp.where(ok, 0, state.skips + 1),
