@@ -1,8 +1,10 @@
-"""Shared pieces of the studies: a plain ``make_update`` training loop, held-out evaluation,
-and JSON results.
+"""Shared pieces of the studies: a training loop over the Trainer's pure core, held-out
+evaluation, and JSON results.
 
-Keys: the design is initialised from ``fold_in(key(seed), 0)``, training iteration ``i`` uses
-``fold_in(fold_in(key(seed), 1), i)``; evaluations use ``key(EVAL_SEED)``, a stream no
+Keys (those of :mod:`stso_jax.keys`): the design is initialised from ``fold_in(key(seed), 0)``,
+training iteration ``i`` uses ``fold_in(fold_in(key(seed), 1), i)``; the studies train on one
+device, so a study's run is ``stso train NAME --seed S --devices 1 --set max_cost_jump=null``
+update for update. Evaluations use ``key(EVAL_SEED)``, a stream no
 training run touches, and the controlled and uncontrolled systems of an evaluation share their
 noise (the same per-rollout keys), so their costs are compared on common random numbers.
 
@@ -18,11 +20,13 @@ import pathlib
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import stso_jax as stso
 from stso_jax import problems
 from stso_jax.config import DEFAULT_ESTIMATOR
+from stso_jax.training.core import make_train
 
 EVAL_SEED = 10_000
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -64,23 +68,30 @@ def train(
     log_every=0,
     phase_fn=None,
 ):
-    """``iterations`` STSO updates; stops early (recording where) once the metrics turn NaN/Inf.
+    """``iterations`` STSO updates through the Trainer's pure core
+    (:func:`stso_jax.training.core.make_train`) on one device with the guard off; stops at the
+    first update whose loss, gradient or design is not finite, recording where (the design
+    before that update is kept).
 
-    ``phase_fn(i) -> OptimizerConfig`` switches optimiser configs during the run (each switch
-    starts a fresh optimiser state), for alternating policy / position optimisation.
+    ``design`` replaces the initial design drawn from the seed. ``phase_fn(i) ->
+    OptimizerConfig`` switches optimiser configs during the run (each switch starts a fresh
+    optimiser state), for alternating policy / position optimisation.
     """
     optimizer = optimizer or stso.OptimizerConfig()
-    key = jax.random.key(seed)
-    if design is None:
-        design = problem.init_design(jax.random.fold_in(key, 0))
-    key_train = jax.random.fold_in(key, 1)
     cache = {}
 
-    def updater(config):
+    def core(config):
         if config not in cache:
-            opt = stso.make_optimizer(problem.grid, config)
-            update = stso.make_update(problem, opt, n_rollouts=rollouts, estimator=estimator)
-            cache[config] = (opt, update)
+            train_config = stso.TrainConfig(
+                iterations=iterations,
+                rollouts=rollouts,
+                seed=seed,
+                estimator=estimator,
+                optimizer=config,
+                devices=1,
+                max_cost_jump=None,
+            )
+            cache[config] = make_train(problem, train_config)
         return cache[config]
 
     current, state, diverged_at, first_seconds = None, None, None, 0.0
@@ -89,27 +100,32 @@ def train(
     start = time.perf_counter()
     for i in range(iterations):
         config = phase_fn(i) if phase_fn else optimizer
-        opt, update = updater(config)
+        init_fn, step_fn = core(config)
         if config != current:
-            state, current = opt.init(design), config
-        new_design, new_state, metrics = update(design, state, jax.random.fold_in(key_train, i))
+            if state is not None:
+                design = state.design
+            state = init_fn(design)._replace(iteration=jnp.asarray(i, jnp.int32))
+            current = config
+        before = state.design
+        state, metrics = step_fn(state)
         row = {k: float(metrics[k]) for k in names}
         for k in names:
             history[k].append(row[k])
-        if not all(math.isfinite(v) for v in row.values()):
+        if bool(metrics["skipped"]):
             diverged_at = i
+            state = state._replace(design=before)
             break
-        design, state = new_design, new_state
         if i == 0:
             first_seconds = time.perf_counter() - start
         if log_every and (i % log_every == 0 or i == iterations - 1):
-            positions = np.sort(np.asarray(design["actuators"]["position"])[:, 0])
+            positions = np.sort(np.asarray(state.design["actuators"]["position"])[:, 0])
             print(
                 f"  it {i:4d} J {row['state_cost_mean']:10.3f} P {row['control_effort']:9.3f} "
                 f"ess {row['ess']:6.1f} pos {np.round(positions, 3)}",
                 flush=True,
             )
     history = {k: np.asarray(v) for k, v in history.items()}
+    design = jax.tree.map(np.asarray, state.design)
     return RunResult(design, history, time.perf_counter() - start, diverged_at, first_seconds)
 
 
