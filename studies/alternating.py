@@ -1,6 +1,6 @@
 """Study 4 — joint vs alternating optimisation of the policy and the actuator positions.
 
-Same total number of updates (the problem's default), rollouts and learning rates:
+Same total number of updates (400), rollouts and learning rates:
 
 * ``joint`` — every update moves the policy and the positions (the library's default);
 * ``alternating`` — blocks of ``BLOCK`` updates, policy only (position rate 0) then positions
@@ -23,6 +23,7 @@ from figures import cost_curves
 PROBLEMS = ("nagumo1d", "eb1d")
 SEEDS = (0, 1, 2)
 BLOCK = 50
+ITERATIONS = 400  # eight blocks; the study compares schedules at one budget, not the defaults
 
 
 def alternate(config):
@@ -34,9 +35,16 @@ def alternate(config):
 def run_all():
     for seed in SEEDS:
         for name in PROBLEMS:
-            r = run_variant("alternating", f"{name}-joint", seed, name)
+            r = run_variant("alternating", f"{name}-joint", seed, name, iterations=ITERATIONS)
             print(f"{name} joint seed {seed}: ratio {r['eval']['ratio']:.3f}", flush=True)
-            r = run_variant("alternating", f"{name}-alternating", seed, name, phase_fn=alternate)
+            r = run_variant(
+                "alternating",
+                f"{name}-alternating",
+                seed,
+                name,
+                phase_fn=alternate,
+                iterations=ITERATIONS,
+            )
             print(f"{name} alternating seed {seed}: ratio {r['eval']['ratio']:.3f}", flush=True)
 
 

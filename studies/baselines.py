@@ -42,6 +42,7 @@ RUNS = Path("runs/baselines")
 RESULTS = Path(__file__).parent / "results" / "baselines"
 # overrides that leave the LQ problem (dynamics, cost, actuator footprints) as it is
 POLICY_FIELDS = {"use_time", "policy", "hidden", "features", "strides", "init_low", "init_high"}
+POLICY_FIELDS |= {"iterations", "rollouts", "estimator", "policy_lr", "position_lr"}
 
 
 def trained_run(name: str, seed: int, overrides: dict, tag: str):

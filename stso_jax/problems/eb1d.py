@@ -36,6 +36,9 @@ Parameter choices the paper leaves open:
   (``J`` 100 times the uncontrolled one at gain 30).
 * training position learning rate 0.02 (``train_defaults``): the actuators travel ~0.3 to
   the outer antinodes of mode 3 (``a/6``, ``5a/6``), where damping is cheaper.
+* 1000 training iterations (``train_defaults``): the learned feedback ends within 2 % of the
+  exact LQ optimum at its own actuators (``stso eval RUN --baseline lqr``; 400 iterations
+  leave it 1-3 % above, docs/baselines.md); about a minute on two CPU cores.
 """
 
 from __future__ import annotations
@@ -99,7 +102,7 @@ def plot(problem, evaluation, figures_dir) -> list:
     "eb1d",
     description="1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous "
     "damping: suppress the initial oscillation",
-    train_defaults={"iterations": 400, "rollouts": 100, "position_lr": 0.02},
+    train_defaults={"iterations": 1000, "rollouts": 100, "position_lr": 0.02},
     plot=plot,
 )
 def build(config: EB1DConfig) -> stso.Problem:
