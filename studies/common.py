@@ -3,11 +3,10 @@ evaluation, and JSON results.
 
 Keys (those of :mod:`stso_jax.keys`): the design is initialised from ``fold_in(key(seed), 0)``,
 training iteration ``i`` uses ``fold_in(fold_in(key(seed), 1), i)``; the studies train on one
-device, so a study's run is, update for update,
-``stso train NAME --seed S --devices 1 --set max_cost_jump=null max_grad_jump=null``.
-Evaluations use ``key(EVAL_SEED)``, a stream no training run touches, and the controlled and
-uncontrolled systems of an evaluation share their noise (the same per-rollout keys), so their
-costs are compared on common random numbers.
+device, so a study's run is ``stso train NAME --seed S --devices 1 --set max_cost_jump=null``
+update for update. Evaluations use ``key(EVAL_SEED)``, a stream no
+training run touches, and the controlled and uncontrolled systems of an evaluation share their
+noise (the same per-rollout keys), so their costs are compared on common random numbers.
 
 Run the studies from the repository root, e.g. ``.venv/bin/python studies/estimators.py``.
 """
@@ -70,9 +69,9 @@ def train(
     phase_fn=None,
 ):
     """``iterations`` STSO updates through the Trainer's pure core
-    (:func:`stso_jax.training.core.make_train`) on one device with the guard's jump rules
-    off; stops at the first update whose loss, gradient or design is not finite, recording
-    where (the design before that update is kept).
+    (:func:`stso_jax.training.core.make_train`) on one device with the guard off; stops at the
+    first update whose loss, gradient or design is not finite, recording where (the design
+    before that update is kept).
 
     ``design`` replaces the initial design drawn from the seed. ``phase_fn(i) ->
     OptimizerConfig`` switches optimiser configs during the run (each switch starts a fresh
@@ -91,7 +90,6 @@ def train(
                 optimizer=config,
                 devices=1,
                 max_cost_jump=None,
-                max_grad_jump=None,
             )
             cache[config] = make_train(problem, train_config)
         return cache[config]
