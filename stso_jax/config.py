@@ -99,9 +99,6 @@ class TrainConfig:
         max_cost_jump: the guard undoes the update that made a design whose mean training
             state cost exceeds this multiple of its running average (> 1; null: only
             non-finite losses and gradients count as bad).
-        max_grad_jump: the guard skips the update whose gradient norm exceeds this multiple
-            of its running RMS (Adam's second moment), from the tenth update on (> 1; null:
-            only non-finite gradients count as bad).
         lr_recovery: after the guard halved the learning rates they grow back by this factor
             per accepted update, up to their configured values (>= 1; 1 keeps them reduced).
         remat: recompute each time step in the backward pass (memory O(steps x state)).
@@ -121,7 +118,6 @@ class TrainConfig:
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
     max_skips: int = 5
     max_cost_jump: float | None = 10.0
-    max_grad_jump: float | None = 1000.0
     lr_recovery: float = 1.05
     remat: bool = True
     devices: int | None = None
@@ -138,10 +134,12 @@ class TrainConfig:
         if not isinstance(self.optimizer, OptimizerConfig):
             raise ValueError(f"optimizer must be an OptimizerConfig, got {self.optimizer!r}")
         _checks.positive_int("max_skips", self.max_skips, minimum=0)
-        for name in ("max_cost_jump", "max_grad_jump"):
-            value = getattr(self, name)
-            if value is not None and not (_checks.is_real(value) and 1.0 < value < math.inf):
-                raise ValueError(f"{name} must be a number > 1 or null, got {value!r}")
+        if self.max_cost_jump is not None and not (
+            _checks.is_real(self.max_cost_jump) and 1.0 < self.max_cost_jump < math.inf
+        ):
+            raise ValueError(
+                f"max_cost_jump must be a number > 1 or null, got {self.max_cost_jump!r}"
+            )
         if not isinstance(self.remat, bool):
             raise ValueError(f"remat must be true or false, got {self.remat!r}")
         if self.devices is not None:

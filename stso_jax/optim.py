@@ -80,34 +80,6 @@ def drop_subcell_progress(opt_state, grid: Grid):
     return jax.tree.map(reset, opt_state, is_leaf=lambda node: isinstance(node, GridSnapState))
 
 
-def gradient_jump(old_state, new_state, b2: float, warmup: int = 10) -> jax.Array:
-    """How many times the last gradient's norm exceeds its running RMS, read from Adam's
-    second moments before (``old_state``) and after (``new_state``) one update; 0 before
-    ``warmup`` updates (the running RMS means little yet) or without Adam states.
-
-    With ``S`` the sum of Adam's ``nu`` over the design and ``k`` the updates done, the new
-    gradient's squared norm is ``(S_new - b2 S_old) / (1 - b2)`` and the running mean square
-    ``S_old / (1 - b2^k)``; the result is the square root of their ratio (float32 scalar).
-    Groups with a zero learning rate have no Adam state and do not count.
-    """
-
-    def second_moments(opt_state):
-        is_adam = lambda n: isinstance(n, optax.ScaleByAdamState)  # noqa: E731
-        nodes = [n for n in jax.tree.leaves(opt_state, is_leaf=is_adam) if is_adam(n)]
-        moments = [jnp.sum(x.astype(jnp.float32)) for n in nodes for x in jax.tree.leaves(n.nu)]
-        return nodes, jnp.asarray(sum(moments), jnp.float32)
-
-    nodes, old = second_moments(old_state)
-    if not nodes:
-        return jnp.zeros((), jnp.float32)
-    _, new = second_moments(new_state)
-    count = jnp.asarray(nodes[0].count, jnp.float32)
-    square = (new - b2 * old) / (1.0 - b2)
-    mean_square = old / (1.0 - jnp.power(jnp.float32(b2), count))
-    ratio = jnp.sqrt(jnp.maximum(square, 0.0) / jnp.where(mean_square > 0, mean_square, 1.0))
-    return jnp.where((count >= warmup) & (mean_square > 0), ratio, 0.0)
-
-
 def keep_at_least(minimum: float) -> optax.GradientTransformation:
     """Project ``params + update`` onto ``[minimum, inf)`` (keeps widths positive)."""
     _checks.positive("min_width", minimum)

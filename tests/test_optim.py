@@ -1,7 +1,4 @@
-"""Grid snap with a virtual variable vs the rounding rule; the partitioned optimiser; what
-the training guard reads from the optimizer state."""
-
-import dataclasses
+"""Grid snap with a virtual variable vs the rounding rule; the partitioned optimiser."""
 
 import jax
 import jax.numpy as jnp
@@ -11,7 +8,7 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.optim import GridSnapState, drop_subcell_progress, gradient_jump
+from stso_jax.optim import GridSnapState, drop_subcell_progress
 
 
 def _run(transform, position, step, n):
@@ -147,30 +144,3 @@ def test_dropping_the_subcell_progress_puts_every_virtual_position_on_its_node()
     assert len(adam) == 2  # the policy's first and second moments, untouched
     for a, b in zip(adam, [x for x in jax.tree.leaves(dropped) if np.shape(x) == (3,)]):
         np.testing.assert_array_equal(a, b)
-
-
-def test_the_gradient_jump_is_the_new_gradient_norm_over_its_running_rms():
-    grid = stso.Grid1D(19, 1.0)
-    design = {"policy": {"w": jnp.zeros(4)}, "actuators": {"position": jnp.array([[0.5]])}}
-    config = stso.OptimizerConfig(b2=0.99)
-    opt = stso.make_optimizer(grid, config)
-    state = opt.init(design)
-
-    def step(state, scale):
-        # policy gradient of norm 2 * scale; position gradient of norm 1 * scale
-        grads = {
-            "policy": {"w": jnp.full(4, scale)},
-            "actuators": {"position": jnp.array([[scale]])},
-        }
-        _, new = opt.update(grads, state, design)
-        return new, float(gradient_jump(state, new, config.b2))
-
-    for i in range(12):
-        state, jump = step(state, 1.0)
-        if i < 10:
-            assert jump == 0.0  # the first ten updates only warm the running RMS up
-    assert jump == pytest.approx(1.0, rel=1e-5)  # a constant gradient: its own RMS
-    _, spike = step(state, 3000.0)
-    assert spike == pytest.approx(3000.0, rel=1e-4)
-    frozen = stso.make_optimizer(grid, dataclasses.replace(config, policy_lr=0, position_lr=0))
-    assert float(gradient_jump(frozen.init(design), frozen.init(design), 0.99)) == 0.0

@@ -1,7 +1,6 @@
 """Trainer: resume is bit-identical, the NaN guard stops and keeps the last good state, key
 streams are disjoint, and configs survive a JSON round trip."""
 
-import dataclasses
 import math
 
 import jax
@@ -264,36 +263,3 @@ def test_an_undone_update_drops_the_subcell_progress_of_the_positions(monkeypatc
     assert bool(metrics["undone"])
     np.testing.assert_array_equal(virtual(state), state.design["actuators"]["position"])
     np.testing.assert_array_equal(virtual(state), np.asarray(problem.grid.snap(virtual(state))))
-
-
-def test_a_gradient_far_above_its_running_rms_is_skipped_with_the_optimizer_state(monkeypatch):
-    # iteration 11's loss (so its gradient) is scaled by 1e6: the guard skips that update and
-    # keeps Adam's state, whose second moment would otherwise hold the spike for ~1000 steps
-    real = core.apply_update
-
-    def spiked(loss_fn, optimizer, design, opt_state, key):
-        hit = jnp.all(jax.random.key_data(key) == jax.random.key_data(keys.train_key(0, 11)))
-
-        def scaled(d, k):
-            value, stats = loss_fn(d, k)
-            return value * jnp.where(hit, 1e6, 1.0), stats
-
-        return real(scaled, optimizer, design, opt_state, key)
-
-    monkeypatch.setattr(core, "apply_update", spiked)
-    run_config = tiny_run_config(devices=1)
-    problem = problems.build("heat1d", run_config.problem_config)
-    init_fn, step_fn = core.make_train(problem, run_config.train)
-    state = init_fn()
-    for _ in range(11):
-        state, metrics = step_fn(state)
-        assert not bool(metrics["skipped"])
-    after, metrics = step_fn(state)
-    assert bool(metrics["skipped"]) and not bool(metrics["undone"])
-    assert float(after.lr_scale) == 0.5
-    assert_trees_equal(after.design, state.design)
-    assert_trees_equal(after.opt_state, state.opt_state)
-    # without the rule the same update goes through
-    off = dataclasses.replace(run_config.train, max_grad_jump=None)
-    _, step_off = core.make_train(problem, off)
-    assert not bool(step_off(state)[1]["skipped"])

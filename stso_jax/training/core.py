@@ -13,11 +13,8 @@ scale each time it intervenes (it grows back by ``lr_recovery`` per accepted upd
   last applied update started from, with the sub-cell progress of the virtual actuator
   positions dropped, :func:`~stso_jax.optim.drop_subcell_progress`, so that the next step does
   not at once repeat an actuator's jump to the next node);
-* the gradient or the updated design is not finite, or the gradient's norm exceeds
-  ``max_grad_jump`` times its running RMS (:func:`~stso_jax.optim.gradient_jump`, from Adam's
-  second moments): the update is skipped (the design, whose loss was fine, stays, and so does
-  the optimizer state, so one huge gradient does not shrink Adam's steps for the next
-  thousand iterations).
+* the gradient or the updated design is not finite: the update is skipped (the design, whose
+  loss was fine, stays).
 
 Everything stateful — progress, history, validation, checkpoints, when to give up — is in
 :class:`~stso_jax.training.trainer.Trainer`.
@@ -31,7 +28,7 @@ import jax.numpy as jnp
 
 from stso_jax import keys
 from stso_jax.config import TrainConfig
-from stso_jax.optim import drop_subcell_progress, gradient_jump, make_optimizer
+from stso_jax.optim import drop_subcell_progress, make_optimizer
 from stso_jax.problem import Problem
 from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training.devices import rollout_device_count
@@ -124,9 +121,6 @@ def make_train(
             rollouts_ok = rollouts_ok & ~jumped
         finite = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(design)]
         step_ok = jnp.isfinite(metrics["grad_norm"]) & jnp.all(jnp.stack(finite))
-        if config.max_grad_jump is not None:
-            jump = gradient_jump(state.opt_state, opt_state, config.optimizer.b2)
-            step_ok = step_ok & ~(jump > config.max_grad_jump)
         ok = rollouts_ok & step_ok
 
         def pick(new, kept, undone):

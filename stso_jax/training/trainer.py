@@ -349,12 +349,7 @@ class _Loop:
         elif last["undone"]:
             what = f"the state cost jumped above {self.config.max_cost_jump:g}x its average"
         else:
-            what = (
-                "the gradient or the updated design was not finite, or the gradient jumped "
-                f"above {self.config.max_grad_jump:g}x its running RMS"
-                if self.config.max_grad_jump is not None
-                else "the gradient or the updated design was not finite"
-            )
+            what = "the gradient or the updated design was not finite"
         message = (
             f"stopped at iteration {i}: {what}, and the guard had to intervene "
             f"{int(self.state.skips)} time(s) in a row (max_skips={self.config.max_skips})"
