@@ -41,15 +41,16 @@ Parameter choices the paper leaves open, in SI-like units (length ``l``, time s)
   into one that shook the lattice until members were compressed to a tenth of their rest
   length and the rollout went to NaN (training seeds 1 and 2 at iterations 51 and 177).
 
-Training defaults (measured, docs/results_2d.md): the ``direct`` estimator (backpropagation of
+Training defaults (docs/results_2d.md): the ``direct`` estimator (backpropagation of
 ``mean(J + P / 2)``, the same minimiser), policy learning rate ``5e-4``, 400 iterations. The
-learned feedback sits near a stability boundary of the lattice's fast modes: at ``1e-3`` (and
-twenty substeps) one update of seed 0 (iteration 103) turned a working policy into one that
-shook the limb (state cost 30x higher, then NaN), while seed 2 reached a tip 2.3 % off. With
-``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and the ``pathwise`` gradient scales
-like ``(rho Jt)^2``: its norm was ``3e18`` after one iteration and overflowed float32 (inf)
-after eleven. With the raw state, a policy rate of ``3e-3`` sent the backpropagated gradient
-to inf as well.
+learned feedback sits near a stability boundary of the lattice's fast modes: one update can
+turn a working feedback into one that shakes the limb until its rollouts go to NaN, and
+near that boundary single gradients reach 1e5 times their usual norm. The training guard
+(:mod:`stso_jax.training.core`) undoes the first kind of update and skips the second; a run
+that keeps meeting the boundary ends with its learning rates far below their values and its
+tip short of the target (one seed in five, docs/results_2d.md). The ``pathwise`` estimator does
+not work here: with ``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and its gradient
+scales like ``(rho Jt)^2``, beyond float32's range within a few iterations.
 """
 
 from __future__ import annotations
