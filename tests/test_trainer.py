@@ -219,6 +219,7 @@ def test_python_train_returns_history_design_and_validation():
     np.testing.assert_allclose(validation[0], float(np.mean(costs)), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_init_from_a_given_design_starts_there_with_a_fresh_optimizer_state():
     run_config = tiny_run_config(devices=1)
     problem = problems.build("heat1d", run_config.problem_config)
