@@ -63,7 +63,7 @@ class TrainState(NamedTuple):
 
 def make_train(
     problem: Problem, config: TrainConfig
-) -> tuple[Callable[[], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
+) -> tuple[Callable[..., TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
     """``(init_fn, step_fn)`` for ``problem`` under ``config``.
 
     ``init_fn()`` draws the initial design from the init key (``init_fn(design)`` starts from
