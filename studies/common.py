@@ -65,7 +65,6 @@ def train(
     estimator="pathwise",
     optimizer=None,
     design=None,
-    log_every=0,
     phase_fn=None,
 ):
     """``iterations`` STSO updates through the Trainer's pure core
@@ -108,22 +107,14 @@ def train(
             current = config
         before = state.design
         state, metrics = step_fn(state)
-        row = {k: float(metrics[k]) for k in names}
         for k in names:
-            history[k].append(row[k])
+            history[k].append(float(metrics[k]))
         if bool(metrics["skipped"]):
             diverged_at = i
             state = state._replace(design=before)
             break
         if i == 0:
             first_seconds = time.perf_counter() - start
-        if log_every and (i % log_every == 0 or i == iterations - 1):
-            positions = np.sort(np.asarray(state.design["actuators"]["position"])[:, 0])
-            print(
-                f"  it {i:4d} J {row['state_cost_mean']:10.3f} P {row['control_effort']:9.3f} "
-                f"ess {row['ess']:6.1f} pos {np.round(positions, 3)}",
-                flush=True,
-            )
     history = {k: np.asarray(v) for k, v in history.items()}
     design = jax.tree.map(np.asarray, state.design)
     return RunResult(design, history, time.perf_counter() - start, diverged_at, first_seconds)
