@@ -29,6 +29,7 @@ SNAP_MODES = ("virtual", "round", "none")
 # Training keys fold in the iteration (a uint32) and the rollout index; seeds go to
 # jax.random.key (a signed 64-bit integer).
 MAX_SEED = 2**63 - 1
+MAX_STARTS = 64  # initial designs a run may screen
 MAX_ITERATIONS = 2**31 - 1
 
 
@@ -109,6 +110,13 @@ class TrainConfig:
         eval_rollouts: rollouts of each held-out evaluation (>= 1).
         checkpoint_every: iterations between checkpoints (>= 1).
         keep_checkpoints: recent checkpoints kept besides the best (>= 1).
+        starts: initial designs screened before the run (1 to 64; 1: the seed's initial
+            design, no screening). Each trains ``start_iterations`` iterations on the run's
+            own noise, and the run starts again from the initial design of the one with the
+            lowest mean training state cost over the second half of them, a guard against
+            the local optima of actuator placement (docs/concepts.md).
+        start_iterations: iterations of each start's screening (1 to ``iterations`` when
+            ``starts`` > 1).
     """
 
     iterations: int = 400
@@ -125,6 +133,8 @@ class TrainConfig:
     eval_rollouts: int = 1000
     checkpoint_every: int = 50
     keep_checkpoints: int = 3
+    starts: int = 1
+    start_iterations: int = 100
 
     def __post_init__(self):
         _checks.bounded_int("iterations", self.iterations, 1, MAX_ITERATIONS)
@@ -148,6 +158,11 @@ class TrainConfig:
         _checks.positive_int("eval_rollouts", self.eval_rollouts)
         _checks.positive_int("checkpoint_every", self.checkpoint_every)
         _checks.positive_int("keep_checkpoints", self.keep_checkpoints)
+        _checks.bounded_int("starts", self.starts, 1, MAX_STARTS)
+        if self.starts > 1:
+            _checks.bounded_int("start_iterations", self.start_iterations, 1, self.iterations)
+        else:
+            _checks.positive_int("start_iterations", self.start_iterations)
 
 
 # -- JSON round trip ------------------------------------------------------------------------

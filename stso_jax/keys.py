@@ -5,6 +5,8 @@
     train(i)    = fold_in(fold_in(root, 1), i)          rollouts of iteration i
     eval(s)     = fold_in(fold_in(root, 2), s)          held-out evaluation, evaluation seed s
     validation  = fold_in(root, 3)                      periodic evaluation during training
+    start(k)    = fold_in(fold_in(root, 4), k), k >= 1  initial design of screened start k
+                                                        (start 0 is init)
 
 The training key of iteration ``i`` is a function of ``i`` alone, so a run resumed from a
 checkpoint at iteration ``k`` draws exactly the noise an uninterrupted run draws; evaluation
@@ -15,7 +17,7 @@ from __future__ import annotations
 
 import jax
 
-INIT, TRAIN, EVALUATION, VALIDATION = 0, 1, 2, 3
+INIT, TRAIN, EVALUATION, VALIDATION, STARTS = 0, 1, 2, 3, 4
 
 
 def root_key(seed: int) -> jax.Array:
@@ -41,3 +43,11 @@ def evaluation_key(seed: int, eval_seed: int = 0) -> jax.Array:
 def validation_key(seed: int) -> jax.Array:
     """Key of the periodic evaluations during training (the same noise at every evaluation)."""
     return jax.random.fold_in(root_key(seed), VALIDATION)
+
+
+def start_key(seed: int, start: int) -> jax.Array:
+    """Key of the initial design of start ``start`` of a screened run
+    (``TrainConfig.starts``); start 0 is the run's own :func:`init_key`."""
+    if start == 0:
+        return init_key(seed)
+    return jax.random.fold_in(jax.random.fold_in(root_key(seed), STARTS), start)

@@ -27,6 +27,7 @@ import stso_jax as stso
 from stso_jax import problems
 from stso_jax.config import DEFAULT_ESTIMATOR
 from stso_jax.training.core import make_train
+from stso_jax.training.starts import screen, start_design
 
 EVAL_SEED = 10_000
 RESULTS = pathlib.Path(__file__).parent / "results"
@@ -66,6 +67,8 @@ def train(
     optimizer=None,
     design=None,
     phase_fn=None,
+    starts=1,
+    start_iterations=100,
 ):
     """``iterations`` STSO updates through the Trainer's pure core
     (:func:`stso_jax.training.core.make_train`) on one device with the guard off; stops at the
@@ -74,7 +77,10 @@ def train(
 
     ``design`` replaces the initial design drawn from the seed. ``phase_fn(i) ->
     OptimizerConfig`` switches optimiser configs during the run (each switch starts a fresh
-    optimiser state), for alternating policy / position optimisation.
+    optimiser state), for alternating policy / position optimisation. ``starts`` > 1 first
+    screens that many initial designs as ``stso train`` does
+    (:mod:`stso_jax.training.starts`) and trains from the chosen one (unless ``design`` is
+    given).
     """
     optimizer = optimizer or stso.OptimizerConfig()
     cache = {}
@@ -89,10 +95,18 @@ def train(
                 optimizer=config,
                 devices=1,
                 max_cost_jump=None,
+                starts=starts,
+                start_iterations=start_iterations,
             )
             cache[config] = make_train(problem, train_config)
         return cache[config]
 
+    if starts > 1 and design is None:
+        train_config = stso.TrainConfig(
+            iterations=iterations, seed=seed, starts=starts, start_iterations=start_iterations
+        )
+        report = screen(problem, train_config, *core(phase_fn(0) if phase_fn else optimizer))
+        design = start_design(problem, seed, report["chosen"])
     current, state, diverged_at, first_seconds = None, None, None, 0.0
     names = ("state_cost_mean", "control_effort", "ess", "loss", "grad_norm")
     history = {k: [] for k in names}

@@ -42,6 +42,8 @@ def run_one(name, seed):
         seed=seed,
         estimator=estimator,
         optimizer=stso.OptimizerConfig(**default_rates(name)),
+        starts=defaults.get("starts", 1),
+        start_iterations=defaults.get("start_iterations", 100),
     )
     summary = summarise(problem, result.design, 1000)
     if name == "burgers1d":  # the CFL check assumes |h| <= max_speed

@@ -100,12 +100,22 @@ def test_overrides_reach_every_field():
         ("policy_lr=-1e-3", "policy_lr"),
         ("use_time=maybe", "use_time"),
         ("no_such_field=1", "no_such_field"),
+        ("starts=0", "starts"),
+        ("starts=65", "starts"),
     ],
 )
 def test_bad_values_name_the_field(assignment, field):
     name, value = parse_assignment(assignment)
     with pytest.raises(ValueError, match=field):
         RunConfig.default("heat1d").with_overrides({name: value})
+
+
+def test_screening_may_not_be_longer_than_the_run():
+    with pytest.raises(ValueError, match=r"start_iterations must be an integer in \[1, 400\]"):
+        TrainConfig(starts=2, start_iterations=401)
+    TrainConfig(iterations=5)  # one start: the default screening length is not checked
+    with pytest.raises(ValueError, match="start_iterations"):
+        TrainConfig(start_iterations=0)
 
 
 def test_parse_assignment_reads_json_then_strings():

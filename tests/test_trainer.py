@@ -264,3 +264,58 @@ def test_an_undone_update_drops_the_subcell_progress_of_the_positions(monkeypatc
     assert bool(metrics["undone"])
     np.testing.assert_array_equal(virtual(state), state.design["actuators"]["position"])
     np.testing.assert_array_equal(virtual(state), np.asarray(problem.grid.snap(virtual(state))))
+
+
+@pytest.mark.slow
+def test_a_screened_run_continues_from_the_best_start_and_repeats_its_screening(tmp_path):
+    run_config = tiny_run_config(starts=3, start_iterations=4, iterations=6, devices=1)
+    result = trainer(run_config, tmp_path / "run").fit()
+    assert result.status == "completed" and result.iterations == 6
+    report = result.starts
+    assert report["starts"] == 3 and report["start_iterations"] == 4
+    scores = report["scores"]
+    assert len(scores) == 3 and len(set(scores)) == 3  # distinct starts, distinct scores
+    assert report["chosen"] == int(np.argmin(scores))
+    # the run's first 4 iterations are the chosen start's screening, on the same noise
+    costs = result.history["state_cost_mean"]
+    assert float(np.mean(costs[2:4])) == pytest.approx(min(scores), rel=1e-6)
+    # from that start's initial design
+    problem = problems.build("heat1d", run_config.problem_config)
+    initial = problem.init_design(keys.start_key(0, report["chosen"]))
+    first = [result.history[f"position_{i}"][0] for i in range(2)]
+    np.testing.assert_allclose(first, np.ravel(initial["actuators"]["position"]), rtol=1e-6)
+    assert RunDirectory(tmp_path / "run").read_starts() == report
+
+
+def test_start_zero_is_the_runs_own_initial_design_and_the_others_differ():
+    data = [np.asarray(jax.random.key_data(keys.start_key(7, k))) for k in range(4)]
+    np.testing.assert_array_equal(data[0], jax.random.key_data(keys.init_key(7)))
+    assert len({d.tobytes() for d in data}) == 4
+
+
+@pytest.mark.slow
+def test_a_signal_during_the_screening_saves_nothing_and_says_so(tmp_path, monkeypatch):
+    from stso_jax.training import signals
+
+    calls = []
+
+    def stop_on_the_third_check():
+        calls.append(None)
+        return len(calls) >= 3
+
+    monkeypatch.setattr(signals, "stop_requested", stop_on_the_third_check)
+    run_config = tiny_run_config(starts=2, start_iterations=3, iterations=6, devices=1)
+    run_dir = RunDirectory(tmp_path / "run")
+    result = trainer(run_config, run_dir).fit()
+    assert result.status == "interrupted" and result.state is None
+    assert "while screening 2 starts" in result.message and "nothing was saved" in result.message
+    assert not run_dir.has_checkpoint() and not (run_dir.path / "starts.json").exists()
+
+
+def test_the_screening_score_is_the_mean_of_the_finite_costs_of_the_second_half():
+    from stso_jax.training.starts import screening_score
+
+    assert screening_score([9.0, 9.0, 1.0, 3.0], 4) == 2.0
+    assert screening_score([9.0, 9.0, 9.0, float("nan"), 1.0, 3.0], 6) == 2.0  # an undone row
+    assert screening_score([9.0, 1.0, 3.0], 4) == math.inf  # the guard gave up at iteration 3
+    assert screening_score([1.0, 2.0, float("nan"), float("inf")], 4) == math.inf

@@ -299,6 +299,10 @@ def _summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
         summary["train_seconds"] = float(history["seconds"][-1])
         summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
         summary["skipped_updates"] = int(sum(history.get("skipped", [])))
+    starts = run_dir.read_starts()
+    if starts:
+        summary["start_chosen"] = starts["chosen"]
+        summary["start_scores"] = starts["scores"]
     with Checkpoints(run_dir.checkpoints, keep=train.keep_checkpoints) as ckpt:
         summary["checkpoint_latest"] = ckpt.latest_step()
         summary["checkpoint_best"] = ckpt.best_step()

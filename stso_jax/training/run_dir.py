@@ -5,6 +5,7 @@
     DIR/checkpoints/       orbax checkpoints, the latest few and the best
     DIR/evaluation.npz     the held-out evaluation of the trained design (and summary.json)
     DIR/summary.json       how the run ended, run facts and that evaluation's summary
+    DIR/starts.json        the screening of initial designs (runs with ``starts`` > 1)
     DIR/eval-*.json|npz    further evaluations (``stso eval``), one pair per seed/checkpoint
     DIR/figures/*.png      ``stso plot``
     DIR/.lock              held by the one process writing the run (pid and host inside)
@@ -53,10 +54,11 @@ METRICS = "metrics.csv"
 CHECKPOINTS = "checkpoints"
 EVALUATION = "evaluation.npz"
 SUMMARY = "summary.json"
+STARTS = "starts.json"
 FIGURES = "figures"
 LOCK = ".lock"
 EVAL_PREFIX = "eval-"
-RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, FIGURES)
+RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
 
 LEADING_COLUMNS = (
@@ -285,6 +287,14 @@ class RunDirectory:
 
     def write_summary(self, summary: dict) -> None:
         write_json(self.summary, summary)
+
+    def write_starts(self, report: dict) -> None:
+        write_json(self.path / STARTS, report)
+
+    def read_starts(self) -> dict:
+        """``starts.json`` as a dict ({} if the run screened no starts)."""
+        path = self.path / STARTS
+        return load_json_object(path, "starts") if path.exists() else {}
 
     def read_summary(self) -> dict:
         """``summary.json`` as a dict ({} if there is none)."""

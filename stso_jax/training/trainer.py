@@ -6,11 +6,16 @@ writes checkpoints and ``metrics.csv``, and ends in one of three ways:
 
 * ``completed`` — all iterations done, the final state checkpointed;
 * ``interrupted`` — SIGINT, SIGTERM or SIGHUP (:mod:`stso_jax.training.signals`) or Ctrl-C:
-  the last completed iteration is checkpointed;
+  the last completed iteration is checkpointed (nothing, if the screening of starts had not
+  finished: a run that screens starts has no state worth keeping before it has chosen one);
 * ``non_finite`` — the guard of :mod:`stso_jax.training.core` (which undoes or skips a bad
   update and halves the learning rates) intervened more than ``max_skips`` times in a row.
   The state the guard kept — the last design whose rollouts were fine — is saved as the
   latest checkpoint.
+
+With ``config.starts`` > 1 a fresh run first screens that many initial designs and trains
+from the best (:mod:`stso_jax.training.starts`), so its first ``start_iterations`` rows repeat
+that start's screening exactly; the scores go to ``starts.json``.
 
 The best checkpoint is chosen among those every ``checkpoint_every`` iterations and the final
 one, by the mean training state cost over the ``checkpoint_every`` iterations before it, so an
@@ -36,7 +41,7 @@ from stso_jax.config import TrainConfig
 from stso_jax.problem import Design, Problem
 from stso_jax.rollouts import batch_rollout
 from stso_jax.sharding import replicated, rollout_mesh
-from stso_jax.training import signals
+from stso_jax.training import signals, starts
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import rollout_device_count
@@ -60,6 +65,8 @@ class TrainResult:
         run_dir: the run directory, or None.
         summary: the run's ``summary.json`` contents, when :func:`~stso_jax.train` wrote it.
         checkpoint: the step of the checkpoint that holds ``state`` (None without one).
+        starts: the screening of starts of this session (what ``starts.json`` holds: the
+            scores, the chosen start, the actuators each start reached), or None.
     """
 
     state: TrainState | None
@@ -69,6 +76,7 @@ class TrainResult:
     run_dir: pathlib.Path | None = None
     summary: dict | None = None
     checkpoint: int | None = None
+    starts: dict | None = None
 
     @property
     def design(self) -> Design | None:
@@ -239,6 +247,9 @@ class _Loop:
         self.state, self.history, self.ckpt = state, history, ckpt
         self.start = int(state.iteration)
         self.bar = None
+        # a fresh run that screens starts holds no state worth saving until it has chosen one
+        self.screened = self.start > 0 or self.config.starts == 1
+        self.starts = None  # the screening's report, once done
 
     # -- saving -----------------------------------------------------------------------------
 
@@ -266,6 +277,15 @@ class _Loop:
     def run(self) -> TrainResult:
         trainer, config = self.trainer, self.config
         step_fn = self.compile()
+        if not self.screened:
+            try:
+                with signals.soft():
+                    self.state = self.screen(step_fn)
+            except KeyboardInterrupt:
+                self.state = None
+            if self.state is None:
+                return self.unscreened()
+            self.screened = True
         offset = self.history["seconds"][-1] if self.history["seconds"] else 0.0
         clock = time.perf_counter()
         self.bar = tqdm(
@@ -299,6 +319,57 @@ class _Loop:
         finally:
             self.close_bar()
         return self.finish(status)
+
+    def screen(self, step_fn) -> TrainState | None:
+        """Screen ``config.starts`` initial designs (:mod:`stso_jax.training.starts`); the fresh
+        state of the chosen one, or None if a signal asked to stop. Writes ``starts.json``."""
+        trainer, config = self.trainer, self.config
+        count = config.starts
+        self.bar = tqdm(
+            total=config.start_iterations * count,
+            desc=f"{trainer.problem.name}: screening {count} starts",
+            disable=not trainer.progress,
+            dynamic_ncols=True,
+        )
+        try:
+            report = starts.screen(
+                trainer.problem,
+                config,
+                trainer.init_fn,
+                step_fn,
+                on_step=self.update_bar,
+                should_stop=signals.stop_requested,
+            )
+        except starts.Stopped:
+            return None
+        finally:
+            self.close_bar()
+        self.starts = report
+        if trainer.run_dir is not None:
+            trainer.run_dir.write_starts(report)
+        chosen = report["chosen"]
+        if trainer.progress and not signals.hung_up():
+            listed = ", ".join(f"{score:.4g}" for score in report["scores"])
+            print(
+                f"{trainer.problem.name}: start {chosen} of {count} chosen (mean state cost over "
+                f"the second half of {config.start_iterations} iterations: {listed})",
+                file=sys.stderr,
+                flush=True,
+            )
+        return trainer.init_fn(starts.start_design(trainer.problem, config.seed, chosen))
+
+    def unscreened(self) -> TrainResult:
+        """How a session ends that a signal stopped during the screening of starts."""
+        run_dir = self.trainer.run_dir
+        message = (
+            f"interrupted ({signals.signal_name()}) while screening {self.config.starts} "
+            "starts, before the run's first iteration; nothing was saved"
+        )
+        if run_dir is not None:
+            message += f" (train again with --force --out {run_dir.path}: the same screening)"
+        history = {k: np.array([], float) for k in self.history}
+        path = None if run_dir is None else run_dir.path
+        return TrainResult(None, history, "interrupted", message, path)
 
     def advance(self, i: int, row: dict, new_state: TrainState) -> None:
         for column in self.trainer.columns:
@@ -337,7 +408,9 @@ class _Loop:
         arrays = {k: np.array(v, float) for k, v in self.history.items()}
         checkpoint = None if kept is None or self.ckpt is None else int(kept.iteration)
         path = None if run_dir is None else run_dir.path
-        return TrainResult(kept, arrays, status, message, path, checkpoint=checkpoint)
+        return TrainResult(
+            kept, arrays, status, message, path, checkpoint=checkpoint, starts=self.starts
+        )
 
     def keep_last_good(self) -> tuple[TrainState | None, str]:
         """After the guard gave up: the state it kept (its design's rollouts were fine, unless
