@@ -65,6 +65,7 @@ _EXPORTS = {
     "HydrostatActuation": "stso_jax.actuation",
     "CNN": "stso_jax.policies",
     "MLP": "stso_jax.policies",
+    "ModalMLP": "stso_jax.policies",
     "TimeVaryingAffine": "stso_jax.policies",
     "AbstractCost": "stso_jax.cost",
     "TrackingCost": "stso_jax.cost",
@@ -222,7 +223,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         second_derivative,
     )
     from stso_jax.optim import GridSnapState, grid_snap, keep_at_least, make_optimizer  # noqa: F401
-    from stso_jax.policies import CNN, MLP, TimeVaryingAffine  # noqa: F401
+    from stso_jax.policies import CNN, MLP, ModalMLP, TimeVaryingAffine  # noqa: F401
     from stso_jax.problem import Design, Problem  # noqa: F401
     from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
     from stso_jax.rollouts import (  # noqa: F401

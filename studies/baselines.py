@@ -43,6 +43,7 @@ RESULTS = Path(__file__).parent / "results" / "baselines"
 # overrides that leave the LQ problem (dynamics, cost, actuator footprints) as it is
 POLICY_FIELDS = {"use_time", "policy", "hidden", "features", "strides", "init_low", "init_high"}
 POLICY_FIELDS |= {"iterations", "rollouts", "estimator", "policy_lr", "position_lr"}
+POLICY_FIELDS |= {"starts", "start_iterations", "modes"}
 
 
 def trained_run(name: str, seed: int, overrides: dict, tag: str):

@@ -101,8 +101,26 @@ def test_affine_policy_is_affine_in_the_whole_field():
     # float32 sums of 100 terms of order 1 x gain 10: round-off ~1e-5
     a = 0.3
     np.testing.assert_allclose(u(a * x1 + (1 - a) * x2), a * u(x1) + (1 - a) * u(x2), atol=1e-4)
-    with pytest.raises(ValueError, match="policy must be one of 'cnn', 'affine'; got 'mlp'"):
+    with pytest.raises(ValueError, match="policy must be one of 'cnn', 'affine', 'modal'"):
         Heat2DConfig(policy="mlp")
+
+
+def test_modal_policy_sees_the_lowest_sine_modes_of_the_field():
+    problem = problems.build("heat2d", Heat2DConfig(n=12, policy="modal", modes=3, hidden=(7,)))
+    design = problem.init_design(jax.random.key(0))
+    assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (3 * 3, 7)
+    # a sine mode above the third along y does not move the controls
+    x = np.arange(1, 13) / 13
+    high = np.outer(np.sin(4 * np.pi * x), np.sin(np.pi * x))[None]
+    zero = jnp.zeros((1, 12, 12))
+    np.testing.assert_allclose(
+        problem.controls(design["policy"], jnp.asarray(high, jnp.float32), 0.0),
+        problem.controls(design["policy"], zero, 0.0),
+        atol=1e-5,
+    )
+    for bad, match in (({"modes": 13}, "modes"), ({"hidden": (0,)}, "hidden")):
+        with pytest.raises(ValueError, match=match):
+            Heat2DConfig(n=12, **bad)
 
 
 @pytest.mark.slow

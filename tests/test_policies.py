@@ -59,3 +59,44 @@ def test_cnn_input_scale_multiplies_each_channel_before_the_network():
     for bad in ((1.0, 2.0), 0.5, (1.0, 1.0, float("nan"), 1.0)):
         with np.testing.assert_raises_regex(ValueError, "input_scale must have one finite"):
             stso.CNN(3, input_scale=bad).init(jax.random.key(0), x, 0.0)
+
+
+@pytest.mark.parametrize("boundary", ["dirichlet", "neumann", "periodic"])
+def test_lowest_modes_are_orthonormal_and_sorted_by_wavenumber(boundary):
+    from stso_jax.policies.modal import lowest_modes
+    from stso_jax.transforms import frequencies
+
+    basis = lowest_modes(10, boundary, 5)
+    np.testing.assert_allclose(basis.T @ basis, np.eye(5), atol=1e-12)
+    # the columns are eigenvectors of the second difference with the 5 smallest |eigenvalues|
+    order = np.argsort(frequencies(10, boundary), kind="stable")
+    assert np.all(np.diff(frequencies(10, boundary)[order][:5]) >= 0)
+
+
+def test_modal_mlp_sees_the_coefficients_of_the_lowest_modes():
+    """With no hidden layer and an identity output kernel the policy returns its input: the
+    coefficients of each channel on the kept modes, over sqrt(prod(shape))."""
+    from stso_jax.policies.modal import lowest_modes
+
+    shape, modes = (9, 7), (3, 2)
+    policy = stso.ModalMLP(
+        6, shape=shape, boundaries=("dirichlet", "periodic"), modes=modes, hidden=()
+    )
+    params = policy.init(jax.random.key(0), jnp.zeros((1, *shape)))
+    params = jax.tree.map(lambda x: x, params)
+    params["params"]["Dense_0"]["kernel"] = jnp.eye(6)
+    by = lowest_modes(9, "dirichlet", 3)
+    bx = lowest_modes(7, "periodic", 2)
+    field = np.outer(by[:, 2], bx[:, 1]) * np.sqrt(63.0)  # mode (2, 1), coefficient 1
+    out = policy.apply(params, jnp.asarray(field[None], jnp.float32))
+    np.testing.assert_allclose(out, np.eye(6)[2 * 2 + 1], atol=1e-5)
+    # a high mode outside the kept ones is invisible
+    high = np.outer(lowest_modes(9, "dirichlet", 9)[:, 8], bx[:, 0])
+    np.testing.assert_allclose(policy.apply(params, jnp.asarray(high[None])), 0.0, atol=1e-6)
+
+
+def test_modal_mlp_checks_its_modes():
+    with pytest.raises(ValueError, match="modes"):
+        stso.ModalMLP(2, shape=(8, 8), boundaries=("dirichlet", "dirichlet"), modes=(9, 2))
+    with pytest.raises(ValueError, match="one entry per axis"):
+        stso.ModalMLP(2, shape=(8, 8), boundaries=("dirichlet",), modes=(2, 2))

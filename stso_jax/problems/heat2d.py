@@ -58,7 +58,7 @@ from stso_jax import _checks
 from stso_jax.problems.common import ActuatorFields, TaskFields, check_regions
 from stso_jax.problems.registry import register_problem
 
-POLICIES = ("cnn", "affine")
+POLICIES = ("cnn", "affine", "modal")
 SOLVERS = ("auto", "separable", "spectral", "dense")
 OUTER = ((0.15, 0.35), (0.65, 0.85))
 DEFAULT_REGIONS = tuple((x0, x1, y0, y1, 1.0) for x0, x1 in OUTER for y0, y1 in OUTER) + (
@@ -77,8 +77,11 @@ class Heat2DConfig(ActuatorFields, TaskFields):
         regions: ``(x0, x1, y0, y1, target)`` boxes, bounds as fractions of ``a``.
         init_amplitude: ``A >= 0`` of the random initial field (0: start from zero).
         init_modes: ``K >= 1`` sine modes per axis in the initial field.
-        policy: ``"cnn"`` (the paper's) or ``"affine"``, a feedback ``u = K h + b`` on the whole
-            field (:class:`~stso_jax.policies.MLP` without hidden layers).
+        policy: ``"cnn"`` (the paper's), ``"affine"``, a feedback ``u = K h + b`` on the whole
+            field (:class:`~stso_jax.policies.MLP` without hidden layers), or ``"modal"``, an
+            MLP on the field's lowest sine modes (:class:`~stso_jax.policies.ModalMLP`).
+        modes: sine modes per axis the modal policy sees (1 to ``n``).
+        hidden: hidden layer widths of the modal policy's MLP.
         features: channels of the CNN's two convolutions (each >= 1).
         strides: strides of the CNN's two convolutions (each >= 1).
         use_time: give the policy ``t / T`` as an extra input.
@@ -100,6 +103,8 @@ class Heat2DConfig(ActuatorFields, TaskFields):
     init_amplitude: float = 0.3
     init_modes: int = 3
     policy: str = "cnn"
+    modes: int = 8
+    hidden: tuple[int, ...] = (64, 64)
     features: tuple[int, int] = (2, 4)
     strides: tuple[int, int] = (2, 1)
     use_time: bool = False
@@ -125,6 +130,11 @@ class Heat2DConfig(ActuatorFields, TaskFields):
             for value in values:
                 _checks.positive_int(name, value)
         _checks.one_of("policy", self.policy, POLICIES)
+        _checks.bounded_int("modes", self.modes, 1, self.n)
+        if not isinstance(self.hidden, tuple):
+            raise ValueError(f"hidden must be a list of integers >= 1, got {self.hidden!r}")
+        for width in self.hidden:
+            _checks.positive_int("hidden", width)
         _checks.one_of("solver", self.solver, SOLVERS)
         _checks.flags(self, "use_time", "cnn_stencil")
 
@@ -178,6 +188,15 @@ def build(config: Heat2DConfig) -> stso.Problem:
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
     if config.policy == "affine":
         policy = stso.MLP(config.n_actuators, hidden=(), use_time=config.use_time)
+    elif config.policy == "modal":
+        policy = stso.ModalMLP(
+            config.n_actuators,
+            shape=grid.shape,
+            boundaries=tuple(grid.boundaries),
+            modes=(config.modes, config.modes),
+            hidden=tuple(config.hidden),
+            use_time=config.use_time,
+        )
     else:
         policy = stso.CNN(
             config.n_actuators,

@@ -1,0 +1,78 @@
+"""A feedback on the lowest spatial modes of the state."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stso_jax import transforms
+from stso_jax.policies._common import dense_head
+
+
+def lowest_modes(n: int, boundary: str, count: int) -> np.ndarray:
+    """The ``(n, count)`` float64 columns of an axis's orthonormal transform
+    (:func:`~stso_jax.transforms.transform_matrix`) of the ``count`` lowest wavenumbers, lowest
+    first (a periodic axis's cosine before its sine of the same frequency)."""
+    order = np.argsort(transforms.frequencies(n, boundary), kind="stable")[:count]
+    return transforms.transform_matrix(n, boundary)[:, order]
+
+
+class ModalMLP(nn.Module):
+    """An MLP on the coefficients of the state's lowest spatial modes.
+
+    Each channel of the state ``(n_channels, *shape)`` is projected onto the ``modes[k]``
+    lowest eigenvectors of the second difference along axis ``k`` (sines on a Dirichlet axis,
+    cosines on a Neumann one, the real Fourier basis on a periodic one; the bases of
+    :mod:`stso_jax.transforms`), the coefficients are divided by ``sqrt(prod(shape))`` (a
+    constant field of value 1 then has coefficients of order 1), and the dense head of
+    :class:`~stso_jax.policies.MLP` maps them (and ``t / T`` with ``use_time``) to the
+    outputs. The input has ``n_channels * prod(modes)`` numbers whatever the grid, and the
+    projection costs ``O(prod(shape) * modes[0])`` per state: the policy for fields whose
+    feedback is smooth (diffusion, where the high modes decay before an actuator can act on
+    them), on grids too fine for a dense layer on every node.
+
+    Attributes:
+        n_outputs: number of actuators N.
+        shape: the grid's shape ``(n_1, ..., n_d)``.
+        boundaries: the grid's boundary kind per axis (``"dirichlet"``, ``"neumann"``,
+            ``"periodic"``).
+        modes: modes kept per axis (each in ``[1, n_k]``).
+        hidden: hidden layer widths.
+        zero_init_output: start with a zero output layer.
+        use_time: append ``t / T`` to the coefficients.
+    """
+
+    n_outputs: int
+    shape: tuple[int, ...]
+    boundaries: tuple[str, ...]
+    modes: tuple[int, ...]
+    hidden: Sequence[int] = (64, 64)
+    zero_init_output: bool = False
+    use_time: bool = False
+
+    def __post_init__(self):
+        if not (len(self.shape) == len(self.boundaries) == len(self.modes)):
+            raise ValueError(
+                f"shape, boundaries and modes must have one entry per axis, got {self.shape}, "
+                f"{self.boundaries}, {self.modes}"
+            )
+        for n, m in zip(self.shape, self.modes):
+            if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= n:
+                raise ValueError(f"modes must be integers in [1, {n}] per axis, got {self.modes}")
+        super().__post_init__()
+
+    @nn.compact
+    def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        ndim = len(self.shape)
+        z = x
+        for k, (n, boundary, m) in enumerate(zip(self.shape, self.boundaries, self.modes)):
+            basis = jnp.asarray(lowest_modes(n, boundary, m), x.dtype)
+            axis = x.ndim - ndim + k
+            z = jnp.moveaxis(jnp.tensordot(z, basis, axes=([axis], [0])), -1, axis)
+        z = z / math.sqrt(math.prod(self.shape))
+        return dense_head(z, t, self.hidden, self.n_outputs, self.zero_init_output, self.use_time)
