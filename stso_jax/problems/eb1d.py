@@ -38,7 +38,14 @@ Parameter choices the paper leaves open:
   the outer antinodes of mode 3 (``a/6``, ``5a/6``), where damping is cheaper.
 * 1000 training iterations (``train_defaults``): the learned feedback ends within 2 % of the
   exact LQ optimum at its own actuators (``stso eval RUN --baseline lqr``; 400 iterations
-  leave it 1-3 % above, docs/baselines.md); about a minute on two CPU cores.
+  leave it 1-3 % above, docs/baselines.md).
+* 16 screened starts of 150 iterations each (``starts``, ``start_iterations`` in
+  ``train_defaults``): from one start the co-design ends in the best placement's basin only
+  sometimes (one training seed in three kept two actuators in the middle and none on the right
+  third, 21 % above the LQ co-design optimum; on that seed 3 of 16 random starts reach the
+  best basin), so the run trains from the best of 16 (docs/concepts.md §7). With them every
+  seed of docs/baselines.md ends within 1 % of the LQ co-design optimum. About three minutes
+  on two CPU cores, two of them the screening.
 """
 
 from __future__ import annotations
@@ -102,7 +109,13 @@ def plot(problem, evaluation, figures_dir) -> list:
     "eb1d",
     description="1D stochastic Euler-Bernoulli beam, simply supported, Kelvin-Voigt and viscous "
     "damping: suppress the initial oscillation",
-    train_defaults={"iterations": 1000, "rollouts": 100, "position_lr": 0.02},
+    train_defaults={
+        "iterations": 1000,
+        "rollouts": 100,
+        "position_lr": 0.02,
+        "starts": 16,
+        "start_iterations": 150,
+    },
     plot=plot,
 )
 def build(config: EB1DConfig) -> stso.Problem:
