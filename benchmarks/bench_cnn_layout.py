@@ -1,4 +1,4 @@
-"""The heat2d policy under ``vmap``: rollouts-minor (the library's) against the default layout.
+"""The heat2d CNN (``policy="cnn"``) under ``vmap``: rollouts-minor against the default layout.
 
     python benchmarks/bench_cnn_layout.py                 # 50 rollouts: one device's share of 100
     python benchmarks/bench_cnn_layout.py --rollouts 100
@@ -103,7 +103,8 @@ def main(argv=None):
     if args.update:  # first: it configures one CPU device per core
         import bench_update
 
-        bench = bench_update.setup(bench_update.parse_args(["--workload", "heat2d"]))
+        cnn = ["--set", 'policy="cnn"', "--set", "use_time=false"]
+        bench = bench_update.setup(bench_update.parse_args(["--workload", "heat2d", *cnn]))
     else:
         from stso_jax.sharding import configure_cpu_devices
 
@@ -114,7 +115,7 @@ def main(argv=None):
 
     from stso_jax import problems
 
-    config = problems.get("heat2d").config_type()
+    config = problems.get("heat2d").config_type(policy="cnn", use_time=False)
     policy = problems.get("heat2d").build(config).policy
     states = jax.random.normal(jax.random.key(1), (args.rollouts, 1, config.n, config.n))
     params = policy.init(jax.random.key(0), states[0], 0.0)

@@ -24,6 +24,7 @@ from typing import Any
 from stso_jax import _checks
 
 ESTIMATORS = ("direct", "pathwise", "likelihood_ratio", "naive")
+LR_SCHEDULES = ("constant", "cosine", "cosine_actuators")
 DEFAULT_ESTIMATOR = "direct"
 SNAP_MODES = ("virtual", "round", "none")
 # Training keys fold in the iteration (a uint32) and the rollout index; seeds go to
@@ -102,6 +103,13 @@ class TrainConfig:
             non-finite losses and gradients count as bad).
         lr_recovery: after the guard halved the learning rates they grow back by this factor
             per accepted update, up to their configured values (>= 1; 1 keeps them reduced).
+        lr_schedule: ``constant`` learning rates; ``cosine``: every rate times
+            ``(1 + cos(pi i / iterations)) / 2`` at iteration ``i``, from its value down to 0
+            at the end, so the last iterations average out the gradient noise instead of
+            jittering the design; ``cosine_actuators``: only the actuator parameters' rates,
+            so that positions settle on the node their mean gradient points to while the
+            policy trains at its full rate (a resume that raises ``iterations`` stretches the
+            rest of the schedule).
         remat: recompute each time step in the backward pass (memory O(steps x state)).
         devices: devices to split the rollouts over (>= 1), null for the largest count the
             machine has that divides ``rollouts``.
@@ -127,6 +135,7 @@ class TrainConfig:
     max_skips: int = 5
     max_cost_jump: float | None = 10.0
     lr_recovery: float = 1.05
+    lr_schedule: str = "constant"
     remat: bool = True
     devices: int | None = None
     eval_every: int = 0
@@ -158,9 +167,16 @@ class TrainConfig:
         _checks.positive_int("eval_rollouts", self.eval_rollouts)
         _checks.positive_int("checkpoint_every", self.checkpoint_every)
         _checks.positive_int("keep_checkpoints", self.keep_checkpoints)
+        _checks.one_of("lr_schedule", self.lr_schedule, LR_SCHEDULES)
         _checks.bounded_int("starts", self.starts, 1, MAX_STARTS)
         if self.starts > 1:
-            _checks.bounded_int("start_iterations", self.start_iterations, 1, self.iterations)
+            try:
+                _checks.bounded_int("start_iterations", self.start_iterations, 1, self.iterations)
+            except ValueError as error:
+                raise ValueError(
+                    f"{error} (a screened start runs at most the run's iterations): lower it "
+                    "(--set start_iterations=N) or screen no starts (--set starts=1)"
+                ) from None
         else:
             _checks.positive_int("start_iterations", self.start_iterations)
 

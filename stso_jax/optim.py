@@ -107,7 +107,12 @@ DEFAULT_PARAMETERS = {
 
 
 def make_optimizer(
-    grid: Grid, config: OptimizerConfig | None = None, *, actuation=None, lr_scale=1.0
+    grid: Grid,
+    config: OptimizerConfig | None = None,
+    *,
+    actuation=None,
+    lr_scale=1.0,
+    actuator_lr_scale=1.0,
 ):
     """The design optimiser: Adam for the policy and for each actuator parameter, the grid snap
     on positions, a floor on widths (what each parameter's
@@ -121,14 +126,16 @@ def make_optimizer(
         lr_scale: a factor on every learning rate (a float or a traced scalar: the training
             loop halves it after an update it had to skip); the optimiser's state does not
             depend on it.
+        actuator_lr_scale: a further factor on the actuator parameters' learning rates (the
+            ``cosine_actuators`` schedule).
     """
     config = OptimizerConfig() if config is None else config
     parameters = DEFAULT_PARAMETERS if actuation is None else actuation.parameters()
 
-    def adam(lr):
+    def adam(lr, scale=lr_scale):
         if lr == 0:
             return optax.set_to_zero()
-        return optax.adam(lr * lr_scale, b1=config.b1, b2=config.b2)
+        return optax.adam(lr * scale, b1=config.b1, b2=config.b2)
 
     min_width = config.min_width if config.min_width is not None else 0.5 * min(grid.spacing)
     constraints = {
@@ -141,6 +148,7 @@ def make_optimizer(
             lr = getattr(config, spec.learning_rate)
         else:
             lr = config.learning_rates.get(name, spec.learning_rate)
-        steps = [adam(lr)] + ([constraints[spec.constraint]()] if spec.constraint else [])
+        steps = [adam(lr, lr_scale * actuator_lr_scale)]
+        steps += [constraints[spec.constraint]()] if spec.constraint else []
         transforms[name] = optax.chain(*steps)
     return optax.partition(transforms, design_labels)

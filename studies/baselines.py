@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -43,7 +44,7 @@ RESULTS = Path(__file__).parent / "results" / "baselines"
 # overrides that leave the LQ problem (dynamics, cost, actuator footprints) as it is
 POLICY_FIELDS = {"use_time", "policy", "hidden", "features", "strides", "init_low", "init_high"}
 POLICY_FIELDS |= {"iterations", "rollouts", "estimator", "policy_lr", "position_lr"}
-POLICY_FIELDS |= {"starts", "start_iterations", "modes"}
+POLICY_FIELDS |= {"starts", "start_iterations", "modes", "lr_schedule"}
 
 
 def trained_run(name: str, seed: int, overrides: dict, tag: str):
@@ -165,6 +166,9 @@ def main():
     args = parser.parse_args()
     overrides = dict(_assignment(text) for text in args.set)
     tag = "".join(f"-{k}={v}" for k, v in overrides.items())
+    # before any JAX operation (loading a finished run is one), so that the runs trained
+    # here split their rollouts over the cores as stso train does
+    stso.configure_devices(math.gcd(*(stso.RunConfig.default(n).train.rollouts for n in PROBLEMS)))
     records = []
     for name in args.problems:
         path = RESULTS / f"{name}{tag}.json"

@@ -102,6 +102,7 @@ def test_overrides_reach_every_field():
         ("no_such_field=1", "no_such_field"),
         ("starts=0", "starts"),
         ("starts=65", "starts"),
+        ("lr_schedule=linear", "lr_schedule"),
     ],
 )
 def test_bad_values_name_the_field(assignment, field):

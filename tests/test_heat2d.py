@@ -88,7 +88,7 @@ def test_cost_weighs_the_five_regions_with_their_targets():
 
 @pytest.mark.slow
 def test_affine_policy_is_affine_in_the_whole_field():
-    problem = problems.build("heat2d", Heat2DConfig(n=10, policy="affine"))
+    problem = problems.build("heat2d", Heat2DConfig(n=10, policy="affine", use_time=False))
     design = problem.init_design(jax.random.key(0))
     kernel = design["policy"]["params"]["Dense_0"]["kernel"]
     assert kernel.shape == (10 * 10, 5)
@@ -106,7 +106,8 @@ def test_affine_policy_is_affine_in_the_whole_field():
 
 
 def test_modal_policy_sees_the_lowest_sine_modes_of_the_field():
-    problem = problems.build("heat2d", Heat2DConfig(n=12, policy="modal", modes=3, hidden=(7,)))
+    config = Heat2DConfig(n=12, policy="modal", modes=3, hidden=(7,), use_time=False)
+    problem = problems.build("heat2d", config)
     design = problem.init_design(jax.random.key(0))
     assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (3 * 3, 7)
     # a sine mode above the third along y does not move the controls
@@ -129,7 +130,9 @@ def test_cnn_strides_set_the_policy():
     # stride 1 twice: 25 -> 25 -> 13 -> 13 -> 7
     key = jax.random.key(0)
     for strides, n_features in (((2, 1), 4 * 4 * 4), ((1, 1), 7 * 7 * 4)):
-        problem = problems.build("heat2d", Heat2DConfig(strides=strides))
+        problem = problems.build(
+            "heat2d", Heat2DConfig(policy="cnn", use_time=False, strides=strides)
+        )
         design = problem.init_design(key)
         assert design["policy"]["params"]["Dense_0"]["kernel"].shape == (n_features, 5)
     assert stso.RunConfig.default("heat2d").problem_config.strides == (2, 1)

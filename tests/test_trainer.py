@@ -319,3 +319,46 @@ def test_the_screening_score_is_the_mean_of_the_finite_costs_of_the_second_half(
     assert screening_score([9.0, 9.0, 9.0, float("nan"), 1.0, 3.0], 6) == 2.0  # an undone row
     assert screening_score([9.0, 1.0, 3.0], 4) == math.inf  # the guard gave up at iteration 3
     assert screening_score([1.0, 2.0, float("nan"), float("inf")], 4) == math.inf
+
+
+def _policy_and_virtual_steps(schedule):
+    """The policy's and the virtual positions' change in one update at iteration 3 of 12."""
+    from stso_jax.optim import GridSnapState
+
+    run_config = tiny_run_config(devices=1, lr_schedule=schedule)
+    problem = problems.build("heat1d", run_config.problem_config)
+    init_fn, step_fn = core.make_train(problem, run_config.train)
+    state = init_fn()._replace(iteration=jnp.asarray(3, jnp.int32))
+    after, _ = step_fn(state)
+
+    def virtual(opt_state):
+        leaves = jax.tree.leaves(opt_state, is_leaf=lambda x: isinstance(x, GridSnapState))
+        snaps = [x.virtual for x in leaves if isinstance(x, GridSnapState)]
+        return [np.asarray(v) for v in jax.tree.leaves(snaps)]
+
+    policy = jax.tree.map(
+        lambda a, b: np.asarray(a) - np.asarray(b), after.design["policy"], state.design["policy"]
+    )
+    moved = [a - b for a, b in zip(virtual(after.opt_state), virtual(state.opt_state))]
+    return jax.tree.leaves(policy), moved
+
+
+@pytest.mark.slow
+def test_the_cosine_schedules_scale_each_update_by_their_factor():
+    """Adam's step is linear in its learning rate: at iteration i a cosine-scheduled group's
+    update is (1 + cos(pi i / iterations)) / 2 times the constant schedule's (the positions'
+    before the snap, i.e. their virtual positions' step)."""
+    factor = 0.5 * (1 + math.cos(math.pi * 3 / 12))
+    policy, virtual = _policy_and_virtual_steps("constant")
+    assert any(np.abs(leaf).max() > 1e-4 for leaf in policy)
+    assert virtual and all(np.abs(v).max() > 1e-5 for v in virtual)
+    # float32 parameters of order 0.1-1, steps of order 1e-2: round-off ~1e-7 absolute
+    close = {"rtol": 1e-4, "atol": 1e-7}
+    all_policy, all_virtual = _policy_and_virtual_steps("cosine")
+    for const, scheduled in zip(policy + virtual, all_policy + all_virtual):
+        np.testing.assert_allclose(scheduled, factor * const, **close)
+    actuators_policy, actuators_virtual = _policy_and_virtual_steps("cosine_actuators")
+    for const, scheduled in zip(policy, actuators_policy):
+        np.testing.assert_array_equal(scheduled, const)
+    for const, scheduled in zip(virtual, actuators_virtual):
+        np.testing.assert_allclose(scheduled, factor * const, **close)

@@ -12,9 +12,10 @@ per step. Cost
 ``J = sum_n sum_j kappa (h_n(j) - h_des(j))^2 1_S(j) dV dt`` with ``h_des = 1`` on the squares
 ``[0.15a, 0.35a] x [0.15a, 0.35a]`` and their mirror images in the four quadrants,
 ``h_des = 0.5`` on ``[0.4a, 0.6a]^2``. Five Gaussian actuators start uniformly over
-the square (snapped to the grid); the policy is the CNN of :class:`~stso_jax.policies.CNN`
-(two 3x3 convolutions, the first with stride 2, two 2x2 max-pools, a dense output; ReLU,
-Xavier).
+the square (snapped to the grid); the policy is a 64-64 ReLU MLP on the field's 8 x 8 lowest
+sine modes and ``t / T`` (:class:`~stso_jax.policies.ModalMLP`); ``policy="cnn"`` is the
+paper's CNN (:class:`~stso_jax.policies.CNN`: two 3x3 convolutions, the first with stride 2,
+two 2x2 max-pools, a dense output; ReLU, Xavier).
 
 Parameter choices the paper leaves open:
 
@@ -30,17 +31,24 @@ Parameter choices the paper leaves open:
   about 0.15 at ``T`` on this grid; ``kappa = 1000`` makes the uncontrolled cost (about 230)
   dominate the control energy of the steady solution (``P ~ 10``).
 * actuator width ``0.08 a``, gain 10 (CNN outputs of order 1 give the needed ``|u|``).
-* CNN features ``(2, 4)`` and strides ``(2, 1)`` (the paper gives neither), evaluated as
-  shifted-slice sums (``CNN(stencil=True)``, which runs rollouts-minor under ``vmap``): on
-  this CPU the convolutions were most of an update's time. The first convolution samples
-  the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
-  4 x 4 x 4 features): a spacing of about the actuators' footprint width (0.08 a, 2 nodes)
-  and under half a region's side (0.2 a, 5 nodes). It makes an update 1.6-2.3x faster than
-  strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
-* trained with the ``direct`` estimator (the library default): with this CNN it reached the
+* the modal policy and the training schedule (docs/baselines.md): the problem is
+  linear-quadratic, its optimal feedback a time-varying affine map of a smooth field, and the
+  paper's CNN stays 8-9 % above that optimum at its own actuators on every training seed (its
+  max-pools and ReLUs fit an affine feedback poorly), the modal MLP with ``t / T`` 1.6-1.8 %.
+  ``lr_schedule="cosine_actuators"`` (``train_defaults``) lets the positions settle: each
+  outer region's centre lies between two nodes, and at a constant rate one of the eight outer
+  coordinates ended a node inward on every seed, 2.3 % above the LQ-optimal placement.
+* ``policy="cnn"``: features ``(2, 4)`` and strides ``(2, 1)`` (the paper gives neither),
+  evaluated as shifted-slice sums (``CNN(stencil=True)``, which runs rollouts-minor under
+  ``vmap``): on this CPU the convolutions were most of an update's time. The first
+  convolution samples the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the
+  second pools to 4 x 4 x 4 features): a spacing of about the actuators' footprint width
+  (0.08 a, 2 nodes) and under half a region's side (0.2 a, 5 nodes). It makes an update
+  1.6-2.3x faster than strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
+* trained with the ``direct`` estimator (the library default): with the CNN it reached the
   same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075), and it is the update
   ``benchmarks/bench_update.py --workload heat2d`` times.
-* ``policy="affine"`` swaps the CNN for ``u = K h + b`` on the whole field: the form of the
+* ``policy="affine"`` is ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
   about three quarters of the strided CNN's cost. Trained with ``--estimator direct`` and
   ``policy_lr=3e-3`` it reaches a held-out ratio of 0.11 in 1000 iterations
@@ -102,12 +110,12 @@ class Heat2DConfig(ActuatorFields, TaskFields):
     regions: tuple[tuple[float, float, float, float, float], ...] = DEFAULT_REGIONS
     init_amplitude: float = 0.3
     init_modes: int = 3
-    policy: str = "cnn"
+    policy: str = "modal"
     modes: int = 8
     hidden: tuple[int, ...] = (64, 64)
     features: tuple[int, int] = (2, 4)
     strides: tuple[int, int] = (2, 1)
-    use_time: bool = False
+    use_time: bool = True
     solver: str = "auto"
     cnn_stencil: bool = True
     rho: float = 100.0
@@ -166,7 +174,12 @@ def region_metrics(problem, evaluation) -> dict:
     "heat2d",
     description="2D stochastic heat equation: four outer regions to 1, the centre to 0.5 "
     "(paper §8.1)",
-    train_defaults={"iterations": 1000, "rollouts": 100, "estimator": "direct"},
+    train_defaults={
+        "iterations": 1000,
+        "rollouts": 100,
+        "estimator": "direct",
+        "lr_schedule": "cosine_actuators",
+    },
     plot=plot,
     metrics=region_metrics,
 )

@@ -3,8 +3,9 @@ metrics)`` (purejaxrl / brax ``make_train`` style).
 
 ``step_fn`` is one jitted pure function: it derives the iteration's key from the seed and
 ``state.iteration`` (:mod:`stso_jax.keys`), applies the STSO update with the learning
-rates scaled by ``state.lr_scale``, and guards against bad updates, halving the learning-rate
-scale each time it intervenes (it grows back by ``lr_recovery`` per accepted update, up to 1):
+rates scaled by ``state.lr_scale`` and the ``lr_schedule`` factor of the iteration, and
+guards against bad updates, halving the learning-rate scale each time it intervenes (it grows
+back by ``lr_recovery`` per accepted update, up to 1):
 
 * the design's rollouts went bad — its loss or mean state cost is not finite, or the mean
   state cost exceeds ``max_cost_jump`` times its running average (an exponential average over
@@ -87,6 +88,12 @@ def make_train(
     optimizer = make_optimizer(problem.grid, config.optimizer, actuation=problem.actuation)
     sharding = replicated(mesh)
 
+    def schedule(iteration, kind):
+        """The cosine factor of ``iteration`` if ``lr_schedule`` is ``kind``, else 1."""
+        if config.lr_schedule != kind:
+            return 1.0
+        return 0.5 * (1.0 + jnp.cos(jnp.pi * iteration / config.iterations))
+
     def init_fn(design: dict | None = None) -> TrainState:
         if design is None:
             design = problem.init_design(keys.init_key(config.seed))
@@ -109,7 +116,11 @@ def make_train(
     def step_fn(state: TrainState) -> tuple[TrainState, dict]:
         key = keys.train_key(config.seed, state.iteration)
         scaled = make_optimizer(
-            problem.grid, config.optimizer, actuation=problem.actuation, lr_scale=state.lr_scale
+            problem.grid,
+            config.optimizer,
+            actuation=problem.actuation,
+            lr_scale=state.lr_scale * schedule(state.iteration, "cosine"),
+            actuator_lr_scale=schedule(state.iteration, "cosine_actuators"),
         )
         design, opt_state, metrics = apply_update(
             loss_fn, scaled, state.design, state.opt_state, key
