@@ -19,7 +19,8 @@ as JSON, else taken as a string).
 Exit status: 0 done; 1 a numerical failure (training stopped on non-finite updates, or a
 non-finite evaluation); 2 bad input (one line names the field or file and what is allowed);
 74 an I/O failure (disk full, permission denied); 130 interrupted by SIGINT, SIGTERM or SIGHUP
-(a checkpoint is saved: continue with ``stso train --resume DIR``).
+(a checkpoint is saved: continue with ``stso train --resume DIR``; none while the run still
+screens its starts: train it again with ``--force``).
 
 ``--help``, ``list`` and ``show`` do not start JAX.
 """
@@ -264,7 +265,10 @@ def cmd_train(args) -> int:
         **options,
     )
     if result.status == "interrupted":
-        print(f"stso train: {result.message}; continue with: stso train --resume {out}")
+        if result.state is None:  # stopped while screening starts: nothing to resume
+            print(f"stso train: {result.message}")
+        else:
+            print(f"stso train: {result.message}; continue with: stso train --resume {out}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":
         print(f"stso train: error: {result.message}", file=sys.stderr)

@@ -138,6 +138,39 @@ def test_a_signal_right_after_a_checkpoint_is_committed_exits_130(tmp_path, monk
 
 
 @pytest.mark.slow
+def test_a_signal_during_the_screening_of_starts_exits_130_and_offers_no_resume(
+    tmp_path, monkeypatch, capsys
+):
+    from stso_jax.training import starts
+
+    real_screen = starts.screen
+
+    def screen_then_signal(*args, **kwargs):
+        calls = []
+
+        def signal_on_third_step(metrics):
+            calls.append(None)
+            if len(calls) == 3:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        return real_screen(*args, **{**kwargs, "on_step": signal_on_third_step})
+
+    monkeypatch.setattr(starts, "screen", screen_then_signal)
+    out = tmp_path / "run"
+    argv = train_args(out, "--iterations", "6", "--rollouts", "8", "--set", *TINY)
+    assert cli.main([*argv, "starts=2", "start_iterations=3"]) == 130
+    printed = capsys.readouterr().out
+    assert "interrupted (SIGTERM) while screening 2 starts" in printed
+    assert "--resume" not in printed and "--force" in printed
+    assert not RunDirectory(out).has_checkpoint()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["iterations"] == 0
+    # training it again screens again and completes
+    monkeypatch.setattr(starts, "screen", real_screen)
+    assert cli.main([*argv, "starts=2", "start_iterations=3", "--force", "--no-eval"]) == 0
+
+
+@pytest.mark.slow
 def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(tmp_path, capsys):
     out = tmp_path / "run"
     argv = train_args(out, "--iterations", "10", "--rollouts", "8", "--set", *TINY)
