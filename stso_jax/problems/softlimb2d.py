@@ -43,17 +43,17 @@ Parameter choices the paper leaves open, in SI-like units (length ``l``, time s)
 
 Training defaults (docs/results_2d.md): the ``direct`` estimator (backpropagation of
 ``mean(J + P / 2)``, the same minimiser), policy learning rate ``5e-4``, 400 iterations after
-screening 4 starts of 100 iterations (``starts``, docs/concepts.md §7). The learned feedback
+screening 6 starts of 100 iterations (``starts``, docs/concepts.md §7). The learned feedback
 sits near a stability boundary of the lattice's fast modes: one update can turn a working
 feedback into one that shakes the limb until its rollouts go to NaN, and near that boundary
 single gradients reach 1e5 times their usual norm. The training guard
 (:mod:`stso_jax.training.core`) undoes the first kind of update and skips the second. Which
-training seeds fall off that edge or stall depends on the initial design (from one start,
-seed 4 stalled with its tip 63 % short of the target); screening four starts and training
-the best brings seed 4 to 14 %, and four of seeds 0-4 end with the tip within 15 % of the
-target (seed 3, which keeps its own start, 22 %). The ``pathwise`` estimator does not work
-here: with ``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and its gradient scales
-like ``(rho Jt)^2``, beyond float32's range within a few iterations.
+training seeds fall off that edge or stall depends on the initial design: from one start,
+seed 4 stalled with its tip 63 % short of the target and seed 3 ended 22 % short; from the
+best of 6 screened starts every one of seeds 0-4 ends with the tip within 15 % (4 starts
+left seed 3 on its own). The ``pathwise`` estimator does not work here: with
+``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and its gradient scales like
+``(rho Jt)^2``, beyond float32's range within a few iterations.
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ def tip_metrics(problem, evaluation) -> dict:
         "estimator": "direct",
         "policy_lr": 5e-4,
         "position_lr": 0.05,
-        "starts": 4,
+        "starts": 6,
         "start_iterations": 100,
     },
     plot=plot,
