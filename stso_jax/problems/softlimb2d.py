@@ -49,7 +49,7 @@ feedback into one that shakes the limb until its rollouts go to NaN, and near th
 single gradients reach 1e5 times their usual norm. The training guard
 (:mod:`stso_jax.training.core`) undoes the first kind of update and skips the second. Which
 training seeds fall off that edge or stall depends on the initial design: from one start,
-seed 4 stalled with its tip 63 % short of the target and seed 3 ended 22 % short; from the
+seed 4's gradients overflow until the guard stops the run, and seed 3 ends 22 % short; from the
 best of 6 screened starts every one of seeds 0-4 ends with the tip within 15 % (4 starts
 left seed 3 on its own). The ``pathwise`` estimator does not work here: with
 ``rho Jt ~ 1e10`` all the Gibbs weight sits on one rollout and its gradient scales like
