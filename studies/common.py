@@ -85,27 +85,27 @@ def train(
     optimizer = optimizer or stso.OptimizerConfig()
     cache = {}
 
+    def train_config(config):
+        return stso.TrainConfig(
+            iterations=iterations,
+            rollouts=rollouts,
+            seed=seed,
+            estimator=estimator,
+            optimizer=config,
+            devices=1,
+            max_cost_jump=None,
+            starts=starts,
+            start_iterations=start_iterations,
+        )
+
     def core(config):
         if config not in cache:
-            train_config = stso.TrainConfig(
-                iterations=iterations,
-                rollouts=rollouts,
-                seed=seed,
-                estimator=estimator,
-                optimizer=config,
-                devices=1,
-                max_cost_jump=None,
-                starts=starts,
-                start_iterations=start_iterations,
-            )
-            cache[config] = make_train(problem, train_config)
+            cache[config] = make_train(problem, train_config(config))
         return cache[config]
 
     if starts > 1 and design is None:
-        train_config = stso.TrainConfig(
-            iterations=iterations, seed=seed, starts=starts, start_iterations=start_iterations
-        )
-        report = screen(problem, train_config, *core(phase_fn(0) if phase_fn else optimizer))
+        first = phase_fn(0) if phase_fn else optimizer
+        report = screen(problem, train_config(first), *core(first))
         design = start_design(problem, seed, report["chosen"])
     current, state, diverged_at, first_seconds = None, None, None, 0.0
     names = ("state_cost_mean", "control_effort", "ess", "loss", "grad_norm")

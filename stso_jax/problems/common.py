@@ -127,6 +127,15 @@ class NoiseFields(_Validated):
         return spde.with_noise_covariance(SpectralCovariance.power_law(spde.grid, self.noise_alpha))
 
 
+def check_widths(name: str, widths) -> None:
+    """``ValueError`` naming ``name`` unless ``widths`` is a tuple of integers >= 1 (a
+    network's hidden layer widths)."""
+    if not isinstance(widths, tuple):
+        raise ValueError(f"{name} must be a list of layer widths, got {widths!r}")
+    for width in widths:
+        _checks.positive_int(name, width)
+
+
 @dataclasses.dataclass(frozen=True)
 class MLPFields(_Validated):
     """An MLP feedback policy.
@@ -144,10 +153,7 @@ class MLPFields(_Validated):
 
     def __post_init__(self):
         super().__post_init__()
-        if not isinstance(self.hidden, tuple):
-            raise ValueError(f"hidden must be a list of layer widths, got {self.hidden!r}")
-        for width in self.hidden:
-            _checks.positive_int("hidden", width)
+        check_widths("hidden", self.hidden)
         _checks.flags(self, "use_time", "zero_init_output")
 
     def mlp(self, n_outputs: int):

@@ -63,7 +63,7 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ActuatorFields, TaskFields, check_regions
+from stso_jax.problems.common import ActuatorFields, TaskFields, check_regions, check_widths
 from stso_jax.problems.registry import register_problem
 
 POLICIES = ("cnn", "affine", "modal")
@@ -139,10 +139,7 @@ class Heat2DConfig(ActuatorFields, TaskFields):
                 _checks.positive_int(name, value)
         _checks.one_of("policy", self.policy, POLICIES)
         _checks.bounded_int("modes", self.modes, 1, self.n)
-        if not isinstance(self.hidden, tuple):
-            raise ValueError(f"hidden must be a list of integers >= 1, got {self.hidden!r}")
-        for width in self.hidden:
-            _checks.positive_int("hidden", width)
+        check_widths("hidden", self.hidden)
         _checks.one_of("solver", self.solver, SOLVERS)
         _checks.flags(self, "use_time", "cnn_stencil")
 

@@ -247,8 +247,6 @@ class _Loop:
         self.state, self.history, self.ckpt = state, history, ckpt
         self.start = int(state.iteration)
         self.bar = None
-        # a fresh run that screens starts holds no state worth saving until it has chosen one
-        self.screened = self.start > 0 or self.config.starts == 1
         self.starts = None  # the screening's report, once done
 
     # -- saving -----------------------------------------------------------------------------
@@ -277,15 +275,14 @@ class _Loop:
     def run(self) -> TrainResult:
         trainer, config = self.trainer, self.config
         step_fn = self.compile()
-        if not self.screened:
+        if self.start == 0 and config.starts > 1:  # a fresh run chooses its start first
             try:
                 with signals.soft():
                     self.state = self.screen(step_fn)
             except KeyboardInterrupt:
                 self.state = None
-            if self.state is None:
+            if self.state is None:  # nothing chosen, so no state worth saving
                 return self.unscreened()
-            self.screened = True
         offset = self.history["seconds"][-1] if self.history["seconds"] else 0.0
         clock = time.perf_counter()
         self.bar = tqdm(
