@@ -7,6 +7,7 @@ term; the rollout accumulates ``J = sum_{n=1}^{K} running(t_n, X_n) dt + termina
 from __future__ import annotations
 
 import abc
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -63,6 +64,61 @@ class TrackingCost(AbstractCost):
         if self.terminal_weight is None:
             return jnp.zeros((), x.dtype)
         return self._quadrature(self.terminal_weight, x)
+
+
+class CostSupport(NamedTuple):
+    """Where a :class:`TrackingCost` sees the state, as :func:`cost_support` finds it.
+
+    ``rows``: one index array per field axis (the nodes along it at which some weight is
+    nonzero), or None for an axis that needs every node. ``points``: flat indices into the
+    block ``x[(..., *np.ix_(*rows))]`` of shape ``(C, *rows' lengths)`` of its entries with a
+    nonzero weight, or None for all of them. ``cost``: the same cost as a function of those
+    entries, ``block.reshape(-1)[points]`` (the block itself where ``points`` is None).
+    """
+
+    rows: tuple
+    points: np.ndarray | None
+    cost: TrackingCost
+
+
+def cost_support(cost: AbstractCost, state_shape: tuple[int, ...]) -> CostSupport | None:
+    """The nodes a :class:`TrackingCost` of states ``(C, *field)`` of ``state_shape`` can see
+    (where its running or terminal weight is nonzero), and the cost on them: its value is the
+    same, since every other term is zero. None if the cost is not a :class:`TrackingCost`
+    (a subclass may see the state elsewhere) or needs the whole field."""
+    if type(cost) is not TrackingCost:
+        return None
+    seen = np.broadcast_to(cost.weight, state_shape) > 0
+    if cost.terminal_weight is not None:
+        seen = seen | (np.broadcast_to(cost.terminal_weight, state_shape) > 0)
+    rows = []
+    for axis in range(1, len(state_shape)):
+        others = tuple(a for a in range(len(state_shape)) if a != axis)
+        index = np.flatnonzero(seen.any(axis=others))
+        rows.append(None if len(index) == state_shape[axis] else index)
+    block_index = (
+        slice(None),
+        *np.ix_(*(np.arange(n) if r is None else r for n, r in zip(state_shape[1:], rows))),
+    )
+    points = np.flatnonzero(seen[block_index])
+    if points.size == seen[block_index].size:
+        points = None
+    if points is None and all(r is None for r in rows):
+        return None
+
+    def restrict(values):
+        if values is None:
+            return None
+        block = np.broadcast_to(values, state_shape)[block_index]
+        return block if points is None else block.reshape(-1)[points]
+
+    restricted = TrackingCost(
+        cost.grid,
+        restrict(cost.target),
+        restrict(cost.weight),
+        terminal_weight=restrict(cost.terminal_weight),
+    )
+    return CostSupport(tuple(rows), points, restricted)
 
 
 def region_mask(grid: Grid, region) -> np.ndarray:

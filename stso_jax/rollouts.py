@@ -23,7 +23,15 @@ and ``c_{n+1} = s * (c_n + dt Q^T Phi_n + rho^{-1/2} dW_n)``. Because ``Q`` is o
 is the same chain in law (white noise is white in any orthonormal basis) and the same
 ``N``, ``P`` (inner products are kept), at one change of basis per step instead of the solve's
 two. A modal step does not form ``X_{n+1}``, so there ``J`` adds the same terms in another
-order: ``running_cost(t_n, X_n) dt`` in step ``n >= 1`` and ``X_K``'s after the scan. A key
+order: ``running_cost(t_n, X_n) dt`` in step ``n >= 1`` and ``X_K``'s after the scan.
+A :class:`~stso_jax.policies.ModalMLP` policy on the separable solve's basis reads its
+coefficients off ``c_n`` (a gather: its modes are the basis's, up to sign), and a
+:class:`~stso_jax.cost.TrackingCost` is then scored on ``X_n`` formed only on the rows of each
+axis where its weights are nonzero, and of those only at the nodes it weights
+(:func:`~stso_jax.cost.cost_support`): at 64 x 64 heat2d's five regions need 40 of 64 rows
+per axis and 872 of the 4096 nodes, so the change of basis shrinks to 40 / 64 of its work and
+the state a rematerialised step keeps to 872 values per rollout. The same chain, in another
+order of sums. A key
 gives another noise path in modal coordinates than in the state's (e.g. ``solver="dense"``):
 the same law, not common random numbers.
 
@@ -38,20 +46,24 @@ or laid out over devices.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
+from jax.custom_batching import custom_vmap
 from jax.sharding import Mesh
 
 from stso_jax import _checks
 from stso_jax.actuation import FootprintActuation
 from stso_jax.coloured_noise import noise_model
+from stso_jax.cost import cost_support
+from stso_jax.policies.modal import ModalMLP, coefficient_reader
 from stso_jax.problem import Design, Problem
 from stso_jax.sharding import check_divisible, shard_rollouts
-from stso_jax.solvers import SpectralImplicitSolver
+from stso_jax.solvers import SeparableImplicitSolver, SpectralImplicitSolver
 from stso_jax.spde.base import AbstractSPDE
 
 # Named scopes of the parts of a step; they label the compiled ops, forward and backward, for
@@ -88,8 +100,10 @@ class _StateCoordinates:
     modal = False
 
     def __init__(self, problem: Problem, spde: AbstractSPDE | None = None):
+        self.problem = problem
         self.spde = problem.spde if spde is None else spde
         self.actuation = problem.actuation
+        self.cost = problem.cost  # what observe's cost view is scored by
         self.noise_shape = self.spde.noise_shape
 
     def encode(self, x):
@@ -97,6 +111,14 @@ class _StateCoordinates:
 
     def decode(self, z):
         return z
+
+    def observe(self, z):
+        """``(what the policy reads, what the cost scores)`` of the carry ``z``."""
+        x = self.decode(z)
+        return x, x
+
+    def controls(self, policy_params, seen, t):
+        return self.problem.controls(policy_params, seen, t)
 
     def prepare(self, params):
         return self.actuation.prepare(params)
@@ -118,6 +140,21 @@ class _ModalCoordinates(_StateCoordinates):
         super().__init__(problem)
         self.solver = self.spde.modal_solver
         self.noise_shape = self.solver.modal_shape
+        # A ModalMLP reads its coefficients off the carry, and the cost then needs X only
+        # where its weights are (module docstring).
+        self.reader = self.support = None
+        if (
+            type(problem.policy) is ModalMLP
+            and type(problem).controls is Problem.controls
+            and isinstance(self.solver, SeparableImplicitSolver)
+        ):
+            self.reader = coefficient_reader(
+                problem.policy, self.solver.bases, self.solver.axis_order
+            )
+        if self.reader is not None:
+            self.support = cost_support(problem.cost, self.spde.state_shape)
+            if self.support is not None:
+                self.cost = self.support.cost
 
     def encode(self, x):
         return self.solver.to_modal(x)
@@ -126,14 +163,97 @@ class _ModalCoordinates(_StateCoordinates):
         # named, so that a rematerialised step keeps X_n rather than recomputing it
         return checkpoint_name(self.solver.from_modal(z), "state")
 
+    def observe(self, z):
+        if self.reader is None:
+            return super().observe(z)
+        # X where the cost sees it (the whole field, or the nodes of its support) and the
+        # policy's coefficients, both kept by a rematerialised step: its backward then
+        # needs no c_n
+        if self.support is None:
+            x = self.solver.from_modal(z)
+        else:
+            x = self.solver.from_modal(z, self.support.rows)
+            if self.support.points is not None:
+                x = x.reshape(-1)[self.support.points]
+        return checkpoint_name(self.reader(z), "state"), checkpoint_name(x, "state")
+
+    def controls(self, policy_params, seen, t):
+        if self.reader is None:
+            return super().controls(policy_params, seen, t)
+        problem = self.problem
+        out = problem.policy.apply(policy_params, seen, t / problem.horizon, method="head")
+        return problem.actuation.gain * out
+
     def prepare(self, params):
         return self.solver.to_modal(self.actuation.prepare(params))  # (N, *modal field)
 
     def force(self, prepared, u, x):
-        return jnp.tensordot(u, prepared, axes=1)[None]
+        return _combine(prepared, u)[None]
 
     def advance(self, z, t, impulse):
         return jnp.asarray(self.solver.modal_symbol, z.dtype) * (z + impulse)
+
+
+@jax.custom_vjp
+def _combine(prepared, u):
+    """``sum_i u_i m_i``: the modal force of footprints ``prepared`` ``(N, *field)`` and
+    controls ``u`` ``(N,)``.
+
+    Its VJP is written out for the rollouts' ``vmap`` (:func:`_combine_vjp`): autodiff's own
+    rule gives every rollout its own footprint cotangent ``(N, *field)``, accumulated over the
+    steps and summed over the rollouts at the end, and makes XLA:CPU copy the force's
+    cotangent transposed every step; at 64 x 64 that was most of the actuation's backward
+    pass (``benchmarks/profile_update.py --workload heat2d --set n=64``)."""
+    return jnp.tensordot(u, prepared, axes=1)
+
+
+def _combine_fwd(prepared, u):
+    return _combine(prepared, u), (prepared, u)
+
+
+def _combine_bwd(res, g):
+    return _combine_vjp(*res, g)
+
+
+def _combine_cotangents(prepared, u, g, rollout_axis: bool):
+    """``(ct_prepared, ct_u)`` of :func:`_combine` for the force's cotangent ``g``; with
+    ``rollout_axis``, ``u`` ``(R, N)`` and ``g`` ``(R, *field)`` are R rollouts' and
+    ``ct_prepared`` is summed over them (one matrix product contracting R)."""
+    lead = 1 if rollout_axis else 0
+    field_axes = tuple(range(lead, g.ndim))
+    ct_u = jnp.tensordot(g, prepared, axes=(field_axes, tuple(range(1, prepared.ndim))))
+    ct_prepared = jnp.tensordot(u, g, axes=(tuple(range(lead)), tuple(range(lead))))
+    return ct_prepared, ct_u
+
+
+@custom_vmap
+def _combine_vjp(prepared, u, g):
+    return _combine_cotangents(prepared, u, g, rollout_axis=False)
+
+
+@_combine_vjp.def_vmap
+def _combine_vjp_batched(axis_size, in_batched, prepared, u, g):
+    """Under ``vmap`` over rollouts with shared footprints, the footprints' cotangent comes
+    out summed over the batch, as the gradient of a batched loss needs (``grad(vmap(...))``,
+    how the library differentiates rollouts); per-example gradients of the footprints
+    (``vmap(grad(...))``) would get that sum for every example. Footprints batched too (e.g.
+    ``vmap`` over designs): the default batching."""
+    prepared_batched, u_batched, g_batched = in_batched
+    if prepared_batched:
+        args = [
+            a if b else jnp.broadcast_to(a, (axis_size, *a.shape))
+            for a, b in zip((prepared, u, g), in_batched)
+        ]
+        per_example = functools.partial(_combine_cotangents, rollout_axis=False)
+        return jax.vmap(per_example)(*args), (True, True)
+    if not u_batched:
+        u = jnp.broadcast_to(u, (axis_size, *u.shape))
+    if not g_batched:
+        g = jnp.broadcast_to(g, (axis_size, *g.shape))
+    return _combine_cotangents(prepared, u, g, rollout_axis=True), (False, True)
+
+
+_combine.defvjp(_combine_fwd, _combine_bwd)
 
 
 def state_coordinates(problem: Problem, spde: AbstractSPDE | None = None) -> _StateCoordinates:
@@ -212,13 +332,14 @@ def rollout(
     n_steps = problem.n_steps
     if save_every is not None and n_steps % save_every:
         raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
-    spde, actuation, cost = problem.spde, problem.actuation, problem.cost
+    spde, actuation = problem.spde, problem.actuation
     if "physics" in design:  # physical coefficients as design variables (AbstractSPDE.bind)
         spde = spde.bind(design["physics"])
     dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
     sqrt_rho = math.sqrt(rho)
     sg = jax.lax.stop_gradient
     coords = state_coordinates(problem, spde)
+    cost = coords.cost
     noise_law = noise_model(spde, coords.noise_shape, modal=coords.modal)
 
     key_init, key_noise = jax.random.split(key)
@@ -230,13 +351,13 @@ def rollout(
         z, (j, noise, energy, surrogate) = carry
         t = n * dt
         with jax.named_scope(DYNAMICS):
-            x = coords.decode(z)
-        x_seen = sg(x) if score_function else x
+            seen, x = coords.observe(z)
+        seen = sg(seen) if score_function else seen
         if controlled:
             with jax.named_scope(POLICY):
-                u = problem.controls(design["policy"], x_seen, t)
+                u = coords.controls(design["policy"], seen, t)
             with jax.named_scope(ACTUATION):
-                phi = coords.force(prepared, u, x_seen).astype(dtype)
+                phi = coords.force(prepared, u, seen).astype(dtype)
         else:
             u = jnp.zeros((actuation.n_actuators,), dtype)
             phi = jnp.zeros(coords.noise_shape, dtype)
@@ -290,7 +411,7 @@ def rollout(
         (z_final, sums), (controls, saved) = jax.lax.scan(chunk, carry0, steps)
         controls = controls.reshape(n_steps, -1)
         states = jnp.concatenate([x0[None], saved], axis=0)
-    x_final = coords.decode(z_final)
+    x_final = coords.observe(z_final)[1]
 
     j, noise, energy, surrogate = sums
     if coords.modal:

@@ -126,6 +126,7 @@ class SeparableImplicitSolver:
         self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
         # the order of the solve (see _solve): every change of basis on the minor axis
         self._plan, order = minor_axis_plan(len(self.bases))
+        self.axis_order = order  # the field axis at each position of the modal coefficients
         # 1 / (1 - dt sum_k l_k) per mode, in the axis order the change of basis leaves
         # (modal_shape[1:]): the solve in modal coordinates is c -> modal_symbol * c
         self.modal_symbol = np.transpose(self.inverse_symbol, order)
@@ -154,12 +155,17 @@ class SeparableImplicitSolver:
             field = field @ jnp.asarray(self.bases[k], dtype=x.dtype)  # Q_k^T along axis k
         return field
 
-    def from_modal(self, c: jax.Array) -> jax.Array:
-        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`; same leading axes."""
+    def from_modal(self, c: jax.Array, rows=None) -> jax.Array:
+        """``x = Q c``, the inverse (and transpose) of :meth:`to_modal`; same leading axes.
+
+        ``rows``: optionally one index array (or None: every node) per field axis; ``x`` is
+        then formed only at those nodes, ``x[..., ix_(*rows)]``, at the cost of the rows kept.
+        """
         n_axes = len(self.bases)
         field = c
         for swapped, k in reversed(self._plan):
-            field = field @ jnp.asarray(self.bases[k].T, dtype=c.dtype)  # Q_k along axis k
+            basis = self.bases[k] if rows is None or rows[k] is None else self.bases[k][rows[k]]
+            field = field @ jnp.asarray(basis.T, dtype=c.dtype)  # Q_k along axis k
             if swapped is not None:
                 field = jnp.swapaxes(field, swapped - n_axes, -1)
         return field

@@ -6,6 +6,7 @@ solve) the rollout carries ``c = Q^T X`` and draws the noise as modal coefficien
 chain is the physical chain driven by the rotated increments ``Q dW``.
 """
 
+import functools
 import math
 
 import jax
@@ -14,11 +15,13 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
-from stso_jax import problems
+from stso_jax import operators, problems
+from stso_jax.cost import cost_support
 from stso_jax.noise import cylindrical_increment
+from stso_jax.policies.modal import coefficient_reader
 from stso_jax.problems.heat2d import Heat2DConfig
-from stso_jax.rollouts import state_coordinates
-from stso_jax.solvers import SpectralImplicitSolver
+from stso_jax.rollouts import _combine, state_coordinates
+from stso_jax.solvers import SeparableImplicitSolver, SpectralImplicitSolver
 
 
 def non_square_heat_problem(boundary_values=0.0):
@@ -206,4 +209,174 @@ def test_spectral_modal_rollout_and_its_gradient_are_the_physical_chains():
 
         got, want = jax.grad(modal)(design), jax.grad(physical)(design)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+
+
+def modal_policy_problem(regions=((((0.2, 0.5), (0.1, 0.4)), 1.0),)):
+    """The non-square problem with a ModalMLP policy (3 x 2 modes): the policy reads its
+    coefficients off the modal carry and the cost sees X only on its support's rows."""
+    base = non_square_heat_problem()
+    grid = base.grid
+    policy = stso.ModalMLP(
+        3,
+        shape=grid.shape,
+        boundaries=tuple(grid.boundaries),
+        modes=(3, 2),
+        hidden=(6,),
+        use_time=True,
+    )
+    cost = stso.region_tracking_cost(grid, list(regions), kappa=10.0, terminal_kappa=2.0)
+    return stso.Problem(base.spde, base.actuation, policy, cost, horizon=0.1, rho=4.0)
+
+
+def test_modal_policy_reads_its_coefficients_off_the_carry():
+    with jax.enable_x64(True):
+        problem = modal_policy_problem()
+        coords = state_coordinates(problem)
+        solver, policy = coords.solver, problem.policy
+        c = jnp.asarray(np.random.default_rng(2).normal(size=solver.modal_shape))
+        np.testing.assert_allclose(
+            coords.reader(c), policy.coefficients(solver.from_modal(c)), atol=1e-14
+        )
+        # the cost sees rows 1..4 of 9 and 0..3 of 7 (the box (0.2, 0.5) x (0.1, 0.4)), all
+        # of that block: no points to pick
+        support = coords.support
+        assert [list(r) for r in support.rows] == [[1, 2, 3, 4], [0, 1, 2, 3]]
+        assert support.points is None
+        x = solver.from_modal(c)
+        block = solver.from_modal(c, support.rows)
+        np.testing.assert_allclose(block, x[(slice(None), *np.ix_(*support.rows))], atol=1e-14)
+        full, part = problem.cost, coords.cost
+        np.testing.assert_allclose(part.running(0.0, block), full.running(0.0, x), rtol=1e-13)
+        np.testing.assert_allclose(part.terminal(block), full.terminal(x), rtol=1e-13)
+
+
+def test_coefficient_reader_declines_a_basis_that_mixes_the_policys_modes():
+    # a periodic axis: cosine and sine of one frequency share an eigenvalue, and eigh returns
+    # some rotation of the pair; the rollout then forms X and projects it
+    grid = stso.Grid2D(8, 6, 1.0, 0.7, ("periodic", "dirichlet"))
+    matrices = [operators.second_difference_matrix(grid, k) for k in (0, 1)]
+    solver = SeparableImplicitSolver(matrices, 0.01)
+    policy = stso.ModalMLP(2, shape=(8, 6), boundaries=("periodic", "dirichlet"), modes=(3, 2))
+    assert coefficient_reader(policy, solver.bases, solver.axis_order) is None
+    dirichlet = stso.ModalMLP(2, shape=(8, 6), boundaries=("dirichlet", "dirichlet"), modes=(3, 2))
+    square = stso.Grid2D(8, 6, 1.0, 0.7, "dirichlet")
+    solver = SeparableImplicitSolver(
+        [operators.second_difference_matrix(square, k) for k in (0, 1)], 0.01
+    )
+    assert coefficient_reader(dirichlet, solver.bases, solver.axis_order) is not None
+    wrong_shape = stso.ModalMLP(2, shape=(6, 8), boundaries=("dirichlet",) * 2, modes=(3, 2))
+    assert coefficient_reader(wrong_shape, solver.bases, solver.axis_order) is None
+
+
+def test_cost_support():
+    grid = stso.Grid2D(9, 7, 1.0, 0.8, "dirichlet")
+    shape = (1, 9, 7)
+    band = stso.region_tracking_cost(grid, [(((0.0, 1.0), (0.1, 0.4)), 1.0)], kappa=1.0)
+    support = cost_support(band, shape)
+    assert support.rows[0] is None  # every x row, four y rows, every node of that block
+    assert list(support.rows[1]) == [0, 1, 2, 3] and support.points is None
+    everywhere = stso.TrackingCost(grid, 0.0, 1.0)
+    assert cost_support(everywhere, shape) is None
+
+    class Shifted(stso.TrackingCost):  # a subclass may see the state elsewhere
+        pass
+
+    assert cost_support(Shifted(grid, 0.0, band.weight), shape) is None
+
+    # two boxes on opposite corners, the terminal weight on a third node: the block of their
+    # rows holds nodes no weight sees, so the cost takes the weighted ones
+    rng = np.random.default_rng(3)
+    weight = np.zeros(shape)
+    weight[0, 1:3, 1:3] = rng.uniform(1, 2, (2, 2))
+    weight[0, 6:8, 4:6] = rng.uniform(1, 2, (2, 2))
+    terminal = np.zeros(shape)
+    terminal[0, 4, 0] = 3.0
+    target = rng.normal(size=shape)
+    cost = stso.TrackingCost(grid, target, weight, terminal_weight=terminal)
+    support = cost_support(cost, shape)
+    assert [list(r) for r in support.rows] == [[1, 2, 4, 6, 7], [0, 1, 2, 4, 5]]
+    assert len(support.points) == 9  # of the 25 nodes of the 5 x 5 block
+    with jax.enable_x64(True):
+        x = jnp.asarray(rng.normal(size=shape))
+        seen = x[(slice(None), *np.ix_(*support.rows))].reshape(-1)[support.points]
+        np.testing.assert_allclose(
+            support.cost.running(0.0, seen), cost.running(0.0, x), rtol=1e-13
+        )
+        np.testing.assert_allclose(support.cost.terminal(seen), cost.terminal(x), rtol=1e-13)
+
+
+def test_modal_force_vjp_is_autodiffs_under_every_batching():
+    # rollouts vmapped (the footprints' cotangent summed over them in the batching rule),
+    # rollouts in nested vmaps, designs vmapped as well, and one control for a batch of
+    # cotangents: each against autodiff of the plain contraction
+    def plain(prepared, u):
+        return jnp.tensordot(u, prepared, axes=1)
+
+    rng = np.random.default_rng(4)
+    with jax.enable_x64(True):
+        prepared = jnp.asarray(rng.normal(size=(3, 5, 4)))
+        u = jnp.asarray(rng.normal(size=(6, 3)))
+        w = jnp.asarray(rng.normal(size=(6, 5, 4)))
+
+        def rollouts(force, prepared, u):
+            return jnp.sum(jnp.sin(jax.vmap(lambda v: force(prepared, v))(u)) * w)
+
+        def nested(force, prepared, u):
+            out = jax.vmap(jax.vmap(lambda v: force(prepared, v)))(u.reshape(3, 2, 3))
+            return jnp.sum(jnp.sin(out.reshape(6, 5, 4)) * w)
+
+        def one_control(force, prepared, u):
+            return jnp.sum(jnp.sin(jax.vmap(lambda s: force(prepared, u[0]) * s)(w)))
+
+        grads = functools.partial(jax.grad, argnums=(1, 2))
+        for loss in (rollouts, nested, one_control):
+            got, want = grads(loss)(_combine, prepared, u), grads(loss)(plain, prepared, u)
+            for a, b in zip(got, want):
+                np.testing.assert_allclose(a, b, rtol=1e-12)
+        designs = jnp.stack([prepared, 2.0 * prepared])
+        per_design = jax.vmap(grads(rollouts), in_axes=(None, 0, None))
+        for a, b in zip(per_design(_combine, designs, u), per_design(plain, designs, u)):
+            np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("score_function", [False, True])
+@pytest.mark.parametrize("remat", [False, True])
+def test_modal_policy_rollout_and_gradient_are_the_physical_chains(remat, score_function):
+    # two boxes, so the support's rows are not one contiguous range on either axis
+    regions = ((((0.1, 0.2), (0.1, 0.2)), 1.0), (((0.6, 0.8), (0.5, 0.6)), 0.5))
+    with jax.enable_x64(True):
+        problem = modal_policy_problem(regions)
+        coords = state_coordinates(problem)
+        assert coords.reader is not None and coords.support.points is not None
+        design = problem.init_design(jax.random.key(1))
+        design["policy"] = jax.tree.map(lambda a: a + 0.5, design["policy"])  # u of order 1
+        key = jax.random.key(5)
+        options = stso.RolloutOptions(remat=remat, score_function=score_function)
+        traj = stso.rollout(problem, design, key, options=options)
+        states, j, noise, energy, surrogate = physical_chain(
+            problem, design, key, score_function=score_function
+        )
+        j = j + problem.cost.terminal(states[-1])
+        np.testing.assert_allclose(traj.state_cost, j, rtol=1e-11)
+        np.testing.assert_allclose(traj.noise_term, noise, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(traj.energy_term, energy, rtol=1e-11, atol=1e-15)
+
+        def modal(d):
+            t = stso.rollout(problem, d, key, options=options)
+            if score_function:
+                return t.surrogate
+            return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
+
+        def physical(d):
+            states, j, noise, energy, surrogate = physical_chain(
+                problem, d, key, score_function=score_function
+            )
+            j = j + problem.cost.terminal(states[-1])
+            return surrogate if score_function else j + 0.5 * energy + 0.3 * noise
+
+        got, want = jax.grad(modal)(design), jax.grad(physical)(design)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            assert np.all(np.isfinite(a)) and np.abs(b).max() > 0
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -66,13 +66,63 @@ class ModalMLP(nn.Module):
                 raise ValueError(f"modes must be integers in [1, {n}] per axis, got {self.modes}")
         super().__post_init__()
 
-    @nn.compact
     def __call__(self, x: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        return self.head(self.coefficients(x), t)
+
+    def coefficients(self, x: jax.Array) -> jax.Array:
+        """The scaled coefficients ``(n_channels, *modes)`` the dense head reads, of a state
+        ``(n_channels, *shape)``."""
         ndim = len(self.shape)
         z = x
         for k, (n, boundary, m) in enumerate(zip(self.shape, self.boundaries, self.modes)):
             basis = jnp.asarray(lowest_modes(n, boundary, m), x.dtype)
             axis = x.ndim - ndim + k
             z = jnp.moveaxis(jnp.tensordot(z, basis, axes=([axis], [0])), -1, axis)
-        z = z / math.sqrt(math.prod(self.shape))
+        return z / math.sqrt(math.prod(self.shape))
+
+    @nn.compact
+    def head(self, z: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        """The dense head on coefficients ``z`` as :meth:`coefficients` gives them."""
         return dense_head(z, t, self.hidden, self.n_outputs, self.zero_init_output, self.use_time)
+
+
+def coefficient_reader(policy: ModalMLP, bases, axis_order) -> Callable | None:
+    """``c -> policy.coefficients(Q c)`` as a gather, for modal coordinates ``c = Q^T x`` in
+    the orthonormal per-axis bases ``bases`` (``bases[k]``: ``(n_k, n_k)``, columns the modes
+    of field axis ``k``) whose axes are in the order ``axis_order`` (``axis_order[p]``: the
+    field axis at position ``p`` of ``c``), as
+    :class:`~stso_jax.solvers.SeparableImplicitSolver` has them.
+
+    Each of the policy's modes along an axis is one of the basis's up to sign (the
+    eigenvectors of a second difference with distinct eigenvalues); the reader then picks and
+    signs those coefficients, in place of forming ``x = Q c`` and projecting it. Returns None
+    where a policy mode is not one basis vector (e.g. a periodic axis, whose cosine and sine
+    of one frequency share an eigenvalue), or the shapes differ.
+    """
+    if tuple(b.shape[0] for b in bases) != tuple(policy.shape):
+        return None
+    picks, signs = [], []
+    for n, boundary, m, basis in zip(policy.shape, policy.boundaries, policy.modes, bases):
+        overlap = lowest_modes(n, boundary, m).T @ np.asarray(basis, np.float64)  # (m, n)
+        index = np.argmax(np.abs(overlap), axis=1)
+        sign = np.sign(overlap[np.arange(m), index])
+        selection = np.zeros_like(overlap)
+        selection[np.arange(m), index] = sign
+        if np.abs(overlap - selection).max() > 1e-6 or len(set(index)) < m:
+            return None
+        picks.append(index)
+        signs.append(sign)
+    order = tuple(axis_order)
+    to_field = tuple(np.argsort(order))
+    sign = signs[order[0]]
+    for p in order[1:]:
+        sign = np.multiply.outer(sign, signs[p])
+    sign = np.transpose(sign, to_field) / math.sqrt(math.prod(policy.shape))
+    index = np.ix_(*(picks[p] for p in order))
+
+    def read(c: jax.Array) -> jax.Array:
+        picked = c[(slice(None), *index)]  # (n_channels, *modes in axis_order)
+        picked = jnp.transpose(picked, (0, *(1 + a for a in to_field)))
+        return picked * jnp.asarray(sign, c.dtype)
+
+    return read
