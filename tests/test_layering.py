@@ -2,6 +2,7 @@
 inside a function says why it is there."""
 
 import ast
+import gc
 import subprocess
 import sys
 from pathlib import Path
@@ -23,13 +24,28 @@ def test_plotting_imports_no_training_problems_or_config_module():
     assert done.returncode == 0, done.stderr
 
 
+def _parsed_package() -> list[tuple[Path, list[str], ast.Module]]:
+    """Every module of the package: path, lines and syntax tree, parsed with the garbage
+    collector held off: on CPython 3.11 a collection during ``ast.parse`` that runs Python
+    finalizers (an earlier test's unretrieved asyncio task logging its exception) raises
+    "SystemError: AST constructor recursion depth mismatch"."""
+    modules = []
+    gc.disable()
+    try:
+        for path in sorted(PACKAGE.rglob("*.py")):
+            lines = path.read_text().splitlines()
+            modules.append((path, lines, ast.parse("\n".join(lines))))
+    finally:
+        gc.enable()
+    return modules
+
+
 def test_every_import_inside_a_function_says_why():
     """An import of the package (or of JAX) in a function body needs a comment on its line or
     the line above (what it avoids at import time)."""
     silent = []
-    for path in sorted(PACKAGE.rglob("*.py")):
-        lines = path.read_text().splitlines()
-        for node in ast.walk(ast.parse("\n".join(lines))):
+    for path, lines, tree in _parsed_package():
+        for node in ast.walk(tree):
             if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 continue
             for inner in ast.walk(node):
