@@ -130,7 +130,9 @@ class Problem:
         ]:
             raise ValueError("design['policy'] does not match the policy network's parameters")
 
-    def controls(self, policy_params, x: jax.Array, t: jax.Array) -> jax.Array:
-        """``u = gain * policy(x, t / T)``, shape ``(N,)``."""
-        out = self.policy.apply(policy_params, x, t / self.horizon)
+    def controls(self, policy_params, x: jax.Array, t: jax.Array, method=None) -> jax.Array:
+        """``u = gain * policy(x, t / T)``, shape ``(N,)``; ``method``: the policy's method to
+        apply in place of ``__call__`` (e.g. a :class:`~stso_jax.ModalMLP`'s ``"head"`` on
+        coefficients the rollout read off its modal state)."""
+        out = self.policy.apply(policy_params, x, t / self.horizon, method=method)
         return self.actuation.gain * out

@@ -180,9 +180,7 @@ class _ModalCoordinates(_StateCoordinates):
     def controls(self, policy_params, seen, t):
         if self.reader is None:
             return super().controls(policy_params, seen, t)
-        problem = self.problem
-        out = problem.policy.apply(policy_params, seen, t / problem.horizon, method="head")
-        return problem.actuation.gain * out
+        return self.problem.controls(policy_params, seen, t, method="head")
 
     def prepare(self, params):
         return self.solver.to_modal(self.actuation.prepare(params))  # (N, *modal field)
