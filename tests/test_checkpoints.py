@@ -1,5 +1,8 @@
 """Checkpoints: what is kept (latest few + best) and an exact round trip of the train state."""
 
+import gc
+import logging
+
 import jax
 import numpy as np
 import pytest
@@ -72,12 +75,24 @@ def test_round_trip_is_exact(tmp_path):
         np.testing.assert_array_equal(restored_history[column], values)
 
 
-def test_a_checkpoint_of_another_structure_is_refused_not_set_aside(tmp_path):
+def test_a_checkpoint_of_another_structure_is_refused_not_set_aside(tmp_path, caplog):
     problem = small_heat_problem()
     with Checkpoints(tmp_path / "ckpt") as ckpt:
         ckpt.save(1, _state(problem), {"loss": [1.0]}, 1.0)
-    other = small_heat_problem(n_actuators=3)
-    with Checkpoints(tmp_path / "ckpt") as ckpt:
-        with pytest.raises(ValueError, match="does not match this run's state"):
-            ckpt.restore(_state(other))
+    shapes = "design/actuators/position is \\(2, 1\\) there, \\(3, 1\\) here"
+    layers = "it has design/policy/params/Dense_2/bias, .* which this run does not"
+    for other, detail in (
+        (small_heat_problem(n_actuators=3), shapes),
+        (small_heat_problem(hidden=(8,)), layers),
+    ):
+        with Checkpoints(tmp_path / "ckpt") as ckpt:
+            with pytest.raises(ValueError, match=f"does not match this run's state.*{detail}"):
+                ckpt.restore(_state(other))
+            with pytest.raises(ValueError, match=f"does not match this run's state.*{detail}"):
+                ckpt.restore(_state(other), step=1)
     assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["1"]
+    # refused from the stored metadata, before orbax reads any array: a read that fails
+    # leaves the others' asyncio tasks with errors nobody retrieves, logged when collected
+    with caplog.at_level(logging.ERROR, logger="asyncio"):
+        gc.collect()
+    assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]

@@ -69,7 +69,12 @@ class Checkpoints:
         while True:
             try:
                 self._manager = ocp.CheckpointManager(
-                    self.directory, options=options, item_names=("state", "history")
+                    self.directory,
+                    options=options,
+                    item_handlers={
+                        "state": ocp.StandardCheckpointHandler(),
+                        "history": ocp.JsonCheckpointHandler(),
+                    },
                 )
                 break
             except Exception as error:  # orbax reads every checkpoint's metadata here
@@ -124,6 +129,8 @@ class Checkpoints:
         for candidate in reversed(steps):
             try:
                 return self._restore(target, candidate)
+            except _Mismatch:
+                raise
             except Exception as error:
                 if self._readable(candidate):  # intact files, another structure: not damage
                     raise ValueError(
@@ -170,8 +177,32 @@ class Checkpoints:
             stacklevel=3,
         )
 
+    def _check_layout(self, abstract, step: int) -> None:
+        """Raise :class:`_Mismatch`, naming the entries, where checkpoint ``step`` holds
+        another tree or other shapes than ``abstract``. Read from the stored metadata, before
+        any array: a restore that fails on one array leaves orbax's reads of the others
+        running, their errors never retrieved."""
+        stored = _layout(self._manager.item_metadata(step)["state"].tree)
+        wanted = _layout(abstract)
+        problems = []
+        if missing := sorted(wanted.keys() - stored.keys()):
+            problems.append(f"it lacks {_some(missing)}")
+        if extra := sorted(stored.keys() - wanted.keys()):
+            problems.append(f"it has {_some(extra)}, which this run does not")
+        problems += [
+            f"{path} is {stored[path]} there, {shape} here"
+            for path, shape in wanted.items()
+            if path in stored and None not in (shape, stored[path]) and stored[path] != shape
+        ]
+        if problems:
+            raise _Mismatch(
+                f"checkpoint {step} in {self.directory} does not match this run's state "
+                f"(written by another version or problem?): {'; '.join(problems[:3])}"
+            )
+
     def _restore(self, target, step: int):
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        self._check_layout(abstract, step)
         restored = self._manager.restore(
             step,
             args=ocp.args.Composite(
@@ -206,6 +237,26 @@ class Checkpoints:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class _Mismatch(ValueError):
+    """A readable checkpoint of another state than the run's."""
+
+
+def _layout(tree) -> dict[str, tuple[int, ...] | None]:
+    """``{path: shape}`` of the leaves of a state or of its stored metadata (whose
+    dataclasses and tuples are dicts and lists), the paths written alike for both; None for
+    a leaf without a shape."""
+    layout = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        names = [str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path]
+        shape = getattr(leaf, "shape", None)
+        layout["/".join(names)] = None if shape is None else tuple(shape)
+    return layout
+
+
+def _some(paths: list[str]) -> str:
+    return ", ".join(paths[:3]) + (f" and {len(paths) - 3} more" if len(paths) > 3 else "")
 
 
 def _step_dirs(directory: pathlib.Path) -> list[int]:
