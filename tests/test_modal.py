@@ -114,6 +114,31 @@ def physical_chain(problem, design, key, *, controlled=True, score_function=Fals
     return jnp.stack(states), j, noise, energy, surrogate
 
 
+def assert_gradient_is_the_physical_chains(problem, design, key, options, *, nonzero=False):
+    """``jax.grad`` of ``J + P / 2 + 0.3 N`` (of the surrogate, with ``score_function``) of
+    the modal rollout equals the physical chain's to round-off, through policy and positions
+    (each leaf's gradient nonzero too, with ``nonzero``)."""
+    score_function = options.score_function
+
+    def modal(d):
+        t = stso.rollout(problem, d, key, options=options)
+        if score_function:
+            return t.surrogate
+        return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
+
+    def physical(d):
+        states, j, noise, energy, surrogate = physical_chain(
+            problem, d, key, score_function=score_function
+        )
+        j = j + problem.cost.terminal(states[-1])
+        return surrogate if score_function else j + 0.5 * energy + 0.3 * noise
+
+    got, want = jax.grad(modal)(design), jax.grad(physical)(design)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        assert np.all(np.isfinite(a)) and (not nonzero or np.abs(b).max() > 0)
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("controlled", [True, False])
 def test_modal_rollout_is_the_physical_chain_driven_by_the_rotated_noise(controlled):
@@ -147,27 +172,8 @@ def test_modal_rollout_gradient_is_the_physical_chains(remat, score_function):
         design = problem.init_design(jax.random.key(1))
         key = jax.random.key(5)
 
-        def modal(d):
-            t = stso.rollout(
-                problem,
-                d,
-                key,
-                options=stso.RolloutOptions(remat=remat, score_function=score_function),
-            )
-            if score_function:
-                return t.surrogate
-            return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
-
-        def physical(d):
-            _, j, noise, energy, surrogate = physical_chain(
-                problem, d, key, score_function=score_function
-            )
-            return surrogate if score_function else j + 0.5 * energy + 0.3 * noise
-
-        got, want = jax.grad(modal)(design), jax.grad(physical)(design)
-        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
-            assert np.all(np.isfinite(a))
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+        options = stso.RolloutOptions(remat=remat, score_function=score_function)
+        assert_gradient_is_the_physical_chains(problem, design, key, options)
 
 
 def periodic_heat_problem():
@@ -362,21 +368,4 @@ def test_modal_policy_rollout_and_gradient_are_the_physical_chains(remat, score_
         np.testing.assert_allclose(traj.state_cost, j, rtol=1e-11)
         np.testing.assert_allclose(traj.noise_term, noise, rtol=1e-10, atol=1e-13)
         np.testing.assert_allclose(traj.energy_term, energy, rtol=1e-11, atol=1e-15)
-
-        def modal(d):
-            t = stso.rollout(problem, d, key, options=options)
-            if score_function:
-                return t.surrogate
-            return t.state_cost + 0.5 * t.energy_term + 0.3 * t.noise_term
-
-        def physical(d):
-            states, j, noise, energy, surrogate = physical_chain(
-                problem, d, key, score_function=score_function
-            )
-            j = j + problem.cost.terminal(states[-1])
-            return surrogate if score_function else j + 0.5 * energy + 0.3 * noise
-
-        got, want = jax.grad(modal)(design), jax.grad(physical)(design)
-        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
-            assert np.all(np.isfinite(a)) and np.abs(b).max() > 0
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+        assert_gradient_is_the_physical_chains(problem, design, key, options, nonzero=True)
