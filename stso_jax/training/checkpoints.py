@@ -13,7 +13,9 @@ Retention: the ``keep`` most recent steps and the one with the lowest ``score`` 
 caller passes with each save, +inf for a checkpoint that must never count as the best). Saves
 are synchronous and run in a :func:`~stso_jax.training.signals.critical` section, so a
 checkpoint is complete when ``save`` returns, whatever signal arrives meanwhile. Restoring the
-latest checkpoint falls back to the newest intact one, with a warning, when it is damaged.
+latest checkpoint falls back to the newest intact one, with a warning, when it is damaged;
+an intact checkpoint of another state (other entries or shapes, read from its metadata before
+any array) is refused with a message naming them.
 """
 
 from __future__ import annotations
@@ -133,10 +135,7 @@ class Checkpoints:
                 raise
             except Exception as error:
                 if self._readable(candidate):  # intact files, another structure: not damage
-                    raise ValueError(
-                        f"checkpoint {candidate} in {self.directory} does not match this run's "
-                        f"state (written by another version or problem?): {error}"
-                    ) from None
+                    raise self._mismatch(candidate, str(error)) from None
                 self._set_aside(candidate, error)  # damaged files: try the next older one
                 self._manager.reload()
         raise ValueError(f"no checkpoint in {self.directory} can be read")
@@ -195,10 +194,13 @@ class Checkpoints:
             if path in stored and None not in (shape, stored[path]) and stored[path] != shape
         ]
         if problems:
-            raise _Mismatch(
-                f"checkpoint {step} in {self.directory} does not match this run's state "
-                f"(written by another version or problem?): {'; '.join(problems[:3])}"
-            )
+            raise self._mismatch(step, "; ".join(problems[:3]))
+
+    def _mismatch(self, step: int, detail: str) -> _Mismatch:
+        return _Mismatch(
+            f"checkpoint {step} in {self.directory} does not match this run's state "
+            f"(written by another version or problem?): {detail}"
+        )
 
     def _restore(self, target, step: int):
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
