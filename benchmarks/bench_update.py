@@ -8,6 +8,7 @@ Compile time is measured separately (``lower().compile()``); then one warm-up up
 ``--repeats`` timed updates (each to ``block_until_ready``). FLOPs per update are counted by
 XLA's cost analysis on fully unrolled one- and two-step programs (a ``scan`` body is counted
 once, so ``flops = F(1) + (K - 1) (F(2) - F(1))`` for K steps; the update is affine in K).
+``temp_mb`` is XLA's count of the compiled update's temporaries per device (docs/scaling.md).
 The last line printed is one JSON object.
 """
 
@@ -148,6 +149,7 @@ def main(argv=None):
         "min_ms": 1e3 * min(times),
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "temp_mb": temp_mb(compiled),
         "flops": flops,
         "repeats": args.repeats,
         "rollouts": work.n_rollouts,
@@ -167,6 +169,14 @@ def main(argv=None):
 
         result["baseline_median_ms"] = time_plain_update(work.config, work.n_rollouts, args.repeats)
     print(json.dumps(result))
+
+
+def temp_mb(compiled) -> float | None:
+    """XLA's memory analysis of the compiled update: its temporaries on one device in MB (10^6
+    bytes), i.e. what the backward pass keeps of that device's rollouts (the rematerialised
+    steps' residuals) plus scratch. None where the backend gives no analysis."""
+    analysis = compiled.memory_analysis()
+    return None if analysis is None else analysis.temp_size_in_bytes / 1e6
 
 
 def cpu_model() -> str | None:

@@ -19,8 +19,9 @@ Parameter choices:
   amplified until the controller catches it, and at the carrying capacity outside it is damped
   at rate ``r``.
 * ``kappa = 10``, ``gain = 1``: the uncontrolled ``J`` is about 200, the trained removal
-  ``|u| ~ 0.5``. Before the reaction was continued below 0 the logistic term made the
-  corridor, pushed below 0 by the control, blow up in finite time.
+  ``|u| ~ 0.5``. The control pushes the corridor below 0, where the SPDE continues the
+  reaction by its linearisation (:mod:`stso_jax.spde.fisher_kpp`); the logistic term itself
+  would blow up there in finite time.
 * initial box ``[0.3, 0.7] L``: the actuators start within a footprint's reach of the
   corridor (on the whole ring a seed may have none there, and no gradient brings one).
 * training: 300 updates of 64 rollouts, position learning rate 0.05 (a sixth of a cell per

@@ -40,14 +40,14 @@ Parameter choices the paper leaves open:
   coordinates ended a node inward on every seed, 2.3 % above the LQ-optimal placement.
 * ``policy="cnn"``: features ``(2, 4)`` and strides ``(2, 1)`` (the paper gives neither),
   evaluated as shifted-slice sums (``CNN(stencil=True)``, which runs rollouts-minor under
-  ``vmap``): on this CPU the convolutions were most of an update's time. The first
-  convolution samples the 25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the
-  second pools to 4 x 4 x 4 features): a spacing of about the actuators' footprint width
+  ``vmap``, faster here than XLA:CPU's convolutions). The first convolution samples the
+  25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
+  4 x 4 x 4 features): a spacing of about the actuators' footprint width
   (0.08 a, 2 nodes) and under half a region's side (0.2 a, 5 nodes). It makes an update
   1.6-2.3x faster than strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
-* trained with the ``direct`` estimator (the library default): with the CNN it reached the
-  same held-out ratio as ``pathwise`` on seed 0 (0.076 and 0.075), and it is the update
-  ``benchmarks/bench_update.py --workload heat2d`` times.
+* trained with the ``direct`` estimator (the library default), the update
+  ``benchmarks/bench_update.py --workload heat2d`` times: with the CNN it reached about the
+  held-out ratio of ``pathwise`` on seed 0 (0.079 against 0.075).
 * ``policy="affine"`` is ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
   about three quarters of the strided CNN's cost. Trained with ``--estimator direct`` and
