@@ -29,6 +29,9 @@ def atomic_path(path):
         descriptor, temporary = tempfile.mkstemp(
             prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent
         )
+        # mkstemp makes the file private (0600); a run's files get the permissions any other
+        # new file of this process gets, so that collaborators can read them
+        os.fchmod(descriptor, 0o666 & ~_umask())
         os.close(descriptor)
     except OSError as error:
         raise io_error(error, path) from None
@@ -44,6 +47,12 @@ def atomic_path(path):
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)  # reading the umask means setting it: set it straight back
+    os.umask(mask)
+    return mask
 
 
 def write_bytes(path, data: bytes) -> None:

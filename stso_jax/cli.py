@@ -19,8 +19,8 @@ as JSON, else taken as a string).
 Exit status: 0 done; 1 a numerical failure (training stopped on non-finite updates, or a
 non-finite evaluation); 2 bad input (one line names the field or file and what is allowed);
 74 an I/O failure (disk full, permission denied); 130 interrupted by SIGINT, SIGTERM or SIGHUP
-(a checkpoint is saved: continue with ``stso train --resume DIR``; none while the run still
-screens its starts: train it again with ``--force``).
+(a checkpoint is saved; continue with ``stso train --resume DIR``, which runs a run stopped
+before its first checkpoint from the start).
 
 ``--help``, ``list`` and ``show`` do not start JAX.
 """
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Stochastic spatio-temporal optimisation: co-design a feedback policy and "
         "its actuators for a stochastic PDE.",
         epilog="Exit status: 0 done, 1 numerical failure, 2 bad input, 74 I/O failure, 130 "
-        "interrupted (a checkpoint is saved).",
+        "interrupted (continue with: stso train --resume DIR).",
     )
     commands = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=_Parser
@@ -265,10 +265,7 @@ def cmd_train(args) -> int:
         **options,
     )
     if result.status == "interrupted":
-        if result.state is None:  # stopped while screening starts: nothing to resume
-            print(f"stso train: {result.message}")
-        else:
-            print(f"stso train: {result.message}; continue with: stso train --resume {out}")
+        print(f"stso train: {result.message}; continue with: stso train --resume {out}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":
         print(f"stso train: error: {result.message}", file=sys.stderr)
@@ -282,7 +279,9 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     rollouts = None
     if args.rollouts is not None:
-        rollouts = _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1])
+        rollouts = _inputs(
+            lambda: _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1])
+        )
     seed = _inputs(
         lambda: _checks.bounded_int("seed", parse_assignment(f"s={args.seed}")[1], 0, 2**32 - 1)
     )

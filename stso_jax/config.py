@@ -14,6 +14,7 @@ config, and answer ``--help``, ``stso list`` and ``stso show``, without starting
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import re
@@ -237,7 +238,8 @@ def coerce_field(name: str, hint, value):
     Lists become tuples, an integer becomes a float where a float is expected, a dict becomes
     a nested config dataclass; a value of the wrong kind raises ``ValueError`` naming the
     field. Annotations other than ``bool``, ``int``, ``float``, ``str``, ``None``, unions,
-    ``tuple[...]``, ``dict[...]`` and dataclasses pass the value through unchecked.
+    ``Literal[...]``, ``tuple[...]``, ``dict[...]`` and dataclasses pass the value through
+    unchecked.
     """
     if hint is Any:
         return _tuples(value)
@@ -274,6 +276,13 @@ def coerce_field(name: str, hint, value):
         if value is not None:
             raise ValueError(f"{name} must be null, got {value!r}")
         return None
+    if origin is typing.Literal:
+        allowed = typing.get_args(hint)
+        if not any(value == a and type(value) is type(a) for a in allowed):
+            raise ValueError(
+                f"{name} must be one of {', '.join(json.dumps(a) for a in allowed)}, got {value!r}"
+            )
+        return value
     if hint is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be true or false, got {value!r}")
@@ -366,6 +375,13 @@ def resolve_path(config_type: type, name: str) -> str | None:
     return matches[0] if len(matches) == 1 else None
 
 
+def did_you_mean(name: str, paths: list[str]) -> str:
+    """`` (did you mean 'kappa'?)`` for the field path, or last part of one, closest to the
+    misspelt ``name``; empty if none is close."""
+    close = difflib.get_close_matches(name, [*paths, *(p.rsplit(".", 1)[-1] for p in paths)], 1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def with_overrides(config, overrides: dict[str, Any]):
     """``config`` with fields set by dotted path (as :func:`resolve_path` reads them).
 
@@ -376,9 +392,10 @@ def with_overrides(config, overrides: dict[str, Any]):
     for name, value in overrides.items():
         path = resolve_path(type(config), name)
         if path is None:
+            paths = field_paths(type(config))
             raise ValueError(
-                f"unknown field {name!r}; {type(config).__name__} fields: "
-                f"{', '.join(field_paths(type(config)))}"
+                f"unknown field {name!r}{did_you_mean(name, paths)}; "
+                f"{type(config).__name__} fields: {', '.join(paths)}"
             )
         *parents, leaf = path.split(".")
         target = values
@@ -472,6 +489,8 @@ def describe_type(hint) -> str:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         return " | ".join(describe_type(a) for a in typing.get_args(hint))
+    if origin is typing.Literal:
+        return " | ".join(json.dumps(a) for a in typing.get_args(hint))
     if origin is not None:
         args = ", ".join(
             "..." if a is Ellipsis else describe_type(a) for a in typing.get_args(hint)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from stso_jax import _checks
 from stso_jax.actuation import AbstractActuation
-from stso_jax.cost import AbstractCost
+from stso_jax.cost import AbstractCost, TrackingCost
 from stso_jax.spde.base import AbstractSPDE
 
 Design = typing.NewType("Design", dict)
@@ -66,6 +66,7 @@ class Problem:
                 f"actuation force shape {actuation.force_shape} must equal the SPDE's noise "
                 f"shape {spde.noise_shape} (channels where control and noise enter x grid)"
             )
+        _check_cost_channels(cost, spde.state_shape)
         self.horizon = float(_checks.positive("horizon", horizon))
         self.rho = float(_checks.positive("rho", rho))
         n_steps = round(self.horizon / spde.dt)
@@ -136,3 +137,24 @@ class Problem:
         coefficients the rollout read off its modal state)."""
         out = self.policy.apply(policy_params, x, t / self.horizon, method=method)
         return self.actuation.gain * out
+
+
+def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> None:
+    """``ValueError`` if a :class:`TrackingCost` of a state with several channels weights them
+    through one channel's weights, broadcast: each channel would be tracked alike (e.g. a
+    beam's velocity to the displacement's target), which is never what a single-channel
+    ``region_tracking_cost`` meant."""
+    channels = state_shape[0]
+    if not isinstance(cost, TrackingCost) or channels == 1:
+        return
+    for label, weight in (("weight", cost.weight), ("terminal_weight", cost.terminal_weight)):
+        if weight is None:
+            continue
+        shape = weight.shape
+        if len(shape) < len(state_shape) or shape[0] == 1:
+            raise ValueError(
+                f"cost {label} has shape {shape}: one channel's weights, which would track all "
+                f"{channels} channels of the state {tuple(state_shape)} alike; give it "
+                f"{channels} channels (region_tracking_cost(..., n_channels={channels}, "
+                "channel=the one to track))"
+            )

@@ -177,3 +177,35 @@ def test_every_registered_factory_has_a_config_with_defaults():
     for name in registry.names():
         entry = registry.get(name)
         assert entry.description and entry.default_config() is not None
+
+
+def test_a_misspelt_field_is_answered_with_the_closest_one():
+    with pytest.raises(ValueError, match=r"unknown field 'kapa' \(did you mean 'kappa'\?\)"):
+        RunConfig.default("heat1d").with_overrides({"kapa": 5.0})
+    with pytest.raises(ValueError, match=r"did you mean 'policy_lr'\?"):
+        RunConfig.default("heat1d").with_overrides({"policy_lrr": 5.0})
+
+
+def test_literal_fields_take_only_their_values():
+    import dataclasses
+    from typing import Literal
+
+    from stso_jax.config import coerce_field, describe_type
+
+    hint = Literal["a", "b"]
+    assert coerce_field("mode", hint, "b") == "b"
+    with pytest.raises(ValueError, match=r'mode must be one of "a", "b", got \'c\''):
+        coerce_field("mode", hint, "c")
+    with pytest.raises(ValueError, match="mode must be one of 1, 2"):
+        coerce_field("mode", Literal[1, 2], True)  # True == 1, but not an allowed value
+    assert describe_type(hint) == '"a" | "b"'
+
+    @dataclasses.dataclass(frozen=True)
+    class Config:
+        mode: Literal["a", "b"] = "a"
+
+    from stso_jax.config import with_overrides
+
+    assert with_overrides(Config(), {"mode": "b"}).mode == "b"
+    with pytest.raises(ValueError, match="mode must be one of"):
+        with_overrides(Config(), {"mode": "c"})

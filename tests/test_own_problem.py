@@ -6,14 +6,17 @@ Allen–Cahn on 16 cells (zero-flux ends), ``u_t = eps u_xx + u - u^3``, driven 
 ``u = 0.8`` on the middle of the domain: a few iterations compile and run in seconds.
 """
 
+import dataclasses
 import importlib.util
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -262,3 +265,70 @@ def test_help_list_and_show_do_not_start_jax(problem_file):
     )
     assert done.returncode == 0, done.stderr
     assert "--estimator {direct,pathwise,likelihood_ratio,naive}" in done.stdout
+
+
+BROKEN = {
+    "syntax.py": (
+        "def build(config:\n",
+        r"importing problem file .*syntax\.py failed: "
+        r"SyntaxError: .* \(.*syntax\.py, line 1\)",
+    ),
+    "field_order.py": (
+        "import dataclasses\n@dataclasses.dataclass(frozen=True)\nclass C:\n    n: int = 8\n"
+        "    m: int\ndef build(config: C):\n    pass\n",
+        r"importing problem file .*field_order\.py failed: TypeError: non-default argument",
+    ),
+    "raises.py": (
+        "import dataclasses\n@dataclasses.dataclass(frozen=True)\nclass C:\n    n: int = 8\n"
+        "def build(config: C):\n    return undefined_name\n",
+        r"building problem 'raises\.py:build' failed: NameError: name 'undefined_name' is not "
+        r"defined \(.*raises\.py, line 6, in build\)",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_a_problem_file_that_fails_is_one_line_naming_its_line_and_writes_nothing(
+    name, tmp_path, monkeypatch, capsys
+):
+    text, expected = BROKEN[name]
+    (tmp_path / name).write_text(text)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "run"
+    argv = ["train", f"{name}:build", "--out", str(out), "--devices", "1", "--quiet"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(expected, err[0]), err
+    assert not out.exists()
+
+
+def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkeypatch, capsys):
+    (tmp_path / "lab_problem.py").write_text(PROBLEM_FILE)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    assert cli.main(["show", "lab_problem:build"]) == 0
+    assert "eps" in capsys.readouterr().out
+    assert cli.main(["show", "no_such_module:build"]) == 2
+    assert "no_such_module.py does not exist" in capsys.readouterr().err
+
+
+def test_an_edit_of_the_problem_file_is_warned_about_and_other_shapes_are_refused(tmp_path):
+    from stso_jax.training.run import _check_fingerprint, fingerprint
+    from stso_jax.training.run_config import RunConfig
+
+    path = tmp_path / "lab.py"
+    path.write_text(PROBLEM_FILE)
+    run_config = RunConfig.default(f"{path}:build")
+    problem = run_config.entry.build(run_config.problem_config)
+    stamp = fingerprint(problem, run_config.problem_source)
+    assert stamp["source_file"] == str(path.resolve()) and len(stamp["source_sha256"]) == 64
+    stored = dataclasses.replace(run_config, fingerprint=stamp)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _check_fingerprint(stored, fingerprint(problem, run_config.problem_source), "resume")
+    path.write_text(PROBLEM_FILE + "\n# an edit\n")
+    with pytest.warns(UserWarning, match=r"lab\.py changed since the run started"):
+        _check_fingerprint(stored, fingerprint(problem, run_config.problem_source), "evaluate")
+    other = {**stamp, "n_steps": stamp["n_steps"] + 1}
+    with pytest.raises(ValueError, match="differs from the one it was trained with .*n_steps"):
+        _check_fingerprint(stored, other, "resume")

@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
 
 import stso_jax as stso
@@ -138,7 +140,7 @@ def test_a_signal_right_after_a_checkpoint_is_committed_exits_130(tmp_path, monk
 
 
 @pytest.mark.slow
-def test_a_signal_during_the_screening_of_starts_exits_130_and_offers_no_resume(
+def test_a_signal_during_the_screening_of_starts_exits_130_and_resume_runs_it_from_the_start(
     tmp_path, monkeypatch, capsys
 ):
     from stso_jax.training import starts
@@ -160,14 +162,24 @@ def test_a_signal_during_the_screening_of_starts_exits_130_and_offers_no_resume(
     argv = train_args(out, "--iterations", "6", "--rollouts", "8", "--set", *TINY)
     assert cli.main([*argv, "starts=2", "start_iterations=3"]) == 130
     printed = capsys.readouterr().out
-    assert "interrupted (SIGTERM) while screening 2 starts" in printed
-    assert "--resume" not in printed and "--force" in printed
+    assert "interrupted (SIGTERM) while screening 2 starts, before iteration 0" in printed
+    assert f"continue with: stso train --resume {out}" in printed
     assert not RunDirectory(out).has_checkpoint()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["iterations"] == 0
-    # training it again screens again and completes
+    # resuming screens again, from the start, and ends where an uninterrupted run ends
     monkeypatch.setattr(starts, "screen", real_screen)
-    assert cli.main([*argv, "starts=2", "start_iterations=3", "--force", "--no-eval"]) == 0
+    assert cli.main(["train", "--resume", str(out), "--quiet", "--no-eval"]) == 0
+    straight = tmp_path / "straight"
+    argv = train_args(straight, "--iterations", "6", "--rollouts", "8", "--set", *TINY)
+    assert cli.main([*argv, "starts=2", "start_iterations=3", "--no-eval"]) == 0
+    screened = [json.loads((d / "starts.json").read_text()) for d in (out, straight)]
+    assert [(s["chosen"], s["scores"]) for s in screened] == [
+        (screened[1]["chosen"], screened[1]["scores"])
+    ] * 2
+    a, b = stso.load_run(out), stso.load_run(straight)
+    for x, y in zip(jax.tree.leaves(a.design), jax.tree.leaves(b.design)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 @pytest.mark.slow
@@ -302,3 +314,89 @@ def test_an_older_versions_run_warns_and_says_why_it_does_not_load(finished, tmp
     assert cli.main(["eval", str(old), "--quiet", "--overwrite"]) == 2
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "written by stso_jax 0.1.0" in line and "does not load" in line
+
+
+@pytest.mark.slow
+def test_a_signal_while_compiling_exits_130_and_resume_runs_the_run_from_the_start(
+    tmp_path, monkeypatch, capsys
+):
+    from stso_jax.training import trainer
+
+    compile_update = trainer._Loop.compile
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer._Loop, "compile", interrupted)
+    out = tmp_path / "run"
+    argv = train_args(out, "--iterations", "2", "--rollouts", "8", "--set", *TINY)
+    assert cli.main([*argv, "--no-eval"]) == 130
+    printed = capsys.readouterr().out
+    assert "while compiling the update, before iteration 0; nothing new was saved" in printed
+    assert f"continue with: stso train --resume {out}" in printed
+    monkeypatch.setattr(trainer._Loop, "compile", compile_update)
+    assert cli.main(["train", "--resume", str(out), "--quiet", "--no-eval"]) == 0
+    assert stso.load_run(out).checkpoint == 2
+
+
+def test_a_refused_run_leaves_no_directory_behind(tmp_path, capsys):
+    out = tmp_path / "never"
+    # refused after the problem is built: more memory than any machine here has
+    argv = train_args(out, "--rollouts", "100000000", "--set", *TINY)
+    assert cli.main(argv) == 2
+    assert "GiB for the states a training step keeps" in one_line(capsys)
+    assert not out.exists()
+
+
+def test_run_files_are_as_readable_as_any_new_file(tmp_path):
+    mask = os.umask(0o027)
+    try:
+        _files.write_json(tmp_path / "summary.json", {"a": 1})
+        _files.write_text(tmp_path / "metrics.csv", "a\n1\n")
+    finally:
+        os.umask(mask)
+    for name in ("summary.json", "metrics.csv"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o640, name
+
+
+def test_a_resumed_run_changes_its_iterations_only_at_constant_learning_rates(tmp_path):
+    from stso_jax.training.run import resumed_config
+    from stso_jax.training.run_config import RunConfig
+
+    stored = RunConfig.default("heat1d").with_overrides({"iterations": 10, "lr_schedule": "cosine"})
+    (tmp_path / "checkpoints" / "4").mkdir(parents=True)  # 4 iterations done
+    run_dir = RunDirectory(tmp_path)
+    with pytest.raises(ValueError, match="iterations cannot change .* lr_schedule='cosine'"):
+        resumed_config(stored, {"iterations": 20}, run_dir)
+    assert resumed_config(stored, {"iterations": 10}, run_dir).train.iterations == 10
+    constant = stored.with_overrides({"lr_schedule": "constant"})
+    for iterations in (4, 6, 20):  # fewer than planned, not fewer than done
+        assert resumed_config(constant, {"iterations": iterations}, run_dir).train.iterations == (
+            iterations
+        )
+    with pytest.raises(ValueError, match="iterations must be >= 4"):
+        resumed_config(constant, {"iterations": 3}, run_dir)
+
+
+@pytest.mark.slow
+def test_python_resumes_a_run_by_its_directory_alone(run_copy):
+    result = stso.train(out=run_copy, resume=True, iterations=6, progress=False, plot=False)
+    assert result.status == "completed" and result.iterations == 6
+    assert result.summary["problem"] == "heat1d"
+
+
+def test_too_few_devices_are_explained_by_their_cause(monkeypatch):
+    from stso_jax.training import run
+
+    monkeypatch.setattr(run, "_warned_devices", False)
+    monkeypatch.setattr(run, "configure_devices", lambda rollouts, devices: None)
+    monkeypatch.setattr(run, "cpu_only", lambda: True)
+    monkeypatch.setattr(run, "available_cores", lambda: 2)
+    monkeypatch.setattr(run, "rollout_device_count", lambda rollouts, devices: 1)
+    config = stso.TrainConfig(rollouts=15)
+    with pytest.warns(UserWarning, match="rollouts=15 does not split evenly over them; a multiple"):
+        run._use_devices(config)
+    monkeypatch.setattr(run, "_warned_devices", False)
+    monkeypatch.setattr(jax, "device_count", lambda: 1)
+    with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
+        run._use_devices(stso.TrainConfig(rollouts=16))

@@ -308,7 +308,8 @@ def test_a_signal_during_the_screening_saves_nothing_and_says_so(tmp_path, monke
     run_dir = RunDirectory(tmp_path / "run")
     result = trainer(run_config, run_dir).fit()
     assert result.status == "interrupted" and result.state is None
-    assert "while screening 2 starts" in result.message and "nothing was saved" in result.message
+    assert "while screening 2 starts" in result.message
+    assert "nothing new was saved" in result.message
     assert not run_dir.has_checkpoint() and not (run_dir.path / "starts.json").exists()
 
 

@@ -88,3 +88,17 @@ def test_bad_designs(pieces, no_compilation):
         problem.actuation.check_params({**good, "width": jnp.array([0.1, -0.1])})
     with pytest.raises(ValueError, match="policy"):
         problem.check_design({"policy": {"params": {}}, "actuators": good})
+
+
+def test_a_single_channel_cost_of_a_state_with_two_channels_is_refused(no_compilation):
+    grid = stso.Grid1D(8)
+    beam = stso.EulerBernoulliBeam(grid, 0.01)  # state: displacement and velocity
+    actuation = stso.GaussianActuation(grid, 1)
+    single = stso.region_tracking_cost(grid, [((0.2, 0.8), 0.5)], kappa=1.0)
+    with pytest.raises(ValueError, match=r"would track all 2 channels.*n_channels=2"):
+        stso.Problem(beam, actuation, stso.MLP(1), single, horizon=0.02, rho=1.0)
+    displacement = stso.region_tracking_cost(
+        grid, [((0.2, 0.8), 0.5)], kappa=1.0, n_channels=2, channel=0
+    )
+    problem = stso.Problem(beam, actuation, stso.MLP(1), displacement, horizon=0.02, rho=1.0)
+    assert problem.cost.weight.shape == (2, 8)

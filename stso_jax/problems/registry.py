@@ -25,6 +25,7 @@ import inspect
 import os
 import pathlib
 import sys
+import traceback
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -231,7 +232,40 @@ def names() -> list[str]:
 def build(reference, config=None):
     """Build problem ``reference`` from ``config`` (default: its default config)."""
     entry = resolve(reference)
-    return entry.build(config if config is not None else entry.default_config())
+    return build_entry(entry, config if config is not None else entry.default_config())
+
+
+def build_entry(entry: ProblemEntry, config):
+    """``entry.build(config)``. An exception raised by a problem of one's own (a reference or
+    a factory) becomes a ``ValueError`` that names the problem, the exception and the line of
+    the user's code it came from (the command line prints it as one line, exit status 2)."""
+    if getattr(entry.build, "__module__", "").startswith("stso_jax."):  # the library's own
+        return entry.build(config)
+    try:
+        return entry.build(config)
+    except Exception as error:
+        raise ValueError(_user_code_failed(f"building problem {entry.name!r}", error)) from error
+
+
+def _user_code_failed(what: str, error: BaseException) -> str:
+    """``"<what> failed: NameError: ... (my_ac.py, line 12, in build)"``: the innermost frame
+    of the traceback outside this library and outside Python's own and installed packages."""
+    where, text = None, str(error)
+    if isinstance(error, SyntaxError) and error.filename:
+        where, text = f"{error.filename}, line {error.lineno}", error.msg
+    library = pathlib.Path(__file__).resolve().parents[1]
+    installed = {pathlib.Path(p).resolve() for p in (sys.prefix, sys.base_prefix)}
+    for summary in reversed(traceback.extract_tb(error.__traceback__)):
+        if where is not None:
+            break
+        if summary.filename.startswith("<"):
+            continue
+        file = pathlib.Path(summary.filename).resolve()
+        if file.is_relative_to(library) or any(file.is_relative_to(p) for p in installed):
+            continue
+        where = f"{summary.filename}, line {summary.lineno}, in {summary.name}"
+    text = " ".join(text.split()) or "(no message)"
+    return f"{what} failed: {type(error).__name__}: {text}" + (f" ({where})" if where else "")
 
 
 # -- references -------------------------------------------------------------------------------
@@ -250,13 +284,15 @@ def _from_reference(reference: str) -> ProblemEntry:
         module = _import_file(path)
         source = f"{path.resolve()}:{attr}"
     else:
-        try:
-            module = importlib.import_module(target)
-        except ImportError as error:
-            raise ValueError(
-                f"cannot import module {target!r} of problem {reference!r}: {error}"
-            ) from None
-        source = reference
+        module, source = _import_module(target), reference
+        if module is None:  # not importable from sys.path: a module in the working directory
+            path = pathlib.Path(*target.split(".")).with_suffix(".py").absolute()
+            if not path.is_file():
+                raise ValueError(
+                    f"cannot import module {target!r} of problem {reference!r}: it is not on "
+                    f"Python's path and {path} does not exist"
+                )
+            module, source = _import_file(path), f"{path.resolve()}:{attr}"
     if not hasattr(module, attr):
         raise ValueError(f"{target} has no attribute {attr!r} (problem reference {reference!r})")
     value = getattr(module, attr)
@@ -264,6 +300,19 @@ def _from_reference(reference: str) -> ProblemEntry:
     if entry is not None:
         return dataclasses.replace(entry, name=reference, source=source)
     return entry_from_factory(value, name=reference, source=source)
+
+
+def _import_module(target: str):
+    """The module ``target``, or None if neither it nor a package above it can be found (any
+    other failure, its own code's included, is a ``ValueError`` saying where it came from)."""
+    try:
+        return importlib.import_module(target)
+    except ModuleNotFoundError as error:
+        if error.name is not None and (target + ".").startswith(error.name + "."):
+            return None
+        raise ValueError(_user_code_failed(f"importing module {target!r}", error)) from error
+    except Exception as error:
+        raise ValueError(_user_code_failed(f"importing module {target!r}", error)) from error
 
 
 def _is_file_reference(reference: str) -> bool:
@@ -288,6 +337,9 @@ def _import_file(path: pathlib.Path):
     sys.modules[name] = module  # before running it: dataclasses look their module up
     try:
         spec.loader.exec_module(module)
+    except Exception as error:
+        del sys.modules[name]
+        raise ValueError(_user_code_failed(f"importing problem file {path}", error)) from error
     except BaseException:
         del sys.modules[name]
         raise

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
+import importlib.util
 import math
 import pathlib
 import platform
@@ -39,6 +41,7 @@ from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import (
     available_cores,
     configure_devices,
+    cpu_device_count,
     cpu_only,
     rollout_device_count,
 )
@@ -47,7 +50,8 @@ from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.trainer import Trainer, TrainResult
 
 # Fields a resumed run may change: more iterations continue the same run (the keys of
-# iteration i do not depend on the total), anything else would make it a different run.
+# iteration i do not depend on the total; at constant learning rates nothing else does),
+# anything else would make it a different run.
 RESUMABLE_FIELDS = ("iterations",)
 BASELINES = ("lqr",)
 
@@ -87,7 +91,7 @@ class Run:
 
 
 def train(
-    problem="heat1d",
+    problem=None,
     config: TrainConfig | None = None,
     *,
     problem_config=None,
@@ -107,12 +111,14 @@ def train(
         problem: a registered name (``"heat1d"``), a reference (``"my_ac.py:build"``,
             ``"my_lab.problems:build"``), a factory ``build(config) -> Problem``, or a
             :class:`~stso_jax.problem.Problem` object (then ``problem_config`` must be None;
-            resume, evaluate and plot its run by passing the same object again).
+            resume, evaluate and plot its run by passing the same object again). Default:
+            the run's own when resuming, else ``"heat1d"``.
         config: training config; default: the problem's training defaults.
         problem_config: the problem's config dataclass; default: its default config.
         out: run directory (None: train in memory, no evaluation or figures).
-        resume: continue the run in ``out`` from its latest checkpoint (its ``config.json`` is
-            the config; only ``iterations`` may change, and only upwards).
+        resume: continue the run in ``out`` from its latest checkpoint, or from the start if
+            it was stopped before its first one (its ``config.json`` is the config; only
+            ``iterations`` may change, to no fewer than the run has done).
         force: overwrite an existing run in ``out`` (only the run's own files are deleted).
         progress: show progress (compiling, iterations, evaluation).
         evaluate_after, plot: with ``out``, evaluate the final design and draw the figures.
@@ -138,22 +144,17 @@ def train(
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
         with _inputs():
-            if run_dir is not None:
+            if resume:
                 stack.enter_context(run_dir.open(mode))
-                if resume:  # the lock is ours: read the stored config again
-                    run_config = _resumed_config(run_dir, problem, overrides)
-            if built is None:
-                built = run_config.entry.build(run_config.problem_config)
-                _check_problem(built, "problem")
-            stamp = fingerprint(built)
-            if resume and run_config.fingerprint not in (None, stamp):
-                raise ValueError(_mismatch(run_config.fingerprint, stamp, "resume"))
-            run_config = dataclasses.replace(run_config, fingerprint=stamp)
-            check_memory(built, run_config.train)
-            trainer = Trainer(
-                built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
-            )
+                # the lock is ours: read the stored config again
+                run_config = _resumed_config(run_dir, problem, overrides)
+            else:
+                run_config = dataclasses.replace(run_config, fingerprint=None)
+            # everything that can refuse the run, before a new run's directory exists
+            run_config, built, trainer = _prepare(run_config, built, run_dir, progress, callback)
             if run_dir is not None:
+                if not resume:
+                    stack.enter_context(run_dir.open(mode))
                 run_config.save(run_dir.config)
         result = trainer.fit(resume=resume)
         if run_dir is None:
@@ -179,6 +180,25 @@ def train(
         return result
 
 
+def _prepare(run_config: RunConfig, built, run_dir, progress, callback):
+    """``(run_config with the fingerprint, built problem, Trainer)``; ``ValueError`` for
+    anything that rules the run out (a build that fails, a resumed run whose problem changed,
+    too little memory, rollouts that do not split over the devices)."""
+    if built is None:
+        built = registry.build_entry(run_config.entry, run_config.problem_config)
+        _check_problem(built, "problem")
+    stamp = fingerprint(built, run_config.problem_source)
+    if run_config.fingerprint is not None:  # a resumed run's: it keeps the file it started on
+        _check_fingerprint(run_config, stamp, "resume")
+        stamp = {**stamp, **run_config.fingerprint}
+    run_config = dataclasses.replace(run_config, fingerprint=stamp)
+    check_memory(built, run_config.train)
+    trainer = Trainer(
+        built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
+    )
+    return run_config, built, trainer
+
+
 def _run_config(problem, config, problem_config, run_dir, resume, overrides):
     """``(run_config, built problem or None)`` before the run directory is opened."""
     if isinstance(problem, Problem):
@@ -193,7 +213,7 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         if config is not None or problem_config is not None:
             raise ValueError("a resumed run uses its own config.json; pass overrides only")
         return _resumed_config(run_dir, problem, overrides), None
-    run_config = RunConfig.default(problem)
+    run_config = RunConfig.default("heat1d" if problem is None else problem)
     if problem_config is not None:
         if not isinstance(problem_config, run_config.entry.config_type):
             raise ValueError(
@@ -221,7 +241,7 @@ def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfi
             raise ValueError(
                 f"problem must be {stored.problem!r} to resume this run, got {problem!r}"
             )
-    elif problem is not None and stored.problem is None:
+    elif stored.problem is None:
         raise ValueError(
             f"{run_dir.path} is a run of a Problem object: resume it from Python with the same "
             "object (stso_jax.train(problem, out=..., resume=True))"
@@ -231,7 +251,8 @@ def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfi
 
 def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | None = None):
     """The stored config of a run with ``overrides``; ``ValueError`` if they change anything
-    but :data:`RESUMABLE_FIELDS`, or lower ``iterations`` below what the run has done."""
+    but :data:`RESUMABLE_FIELDS`, lower ``iterations`` below what the run has done, or change
+    it where the learning rates follow a schedule over the iterations (``lr_schedule``)."""
     updated = stored.with_overrides(overrides) if overrides else stored
     before, after = stored.to_dict(), updated.to_dict()
     for section in ("problem_config", "train_config"):
@@ -242,6 +263,14 @@ def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | N
                     f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may"
                 )
     done = _iterations_done(run_dir) if run_dir is not None else None
+    schedule = stored.train.lr_schedule
+    if updated.train.iterations != stored.train.iterations and schedule != "constant" and done:
+        raise ValueError(
+            f"iterations cannot change when resuming a run with lr_schedule={schedule!r}: its "
+            f"learning rates follow a cosine over the {stored.train.iterations} iterations, so "
+            "the run would match no config; start a new run (stso train --config "
+            "DIR/config.json --set iterations=N --out NEW)"
+        )
     if done is not None and updated.train.iterations < done:
         raise ValueError(
             f"iterations must be >= {done} to resume this run (it has done {done}), got "
@@ -475,11 +504,9 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None):
             )
         built = problem
     else:
-        built = run_config.entry.build(run_config.problem_config)
+        built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, "the problem's build()")
-    stamp = fingerprint(built)
-    if run_config.fingerprint not in (None, stamp):
-        raise ValueError(_mismatch(run_config.fingerprint, stamp, "evaluate"))
+    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), "evaluate")
     return run_config, built
 
 
@@ -508,9 +535,11 @@ def _restore(run_dir, run_config, problem, checkpoint):
 # -- checks ---------------------------------------------------------------------------------
 
 
-def fingerprint(problem: Problem) -> dict:
+def fingerprint(problem: Problem, source: str | None = None) -> dict:
     """What must not change between the sessions of one run: the problem's name, grid, state
-    and noise shapes, actuators, steps, ``dt``, ``rho`` and its policy's parameter shapes."""
+    and noise shapes, actuators, steps, ``dt``, ``rho`` and its policy's parameter shapes; and
+    the SHA-256 of the file of a problem of one's own (``source``: ``file.py:attr`` or
+    ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
     params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
     grid = problem.grid
     return {
@@ -527,7 +556,54 @@ def fingerprint(problem: Problem) -> dict:
         "rho": problem.rho,
         "policy": type(problem.policy).__name__,
         "policy_shapes": [list(x.shape) for x in jax.tree.leaves(params)],
+        **_source_digest(source),
     }
+
+
+def _source_digest(source: str | None) -> dict:
+    """``{"source_file": path, "source_sha256": hex}`` of a problem's file; {} for the
+    library's problems and where the file cannot be found or read."""
+    if source is None:
+        return {}
+    target = source.rpartition(":")[0]
+    path = pathlib.Path(target) if target.endswith(".py") else None
+    if path is None:
+        try:
+            spec = importlib.util.find_spec(target)
+        except (ImportError, ValueError):
+            spec = None
+        path = pathlib.Path(spec.origin) if spec is not None and spec.origin else None
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except (OSError, AttributeError):
+        return {}
+    return {"source_file": str(path), "source_sha256": digest}
+
+
+def _check_fingerprint(run_config: RunConfig, now: dict, what: str) -> None:
+    """Refuse to ``what`` (resume, evaluate) a run whose problem is now built with other
+    shapes or steps; warn if its problem file changed."""
+    stored = run_config.fingerprint
+    if stored is None:
+        return
+    source_keys = ("source_file", "source_sha256")
+    then = {k: v for k, v in stored.items() if k not in source_keys}
+    if then != {k: v for k, v in now.items() if k not in source_keys}:
+        raise ValueError(_mismatch(then, {k: now[k] for k in now if k not in source_keys}, what))
+    if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
+        return
+    changed = (
+        f"the problem file {stored['source_file']} changed since the run started (SHA-256 "
+        f"{stored['source_sha256'][:12]}... then, {now.get('source_sha256', 'unreadable')[:12]}"
+        "... now)"
+    )
+    # a warning, not a refusal: the file may hold more than the problem (the script that
+    # trains it), and what it builds has the run's shapes and steps (checked above)
+    warnings.warn(
+        f"{changed}; the run is {what}d with the problem the file builds now, which may not "
+        "be the one it was trained on",
+        stacklevel=4,
+    )
 
 
 def _mismatch(stored: dict, now: dict, what: str) -> str:
@@ -579,26 +655,34 @@ def _use_devices(train: TrainConfig) -> None:
     backend has not started yet; warn once if it has and uses fewer cores."""
     configure_devices(train.rollouts, train.devices)
     if train.devices is None and cpu_only():
-        wanted = min(available_cores(), train.rollouts)
+        cores = available_cores()
+        wanted = min(cores, train.rollouts)
         have = rollout_device_count(train.rollouts, None)
-        if have < wanted and jax.device_count() < available_cores():
-            _warn_devices_once(have, available_cores())
+        if have >= wanted:
+            return
+        if cpu_device_count(train.rollouts, cores) < wanted:
+            _warn_devices_once(
+                f"training on {have} CPU device(s) although this machine has {cores} cores: "
+                f"rollouts={train.rollouts} does not split evenly over them; a multiple of "
+                f"{cores} uses every core"
+            )
+        elif jax.device_count() < cores:
+            _warn_devices_once(
+                f"training on {have} CPU device(s) although this machine has {cores} cores: "
+                "JAX was started before stso_jax could split the rollouts over them; call "
+                "stso_jax.configure_devices(rollouts) before any other JAX operation"
+            )
 
 
 _warned_devices = False
 
 
-def _warn_devices_once(have: int, cores: int) -> None:
+def _warn_devices_once(message: str) -> None:
     global _warned_devices
     if _warned_devices:
         return
     _warned_devices = True
-    warnings.warn(
-        f"training on {have} CPU device(s) although this machine has {cores} cores: JAX was "
-        "started before stso_jax could split the rollouts over them; call "
-        "stso_jax.configure_devices(rollouts) before any other JAX operation",
-        stacklevel=3,
-    )
+    warnings.warn(message, stacklevel=3)
 
 
 @contextlib.contextmanager

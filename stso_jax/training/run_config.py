@@ -39,8 +39,9 @@ class RunConfig:
         problem_source: where a fresh process imports the problem from (a factory's module
             or absolute file, :attr:`ProblemEntry.source`); None for the library's problems.
         fingerprint: what the built problem looked like when the run started (name, shapes,
-            steps, ``dt``, ``rho``; :func:`stso_jax.training.run.fingerprint`), checked when the
-            run is resumed or evaluated.
+            steps, ``dt``, ``rho``, the SHA-256 of a problem file of one's own;
+            :func:`stso_jax.training.run.fingerprint`), checked when the run is resumed or
+            evaluated.
     """
 
     problem: str | None
@@ -115,9 +116,11 @@ class RunConfig:
         problem_fields = (
             configs.field_paths(type(self.problem_config)) if self.problem_config else []
         )
+        train_fields = configs.field_paths(TrainConfig)
+        hint = configs.did_you_mean(name, [*problem_fields, *train_fields])
         raise ValueError(
-            f"unknown field {name!r}; problem fields: {', '.join(problem_fields) or 'none'}; "
-            f"training fields: {', '.join(configs.field_paths(TrainConfig))}"
+            f"unknown field {name!r}{hint}; problem fields: "
+            f"{', '.join(problem_fields) or 'none'}; training fields: {', '.join(train_fields)}"
         )
 
     # -- JSON -------------------------------------------------------------------------------

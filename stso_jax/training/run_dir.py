@@ -185,7 +185,8 @@ class RunDirectory:
 
         * ``"new"`` — create it; refuse (:class:`RunExistsError`) if it holds a run;
         * ``"force"`` — create it; delete the run's own files (nothing else) if it holds one;
-        * ``"resume"`` — it must hold a run with a checkpoint;
+        * ``"resume"`` — it must hold a run (a run stopped before its first checkpoint
+          resumes from the start);
         * ``"update"`` — it must hold a run (evaluation, figures).
 
         The lock is taken before anything is deleted or written and released on exit;
@@ -196,8 +197,8 @@ class RunDirectory:
         self.check_path()
         if mode == "update" and not self.config.is_file():
             raise ValueError(f"{self.path} is not a run directory (no {CONFIG})")
-        if mode == "resume" and not self.has_checkpoint():
-            raise ValueError(f"cannot resume: {self.checkpoints} holds no checkpoint")
+        if mode == "resume" and not self.holds_run():
+            raise ValueError(f"cannot resume: {self.path} holds no run")
         else:
             try:
                 self.path.mkdir(parents=True, exist_ok=True)
@@ -210,8 +211,9 @@ class RunDirectory:
         try:
             if mode == "new" and self.holds_run():
                 raise RunExistsError(
-                    f"{self.path} already holds a run; pass --resume {self.path} to continue "
-                    "it, --force to overwrite it, or choose another --out"
+                    f"{self.path} already holds a run; continue it (stso train --resume "
+                    f"{self.path}, or resume=True in Python), overwrite it (--force, force=True) "
+                    "or choose another --out"
                 )
             if mode == "force":
                 self.delete_run_files()

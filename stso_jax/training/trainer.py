@@ -57,7 +57,7 @@ class TrainResult:
 
     Attributes:
         state: the last good :class:`~stso_jax.training.core.TrainState` (None when no design
-            of the run gave a finite loss).
+            of the run gave a finite loss, or a signal stopped it before its first iteration).
         history: metrics history, column -> ``(rows,)`` float array, one row per iteration of
             ``state`` (NaN where a column has no value, e.g. rows without validation).
         status: ``"completed"``, ``"interrupted"`` or ``"non_finite"``.
@@ -187,7 +187,7 @@ class Trainer:
 
     def _fit(self, resume: bool, stack: contextlib.ExitStack) -> TrainResult:
         config, run_dir = self.config, self.run_dir
-        if resume:
+        if resume and (run_dir is None or run_dir.has_checkpoint()):
             state, history = self.restore()
             done = int(state.iteration)
             if done > config.iterations:
@@ -195,7 +195,7 @@ class Trainer:
                     f"iterations must be >= {done} to resume this run (it has done {done}), got "
                     f"{config.iterations}"
                 )
-        else:
+        else:  # a new run, or one stopped before its first checkpoint: from the start
             state, history = self.init(), {c: [] for c in self.columns}
         ckpt = None
         if run_dir is not None:
@@ -274,7 +274,10 @@ class _Loop:
 
     def run(self) -> TrainResult:
         trainer, config = self.trainer, self.config
-        step_fn = self.compile()
+        try:
+            step_fn = self.compile()
+        except KeyboardInterrupt:
+            return self.stopped_before_iterating("compiling the update")
         if self.start == 0 and config.starts > 1:  # a fresh run chooses its start first
             try:
                 with signals.soft():
@@ -282,7 +285,7 @@ class _Loop:
             except KeyboardInterrupt:
                 self.state = None
             if self.state is None:  # nothing chosen, so no state worth saving
-                return self.unscreened()
+                return self.stopped_before_iterating(f"screening {config.starts} starts")
         offset = self.history["seconds"][-1] if self.history["seconds"] else 0.0
         clock = time.perf_counter()
         self.bar = tqdm(
@@ -355,18 +358,20 @@ class _Loop:
             )
         return trainer.init_fn(starts.start_design(trainer.problem, config.seed, chosen))
 
-    def unscreened(self) -> TrainResult:
-        """How a session ends that a signal stopped during the screening of starts."""
+    def stopped_before_iterating(self, doing: str) -> TrainResult:
+        """How a session ends that a signal stopped while ``doing`` (compiling, screening
+        starts), before its first iteration: nothing new to save. Resuming goes on from the
+        latest checkpoint, or runs from the start (the same screening, the same choice)."""
         run_dir = self.trainer.run_dir
         message = (
-            f"interrupted ({signals.signal_name()}) while screening {self.config.starts} "
-            "starts, before the run's first iteration; nothing was saved"
+            f"interrupted ({signals.signal_name()}) while {doing}, before iteration "
+            f"{self.start}; nothing new was saved"
         )
-        if run_dir is not None:
-            message += f" (train again with --force --out {run_dir.path}: the same screening)"
-        history = {k: np.array([], float) for k in self.history}
+        history = {k: np.array(v, float) for k, v in self.history.items()}
         path = None if run_dir is None else run_dir.path
-        return TrainResult(None, history, "interrupted", message, path)
+        if self.start == 0:  # nothing trained yet
+            return TrainResult(None, history, "interrupted", message, path)
+        return TrainResult(self.state, history, "interrupted", message, path, self.start)
 
     def advance(self, i: int, row: dict, new_state: TrainState) -> None:
         for column in self.trainer.columns:
