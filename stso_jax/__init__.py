@@ -113,6 +113,7 @@ _EXPORTS = {
     "load_run": "stso_jax.training.run",
     "plot_run": "stso_jax.training.run",
     "train": "stso_jax.training.run",
+    "compare_runs": "stso_jax.training.compare",
     # exact baselines of linear-quadratic problems
     "CodesignResult": "stso_jax.baselines",
     "LQModel": "stso_jax.baselines",
@@ -249,6 +250,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         SoftLimb,
         limb_grid,
     )
+    from stso_jax.training.compare import compare_runs  # noqa: F401
     from stso_jax.training.core import TrainState, make_train  # noqa: F401
     from stso_jax.training.devices import configure_devices  # noqa: F401
     from stso_jax.training.run import Run, evaluate_run, load_run, plot_run, train  # noqa: F401

@@ -10,6 +10,7 @@
     stso train --resume DIR [--iterations N]
     stso eval DIR [--rollouts R] [--seed S] [--checkpoint latest|best|STEP] [--overwrite]
     stso plot DIR
+    stso compare DIR DIR [...] [--rollouts R] [--seed S] [--json FILE] [--plot FILE.png]
 
 PROBLEM is a registered name (``stso list``) or a reference to a factory of one's own,
 ``module:attr`` or ``path/to/file.py:attr``. ``--set FIELD=VALUE`` reaches every field of the
@@ -34,6 +35,7 @@ import sys
 import warnings
 
 from stso_jax import _checks
+from stso_jax._files import write_json
 from stso_jax.config import ESTIMATORS, SNAP_MODES, describe_fields, parse_assignment
 
 EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
@@ -139,6 +141,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = commands.add_parser("plot", help="draw a run's figures into DIR/figures")
     plot.add_argument("dir", metavar="DIR")
+
+    compare = commands.add_parser(
+        "compare",
+        help="put runs side by side (the first is the reference)",
+        description="Put runs side by side: their held-out results from their summaries, or "
+        "with --rollouts every run's latest design evaluated on one common noise, with each "
+        "run's state cost relative to the first run's and its paired standard error.",
+    )
+    compare.add_argument("dirs", nargs="+", metavar="DIR")
+    compare.add_argument(
+        "--rollouts", metavar="R", help="evaluate every run on R rollouts of common noise"
+    )
+    compare.add_argument(
+        "--seed", metavar="S", default="0", help="the common noise's evaluation stream (default: 0)"
+    )
+    compare.add_argument("--json", metavar="FILE", help="also write the comparison as JSON")
+    compare.add_argument(
+        "--plot", metavar="FILE", help="draw the runs' training curves into FILE (.png)"
+    )
+    compare.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
+    compare.add_argument("--quiet", action="store_true", help="no progress output")
     return parser
 
 
@@ -153,6 +176,7 @@ def main(argv=None) -> int:
         "train": cmd_train,
         "eval": cmd_eval,
         "plot": cmd_plot,
+        "compare": cmd_compare,
     }[args.command]
     default_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable
@@ -320,6 +344,39 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_compare(args) -> int:
+    rollouts = None
+    if args.rollouts is not None:
+        rollouts = _inputs(
+            lambda: _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1], 2)
+        )
+    seed = _inputs(
+        lambda: _checks.bounded_int("seed", parse_assignment(f"s={args.seed}")[1], 0, 2**32 - 1)
+    )
+    if len(args.dirs) < 2:
+        raise UsageError(f"compare needs two or more run directories, got {len(args.dirs)}")
+    for directory in args.dirs:
+        _check_run_dir(directory)
+    for option, path in (("--json", args.json), ("--plot", args.plot)):
+        if path is not None and pathlib.Path(path).exists() and not args.overwrite:
+            raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")
+    if args.plot is not None and not args.plot.endswith(".png"):
+        raise UsageError(f"--plot must name a .png file, got {args.plot!r}")
+    # the engine loads here, so that --help, list and show never start JAX
+    from stso_jax.training.compare import compare_runs, plot_comparison
+
+    comparison = _inputs(
+        lambda: compare_runs(args.dirs, rollouts=rollouts, eval_seed=seed, progress=not args.quiet)
+    )
+    _print_comparison(comparison)
+    if args.json is not None:
+        write_json(args.json, comparison)
+        print(f"written to {args.json}")
+    if args.plot is not None:
+        print(plot_comparison(comparison, args.plot))
+    return EXIT_OK
+
+
 # -- helpers --------------------------------------------------------------------------------
 
 
@@ -402,6 +459,44 @@ def _print_gaps(gaps: dict) -> None:
         f"{gaps['lq_codesign_optimum']:.4g} (design gap {100 * gaps['design_gap_paired']:+.1f} % "
         f"± {100 * gaps['design_gap_paired_se']:.1f}) with actuators at {positions} (snapped)"
     )
+
+
+def _print_comparison(comparison: dict) -> None:
+    common = comparison["mode"] == "common_noise"
+    if common:
+        print(
+            f"every run's latest design on {comparison['rollouts']} rollouts of common noise "
+            f"(evaluation stream {comparison['eval_seed']} of seed 0); the first is the reference"
+        )
+    else:
+        print(
+            "each run's held-out evaluation from its summary (its own seed's noise: "
+            "independent estimates; --rollouts R compares on common noise)"
+        )
+    header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled", "effort"]
+    header += ["vs first"] if common else ["train s"]
+    rows = []
+    for row in comparison["runs"]:
+        cells = [
+            row["path"],
+            str(row["iterations"]),
+            row["estimator"],
+            str(row["seed"]),
+            f"{row['state_cost_ratio']:.4f}",
+            f"{row['state_cost_controlled_mean']:.4g} ± {row['state_cost_controlled_std']:.3g}",
+            f"{row['control_effort_mean']:.4g}",
+        ]
+        if common:
+            cells.append(
+                f"{100 * row['relative_to_first']:+.2f} % ± {100 * row['relative_to_first_se']:.2f}"
+            )
+        else:
+            seconds = row.get("train_seconds")
+            cells.append("" if seconds is None else f"{seconds:.3g}")
+        rows.append(cells)
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    for cells in [header, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
 
 
 def _print_summary(summary: dict) -> None:

@@ -39,8 +39,8 @@ from stso_jax.transforms import FFT_MIN_LENGTH, SpectralBasis, minor_axis_plan
 #   FFT_MIN_LENGTH the transforms are products too), 0.97 / 0.74 ms at 512, 1.7 / 2.9 ms at
 #   1024, 17 / 74 ms at 4096 (benchmarks/bench_transforms.py);
 # * a modal rollout (the heat equation: one transform per step, no solve), the heat1d update
-#   timed alternately, spectral / dense: 0.93 at 64 nodes, 0.86 at 128, 0.80 at 256, 0.49 at
-#   512, 0.31 at 1024, 0.12 at 4096 (benchmarks/compare_update.py). 64 nodes, heat1d's
+#   timed alternately, spectral / dense: 0.90 at 64 nodes, 0.86 at 128, 0.80 at 256, 0.50 at
+#   512, 0.34 at 1024, 0.12 at 4096 (benchmarks/compare_update.py). 64 nodes, heat1d's
 #   default, keeps its dense inverse (and so its results, bit for bit).
 SPECTRAL_MIN_NODES_1D = 512
 MODAL_SPECTRAL_MIN_NODES_1D = 128

@@ -95,3 +95,26 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
     title = f"{problem.name}: actuator positions during training"
     ax.set_title(title if problem.grid.ndim == 1 else f"{title} (○ start, ■ end)")
     return style.save(figure, path)
+
+
+def compare_convergence(histories: list[tuple[str, dict]], path, *, held_out=None):
+    """The training state cost of several runs over their iterations, one curve (moving
+    average) per ``(label, history)``; ``held_out``: each run's held-out controlled state cost
+    (or None), drawn as a dashed line in its colour."""
+    figure = style.new_figure(7.5, 4.5)
+    ax = figure.subplots()
+    held_out = held_out or [None] * len(histories)
+    for index, ((label, history), level) in enumerate(zip(histories, held_out)):
+        color = f"C{index % 10}"
+        it = np.asarray(history["iteration"])
+        mean = np.asarray(history["state_cost_mean"])
+        window = max(1, len(it) // 50)
+        ax.plot(it, style.moving_average(mean, window), color=color, lw=1.5, label=label)
+        if level is not None:
+            ax.axhline(level, color=color, ls="--", lw=1.0)
+    ax.set_yscale("log")
+    style.plain_log_ticks(ax)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("training state cost J, moving average [-]")
+    ax.legend(fontsize="small", title="dashed: held-out, final design")
+    return style.save(figure, path)

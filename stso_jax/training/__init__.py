@@ -9,6 +9,7 @@
 * :mod:`~stso_jax.training.signals` — SIGINT, SIGTERM and SIGHUP as requests to stop;
 * :mod:`~stso_jax.training.run` — :func:`train`, :func:`evaluate_run`, :func:`plot_run`,
   :func:`load_run`: what ``stso`` calls;
+* :mod:`~stso_jax.training.compare` — :func:`compare_runs`, what ``stso compare`` prints;
 * :mod:`~stso_jax.training.devices` — how many devices, decided before JAX starts.
 
 Names load on first use (the run directory and config modules import no JAX).
@@ -28,6 +29,7 @@ _EXPORTS = {
     "load_run": "run",
     "plot_run": "run",
     "train": "run",
+    "compare_runs": "compare",
 }
 
 __all__ = list(_EXPORTS)

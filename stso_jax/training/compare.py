@@ -1,0 +1,178 @@
+"""Comparing runs: :func:`compare_runs`, what ``stso compare`` prints.
+
+Two ways to put runs side by side:
+
+* from their summaries (the default): each run's held-out evaluation from the end of its
+  training, on the evaluation noise of its own seed. The estimates are independent, so two
+  runs' difference is uncertain by both spreads over ``sqrt(R)``.
+* on common noise (``rollouts=R``): every run's latest design is evaluated again on one noise,
+  evaluation stream ``eval_seed`` of seed 0 (disjoint from every run's training keys), rollout
+  by rollout the same for every run. Differences to the first run are then paired, and their
+  standard error is that of the per-rollout differences, usually far smaller than either
+  cost's spread. The runs must simulate the same system (grid, state, steps, ``dt``, ``rho``);
+  policies, actuators and training may differ.
+
+Nothing is written into the runs' directories.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+
+from stso_jax import _checks
+from stso_jax.evaluation import evaluate
+from stso_jax.plotting.history import compare_convergence
+from stso_jax.training.run import load_run
+from stso_jax.training.run_config import RunConfig
+from stso_jax.training.run_dir import RunDirectory
+
+# what must agree for a common noise to mean the same thing in every run (fingerprint keys)
+SAME_SYSTEM = ("name", "grid", "state_shape", "n_steps", "dt", "rho")
+
+
+def compare_runs(
+    paths,
+    *,
+    rollouts: int | None = None,
+    eval_seed: int = 0,
+    progress: bool = False,
+) -> dict:
+    """Put the runs ``paths`` side by side, the first as the reference.
+
+    Args:
+        paths: run directories (two or more).
+        rollouts: None: read each run's ``summary.json``; R: evaluate every run's latest
+            design on R rollouts of one common noise (module docstring).
+        eval_seed: the common noise's evaluation stream (with ``rollouts``).
+        progress: show each evaluation's progress.
+    Returns:
+        ``{"mode": "summaries" | "common_noise", "runs": [...]}``, one dict per run with its
+        ``path``, ``problem``, ``iterations``, ``estimator``, ``seed``, held-out
+        ``state_cost_controlled_mean`` / ``_std``, ``state_cost_uncontrolled_mean``,
+        ``state_cost_ratio``, ``control_effort_mean`` and, from its summary,
+        ``train_seconds``; with common noise also ``relative_to_first`` (mean controlled
+        state cost over the first run's, minus 1) and its standard error
+        ``relative_to_first_se``, and ``rollouts`` and ``eval_seed`` at the top.
+    Raises:
+        ValueError: fewer than two runs, a directory that is not a run, a run without a
+            summary (summary mode) or without a checkpoint, or runs of different systems
+            (common noise).
+    """
+    paths = [pathlib.Path(p) for p in paths]
+    if len(paths) < 2:
+        raise ValueError(f"compare needs two or more run directories, got {len(paths)}")
+    if rollouts is not None:
+        rollouts = _checks.positive_int("rollouts", rollouts, 2)  # a standard error needs 2
+    _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
+    configs = [_run_config(path) for path in paths]
+    if rollouts is None:
+        return {"mode": "summaries", "runs": [_from_summary(p) for p in paths]}
+    _check_same_system(paths, configs)
+    rows, costs = [], []
+    for path in paths:
+        run = load_run(path)
+        evaluation = evaluate(
+            run.problem,
+            run.design,
+            rollouts=rollouts,
+            seed=0,
+            eval_seed=eval_seed,
+            progress=progress,
+        )
+        controlled = np.asarray(evaluation.controlled.state_cost, float)
+        costs.append(controlled)
+        summary = evaluation.summary()
+        rows.append(
+            {
+                **_facts(path, run.config, run.summary),
+                "iterations": int(run.state.iteration),
+                **{k: summary[k] for k in _COST_KEYS},
+            }
+        )
+    for row, cost in zip(rows, costs):
+        ratio, se = paired_ratio(cost, costs[0])
+        row["relative_to_first"], row["relative_to_first_se"] = ratio - 1.0, se
+    return {"mode": "common_noise", "rollouts": rollouts, "eval_seed": eval_seed, "runs": rows}
+
+
+_COST_KEYS = (
+    "state_cost_controlled_mean",
+    "state_cost_controlled_std",
+    "state_cost_uncontrolled_mean",
+    "state_cost_ratio",
+    "control_effort_mean",
+)
+
+
+def plot_comparison(comparison: dict, path) -> pathlib.Path:
+    """Draw the training curves of the compared runs (their ``metrics.csv``) into ``path``,
+    each run's held-out controlled state cost of ``comparison`` as a dashed line."""
+    histories = [
+        (row["path"], RunDirectory(row["path"]).read_metrics()) for row in comparison["runs"]
+    ]
+    levels = [row["state_cost_controlled_mean"] for row in comparison["runs"]]
+    return compare_convergence(histories, path, held_out=levels)
+
+
+def paired_ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """``mean(a) / mean(b)`` of per-rollout costs on the same noise, ``(R,)`` each, and its
+    standard error by the delta method: ``sqrt(var(a - r b) / R) / mean(b)`` with
+    ``r = mean(a) / mean(b)``, where the pairing shrinks ``var(a - r b)`` below
+    ``var(a) + r^2 var(b)`` by the covariance of the two."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1 or a.size < 2:
+        raise ValueError(f"a and b must be (R,) with R >= 2 and equal, got {a.shape}, {b.shape}")
+    ratio = float(a.mean() / b.mean())
+    residual = a - ratio * b
+    se = float(np.std(residual, ddof=1) / math.sqrt(a.size) / abs(b.mean()))
+    return ratio, se
+
+
+def _run_config(path: pathlib.Path) -> RunConfig:
+    run_dir = RunDirectory(path)
+    if not run_dir.config.is_file():
+        raise ValueError(f"{path} is not a run directory (no config.json)")
+    return RunConfig.load(run_dir.config)
+
+
+def _facts(path, config: RunConfig, summary: dict) -> dict:
+    train = config.train
+    return {
+        "path": str(path),
+        "problem": summary.get("problem", config.problem),
+        "estimator": train.estimator,
+        "seed": train.seed,
+        "train_seconds": summary.get("train_seconds"),
+    }
+
+
+def _from_summary(path: pathlib.Path) -> dict:
+    summary = RunDirectory(path).read_summary()
+    if "state_cost_ratio" not in summary:
+        raise ValueError(
+            f"{path} has no held-out evaluation in its summary.json (trained with --no-eval, "
+            "or stopped): run stso eval on it, or compare on common noise (--rollouts R)"
+        )
+    row = _facts(path, _run_config(path), summary)
+    row["iterations"] = summary["iterations"]
+    row.update({k: summary.get(k) for k in _COST_KEYS})
+    row["eval_rollouts"] = summary.get("eval_rollouts")
+    return row
+
+
+def _check_same_system(paths, configs) -> None:
+    first = configs[0].fingerprint
+    for path, config in zip(paths[1:], configs[1:]):
+        other = config.fingerprint
+        if first is None or other is None:
+            continue  # written before runs recorded what they simulate
+        differ = [k for k in SAME_SYSTEM if first.get(k) != other.get(k)]
+        if differ:
+            details = "; ".join(f"{k}: {first.get(k)!r} and {other.get(k)!r}" for k in differ)
+            raise ValueError(
+                f"{paths[0]} and {path} simulate different systems ({details}): common noise "
+                "compares runs of one system; compare their summaries instead (no --rollouts)"
+            )

@@ -1,0 +1,111 @@
+"""``stso compare``: runs side by side from their summaries, or on common noise with paired
+standard errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+import stso_jax as stso
+from stso_jax import cli
+from stso_jax.training.compare import compare_runs, paired_ratio
+
+TINY = ["n_points=8", "hidden=[8]", "n_actuators=2", "eval_rollouts=16"]
+
+
+def _train(out, seed, *extra):
+    argv = ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet"]
+    argv += ["--iterations", "4", "--rollouts", "8", "--seed", str(seed), "--no-plot"]
+    assert cli.main([*argv, "--set", *TINY, *extra]) == 0
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("compare")
+    _train(root / "a", 3)
+    _train(root / "b", 4)
+    return root / "a", root / "b"
+
+
+def test_the_paired_standard_error_is_the_spread_of_the_ratio_over_replications():
+    # a and b share most of their noise (as two designs' costs on common noise do): the ratio
+    # of their means varies far less than either mean, and the delta-method standard error
+    # must match that variation (within the ~3 % Monte Carlo error of 2000 replications)
+    rng = np.random.default_rng(0)
+    replications, rollouts = 2000, 50
+    common = rng.gamma(4.0, 1.0, size=(replications, rollouts))
+    b = common + 0.1 * rng.normal(size=common.shape)
+    a = 0.8 * common + 0.1 * rng.normal(size=common.shape)
+    estimates = [paired_ratio(x, y) for x, y in zip(a, b)]
+    ratios = np.array([r for r, _ in estimates])
+    errors = np.array([se for _, se in estimates])
+    assert abs(ratios.mean() - 0.8) < 3 * ratios.std() / np.sqrt(replications)
+    assert np.median(errors) == pytest.approx(ratios.std(), rel=0.1)
+    unpaired = np.sqrt(a.var(axis=1) / rollouts + 0.64 * b.var(axis=1) / rollouts) / b.mean(1)
+    assert np.median(errors) < 0.2 * np.median(unpaired)
+    assert paired_ratio(2.0 * b[0], b[0]) == (pytest.approx(2.0), pytest.approx(0.0, abs=1e-12))
+
+
+@pytest.mark.slow
+def test_summaries_are_read_and_printed_without_evaluating(runs, capsys):
+    a, b = runs
+    assert cli.main(["compare", str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    comparison = compare_runs([a, b])
+    assert comparison["mode"] == "summaries"
+    for path, row in zip((a, b), comparison["runs"]):
+        summary = json.loads((path / "summary.json").read_text())
+        assert row["state_cost_ratio"] == summary["state_cost_ratio"]
+        assert row["seed"] == summary["seed"] and str(path) in out
+        assert f"{summary['state_cost_ratio']:.4f}" in out
+
+
+@pytest.mark.slow
+def test_common_noise_evaluates_every_design_on_the_same_rollouts(runs, tmp_path, capsys):
+    a, b = runs
+    comparison = compare_runs([a, b], rollouts=16, eval_seed=2)
+    first, second = comparison["runs"]
+    assert first["relative_to_first"] == 0.0 and first["relative_to_first_se"] == 0.0
+    # the same noise: the uncontrolled system, which no design touches, costs the same
+    assert first["state_cost_uncontrolled_mean"] == second["state_cost_uncontrolled_mean"]
+    # and each design's cost is its evaluation on evaluation stream 2 of seed 0
+    costs = []
+    for path in (a, b):
+        run = stso.load_run(path)
+        evaluation = stso.evaluate(run.problem, run.design, rollouts=16, seed=0, eval_seed=2)
+        costs.append(np.asarray(evaluation.controlled.state_cost))
+    ratio, se = paired_ratio(costs[1], costs[0])
+    assert second["relative_to_first"] == pytest.approx(ratio - 1.0, rel=1e-6)
+    assert second["relative_to_first_se"] == pytest.approx(se, rel=1e-6)
+
+    out_json, out_png = tmp_path / "c.json", tmp_path / "c.png"
+    argv = ["compare", str(a), str(b), "--rollouts", "16", "--seed", "2", "--quiet"]
+    assert cli.main([*argv, "--json", str(out_json), "--plot", str(out_png)]) == 0
+    printed = capsys.readouterr().out
+    assert "common noise" in printed and "+0.00 % ± 0.00" in printed
+    assert json.loads(out_json.read_text())["runs"][1]["relative_to_first"] == pytest.approx(
+        ratio - 1.0, rel=1e-6
+    )
+    assert out_png.read_bytes()[:4] == b"\x89PNG"
+    assert cli.main([*argv, "--json", str(out_json)]) == 2  # never replaced silently
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_runs_of_different_systems_are_not_compared_on_common_noise(runs, tmp_path, capsys):
+    a, _ = runs
+    other = tmp_path / "other"
+    _train(other, 3, "rho=2.0")
+    assert cli.main(["compare", str(a), str(other)]) == 0  # summaries: any runs
+    capsys.readouterr()
+    assert cli.main(["compare", str(a), str(other), "--rollouts", "8"]) == 2
+    assert "simulate different systems (rho: 1.0 and 2.0)" in capsys.readouterr().err
+
+
+def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):
+    assert cli.main(["compare", str(tmp_path)]) == 2
+    assert "two or more run directories" in capsys.readouterr().err
+    assert cli.main(["compare", str(tmp_path), str(tmp_path / "x")]) == 2
+    assert "is not a run directory" in capsys.readouterr().err
+    assert cli.main(["compare", "a", "b", "--rollouts", "1"]) == 2
+    assert "rollouts must be an integer >= 2" in capsys.readouterr().err
