@@ -149,6 +149,8 @@ def train(
                 # the lock is ours: read the stored config again
                 run_config = _resumed_config(run_dir, problem, overrides)
             else:
+                if mode == "new" and run_dir is not None:
+                    run_dir.check_new()  # at once; open() checks again, holding the lock
                 run_config = dataclasses.replace(run_config, fingerprint=None)
             # everything that can refuse the run, before a new run's directory exists
             run_config, built, trainer = _prepare(run_config, built, run_dir, progress, callback)

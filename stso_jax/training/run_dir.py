@@ -209,18 +209,23 @@ class RunDirectory:
         self._lock.acquire(self.path)
         self.held = True
         try:
-            if mode == "new" and self.holds_run():
-                raise RunExistsError(
-                    f"{self.path} already holds a run; continue it (stso train --resume "
-                    f"{self.path}, or resume=True in Python), overwrite it (--force, force=True) "
-                    "or choose another --out"
-                )
+            if mode == "new":
+                self.check_new()
             if mode == "force":
                 self.delete_run_files()
             yield self
         finally:
             self.held = False
             self._lock.release()
+
+    def check_new(self) -> None:
+        """:class:`RunExistsError` if the directory holds a run (a new one may not start there)."""
+        if self.holds_run():
+            raise RunExistsError(
+                f"{self.path} already holds a run; continue it (stso train --resume "
+                f"{self.path}, or resume=True in Python), overwrite it (--force, force=True) "
+                "or choose another --out"
+            )
 
     def delete_run_files(self) -> None:
         """Delete the run's own files (:data:`RUN_ENTRIES` and ``eval-*``), nothing else."""
