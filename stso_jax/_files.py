@@ -13,7 +13,7 @@ import json
 import math
 import os
 import pathlib
-import tempfile
+import secrets
 
 
 class RunIOError(OSError):
@@ -26,16 +26,9 @@ def atomic_path(path):
     (atomically), on an error removed. An ``OSError`` becomes :class:`RunIOError`."""
     path = pathlib.Path(path)
     try:
-        descriptor, temporary = tempfile.mkstemp(
-            prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent
-        )
-        # mkstemp makes the file private (0600); a run's files get the permissions any other
-        # new file of this process gets, so that collaborators can read them
-        os.fchmod(descriptor, 0o666 & ~_umask())
-        os.close(descriptor)
+        temporary = _new_file(path)
     except OSError as error:
         raise io_error(error, path) from None
-    temporary = pathlib.Path(temporary)
     try:
         yield temporary
         with open(temporary, "rb+") as f:
@@ -49,10 +42,18 @@ def atomic_path(path):
         raise
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)  # reading the umask means setting it: set it straight back
-    os.umask(mask)
-    return mask
+def _new_file(path: pathlib.Path) -> pathlib.Path:
+    """A new, empty file beside ``path`` with a name no other writer picks. Created with mode
+    0666 less the umask, as any new file of the process (``tempfile.mkstemp`` would make it
+    private, 0600), so that collaborators can read a run's files."""
+    while True:
+        temporary = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp{path.suffix}")
+        try:
+            descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        os.close(descriptor)
+        return temporary
 
 
 def write_bytes(path, data: bytes) -> None:

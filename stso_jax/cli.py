@@ -345,18 +345,8 @@ def cmd_plot(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    rollouts = None
-    if args.rollouts is not None:
-        rollouts = _inputs(
-            lambda: _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1], 2)
-        )
-    seed = _inputs(
-        lambda: _checks.bounded_int("seed", parse_assignment(f"s={args.seed}")[1], 0, 2**32 - 1)
-    )
-    if len(args.dirs) < 2:
-        raise UsageError(f"compare needs two or more run directories, got {len(args.dirs)}")
-    for directory in args.dirs:
-        _check_run_dir(directory)
+    rollouts = None if args.rollouts is None else parse_assignment(f"r={args.rollouts}")[1]
+    seed = parse_assignment(f"s={args.seed}")[1]
     for option, path in (("--json", args.json), ("--plot", args.plot)):
         if path is not None and pathlib.Path(path).exists() and not args.overwrite:
             raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")

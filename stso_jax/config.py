@@ -109,8 +109,8 @@ class TrainConfig:
             at the end, so the last iterations average out the gradient noise instead of
             jittering the design; ``cosine_actuators``: only the actuator parameters' rates,
             so that positions settle on the node their mean gradient points to while the
-            policy trains at its full rate (a resume that raises ``iterations`` stretches the
-            rest of the schedule).
+            policy trains at its full rate. Both depend on ``iterations``, which a resumed run
+            with a cosine schedule therefore may not change.
         remat: recompute each time step in the backward pass (memory O(steps x state)).
         devices: devices to split the rollouts over (>= 1), null for the largest count the
             machine has that divides ``rollouts``.

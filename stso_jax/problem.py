@@ -140,10 +140,10 @@ class Problem:
 
 
 def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> None:
-    """``ValueError`` if a :class:`TrackingCost` of a state with several channels weights them
-    through one channel's weights, broadcast: each channel would be tracked alike (e.g. a
-    beam's velocity to the displacement's target), which is never what a single-channel
-    ``region_tracking_cost`` meant."""
+    """``ValueError`` if a :class:`TrackingCost` of a state with several channels has weights
+    of one channel (what ``region_tracking_cost`` makes by default), which broadcast would
+    track every channel alike (e.g. a beam's velocity to the displacement's target). Weights
+    without a channel axis (a scalar, a field) weight every channel on purpose and pass."""
     channels = state_shape[0]
     if not isinstance(cost, TrackingCost) or channels == 1:
         return
@@ -151,7 +151,7 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
         if weight is None:
             continue
         shape = weight.shape
-        if len(shape) < len(state_shape) or shape[0] == 1:
+        if len(shape) == len(state_shape) and shape[0] == 1:
             raise ValueError(
                 f"cost {label} has shape {shape}: one channel's weights, which would track all "
                 f"{channels} channels of the state {tuple(state_shape)} alike; give it "

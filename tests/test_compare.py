@@ -100,6 +100,11 @@ def test_runs_of_different_systems_are_not_compared_on_common_noise(runs, tmp_pa
     capsys.readouterr()
     assert cli.main(["compare", str(a), str(other), "--rollouts", "8"]) == 2
     assert "simulate different systems (rho: 1.0 and 2.0)" in capsys.readouterr().err
+    # the same system, another cost: caught by the uncontrolled cost on the same noise
+    weighted = tmp_path / "weighted"
+    _train(weighted, 3, "kappa=500.0")
+    assert cli.main(["compare", str(a), str(weighted), "--rollouts", "8", "--quiet"]) == 2
+    assert "score the uncontrolled system differently" in capsys.readouterr().err
 
 
 def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):

@@ -397,6 +397,11 @@ def test_too_few_devices_are_explained_by_their_cause(monkeypatch):
     with pytest.warns(UserWarning, match="rollouts=15 does not split evenly over them; a multiple"):
         run._use_devices(config)
     monkeypatch.setattr(run, "_warned_devices", False)
-    monkeypatch.setattr(jax, "device_count", lambda: 1)
     with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
         run._use_devices(stso.TrainConfig(rollouts=16))
+    # both at once (24 rollouts split over at most 12 of 16 cores, but JAX runs on 1): the
+    # early start is what costs most, so it is what the warning names
+    monkeypatch.setattr(run, "_warned_devices", False)
+    monkeypatch.setattr(run, "available_cores", lambda: 16)
+    with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
+        run._use_devices(stso.TrainConfig(rollouts=24))

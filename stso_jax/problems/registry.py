@@ -255,15 +255,14 @@ def _user_code_failed(what: str, error: BaseException) -> str:
         where, text = f"{error.filename}, line {error.lineno}", error.msg
     library = pathlib.Path(__file__).resolve().parents[1]
     installed = {pathlib.Path(p).resolve() for p in (sys.prefix, sys.base_prefix)}
-    for summary in reversed(traceback.extract_tb(error.__traceback__)):
-        if where is not None:
-            break
+    frames = [] if where is not None else reversed(traceback.extract_tb(error.__traceback__))
+    for summary in frames:
         if summary.filename.startswith("<"):
             continue
         file = pathlib.Path(summary.filename).resolve()
-        if file.is_relative_to(library) or any(file.is_relative_to(p) for p in installed):
-            continue
-        where = f"{summary.filename}, line {summary.lineno}, in {summary.name}"
+        if not file.is_relative_to(library) and not any(file.is_relative_to(p) for p in installed):
+            where = f"{summary.filename}, line {summary.lineno}, in {summary.name}"
+            break
     text = " ".join(text.split()) or "(no message)"
     return f"{what} failed: {type(error).__name__}: {text}" + (f" ({where})" if where else "")
 
@@ -307,12 +306,23 @@ def _import_module(target: str):
     other failure, its own code's included, is a ``ValueError`` saying where it came from)."""
     try:
         return importlib.import_module(target)
-    except ModuleNotFoundError as error:
-        if error.name is not None and (target + ".").startswith(error.name + "."):
+    except Exception as error:
+        missing = getattr(error, "name", None) if isinstance(error, ModuleNotFoundError) else None
+        if missing is not None and (target + ".").startswith(missing + "."):
             return None
         raise ValueError(_user_code_failed(f"importing module {target!r}", error)) from error
-    except Exception as error:
-        raise ValueError(_user_code_failed(f"importing module {target!r}", error)) from error
+
+
+def source_file(source: str) -> pathlib.Path | None:
+    """The file a problem's source (:attr:`ProblemEntry.source`) is read from: the file of a
+    file reference, the module's file of ``module:attr``; None if it cannot be found."""
+    if _is_file_reference(source):
+        return _file_of(source)
+    try:
+        spec = importlib.util.find_spec(source.rpartition(":")[0])
+    except (ImportError, ValueError):
+        return None
+    return pathlib.Path(spec.origin) if spec is not None and spec.origin else None
 
 
 def _is_file_reference(reference: str) -> bool:

@@ -69,9 +69,9 @@ def compare_runs(
     _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
     configs = [_run_config(path) for path in paths]
     if rollouts is None:
-        return {"mode": "summaries", "runs": [_from_summary(p) for p in paths]}
+        return {"mode": "summaries", "runs": [_from_summary(*pc) for pc in zip(paths, configs)]}
     _check_same_system(paths, configs)
-    rows, costs = [], []
+    rows, costs, uncontrolled = [], [], None
     for path in paths:
         run = load_run(path)
         evaluation = evaluate(
@@ -84,6 +84,17 @@ def compare_runs(
         )
         controlled = np.asarray(evaluation.controlled.state_cost, float)
         costs.append(controlled)
+        # the uncontrolled system on the same noise costs the same in every run, unless the
+        # runs' problems differ where the fingerprint does not look (the cost, the noise)
+        free = np.asarray(evaluation.uncontrolled.state_cost, float)
+        if uncontrolled is None:
+            uncontrolled = free
+        elif not np.allclose(free, uncontrolled, rtol=1e-4, atol=0.0):  # float32 round-off
+            raise ValueError(
+                f"{paths[0]} and {path} score the uncontrolled system differently on the same "
+                "noise (their costs or noise differ): common noise compares runs of one "
+                "problem; compare their summaries instead (no --rollouts)"
+            )
         summary = evaluation.summary()
         rows.append(
             {
@@ -149,14 +160,14 @@ def _facts(path, config: RunConfig, summary: dict) -> dict:
     }
 
 
-def _from_summary(path: pathlib.Path) -> dict:
+def _from_summary(path: pathlib.Path, config: RunConfig) -> dict:
     summary = RunDirectory(path).read_summary()
-    if "state_cost_ratio" not in summary:
+    if summary.get("state_cost_ratio") is None:
         raise ValueError(
-            f"{path} has no held-out evaluation in its summary.json (trained with --no-eval, "
-            "or stopped): run stso eval on it, or compare on common noise (--rollouts R)"
+            f"{path} has no finite held-out evaluation in its summary.json (trained with "
+            "--no-eval, stopped, or diverged): compare on common noise (--rollouts R)"
         )
-    row = _facts(path, _run_config(path), summary)
+    row = _facts(path, config, summary)
     row["iterations"] = summary["iterations"]
     row.update({k: summary.get(k) for k in _COST_KEYS})
     row["eval_rollouts"] = summary.get("eval_rollouts")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import importlib.util
 import math
 import pathlib
 import platform
@@ -565,19 +564,12 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
 def _source_digest(source: str | None) -> dict:
     """``{"source_file": path, "source_sha256": hex}`` of a problem's file; {} for the
     library's problems and where the file cannot be found or read."""
-    if source is None:
-        return {}
-    target = source.rpartition(":")[0]
-    path = pathlib.Path(target) if target.endswith(".py") else None
+    path = None if source is None else registry.source_file(source)
     if path is None:
-        try:
-            spec = importlib.util.find_spec(target)
-        except (ImportError, ValueError):
-            spec = None
-        path = pathlib.Path(spec.origin) if spec is not None and spec.origin else None
+        return {}
     try:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    except (OSError, AttributeError):
+    except OSError:
         return {}
     return {"source_file": str(path), "source_sha256": digest}
 
@@ -590,15 +582,19 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str) -> None:
         return
     source_keys = ("source_file", "source_sha256")
     then = {k: v for k, v in stored.items() if k not in source_keys}
-    if then != {k: v for k, v in now.items() if k not in source_keys}:
-        raise ValueError(_mismatch(then, {k: now[k] for k in now if k not in source_keys}, what))
+    shapes = {k: v for k, v in now.items() if k not in source_keys}
+    if then != shapes:
+        raise ValueError(_mismatch(then, shapes, what))
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
         return
-    changed = (
-        f"the problem file {stored['source_file']} changed since the run started (SHA-256 "
-        f"{stored['source_sha256'][:12]}... then, {now.get('source_sha256', 'unreadable')[:12]}"
-        "... now)"
-    )
+    if "source_sha256" in now:
+        changed = (
+            f"the problem file {stored['source_file']} changed since the run started (SHA-256 "
+            f"{stored['source_sha256'][:12]}... then, {now['source_sha256'][:12]}... now)"
+        )
+    else:
+        changed = f"the problem file {stored['source_file']} cannot be read now"
+
     # a warning, not a refusal: the file may hold more than the problem (the script that
     # trains it), and what it builds has the run's shapes and steps (checked above)
     warnings.warn(
@@ -662,17 +658,17 @@ def _use_devices(train: TrainConfig) -> None:
         have = rollout_device_count(train.rollouts, None)
         if have >= wanted:
             return
-        if cpu_device_count(train.rollouts, cores) < wanted:
-            _warn_devices_once(
-                f"training on {have} CPU device(s) although this machine has {cores} cores: "
-                f"rollouts={train.rollouts} does not split evenly over them; a multiple of "
-                f"{cores} uses every core"
-            )
-        elif jax.device_count() < cores:
+        if have < cpu_device_count(train.rollouts, cores):
             _warn_devices_once(
                 f"training on {have} CPU device(s) although this machine has {cores} cores: "
                 "JAX was started before stso_jax could split the rollouts over them; call "
                 "stso_jax.configure_devices(rollouts) before any other JAX operation"
+            )
+        else:
+            _warn_devices_once(
+                f"training on {have} CPU device(s) although this machine has {cores} cores: "
+                f"rollouts={train.rollouts} does not split evenly over them; a multiple of "
+                f"{cores} uses every core"
             )
 
 

@@ -371,7 +371,8 @@ class _Loop:
         path = None if run_dir is None else run_dir.path
         if self.start == 0:  # nothing trained yet
             return TrainResult(None, history, "interrupted", message, path)
-        return TrainResult(self.state, history, "interrupted", message, path, self.start)
+        checkpoint = None if self.ckpt is None else self.start
+        return TrainResult(self.state, history, "interrupted", message, path, checkpoint=checkpoint)
 
     def advance(self, i: int, row: dict, new_state: TrainState) -> None:
         for column in self.trainer.columns:
