@@ -332,3 +332,31 @@ def test_an_edit_of_the_problem_file_is_warned_about_and_other_shapes_are_refuse
     other = {**stamp, "n_steps": stamp["n_steps"] + 1}
     with pytest.raises(ValueError, match="differs from the one it was trained with .*n_steps"):
         _check_fingerprint(stored, other, "resume")
+
+
+def test_an_installed_package_names_its_problems_by_entry_point(tmp_path, monkeypatch, capsys):
+    import importlib.metadata
+
+    from stso_jax.problems import registry
+
+    (tmp_path / "lab_plugin.py").write_text(PROBLEM_FILE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    group = registry.ENTRY_POINT_GROUP
+    points = importlib.metadata.EntryPoints(
+        [
+            importlib.metadata.EntryPoint("lab_ac", "lab_plugin:build", group),
+            importlib.metadata.EntryPoint("lab_broken", "no_such_lab_module:build", group),
+        ]
+    )
+
+    def entry_points(group=None, name=None):
+        return points.select(group=group, **({} if name is None else {"name": name}))
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    assert cli.main(["show", "lab_ac"]) == 0
+    assert "eps" in capsys.readouterr().out
+    assert registry.resolve("lab_ac").source == "lab_plugin:build"
+    with pytest.warns(UserWarning, match="'lab_broken' .*cannot import module"):
+        listed = registry.names()
+    assert "lab_ac" in listed and "heat1d" in listed and "lab_broken" not in listed

@@ -5,7 +5,10 @@ with a frozen dataclass that gives every field a default (the annotation is how 
 ``stso show`` find the fields). Everywhere a problem is named — ``stso train``, ``stso show``,
 :func:`stso_jax.train`, a run's ``config.json`` — it may be
 
-* a registered name (``heat1d``; :func:`register_problem` registers one),
+* a registered name (``heat1d``; :func:`register_problem` registers one, and an installed
+  package names its problems as entry points of the group ``stso_jax.problems``, e.g.
+  ``allen_cahn = "my_lab.problems:build"`` under ``[project.entry-points."stso_jax.problems"]``
+  in its ``pyproject.toml``, which makes ``stso train allen_cahn`` work),
 * ``module:attr`` (``my_lab.problems:build_ac``, an importable module), or
 * ``path/to/file.py:attr`` (a file; it is imported as a module, so code at its top level runs).
 
@@ -20,17 +23,20 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib
+import importlib.metadata
 import importlib.util
 import inspect
 import os
 import pathlib
 import sys
 import traceback
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
 _REGISTRY: dict[str, ProblemEntry] = {}
 _ENTRY_ATTRIBUTE = "__stso_problem__"
+ENTRY_POINT_GROUP = "stso_jax.problems"  # installed packages' problems, by name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,6 +208,8 @@ def resolve(reference, *, source: str | None = None) -> ProblemEntry:
         raise ValueError(f"problem must be a name or a reference 'module:attr', got {reference!r}")
     if ":" not in reference:
         _load_builtin()
+        if reference not in _REGISTRY:
+            _load_plugin(reference)
         if reference not in _REGISTRY and source is not None:
             _from_reference(source)  # the module that registers it
         if reference in _REGISTRY:
@@ -219,14 +227,33 @@ def get(name: str) -> ProblemEntry:
     """The registered problem ``name``; ``ValueError`` listing the known names otherwise."""
     _load_builtin()
     if name not in _REGISTRY:
+        _load_plugin(name)
+    if name not in _REGISTRY:
         raise ValueError(f"problem must be one of {', '.join(names())}; got {name!r}")
     return _REGISTRY[name]
 
 
 def names() -> list[str]:
-    """Registered problem names, sorted."""
+    """Registered problem names, sorted: the library's, those registered in this process and
+    those installed packages name (:data:`ENTRY_POINT_GROUP`; one that fails to load is
+    warned about and left out)."""
     _load_builtin()
+    for point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if point.name not in _REGISTRY:
+            try:
+                _load_plugin(point.name)
+            except ValueError as error:
+                warnings.warn(f"problem {point.name!r} ({point.value}): {error}", stacklevel=2)
     return sorted(_REGISTRY)
+
+
+def _load_plugin(name: str) -> None:
+    """Register the problem an installed package names ``name`` in :data:`ENTRY_POINT_GROUP`,
+    if one does; its source is the entry point's ``module:attr``."""
+    for point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
+        entry = _from_reference(point.value)
+        _REGISTRY[name] = dataclasses.replace(entry, name=name, source=point.value)
+        return
 
 
 def build(reference, config=None):
