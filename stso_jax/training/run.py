@@ -147,12 +147,12 @@ def train(
                 stack.enter_context(run_dir.open(mode))
                 # the lock is ours: read the stored config again
                 run_config = _resumed_config(run_dir, problem, overrides)
-            else:
-                if mode == "new" and run_dir is not None:
-                    run_dir.check_new()  # at once; open() checks again, holding the lock
-                run_config = dataclasses.replace(run_config, fingerprint=None)
+            elif mode == "new" and run_dir is not None:
+                run_dir.check_new()  # at once; open() checks again, holding the lock
             # everything that can refuse the run, before a new run's directory exists
-            run_config, built, trainer = _prepare(run_config, built, run_dir, progress, callback)
+            run_config, built, trainer = _prepare(
+                run_config, built, run_dir, resume, progress, callback
+            )
             if run_dir is not None:
                 if not resume:
                     stack.enter_context(run_dir.open(mode))
@@ -181,17 +181,18 @@ def train(
         return result
 
 
-def _prepare(run_config: RunConfig, built, run_dir, progress, callback):
+def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, callback):
     """``(run_config with the fingerprint, built problem, Trainer)``; ``ValueError`` for
     anything that rules the run out (a build that fails, a resumed run whose problem changed,
-    too little memory, rollouts that do not split over the devices)."""
+    too little memory, rollouts that do not split over the devices). A new run takes the
+    fingerprint of the problem built now (a ``--config`` file's stored one is another run's)."""
     if built is None:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, "problem")
     stamp = fingerprint(built, run_config.problem_source)
-    if run_config.fingerprint is not None:  # a resumed run's: it keeps the file it started on
+    if resume and run_config.fingerprint is not None:
         _check_fingerprint(run_config, stamp, "resume")
-        stamp = {**stamp, **run_config.fingerprint}
+        stamp = {**stamp, **run_config.fingerprint}  # it keeps the file it started on
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
     check_memory(built, run_config.train)
     trainer = Trainer(
