@@ -139,7 +139,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 
-    plot = commands.add_parser("plot", help="draw a run's figures into DIR/figures")
+    plot = commands.add_parser(
+        "plot",
+        help="draw a run's figures into DIR/figures",
+        description="Draw a run's figures into DIR/figures. A run whose latest design has no "
+        "held-out evaluation yet (trained with --no-eval, or stopped) is evaluated first, "
+        "and the evaluation is added to its summary.json.",
+    )
     plot.add_argument("dir", metavar="DIR")
 
     compare = commands.add_parser(
@@ -436,11 +442,16 @@ def _show_value(value) -> str:
         return repr(value)
 
 
-def _print_gaps(gaps: dict) -> None:
-    positions = ", ".join(
+def _positions(positions) -> str:
+    """``0.250, 0.750`` (1D) or ``(0.250, 0.500), ...`` (2D, 3D) of ``(N, ndim)`` positions."""
+    return ", ".join(
         "(" + ", ".join(f"{c:.3f}" for c in p) + ")" if len(p) > 1 else f"{p[0]:.3f}"
-        for p in gaps["lq_codesign_snapped_position"]
+        for p in positions
     )
+
+
+def _print_gaps(gaps: dict) -> None:
+    positions = _positions(gaps["lq_codesign_snapped_position"])
     print(
         f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
         f"± {gaps['objective_trained_se']:.2g}; LQ optimum at these actuators "
@@ -499,10 +510,7 @@ def _print_summary(summary: dict) -> None:
         f"± {summary['state_cost_uncontrolled_std']:.3g} "
         f"(ratio {summary['state_cost_ratio']:.3f})"
     )
-    positions = ", ".join(
-        "(" + ", ".join(f"{c:.3f}" for c in p) + ")" if len(p) > 1 else f"{p[0]:.3f}"
-        for p in summary["actuator_positions"]
-    )
+    positions = _positions(summary["actuator_positions"])
     print(
         f"control effort {summary['control_effort_mean']:.4g}; actuators at {positions} "
         f"after {summary['iterations']} iterations ({summary['estimator']})"

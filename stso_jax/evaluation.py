@@ -79,6 +79,9 @@ class Evaluation:
         width: actuator widths, ``(N,)``.
         actuators: the design's other actuator parameters by name (an actuation of one's own
             may have some; :meth:`~stso_jax.actuation.AbstractActuation.parameters`).
+        iteration: the training iteration of the evaluated design when it is a run's (the
+            run directory's ``evaluation.npz``: which checkpoint it belongs to); None if not
+            known.
     """
 
     times: np.ndarray
@@ -87,6 +90,7 @@ class Evaluation:
     position: np.ndarray
     width: np.ndarray
     actuators: dict = dataclasses.field(default_factory=dict)
+    iteration: int | None = None
 
     @property
     def n_rollouts(self) -> int:
@@ -128,6 +132,8 @@ class Evaluation:
         """Write as a compressed ``.npz``, atomically (a failed write leaves no file)."""
         arrays = {"times": self.times, "position": self.position, "width": self.width}
         arrays.update({f"actuator.{name}": value for name, value in self.actuators.items()})
+        if self.iteration is not None:
+            arrays["iteration"] = np.asarray(self.iteration, np.int64)
         for name in ("controlled", "uncontrolled"):
             for field in dataclasses.fields(RolloutStatistics):
                 arrays[f"{name}.{field.name}"] = getattr(getattr(self, name), field.name)
@@ -165,6 +171,7 @@ class Evaluation:
                 position=data["position"],
                 width=data["width"],
                 actuators=actuators,
+                iteration=int(data["iteration"]) if "iteration" in data.files else None,
                 **systems,
             )
 

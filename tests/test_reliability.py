@@ -405,3 +405,45 @@ def test_too_few_devices_are_explained_by_their_cause(monkeypatch):
     monkeypatch.setattr(run, "available_cores", lambda: 16)
     with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
         run._use_devices(stso.TrainConfig(rollouts=24))
+
+
+@pytest.mark.slow
+def test_the_summary_holds_the_evaluation_of_the_latest_design_only(run_copy, monkeypatch):
+    from stso_jax.evaluation import Evaluation
+    from stso_jax.training import trainer
+
+    def summary():
+        return json.loads((run_copy / "summary.json").read_text())
+
+    evaluated = summary()
+    assert Evaluation.load(run_copy / "evaluation.npz").iteration == 4
+    # stopped while compiling: nothing new trained, the design's evaluation stays
+    compile_update = trainer._Loop.compile
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer._Loop, "compile", interrupted)
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "8"]) == 130
+    kept = summary()
+    assert kept["status"] == "interrupted" and kept["iterations"] == 4
+    assert kept["state_cost_ratio"] == evaluated["state_cost_ratio"]
+    monkeypatch.setattr(trainer._Loop, "compile", compile_update)
+
+    # stopped after training on: the evaluation of iteration 4 is no longer the run's
+    def stop_after_iteration_5(i, row, state):
+        if i == 4:
+            raise KeyboardInterrupt
+
+    result = stso.train(
+        out=run_copy, resume=True, progress=False, plot=False, callback=stop_after_iteration_5
+    )
+    assert result.status == "interrupted" and result.iterations == 5
+    assert "state_cost_ratio" not in summary()
+    # stso plot evaluates the latest design and adds it to the summary
+    assert cli.main(["plot", str(run_copy)]) == 0
+    renewed = summary()
+    assert renewed["iterations"] == 5 and np.isfinite(renewed["state_cost_ratio"])
+    assert Evaluation.load(run_copy / "evaluation.npz").iteration == 5
+    positions = np.asarray(stso.load_run(run_copy).state.design["actuators"]["position"])
+    np.testing.assert_allclose(renewed["actuator_positions"], positions.reshape(2, -1), rtol=1e-6)

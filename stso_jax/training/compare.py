@@ -165,7 +165,8 @@ def _from_summary(path: pathlib.Path, config: RunConfig) -> dict:
     if summary.get("state_cost_ratio") is None:
         raise ValueError(
             f"{path} has no finite held-out evaluation in its summary.json (trained with "
-            "--no-eval, stopped, or diverged): compare on common noise (--rollouts R)"
+            f"--no-eval, stopped, or diverged): evaluate it with stso plot {path}, or compare "
+            "on common noise (--rollouts R)"
         )
     row = _facts(path, config, summary)
     row["iterations"] = summary["iterations"]

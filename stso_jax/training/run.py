@@ -164,6 +164,8 @@ def train(
         try:
             if result.status == "completed" and evaluate_after:
                 evaluation = _evaluate_trained(run_dir, built, run_config, result, progress)
+            elif result.state is not None:  # e.g. stopped while compiling: nothing new trained
+                evaluation = _stored_evaluation(run_dir, result.iterations)
             result.summary = _summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
             if plot and evaluation is not None and result.status == "completed":
@@ -174,7 +176,7 @@ def train(
             result.status = "interrupted"
             result.message += (
                 f" ({signals.signal_name()} during the held-out evaluation or the figures; "
-                f"finish them with: stso eval {run_dir.path} / stso plot {run_dir.path})"
+                f"finish both with: stso plot {run_dir.path})"
             )
             result.summary = _summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
@@ -300,6 +302,7 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluat
         devices=rollout_device_count(train.eval_rollouts, train.devices),
         progress=progress,
     )
+    evaluation = dataclasses.replace(evaluation, iteration=result.iterations)
     evaluation.save(run_dir.evaluation)
     if not evaluation.finite:
         result.status = "non_finite"
@@ -308,6 +311,20 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluat
             "on noise it was not trained on)"
         )
     return evaluation
+
+
+def _stored_evaluation(run_dir: RunDirectory, iteration: int) -> Evaluation | None:
+    """``evaluation.npz`` if it evaluated the design of training iteration ``iteration``
+    (the run's latest), else None: one of an earlier design (a resumed run trained on) is
+    not the run's evaluation any more, nor is a file that records no iteration."""
+    if not run_dir.evaluation.exists():
+        return None
+    try:
+        evaluation = Evaluation.load(run_dir.evaluation)
+    except ValueError as error:
+        warnings.warn(f"{error}; evaluating the run again", stacklevel=3)
+        return None
+    return evaluation if evaluation.iteration == iteration else None
 
 
 def _summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
@@ -452,28 +469,30 @@ def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> 
 
 def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
     """``stso plot``: draw every figure of the run directory ``path`` into ``path/figures``;
-    returns the files written. A run without ``evaluation.npz`` is evaluated first (as
-    ``stso train`` would have)."""
+    returns the files written. A run whose ``evaluation.npz`` is missing or of an earlier
+    design (a run trained with ``--no-eval``, stopped, or resumed and stopped) has its latest
+    design evaluated first, as ``stso train`` would have, and the evaluation added to its
+    ``summary.json``."""
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
         with _inputs():
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem)
-            evaluation = None
-            if run_dir.evaluation.exists():
-                try:
-                    evaluation = Evaluation.load(run_dir.evaluation)
-                except ValueError as error:
-                    warnings.warn(f"{error}; evaluating the run again", stacklevel=2)
+            state, step = _restore(run_dir, run_config, built, "latest")
+        evaluation = _stored_evaluation(run_dir, step)
+        summary = run_dir.read_summary()
         if evaluation is None:
             train = run_config.train
-            state, _ = _restore(run_dir, run_config, built, "latest")
             evaluation = evaluate(
                 built, state.design, rollouts=train.eval_rollouts, seed=train.seed
             )
+            evaluation = dataclasses.replace(evaluation, iteration=step)
             evaluation.save(run_dir.evaluation)
-        return _draw(run_dir, built, run_config, evaluation, run_dir.read_summary())
+            if summary:  # the run's summary now has the evaluation of its design
+                summary.update(_evaluation_summary(built, run_config, evaluation, 0))
+                run_dir.write_summary(summary)
+        return _draw(run_dir, built, run_config, evaluation, summary)
 
 
 def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Path]:
