@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -360,3 +361,41 @@ def test_an_installed_package_names_its_problems_by_entry_point(tmp_path, monkey
     with pytest.warns(UserWarning, match="'lab_broken' .*cannot import module"):
         listed = registry.names()
     assert "lab_ac" in listed and "heat1d" in listed and "lab_broken" not in listed
+
+
+def _ring_strip_problem():
+    """Allen-Cahn on an 8 x 6 strip, periodic in x and fixed at 0 in y (a boundary per
+    axis), under coloured noise, with 2 actuators and a box to hold at 0.5."""
+    grid = stso.Grid2D(8, 6, 1.0, 0.75, ("periodic", "dirichlet"))
+    spde = stso.SemilinearSPDE(
+        grid,
+        0.02,
+        linear=lambda x: 0.01 * stso.laplacian(x[0], grid)[None] + x,
+        nonlinear=lambda t, x: -(x**3),
+        initial_state=lambda key: jnp.zeros((1, 8, 6)),
+    )
+    spde = spde.with_noise_covariance(stso.SpectralCovariance.power_law(grid, 1.0))
+    actuation = stso.GaussianActuation(grid, 2, gain=5.0, width=0.15)
+    cost = stso.region_tracking_cost(grid, [(((0.3, 0.7), (0.2, 0.5)), 0.5)], kappa=10.0)
+    policy = stso.MLP(2, hidden=(8,))
+    return stso.Problem(spde, actuation, policy, cost, horizon=0.1, rho=4.0, name="strip")
+
+
+@pytest.mark.slow
+def test_a_2d_problem_with_a_boundary_per_axis_resumes_loads_and_plots_its_field(tmp_path):
+    problem = _ring_strip_problem()
+    out = tmp_path / "strip"
+    options = dict(rollouts=4, devices=1, eval_rollouts=8, checkpoint_every=2, progress=False)
+    first = stso.train(problem, out=out, iterations=2, plot=False, **options)
+    assert first.status == "completed"
+    assert json.loads((out / "config.json").read_text())["fingerprint"]["grid"]["boundary"] == [
+        "periodic",
+        "dirichlet",
+    ]
+    # the stored fingerprint (JSON: a list) is the one the problem gives now (a tuple)
+    result = stso.train(problem, out=out, resume=True, iterations=4, progress=False, plot=False)
+    assert result.status == "completed" and result.iterations == 4
+    assert stso.load_run(out, problem=problem).checkpoint == 4
+    assert np.isfinite(stso.evaluate_run(out, problem=problem, rollouts=4)["state_cost_ratio"])
+    figures = {p.name for p in stso.plot_run(out, problem=problem)}
+    assert figures == {"field_snapshots.png", "convergence.png", "actuators.png"}

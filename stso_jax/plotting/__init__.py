@@ -6,6 +6,9 @@ directory and calls :func:`draw_run_figures`; this package reads no files itself
   space-time contours with the actuator positions (1D problems);
 * ``final_snapshot.png`` — mean ±2σ of the final state over the held-out rollouts, controlled
   and uncontrolled, desired regions shaded (1D problems);
+* ``field_snapshots.png`` — one held-out rollout at three times and the mean final state,
+  both systems, desired regions outlined (2D problems whose state is a field on the grid,
+  unless the problem draws its own figures);
 * ``final_slices.png`` — the mean final state, controlled and uncontrolled, on the three
   axis-aligned planes through its largest value (3D problems);
 * ``convergence.png`` — loss, state cost and effective sample size per iteration;
@@ -19,7 +22,7 @@ from __future__ import annotations
 import pathlib
 
 from stso_jax.plotting.fields import final_snapshot, space_time
-from stso_jax.plotting.fields_2d import heat2d_figures, softlimb_figures
+from stso_jax.plotting.fields_2d import field_snapshots, heat2d_figures, softlimb_figures
 from stso_jax.plotting.fields_3d import final_slices
 from stso_jax.plotting.history import actuator_positions, convergence
 from stso_jax.plotting.style import cost_channels, new_figure
@@ -27,6 +30,7 @@ from stso_jax.plotting.style import cost_channels, new_figure
 __all__ = [
     "actuator_positions",
     "convergence",
+    "field_snapshots",
     "final_slices",
     "final_snapshot",
     "heat2d_figures",
@@ -59,6 +63,11 @@ def draw_run_figures(
         written.append(
             final_snapshot(problem, evaluation, figures / "final_snapshot.png", channel=channel)
         )
+    if problem.grid.ndim == 2 and extra is None and _a_field(problem):
+        channel = cost_channels(problem)[0]
+        written.append(
+            field_snapshots(problem, evaluation, figures / "field_snapshots.png", channel=channel)
+        )
     if problem.grid.ndim == 3:
         channel = cost_channels(problem)[0]
         written.append(
@@ -70,3 +79,8 @@ def draw_run_figures(
     if extra is not None:
         written.extend(pathlib.Path(p) for p in extra(problem, evaluation, figures))
     return written
+
+
+def _a_field(problem) -> bool:
+    """Whether the state is a field on the grid, ``(C, *grid.shape)``."""
+    return tuple(problem.spde.state_shape[1:]) == tuple(problem.grid.shape)

@@ -1,4 +1,10 @@
-"""Figures of the 2D problems, drawn by ``stso plot`` through their registry ``plot`` hooks.
+"""Figures of the 2D problems, drawn by ``stso plot``.
+
+* every 2D problem whose state is a field on the grid and that has no figure of its own (a
+  problem of one's own) — ``field_snapshots.png``: one held-out rollout at the initial,
+  middle and final time and the mean final field, uncontrolled and controlled;
+
+and through the registry ``plot`` hooks of the library's 2D problems:
 
 * heat2d — ``heat2d_contours.png``: one held-out rollout at the initial, middle and final
   time, uncontrolled and controlled on the same noise, with the desired regions outlined and
@@ -20,7 +26,14 @@ from matplotlib.animation import FuncAnimation, PillowWriter
 
 from stso_jax._files import atomic_path
 from stso_jax.evaluation import Evaluation
-from stso_jax.plotting.style import CONTROLLED, TARGET, UNCONTROLLED, new_figure, save
+from stso_jax.plotting.style import (
+    CONTROLLED,
+    TARGET,
+    UNCONTROLLED,
+    new_figure,
+    save,
+    state_label,
+)
 
 ACTUATOR = "magenta"
 
@@ -40,38 +53,90 @@ def heat2d_figures(problem, evaluation: Evaluation, figures_dir) -> list[pathlib
 
 def heat2d_contours(problem, evaluation: Evaluation, path, *, sample: int = 0) -> pathlib.Path:
     """Temperature of held-out rollout ``sample`` at ``t = 0, T/2, T``, both systems."""
+    return field_snapshots(
+        problem,
+        evaluation,
+        path,
+        sample=sample,
+        mean=False,
+        label="temperature h",
+        title=f"{problem.name}: one held-out rollout (targets 1.0 on the four outer regions, "
+        "0.5 in the centre, outlined in green)",
+    )
+
+
+def field_snapshots(
+    problem,
+    evaluation: Evaluation,
+    path,
+    *,
+    sample: int = 0,
+    channel: int = 0,
+    mean: bool = True,
+    label: str | None = None,
+    title: str | None = None,
+) -> pathlib.Path:
+    """The state field of held-out rollout ``sample`` at ``t = 0, T/2, T``, uncontrolled (top)
+    and controlled (bottom) on the same noise, and with ``mean`` the mean final field over
+    all held-out rollouts; the nodes the cost weights outlined in green, the actuators in
+    magenta (2D problems whose state is a field on the grid; ``stso plot`` draws it as
+    ``field_snapshots.png`` for those without a figure of their own)."""
     grid = problem.grid
     x, y = grid.axes
-    frames = [0, len(evaluation.times) // 2, len(evaluation.times) - 1]
+    times = evaluation.times
+    frames = [0, len(times) // 2, len(times) - 1]
     systems = (
-        ("uncontrolled", evaluation.uncontrolled.samples[sample, :, 0]),
-        ("controlled", evaluation.controlled.samples[sample, :, 0]),
+        ("uncontrolled", evaluation.uncontrolled),
+        ("controlled", evaluation.controlled),
     )
-    limit = max(float(np.max(np.abs(field[frames]))) for _, field in systems)
-    levels = np.linspace(-limit, limit, 25)
-    mask = np.asarray(problem.cost.weight)[0] > 0
-    figure = new_figure(12.0, 7.6)
-    axes = figure.subplots(2, 3, sharex=True, sharey=True)
-    for row, (label, field) in enumerate(systems):
-        for col, frame in enumerate(frames):
-            ax = axes[row, col]
-            filled = ax.contourf(x, y, field[frame].T, levels=levels, cmap="RdBu_r")
-            ax.contour(x, y, mask.T.astype(float), levels=[0.5], colors=TARGET, linewidths=1.5)
-            if label == "controlled":
+    panels = []  # per row: (title, field) per column
+    for name, system in systems:
+        field = system.samples[sample, :, channel]
+        row = [(f"{name}, t = {times[f]:.3g}", field[f]) for f in frames]
+        if mean:
+            row.append(
+                (
+                    f"{name}, mean of {evaluation.n_rollouts}, t = {times[-1]:.3g}",
+                    system.state_mean[-1, channel],
+                )
+            )
+        panels.append(row)
+    values = np.stack([field for row in panels for _, field in row])
+    low, high = float(np.min(values)), float(np.max(values))
+    if low < 0.0 < high:  # a diverging map centred on 0
+        limit = max(-low, high)
+        low, high, cmap = -limit, limit, "RdBu_r"
+    else:
+        cmap = "viridis"
+    levels = np.linspace(low, high, 25) if high > low else np.linspace(low - 1, low + 1, 3)
+    weight = getattr(problem.cost, "weight", None)
+    mask = None
+    if weight is not None:
+        weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)
+        if np.any(weight[channel] > 0) and not np.all(weight[channel] > 0):
+            mask = weight[channel] > 0
+    columns = len(panels[0])
+    figure = new_figure(4.0 * columns, 7.6)
+    axes = figure.subplots(2, columns, sharex=True, sharey=True, squeeze=False)
+    for r, row in enumerate(panels):
+        for c, (heading, field) in enumerate(row):
+            ax = axes[r, c]
+            filled = ax.contourf(x, y, field.T, levels=levels, cmap=cmap)
+            if mask is not None:
+                ax.contour(x, y, mask.T.astype(float), levels=[0.5], colors=TARGET, linewidths=1.5)
+            if r == 1:
                 _mark_actuators(ax, evaluation.position, s=70, zorder=3, label="actuators")
-            ax.set_title(f"{label}, t = {evaluation.times[frame]:.2f}")
+            ax.set_title(heading)
             ax.set_aspect("equal")
     for ax in axes[1]:
-        ax.set_xlabel("x [side a]")
+        ax.set_xlabel("x")
     for ax in axes[:, 0]:
-        ax.set_ylabel("y [side a]")
+        ax.set_ylabel("y")
     axes[1, 0].legend(loc="lower left", fontsize="small", framealpha=0.9)
     colorbar = figure.colorbar(filled, ax=axes, shrink=0.85)
-    colorbar.set_label("temperature h")
-    figure.suptitle(
-        f"{problem.name}: one held-out rollout (targets 1.0 on the four outer regions, 0.5 in "
-        "the centre, outlined in green)"
-    )
+    colorbar.set_label(label or state_label(channel, problem.spde.state_shape[0]))
+    where = ", the cost's region outlined in green" if mask is not None else ""
+    figure.suptitle(title or f"{problem.name}: one held-out rollout, both systems{where}")
     return save(figure, path)
 
 

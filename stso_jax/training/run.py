@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import json
 import math
 import pathlib
 import platform
@@ -376,7 +377,7 @@ def load_run(path, *, problem: Problem | None = None, checkpoint="latest") -> Ru
     a run of one was trained with."""
     run_dir = RunDirectory(path)
     with _inputs():
-        run_config, built = _open_problem(run_dir, problem)
+        run_config, built = _open_problem(run_dir, problem, "load")
     return _load(run_dir, run_config, built, checkpoint)
 
 
@@ -478,7 +479,7 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
         stack.enter_context(signals.handled())
         with _inputs():
             stack.enter_context(run_dir.open("update"))
-            run_config, built = _open_problem(run_dir, problem)
+            run_config, built = _open_problem(run_dir, problem, "plot")
             state, step = _restore(run_dir, run_config, built, "latest")
         evaluation = _stored_evaluation(run_dir, step)
         summary = run_dir.read_summary()
@@ -512,7 +513,7 @@ def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Pat
     )
 
 
-def _open_problem(run_dir: RunDirectory, problem: Problem | None):
+def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "evaluate"):
     if not run_dir.config.is_file():
         raise ValueError(f"{run_dir.path} is not a run directory (no config.json)")
     run_config = RunConfig.load(run_dir.config)
@@ -527,7 +528,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None):
     else:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, "the problem's build()")
-    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), "evaluate")
+    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what)
     return run_config, built
 
 
@@ -563,7 +564,7 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
     ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
     params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
     grid = problem.grid
-    return {
+    stamp = {
         "name": problem.name,
         "grid": {
             "shape": list(grid.shape),
@@ -579,6 +580,8 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
         "policy_shapes": [list(x.shape) for x in jax.tree.leaves(params)],
         **_source_digest(source),
     }
+    # as config.json gives it back (a per-axis boundary is a tuple here, a list there)
+    return json.loads(json.dumps(stamp))
 
 
 def _source_digest(source: str | None) -> dict:
@@ -592,6 +595,9 @@ def _source_digest(source: str | None) -> dict:
     except OSError:
         return {}
     return {"source_file": str(path), "source_sha256": digest}
+
+
+_PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
 
 
 def _check_fingerprint(run_config: RunConfig, now: dict, what: str) -> None:
@@ -618,7 +624,7 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str) -> None:
     # a warning, not a refusal: the file may hold more than the problem (the script that
     # trains it), and what it builds has the run's shapes and steps (checked above)
     warnings.warn(
-        f"{changed}; the run is {what}d with the problem the file builds now, which may not "
+        f"{changed}; the run is {_PAST[what]} with the problem the file builds now, which may not "
         "be the one it was trained on",
         stacklevel=4,
     )
