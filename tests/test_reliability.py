@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -243,6 +244,36 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(run_copy, ca
     assert "checkpoint 4" in err and "damaged" in err and "using checkpoint 2" in err
     assert "Traceback" not in err
     assert json.loads((run_copy / "eval-seed0.json").read_text())["checkpoint"] == 2
+
+
+@pytest.mark.slow
+def test_a_reader_of_a_run_changes_none_of_its_checkpoints(run_copy, monkeypatch):
+    # load_run holds no lock (the run may be training in another process): a checkpoint it
+    # cannot read is skipped with a warning and left where it is, for the writer to handle
+    checkpoints = run_copy / "checkpoints"
+    for path in (checkpoints / "4" / "state").rglob("*"):
+        if path.is_file() and path.parent.name == "d":  # the arrays, not the metadata
+            path.write_bytes(b"\0" * 7)
+    with pytest.warns(
+        checkpoints_module.CheckpointWarning, match="left as it is, using checkpoint 2"
+    ):
+        assert stso.load_run(run_copy).checkpoint == 2
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["2", "4"]
+
+    # a checkpoint the writer deletes (its rotation) while a reader reads it: the next older
+    restore = checkpoints_module.Checkpoints._restore
+
+    def rotated_away(self, target, step):
+        if step == 4:
+            shutil.rmtree(self.directory / "4")
+            raise FileNotFoundError(self.directory / "4")
+        return restore(self, target, step)
+
+    monkeypatch.setattr(checkpoints_module.Checkpoints, "_restore", rotated_away)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert stso.load_run(run_copy).checkpoint == 2
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["2"]
 
 
 def test_plot_draws_what_it_can_without_metrics_or_with_a_cut_last_row(run_copy, capsys):

@@ -16,6 +16,11 @@ checkpoint is complete when ``save`` returns, whatever signal arrives meanwhile.
 latest checkpoint falls back to the newest intact one, with a warning, when it is damaged;
 an intact checkpoint of another state (other entries or shapes, read from its metadata before
 any array) is refused with a message naming them.
+
+The writer of a run (the process holding its lock) sets a damaged checkpoint aside as
+``STEP.damaged``; a reader (``read_only``: :func:`~stso_jax.load_run` of a run another process
+may be training) changes nothing: it skips a checkpoint that cannot be read, or that the
+writer deleted meanwhile, and takes the next older one.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import json
 import logging
 import math
 import pathlib
+import time
 import warnings
 
 import jax
@@ -34,6 +40,7 @@ from stso_jax._files import RunIOError, finite_json
 from stso_jax.training import signals
 
 _SCORE = "score"
+_READER_ATTEMPTS = 5  # a reader lists the checkpoints again after a writer's rotation
 
 
 class CheckpointWarning(UserWarning):
@@ -46,15 +53,20 @@ class Checkpoints:
     Args:
         directory: e.g. ``DIR/checkpoints``.
         keep: how many of the most recent checkpoints to keep (>= 1), besides the best.
+        read_only: restore only; nothing under ``directory`` is renamed, deleted or created
+            (for a process that does not hold the run's lock).
     """
 
-    def __init__(self, directory, *, keep: int = 3):
+    def __init__(self, directory, *, keep: int = 3, read_only: bool = False):
         self.directory = pathlib.Path(directory).absolute()
         self.keep = _checks.positive_int("keep", keep)
+        self.read_only = read_only
         policies = ocp.checkpoint_managers
         options = ocp.CheckpointManagerOptions(
             best_fn=lambda metrics: metrics[_SCORE],
             best_mode="min",
+            read_only=read_only,
+            create=not read_only,
             enable_async_checkpointing=False,
             preservation_policy=policies.AnyPreservationPolicy(
                 [
@@ -68,7 +80,7 @@ class Checkpoints:
         # orbax logs every save and restore at INFO; a training loop needs none of that (and
         # at ERROR about the damaged files this class reports itself).
         logging.getLogger("absl").setLevel(logging.CRITICAL)
-        while True:
+        for attempt in range(_READER_ATTEMPTS):
             try:
                 self._manager = ocp.CheckpointManager(
                     self.directory,
@@ -81,6 +93,16 @@ class Checkpoints:
                 break
             except Exception as error:  # orbax reads every checkpoint's metadata here
                 damaged = _unreadable_steps(self.directory)
+                if read_only:
+                    if damaged:
+                        raise ValueError(
+                            f"checkpoint {damaged[0]} in {self.directory} is damaged; a "
+                            "command that writes the run (stso eval DIR, stso train --resume "
+                            "DIR) sets it aside"
+                        ) from None
+                    if attempt + 1 < _READER_ATTEMPTS:
+                        time.sleep(0.2)  # the writer was rotating checkpoints: list again
+                        continue
                 if not damaged:
                     raise
                 for step in damaged:
@@ -90,6 +112,7 @@ class Checkpoints:
         """Save ``state`` and ``history`` as step ``step`` with quality ``score`` (lower is
         better; non-finite: never the best). Returns False, saving nothing, if step ``step``
         exists already. A failing file system raises :class:`RunIOError`."""
+        self._writable()
         if step in self.all_steps():
             return False
         score = float(score)
@@ -128,16 +151,31 @@ class Checkpoints:
             if step not in steps:
                 raise ValueError(f"checkpoint must be one of {steps}, got {step}")
             return self._restore(target, step)
-        for candidate in reversed(steps):
-            try:
-                return self._restore(target, candidate)
-            except _Mismatch:
-                raise
-            except Exception as error:
-                if self._readable(candidate):  # intact files, another structure: not damage
-                    raise self._mismatch(candidate, str(error)) from None
-                self._set_aside(candidate, error)  # damaged files: try the next older one
-                self._manager.reload()
+        for _ in range(_READER_ATTEMPTS):
+            rotated = False  # a candidate was deleted meanwhile by the run's writer
+            for candidate in reversed(steps):
+                try:
+                    return self._restore(target, candidate)
+                except Exception as error:
+                    if not (self.directory / str(candidate)).is_dir():
+                        rotated = True  # its metadata too may have been half deleted
+                        continue
+                    if isinstance(error, _Mismatch):
+                        raise
+                    if self._readable(candidate):  # intact files, another structure
+                        raise self._mismatch(candidate, str(error)) from None
+                    if self.read_only:
+                        if (self.directory / str(candidate)).is_dir():
+                            self._skip(candidate, error)
+                        else:
+                            rotated = True  # it was being deleted
+                        continue
+                    self._set_aside(candidate, error)  # damaged files: the next older one
+                    self._manager.reload()
+            if not rotated:
+                break
+            self._manager.reload()  # list the writer's newer checkpoints
+            steps = self.all_steps()
         raise ValueError(f"no checkpoint in {self.directory} can be read")
 
     def _readable(self, step: int) -> bool:
@@ -155,6 +193,22 @@ class Checkpoints:
         except Exception:
             return False
         return True
+
+    def _skip(self, step: int, error: BaseException) -> None:
+        """A reader's warning about checkpoint ``step``, which it leaves as it is."""
+        older = [s for s in _step_dirs(self.directory) if s < step]
+        what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
+        reason = " ".join(str(error).split())[:160]
+        warnings.warn(
+            f"checkpoint {step} in {self.directory} cannot be read ({type(error).__name__}: "
+            f"{reason}); left as it is, {what}",
+            CheckpointWarning,
+            stacklevel=3,
+        )
+
+    def _writable(self) -> None:
+        if self.read_only:
+            raise RuntimeError(f"{self.directory} was opened read-only")
 
     def _set_aside(self, step: int, error: BaseException) -> None:
         """Rename the damaged checkpoint ``step`` to ``STEP.damaged`` (kept for inspection,
@@ -219,6 +273,7 @@ class Checkpoints:
 
     def delete(self, step: int) -> None:
         """Remove checkpoint ``step`` (one that holds a design known to be bad)."""
+        self._writable()
         with signals.critical():
             self._manager.delete(step)
 

@@ -538,7 +538,11 @@ def _restore(run_dir, run_config, problem, checkpoint):
     config = dataclasses.replace(run_config.train, devices=None)
     # the state's structure does not depend on the devices; this process may have fewer
     init_fn, _ = make_train(problem, config)
-    with Checkpoints(run_dir.checkpoints, keep=config.keep_checkpoints) as ckpt:
+    # a process that does not hold the run's lock (load_run; the run may be training) only reads
+    read_only = not run_dir.held
+    with Checkpoints(
+        run_dir.checkpoints, keep=config.keep_checkpoints, read_only=read_only
+    ) as ckpt:
         steps = ckpt.all_steps()
         if not steps:
             raise ValueError(f"{run_dir.path} holds no checkpoint")
