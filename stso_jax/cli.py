@@ -295,7 +295,11 @@ def cmd_train(args) -> int:
         **options,
     )
     if result.status == "interrupted":
-        print(f"stso train: {result.message}; continue with: stso train --resume {out}")
+        # training done, stopped during the evaluation: the message names stso plot instead
+        more = (
+            "" if "stso plot" in result.message else f"; continue with: stso train --resume {out}"
+        )
+        print(f"stso train: {result.message}{more}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":
         print(f"stso train: error: {result.message}", file=sys.stderr)

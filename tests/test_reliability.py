@@ -365,6 +365,20 @@ def test_a_signal_while_compiling_exits_130_and_resume_runs_the_run_from_the_sta
     printed = capsys.readouterr().out
     assert "while compiling the update, before iteration 0; nothing new was saved" in printed
     assert f"continue with: stso train --resume {out}" in printed
+    # a real signal waits for the compile to end (stopping XLA's lowering midway crashed the
+    # interpreter as it exited, exit 139), then stops the same way
+    compiled = []
+
+    def signalled(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        compiled.append(compile_update(self))
+        return compiled[-1]
+
+    monkeypatch.setattr(trainer._Loop, "compile", signalled)
+    assert cli.main(["train", "--resume", str(out), "--quiet", "--no-eval"]) == 130
+    assert len(compiled) == 1
+    assert "interrupted (SIGINT) while compiling the update" in capsys.readouterr().out
+    assert not RunDirectory(out).has_checkpoint()
     monkeypatch.setattr(trainer._Loop, "compile", compile_update)
     assert cli.main(["train", "--resume", str(out), "--quiet", "--no-eval"]) == 0
     assert stso.load_run(out).checkpoint == 2

@@ -275,8 +275,13 @@ class _Loop:
     def run(self) -> TrainResult:
         trainer, config = self.trainer, self.config
         try:
-            step_fn = self.compile()
+            # the first signal waits for the compile to end (interrupting XLA's lowering midway
+            # can crash the interpreter when it exits); a second one stops it at once
+            with signals.soft():
+                step_fn = self.compile()
         except KeyboardInterrupt:
+            return self.stopped_before_iterating("compiling the update")
+        if signals.stop_requested():
             return self.stopped_before_iterating("compiling the update")
         if self.start == 0 and config.starts > 1:  # a fresh run chooses its start first
             try:
