@@ -188,6 +188,7 @@ def main(argv=None) -> int:
     sys.unraisablehook = _quiet_unraisable
     with warnings.catch_warnings():
         warnings.showwarning = _warning_line
+        _WARNED.clear()
         try:
             return command(args)
         except BrokenPipeError:  # stdout closed early (``stso show x | head``): not an error
@@ -358,8 +359,12 @@ def cmd_compare(args) -> int:
     rollouts = None if args.rollouts is None else parse_assignment(f"r={args.rollouts}")[1]
     seed = parse_assignment(f"s={args.seed}")[1]
     for option, path in (("--json", args.json), ("--plot", args.plot)):
-        if path is not None and pathlib.Path(path).exists() and not args.overwrite:
+        if path is None:
+            continue
+        if pathlib.Path(path).exists() and not args.overwrite:
             raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")
+        if not pathlib.Path(path).absolute().parent.is_dir():  # before any evaluation
+            raise UsageError(f"{option}: the directory of {path} does not exist")
     if args.plot is not None and not args.plot.endswith(".png"):
         raise UsageError(f"--plot must name a .png file, got {args.plot!r}")
     # the engine loads here, so that --help, list and show never start JAX
@@ -382,10 +387,12 @@ def cmd_compare(args) -> int:
 
 def _check_run_dir(directory) -> None:
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+    from stso_jax.training.run_dir import RunDirectory
 
-    path = pathlib.Path(directory) / "config.json"
+    run_dir = RunDirectory(directory)
+    path = run_dir.config
     if not path.is_file():
-        raise UsageError(f"{directory} is not a run directory (no config.json)")
+        raise UsageError(run_dir.not_a_run())
     if _inputs(lambda: RunConfig.load(path)).problem is None:
         raise UsageError(_object_run(directory))
 
@@ -420,8 +427,16 @@ def _fail(args, error, status: int, prefix: str = "") -> int:
     return status
 
 
+_WARNED: set[str] = set()
+
+
 def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """One line per warning, each text once per command (a stored config read twice warns
+    twice)."""
     text = " ".join(str(message).split())
+    if text in _WARNED:
+        return
+    _WARNED.add(text)
     try:
         print(f"stso: warning: {text}", file=sys.stderr)
     except OSError:

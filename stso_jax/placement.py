@@ -24,7 +24,8 @@ def even_positions(grid: Grid, n_actuators: int) -> np.ndarray:
     m = round(n_actuators ** (1.0 / grid.ndim))
     if m < 1 or m**grid.ndim != n_actuators:
         raise ValueError(
-            f"n_actuators must be a {grid.ndim}-th power (m^{grid.ndim} actuators on an even "
+            f"n_actuators must be a {'square' if grid.ndim == 2 else 'cube'} number "
+            f"(m^{grid.ndim} actuators on an even "
             f"lattice of m per axis) for placement='even' on a {grid.ndim}-axis grid, got "
             f"{n_actuators}"
         )

@@ -316,5 +316,5 @@ def test_the_lq_baseline_refuses_a_nonlinear_problem(tmp_path, capsys):
     assert cli.main(argv) == 0
     assert cli.main(["eval", str(out), "--baseline", "lqr", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "linear" in err[0]
+    assert len(err) == 1 and "baseline 'lqr' needs a linear-quadratic problem" in err[0]
     assert not list(out.glob("eval-*"))

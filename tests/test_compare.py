@@ -112,5 +112,12 @@ def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):
     assert "two or more run directories" in capsys.readouterr().err
     assert cli.main(["compare", str(tmp_path), str(tmp_path / "x")]) == 2
     assert "is not a run directory" in capsys.readouterr().err
+    assert cli.main(["compare", str(tmp_path / "x"), str(tmp_path)]) == 2
+    assert f"{tmp_path / 'x'} does not exist" in capsys.readouterr().err
+    plot = str(tmp_path / "no" / "cmp.png")
+    assert cli.main(["compare", str(tmp_path), str(tmp_path), "--plot", plot]) == 2
+    assert f"--plot: the directory of {plot} does not exist" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="paths must be a list of run directories"):
+        stso.compare_runs(str(tmp_path))
     assert cli.main(["compare", "a", "b", "--rollouts", "1"]) == 2
     assert "rollouts must be an integer >= 2" in capsys.readouterr().err

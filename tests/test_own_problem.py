@@ -285,6 +285,11 @@ BROKEN = {
         r"building problem 'raises\.py:build' failed: NameError: name 'undefined_name' is not "
         r"defined \(.*raises\.py, line 6, in build\)",
     ),
+    "returns_int.py": (
+        "import dataclasses\n@dataclasses.dataclass(frozen=True)\nclass C:\n    n: int = 8\n"
+        "def build(config: C):\n    return 5\n",
+        r"returns_int\.py:build must return a stso_jax\.Problem, got int",
+    ),
 }
 
 

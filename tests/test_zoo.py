@@ -61,7 +61,7 @@ def test_zoo_configs_refuse_bad_values_naming_the_field():
         problems.get("ks1d").config_type(scheme="rk4")
     with pytest.raises(ValueError, match="placement must be one of"):
         problems.get("cdr1d").config_type(placement="grid")
-    with pytest.raises(ValueError, match="n_actuators must be a 3-th power"):
+    with pytest.raises(ValueError, match="n_actuators must be a cube number"):
         _small("heat3d", n_actuators=6, placement="even")
 
 
@@ -139,7 +139,7 @@ def test_even_placement_is_the_centres_of_equal_segments():
     assert lattice.shape == (8, 3)
     assert sorted(set(lattice[:, 1])) == [0.5, 1.5]
     assert len({tuple(p) for p in lattice}) == 8
-    with pytest.raises(ValueError, match="n_actuators must be a 2-th power"):
+    with pytest.raises(ValueError, match="n_actuators must be a square number"):
         even_positions(stso.Grid2D(4, 4), 3)
     actuation = stso.GaussianActuation(line, 4, width=1.0, placement="even")
     a = actuation.init_params(jax.random.key(0))["position"]

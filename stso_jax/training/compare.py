@@ -18,6 +18,7 @@ Nothing is written into the runs' directories.
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 
 import numpy as np
@@ -61,6 +62,8 @@ def compare_runs(
             summary (summary mode) or without a checkpoint, or runs of different systems
             (common noise).
     """
+    if isinstance(paths, (str, os.PathLike)):
+        raise ValueError(f"paths must be a list of run directories, got one path: {paths!r}")
     paths = [pathlib.Path(p) for p in paths]
     if len(paths) < 2:
         raise ValueError(f"compare needs two or more run directories, got {len(paths)}")
@@ -145,7 +148,7 @@ def paired_ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def _run_config(path: pathlib.Path) -> RunConfig:
     run_dir = RunDirectory(path)
     if not run_dir.config.is_file():
-        raise ValueError(f"{path} is not a run directory (no config.json)")
+        raise ValueError(run_dir.not_a_run())
     return RunConfig.load(run_dir.config)
 
 

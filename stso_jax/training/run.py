@@ -191,7 +191,7 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     fingerprint of the problem built now (a ``--config`` file's stored one is another run's)."""
     if built is None:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
-        _check_problem(built, "problem")
+        _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
     if resume and run_config.fingerprint is not None:
         _check_fingerprint(run_config, stamp, "resume")
@@ -427,7 +427,7 @@ def evaluate_run(
                 raise ValueError(f"{json_path} exists; pass --overwrite to replace it")
             state, step = _restore(run_dir, run_config, built, checkpoint)
             # a problem that is not linear-quadratic is refused here, before any rollout
-            model = lq_model(built) if baseline == "lqr" else None
+            model = _lq_model(built) if baseline == "lqr" else None
         train = run_config.train
         n = train.eval_rollouts if rollouts is None else rollouts
         evaluation = evaluate(
@@ -453,6 +453,17 @@ def evaluate_run(
         write_json(json_path, summary)
         summary["path"] = str(json_path)
         return summary
+
+
+def _lq_model(problem):
+    try:
+        return lq_model(problem)
+    except ValueError as error:
+        raise ValueError(
+            "baseline 'lqr' needs a linear-quadratic problem (an affine, time-invariant step, "
+            f"a quadratic tracking cost and linear actuation, as heat1d, heat2d and eb1d have): "
+            f"{error}"
+        ) from None
 
 
 def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> dict:
@@ -515,7 +526,7 @@ def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Pat
 
 def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "evaluate"):
     if not run_dir.config.is_file():
-        raise ValueError(f"{run_dir.path} is not a run directory (no config.json)")
+        raise ValueError(run_dir.not_a_run())
     run_config = RunConfig.load(run_dir.config)
     if problem is not None:
         _check_problem(problem, "problem")
@@ -527,7 +538,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
         built = problem
     else:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
-        _check_problem(built, "the problem's build()")
+        _check_problem(built, run_config.problem)
     _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what)
     return run_config, built
 

@@ -165,6 +165,12 @@ class RunDirectory:
     summary = property(lambda self: self.path / SUMMARY)
     figures = property(lambda self: self.path / FIGURES)
 
+    def not_a_run(self) -> str:
+        """Why the directory is not a run (it has no ``config.json``), for an error message."""
+        if not self.path.exists():
+            return f"{self.path} does not exist"
+        return f"{self.path} is not a run directory (no {CONFIG})"
+
     def holds_run(self) -> bool:
         """Whether any of the run's files is present."""
         return any((self.path / entry).exists() for entry in RUN_ENTRIES)
@@ -196,7 +202,7 @@ class RunDirectory:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.check_path()
         if mode == "update" and not self.config.is_file():
-            raise ValueError(f"{self.path} is not a run directory (no {CONFIG})")
+            raise ValueError(self.not_a_run())
         if mode == "resume" and not self.holds_run():
             raise ValueError(f"cannot resume: {self.path} holds no run")
         else:
