@@ -8,8 +8,11 @@ held-out noise paths (the keys of ``stso eval``'s rollouts, evaluation seed 0): 
 of PPO's deterministic policy, and of the co-designed policy on its actuators.
 
     .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0]
+    .venv/bin/python studies/ppo.py --run runs/mine [--out ppo-mine.json]   # any run
 
-Results: ``studies/results/ppo/<problem>.json``; a Markdown row is printed.
+Results: ``studies/results/ppo/<problem name>.json`` (or ``--out``); a Markdown row is
+printed. A problem whose actuator count has no even layout (a 2D grid needs a square number,
+3D a cube) is trained on its co-designed actuators only.
 """
 
 from __future__ import annotations
@@ -63,31 +66,37 @@ def main():
     parser.add_argument("--problem", default="heat1d")
     parser.add_argument("--run", help="run directory of the co-design (default runs/baselines)")
     parser.add_argument("--budget-fraction", type=float, default=1.0)
+    parser.add_argument("--out", help="results file (default studies/results/ppo/NAME.json)")
     args = parser.parse_args()
+    if not 0.0 < args.budget_fraction:
+        parser.error(f"--budget-fraction must be > 0, got {args.budget_fraction}")
     run = stso.load_run(args.run or f"runs/baselines/{args.problem}-0")
     problem, train = run.problem, run.config.train
+    out = Path(args.out) if args.out else RESULTS / f"{problem.name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)  # before hours of training
     budget = int(args.budget_fraction * train.iterations * train.rollouts * problem.n_steps)
     keys = rollout_keys(evaluation_key(train.seed, 0), HELD_OUT)
     codesigned = jax.device_get(run.state.design["actuators"])
-    even = {
-        "position": even_positions(problem.grid, problem.actuation.n_actuators),
-        "width": np.asarray(codesigned["width"]),
-    }
+    layouts = [("ppo_codesigned_actuators", codesigned)]
+    try:
+        position = even_positions(problem.grid, problem.actuation.n_actuators)
+        layouts.append(("ppo_even", {"position": position, "width": codesigned["width"]}))
+    except ValueError as error:
+        print(f"{problem.name}: no even layout ({error}); co-designed actuators only")
     record = {
-        "problem": args.problem,
+        "problem": problem.name,
         "budget_steps": budget,
         "codesign": summary(_codesign_objectives(problem, run.state.design, keys)),
     }
-    for name, actuators in (("ppo_codesigned_actuators", codesigned), ("ppo_even", even)):
+    for name, actuators in layouts:
         samples, seconds = ppo_objective(problem, actuators, budget, keys)
         record[name] = {**summary(samples), "seconds": seconds}
         print(
-            f"{args.problem} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
+            f"{problem.name} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
             f"({seconds:.0f} s)",
             flush=True,
         )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.problem}.json").write_text(json.dumps(record, indent=1))
+    out.write_text(json.dumps(record, indent=1))
     print(json.dumps(record))
 
 

@@ -61,6 +61,10 @@ class Checkpoints:
         self.directory = pathlib.Path(directory).absolute()
         self.keep = _checks.positive_int("keep", keep)
         self.read_only = read_only
+        # orbax logs every save and restore at INFO (and read_only options at WARNING); a
+        # training loop needs none of that (and at ERROR about the damaged files this class
+        # reports itself).
+        logging.getLogger("absl").setLevel(logging.CRITICAL)
         policies = ocp.checkpoint_managers
         options = ocp.CheckpointManagerOptions(
             best_fn=lambda metrics: metrics[_SCORE],
@@ -77,9 +81,6 @@ class Checkpoints:
                 ]
             ),
         )
-        # orbax logs every save and restore at INFO; a training loop needs none of that (and
-        # at ERROR about the damaged files this class reports itself).
-        logging.getLogger("absl").setLevel(logging.CRITICAL)
         for attempt in range(_READER_ATTEMPTS):
             try:
                 self._manager = ocp.CheckpointManager(
