@@ -26,25 +26,19 @@ import pytest  # noqa: E402
 
 import stso_jax as stso  # noqa: E402
 
-# One persistent compilation cache per test run, shared by the workers and the CLI subprocesses
-# the tests start (they inherit the environment). Many tests compile a program another test
-# compiled already (the same tiny heat1d run in the CLI, reliability and compare tests; the
-# same default problem in its own tests and the zoo's; a run trained, killed, resumed and
-# evaluated in fresh processes): about 80 of the 140 compiles of 0.5 s or more in the full
-# suite are found in the cache. The controller creates the directory before it starts the
-# workers and deletes it at the end; the size limit turns on JAX's file lock (filelock), so
-# concurrent writers do not race. A cache the user configured is left alone. A cached program
-# is the one XLA would compile (the cache key is the program and the compile options), so no
-# result changes; jax.log_compiles still reports each one, which test_validation relies on.
+# One persistent compilation cache per test run for the CLI subprocesses the tests start (they
+# inherit the environment; this process imported JAX above, so it does not use it): a run that
+# is trained, killed, resumed and evaluated in fresh processes compiles the same programs each
+# time (tests/test_own_problem.py: 96 s without the cache, 70 s with it, on the 2-core machine).
+# In-process compiles are not cached: each runs once, and writing it would only cost time. The
+# controller creates the directory before it starts the workers, which inherit it, and deletes
+# it at the end; the size limit turns on JAX's file lock (filelock), so concurrent writers do
+# not race. A cache the user configured is left alone.
 _OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
 if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="stso-tests-jax-cache-")
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
     os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(4 * 2**30)
-    # this process imported JAX above, before the variables were set
-    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
 
 
 def pytest_unconfigure(config):
