@@ -8,16 +8,19 @@ import os
 import shutil
 import tempfile
 
-# The suite's time is mostly XLA compiling small programs, once each. LLVM's optimisation passes
-# are most of a compile and buy little for programs that run for milliseconds, so the tests
-# compile at level 0 (about a third less time for compile-bound files such as
-# test_convolution.py, a tenth more for the few long trainings). It changes no semantics: every
-# comparison in the suite is against a closed form, a tolerance, or another run made the same
-# way. Workers and the CLI subprocesses the tests start inherit the flag.
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+# The suite's time is mostly XLA compiling small programs, once each (a few thousand of them,
+# most single operations run eagerly). Two flags make those compiles cheap: LLVM's optimisation
+# passes are most of a compile and buy little for programs that run for milliseconds (level
+# 0), and XLA:CPU's MLIR fusion emitters cost more to compile than its older elemental
+# emitters. Timed in turns on the 2-core machine, test_convolution, test_heat2d, test_trainer
+# and test_lqr (pytest -n 2) took 110 s at level 0 and 67 s with the emitters off as well.
+# Neither changes semantics: every comparison in the suite is against a closed form, a
+# tolerance, or another run made the same way. Workers and the CLI subprocesses the tests
+# start inherit the flags; a flag the user set is left alone.
+_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+for _flag in _FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
 
 import jax  # noqa: E402  (after XLA_FLAGS)
 import jax.numpy as jnp  # noqa: E402
