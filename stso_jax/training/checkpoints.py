@@ -197,15 +197,7 @@ class Checkpoints:
 
     def _skip(self, step: int, error: BaseException) -> None:
         """A reader's warning about checkpoint ``step``, which it leaves as it is."""
-        older = [s for s in _step_dirs(self.directory) if s < step]
-        what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
-        reason = " ".join(str(error).split())[:160]
-        warnings.warn(
-            f"checkpoint {step} in {self.directory} cannot be read ({type(error).__name__}: "
-            f"{reason}); left as it is, {what}",
-            CheckpointWarning,
-            stacklevel=3,
-        )
+        self._warn(step, error, "cannot be read", "left as it is")
 
     def _writable(self) -> None:
         if self.read_only:
@@ -221,14 +213,18 @@ class Checkpoints:
             n += 1
             target = self.directory / f"{step}.damaged{n}"
         source.rename(target)
+        self._warn(step, error, "is damaged", f"set aside as {target.name}")
+
+    def _warn(self, step: int, error: BaseException, state: str, done: str) -> None:
+        """``checkpoint STEP in DIR <state> (<error>); <done>, using checkpoint K``."""
         older = [s for s in _step_dirs(self.directory) if s < step]
         what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
         reason = " ".join(str(error).split())[:160]
         warnings.warn(
-            f"checkpoint {step} in {self.directory} is damaged ({type(error).__name__}: "
-            f"{reason}); set aside as {target.name}, {what}",
+            f"checkpoint {step} in {self.directory} {state} ({type(error).__name__}: "
+            f"{reason}); {done}, {what}",
             CheckpointWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
 
     def _check_layout(self, abstract, step: int) -> None:
