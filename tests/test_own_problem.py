@@ -404,3 +404,16 @@ def test_a_2d_problem_with_a_boundary_per_axis_resumes_loads_and_plots_its_field
     assert np.isfinite(stso.evaluate_run(out, problem=problem, rollouts=4)["state_cost_ratio"])
     figures = {p.name for p in stso.plot_run(out, problem=problem)}
     assert figures == {"field_snapshots.png", "convergence.png", "actuators.png"}
+
+
+def test_the_fingerprint_is_what_config_json_gives_back():
+    from stso_jax.training.run import fingerprint
+
+    grid = stso.Grid2D(np.int64(6), 4, 1.0, 0.5, ("periodic", "neumann"))  # NumPy sizes too
+    spde = stso.HeatEquation(grid, 0.05)
+    actuation = stso.GaussianActuation(grid, 1, width=0.2)
+    cost = stso.region_tracking_cost(grid, [(((0.2, 0.6), (0.1, 0.3)), 1.0)], kappa=1.0)
+    problem = stso.Problem(spde, actuation, stso.MLP(1, hidden=(2,)), cost, horizon=0.1, rho=1.0)
+    stamp = fingerprint(problem)
+    assert json.loads(json.dumps(stamp)) == stamp
+    assert stamp["grid"]["boundary"] == ["periodic", "neumann"]

@@ -81,7 +81,9 @@ class Checkpoints:
                 ]
             ),
         )
-        for attempt in range(_READER_ATTEMPTS):
+        attempt = 0
+        while True:  # a writer sets one damaged checkpoint aside or more per turn
+            attempt += 1
             try:
                 self._manager = ocp.CheckpointManager(
                     self.directory,
@@ -101,7 +103,7 @@ class Checkpoints:
                             "command that writes the run (stso eval DIR, stso train --resume "
                             "DIR) sets it aside"
                         ) from None
-                    if attempt + 1 < _READER_ATTEMPTS:
+                    if attempt < _READER_ATTEMPTS:
                         time.sleep(0.2)  # the writer was rotating checkpoints: list again
                         continue
                 if not damaged:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import json
 import math
 import pathlib
 import platform
@@ -28,7 +27,7 @@ import jax
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
-from stso_jax._files import write_json
+from stso_jax._files import finite_json, write_json
 from stso_jax.baselines import lq_gaps, lq_model
 from stso_jax.config import TrainConfig
 from stso_jax.evaluation import Evaluation, evaluate
@@ -174,11 +173,12 @@ def train(
                     print(f"{built.name}: drawing the figures", file=sys.stderr, flush=True)
                 _draw(run_dir, built, run_config, evaluation, result.summary)
         except KeyboardInterrupt:
+            if result.status == "completed":
+                result.message += (
+                    f" ({signals.signal_name()} during the held-out evaluation or the figures; "
+                    f"finish both with: stso plot {run_dir.path})"
+                )
             result.status = "interrupted"
-            result.message += (
-                f" ({signals.signal_name()} during the held-out evaluation or the figures; "
-                f"finish both with: stso plot {run_dir.path})"
-            )
             result.summary = _summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
         return result
@@ -493,7 +493,6 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             run_config, built = _open_problem(run_dir, problem, "plot")
             state, step = _restore(run_dir, run_config, built, "latest")
         evaluation = _stored_evaluation(run_dir, step)
-        summary = run_dir.read_summary()
         if evaluation is None:
             train = run_config.train
             evaluation = evaluate(
@@ -501,9 +500,14 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             )
             evaluation = dataclasses.replace(evaluation, iteration=step)
             evaluation.save(run_dir.evaluation)
-            if summary:  # the run's summary now has the evaluation of its design
-                summary.update(_evaluation_summary(built, run_config, evaluation, 0))
-                run_dir.write_summary(summary)
+        # a summary of this design gets its evaluation (one of an earlier session, left by a
+        # run killed before it wrote its own, stays as it is)
+        summary = run_dir.read_summary()
+        if summary.get("iterations") == step:
+            updated = {**summary, **_evaluation_summary(built, run_config, evaluation, 0)}
+            if updated != summary:
+                run_dir.write_summary(updated)
+            summary = updated
         return _draw(run_dir, built, run_config, evaluation, summary)
 
 
@@ -595,8 +599,9 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
         "policy_shapes": [list(x.shape) for x in jax.tree.leaves(params)],
         **_source_digest(source),
     }
-    # as config.json gives it back (a per-axis boundary is a tuple here, a list there)
-    return json.loads(json.dumps(stamp))
+    # as config.json gives it back (a per-axis boundary is a tuple here, a list there; a
+    # NumPy integer a Python one)
+    return finite_json(stamp)
 
 
 def _source_digest(source: str | None) -> dict:

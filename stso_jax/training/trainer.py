@@ -466,8 +466,11 @@ class _Loop:
             )
         clock = time.perf_counter()
         compiled = trainer.step_fn.lower(self.state).compile()
-        if say:
-            print(f" {time.perf_counter() - clock:.1f} s", file=sys.stderr, flush=True)
+        if say and not signals.hung_up():  # a SIGHUP meanwhile: the terminal is gone
+            try:
+                print(f" {time.perf_counter() - clock:.1f} s", file=sys.stderr, flush=True)
+            except OSError:
+                pass
         return compiled
 
     def update_bar(self, row: dict) -> None:
