@@ -296,10 +296,9 @@ def cmd_train(args) -> int:
         **options,
     )
     if result.status == "interrupted":
-        # training done, stopped during the evaluation: the message names stso plot instead
-        more = (
-            "" if "stso plot" in result.message else f"; continue with: stso train --resume {out}"
-        )
+        # a run trained to the end, stopped during its evaluation: the message names stso plot
+        trained = result.iterations >= RunConfig.load(out / "config.json").train.iterations
+        more = "" if trained else f"; continue with: stso train --resume {out}"
         print(f"stso train: {result.message}{more}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":

@@ -294,23 +294,31 @@ def _iterations_done(run_dir: RunDirectory) -> int | None:
 def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluation:
     """The final design on held-out noise, saved as ``evaluation.npz``; a non-finite result
     turns the run's status to ``non_finite``."""
-    train = run_config.train
-    evaluation = evaluate(
-        problem,
-        result.design,
-        rollouts=train.eval_rollouts,
-        seed=train.seed,
-        devices=rollout_device_count(train.eval_rollouts, train.devices),
-        progress=progress,
+    evaluation = _evaluate_design(
+        run_dir, problem, run_config.train, result.design, result.iterations, progress
     )
-    evaluation = dataclasses.replace(evaluation, iteration=result.iterations)
-    evaluation.save(run_dir.evaluation)
     if not evaluation.finite:
         result.status = "non_finite"
         result.message += (
             "; the held-out evaluation of the final design is not finite (the design diverges "
             "on noise it was not trained on)"
         )
+    return evaluation
+
+
+def _evaluate_design(run_dir, problem, train, design, iteration: int, progress=False):
+    """The held-out evaluation of the run's design after ``iteration`` iterations (evaluation
+    stream 0 of its seed), saved as ``evaluation.npz`` with that iteration."""
+    evaluation = evaluate(
+        problem,
+        design,
+        rollouts=train.eval_rollouts,
+        seed=train.seed,
+        devices=rollout_device_count(train.eval_rollouts, train.devices),
+        progress=progress,
+    )
+    evaluation = dataclasses.replace(evaluation, iteration=iteration)
+    evaluation.save(run_dir.evaluation)
     return evaluation
 
 
@@ -494,12 +502,7 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             state, step = _restore(run_dir, run_config, built, "latest")
         evaluation = _stored_evaluation(run_dir, step)
         if evaluation is None:
-            train = run_config.train
-            evaluation = evaluate(
-                built, state.design, rollouts=train.eval_rollouts, seed=train.seed
-            )
-            evaluation = dataclasses.replace(evaluation, iteration=step)
-            evaluation.save(run_dir.evaluation)
+            evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
         # a summary of this design gets its evaluation (one of an earlier session, left by a
         # run killed before it wrote its own, stays as it is)
         summary = run_dir.read_summary()
