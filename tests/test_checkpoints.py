@@ -96,3 +96,27 @@ def test_a_checkpoint_of_another_structure_is_refused_not_set_aside(tmp_path, ca
     with caplog.at_level(logging.ERROR, logger="asyncio"):
         gc.collect()
     assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]
+
+
+def test_a_reader_follows_the_best_checkpoint_and_names_a_step_deleted_under_it(tmp_path):
+    # a reader lists the steps when it opens; a run training meanwhile then saves a new best,
+    # and its rotation deletes the old best (keep=2: the latest two and the best)
+    problem = small_heat_problem()
+    directory = tmp_path / "ckpt"
+    writer = Checkpoints(directory, keep=2)
+    for step, score in ((1, 1.0), (2, 5.0), (3, 6.0)):
+        writer.save(step, _state(problem, seed=step), {"loss": [score]}, score)
+    with Checkpoints(directory, keep=2, read_only=True) as reader:
+        assert reader.all_steps() == [1, 2, 3] and reader.best_step() == 1
+        writer.save(4, _state(problem, seed=4), {"loss": [0.5]}, 0.5)
+        assert sorted(p.name for p in directory.iterdir()) == ["3", "4"]
+        state, _ = reader.restore(_state(problem), "best")
+        assert int(state.iteration) == 4  # the new best, not an orbax FileNotFoundError
+        writer.save(5, _state(problem, seed=5), {"loss": [7.0]}, 7.0)  # deletes step 3
+        with pytest.raises(
+            ValueError,
+            match=r"checkpoint 3 in .* was deleted while it was read"
+            r".* are now \[4, 5\]",
+        ):
+            reader.restore(_state(problem), 3)
+    writer.close()

@@ -143,17 +143,29 @@ class Checkpoints:
                 ) from None
         return True
 
-    def restore(self, target, step: int | None = None):
+    def restore(self, target, step: int | str | None = None):
         """``(state, history)`` of ``step`` into the structure, dtypes and shardings of
-        ``target`` (a fresh state). Without ``step``: the latest checkpoint, or the newest one
-        that loads when later ones are damaged (a :class:`CheckpointWarning` each)."""
+        ``target`` (a fresh state). ``step``: a step, ``"best"``, or None for the latest
+        checkpoint (the newest one that loads when later ones are damaged, a
+        :class:`CheckpointWarning` each)."""
         steps = self.all_steps()
         if not steps:
             raise ValueError(f"no checkpoint found in {self.directory}")
+        if step == "best":
+            return self._restore_best(target)
         if step is not None:
             if step not in steps:
                 raise ValueError(f"checkpoint must be one of {steps}, got {step}")
-            return self._restore(target, step)
+            try:
+                return self._restore(target, step)
+            except Exception:
+                if not self._rotated(step):
+                    raise
+                raise ValueError(
+                    f"checkpoint {step} in {self.directory} was deleted while it was read "
+                    f"(a run training meanwhile keeps its latest {self.keep} and its best); "
+                    f"its checkpoints are now {self.all_steps()}"
+                ) from None
         for _ in range(_READER_ATTEMPTS):
             rotated = False  # a candidate was deleted meanwhile by the run's writer
             for candidate in reversed(steps):
@@ -180,6 +192,28 @@ class Checkpoints:
             self._manager.reload()  # list the writer's newer checkpoints
             steps = self.all_steps()
         raise ValueError(f"no checkpoint in {self.directory} can be read")
+
+    def _restore_best(self, target):
+        """The checkpoint of the lowest score; a reader follows the writer's new best when
+        the one it listed is deleted meanwhile (each new best replaces the old)."""
+        for _ in range(_READER_ATTEMPTS):
+            step = self.best_step()
+            if step is None:
+                raise ValueError(f"no checkpoint found in {self.directory}")
+            try:
+                return self._restore(target, step)
+            except Exception:
+                if not self._rotated(step):
+                    raise
+        raise ValueError(f"the best checkpoint in {self.directory} kept changing while read")
+
+    def _rotated(self, step: int) -> bool:
+        """Whether a reader's failed restore of ``step`` met the writer deleting it (then the
+        steps are listed again)."""
+        if not self.read_only or (self.directory / str(step)).is_dir():
+            return False
+        self._manager.reload()
+        return True
 
     def _readable(self, step: int) -> bool:
         """Whether checkpoint ``step`` restores as saved, without a target structure."""

@@ -567,7 +567,7 @@ def _restore(run_dir, run_config, problem, checkpoint):
         if checkpoint == "latest":
             step = None
         elif checkpoint == "best":
-            step = ckpt.best_step()
+            step = "best"
         else:
             step = _checks.positive_int("checkpoint", checkpoint, minimum=0)
             if step not in steps:
