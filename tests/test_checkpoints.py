@@ -2,6 +2,9 @@
 
 import gc
 import logging
+import sys
+import time
+import types
 
 import jax
 import numpy as np
@@ -9,7 +12,7 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.training.checkpoints import Checkpoints
+from stso_jax.training.checkpoints import Checkpoints, CheckpointWarning
 from stso_jax.training.core import TrainState
 
 
@@ -120,3 +123,38 @@ def test_a_reader_follows_the_best_checkpoint_and_names_a_step_deleted_under_it(
         ):
             reader.restore(_state(problem), 3)
     writer.close()
+
+
+def test_an_unreadable_checkpoint_is_one_warning_not_a_page_of_orbax_tracebacks(
+    tmp_path, monkeypatch, caplog
+):
+    # orbax's restore fails on the first missing array and closes its event loop while the
+    # other reads complete: their callbacks (sys.unraisablehook) and never-retrieved errors
+    # (asyncio's logger) came out as dozens of tracebacks in about half of such restores
+    reached = []
+    monkeypatch.setattr(sys, "unraisablehook", reached.append)
+    problem = small_heat_problem()
+    directory = tmp_path / "ckpt"
+    with Checkpoints(directory) as writer:
+        for step in (1, 2):
+            writer.save(step, _state(problem, seed=step), {"loss": [1.0]}, float(step))
+    for path in (directory / "2" / "state").rglob("*"):
+        if path.is_file() and path.parent.name == "d":  # the arrays, not the metadata
+            path.unlink()
+    with caplog.at_level(logging.ERROR, logger="asyncio"):
+        for _ in range(8):
+            with Checkpoints(directory, read_only=True) as reader:
+                with pytest.warns(CheckpointWarning, match="checkpoint 2 .* cannot be read"):
+                    state, _ = reader.restore(_state(problem))
+            assert int(state.iteration) == 1
+        time.sleep(0.2)  # the last reads complete
+        gc.collect()
+        assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]
+        assert not reached
+        # what is not an orphaned read still goes where it went
+        other = types.SimpleNamespace(exc_value=RuntimeError("Event loop is closed"))
+        other.exc_traceback, other.exc_type, other.err_msg, other.object = None, None, None, None
+        sys.unraisablehook(other)
+        assert reached == [other]
+        logging.getLogger("asyncio").error("Task exception was never retrieved\nfuture: mine")
+        assert [r.getMessage() for r in caplog.records][-1].endswith("future: mine")

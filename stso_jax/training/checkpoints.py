@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import pathlib
+import sys
 import time
 import warnings
 
@@ -65,6 +66,7 @@ class Checkpoints:
         # training loop needs none of that (and at ERROR about the damaged files this class
         # reports itself).
         logging.getLogger("absl").setLevel(logging.CRITICAL)
+        _quiet_orphaned_reads()  # this class reports an unreadable checkpoint itself
         policies = ocp.checkpoint_managers
         options = ocp.CheckpointManagerOptions(
             best_fn=lambda metrics: metrics[_SCORE],
@@ -331,6 +333,55 @@ class Checkpoints:
 
 class _Mismatch(ValueError):
     """A readable checkpoint of another state than the run's."""
+
+
+def _quiet_orphaned_reads() -> None:
+    """Keep the orphans of a failed orbax restore off the user's terminal.
+
+    When one array of a checkpoint cannot be read, orbax's restore raises and closes its event
+    loop while tensorstore still completes the other reads: each completion then calls the
+    closed loop (``RuntimeError: Event loop is closed``, printed through
+    ``sys.unraisablehook``) and each failed read is logged by asyncio (``Task exception was
+    never retrieved``, or of a Future), dozens of tracebacks around the one warning that
+    matters. Both are dropped, and only they: every other unraisable exception and asyncio
+    record goes where it went before. Installed by each :class:`Checkpoints` (once: again only if
+    something has replaced the hook since).
+    """
+    hook = sys.unraisablehook
+    if not getattr(hook, "_stso_orphans", False):
+
+        def quiet(unraisable, previous=hook):
+            if not _closed_loop_callback(unraisable):
+                previous(unraisable)
+
+        quiet._stso_orphans = True
+        sys.unraisablehook = quiet
+    logger = logging.getLogger("asyncio")
+    if not any(isinstance(f, _OrphanedReads) for f in logger.filters):
+        logger.addFilter(_OrphanedReads())
+
+
+def _closed_loop_callback(unraisable) -> bool:
+    """A native thread's callback into an event loop already closed (an orphaned read)."""
+    error, trace = unraisable.exc_value, unraisable.exc_traceback
+    return (
+        isinstance(error, RuntimeError)
+        and str(error) == "Event loop is closed"
+        and trace is not None
+        and trace.tb_frame.f_code.co_name == "call_soon_threadsafe"
+    )
+
+
+class _OrphanedReads(logging.Filter):
+    """Drops asyncio's "never retrieved" records of failed tensorstore reads."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "exception was never retrieved" not in message.partition("\n")[0]:
+            return True
+        error = record.exc_info[1] if record.exc_info else None
+        text = f"{message} {error}"
+        return "tensorstore" not in text and "orbax" not in text
 
 
 def _layout(tree) -> dict[str, tuple[int, ...] | None]:
