@@ -318,26 +318,57 @@ def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkey
     assert "no_such_module.py does not exist" in capsys.readouterr().err
 
 
-def test_an_edit_of_the_problem_file_is_warned_about_and_other_shapes_are_refused(tmp_path):
-    from stso_jax.training.run import _check_fingerprint, fingerprint
+def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_path):
+    from stso_jax.training.run import _check_fingerprint, behaviour, fingerprint
     from stso_jax.training.run_config import RunConfig
 
     path = tmp_path / "lab.py"
     path.write_text(PROBLEM_FILE)
     run_config = RunConfig.default(f"{path}:build")
-    problem = run_config.entry.build(run_config.problem_config)
-    stamp = fingerprint(problem, run_config.problem_source)
+
+    def now():
+        problem = run_config.entry.build(run_config.problem_config)
+        return problem, fingerprint(problem, run_config.problem_source)
+
+    problem, stamp = now()
     assert stamp["source_file"] == str(path.resolve()) and len(stamp["source_sha256"]) == 64
-    stored = dataclasses.replace(run_config, fingerprint=stamp)
+    started = {**stamp, "behaviour": behaviour(problem)}
+    assert started["behaviour"]["state_cost"] > 0 and started["behaviour"]["force_energy"] > 0
+    stored = dataclasses.replace(run_config, fingerprint=started)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _check_fingerprint(stored, fingerprint(problem, run_config.problem_source), "resume")
-    path.write_text(PROBLEM_FILE + "\n# an edit\n")
+        assert _check_fingerprint(stored, stamp, "resume", problem) == started
+        # an edit that leaves the problem as it was: taken, with the file's new digest
+        path.write_text(PROBLEM_FILE + "\n# an edit\n")
+        problem, stamp = now()
+        kept = _check_fingerprint(stored, stamp, "resume", problem)
+    assert kept == {**started, "source_sha256": stamp["source_sha256"]} != started
+
+    # another cost target, another actuator width: refused, naming what moved
+    for old, new, moved in (
+        ("((0.3, 0.7), 0.8)", "((0.3, 0.7), 0.6)", "state cost"),
+        ("width=0.1", "width=0.15", "force energy"),
+    ):
+        assert old in PROBLEM_FILE
+        path.write_text(PROBLEM_FILE.replace(old, new))
+        problem, stamp = now()
+        for what in ("resume", "evaluate", "plot"):
+            with pytest.raises(ValueError, match=f"cannot {what} this run: .*behaves differently"):
+                _check_fingerprint(stored, stamp, what, problem)
+        with pytest.warns(UserWarning, match=f"behaves differently .*{moved}"):
+            assert _check_fingerprint(stored, stamp, "load", problem) == started
+
+    # a run stored before behaviour was recorded: a warning, as then
     with pytest.warns(UserWarning, match=r"lab\.py changed since the run started"):
-        _check_fingerprint(stored, fingerprint(problem, run_config.problem_source), "evaluate")
+        _check_fingerprint(
+            dataclasses.replace(run_config, fingerprint=stamp | {"source_sha256": "0" * 64}),
+            stamp,
+            "evaluate",
+            problem,
+        )
     other = {**stamp, "n_steps": stamp["n_steps"] + 1}
     with pytest.raises(ValueError, match="differs from the one it was trained with .*n_steps"):
-        _check_fingerprint(stored, other, "resume")
+        _check_fingerprint(stored, other, "resume", problem)
 
 
 def test_an_installed_package_names_its_problems_by_entry_point(tmp_path, monkeypatch, capsys):

@@ -362,23 +362,33 @@ def _file_of(reference: str) -> pathlib.Path:
 
 
 def _import_file(path: pathlib.Path):
-    """Import ``path`` as a module of its own (once per file and process)."""
+    """Import ``path`` as a module of its own: once per file and process, and again when the
+    file has changed since (an edit in a notebook's session builds the edited problem)."""
     digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
     name = f"stso_problem_{''.join(c if c.isalnum() else '_' for c in path.stem)}_{digest}"
-    if name in sys.modules:
-        return sys.modules[name]
+    try:
+        content = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        content = None  # the import below says what is wrong with the file
+    previous = sys.modules.get(name)
+    if previous is not None and getattr(previous, "__stso_sha256__", None) == content:
+        return previous
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
         raise ValueError(f"problem file {path} cannot be imported")
     module = importlib.util.module_from_spec(spec)
+    module.__stso_sha256__ = content
     sys.modules[name] = module  # before running it: dataclasses look their module up
     try:
         spec.loader.exec_module(module)
-    except Exception as error:
-        del sys.modules[name]
-        raise ValueError(_user_code_failed(f"importing problem file {path}", error)) from error
-    except BaseException:
-        del sys.modules[name]
+    except BaseException as error:
+        if previous is None:
+            del sys.modules[name]
+        else:
+            sys.modules[name] = previous
+        if isinstance(error, Exception):
+            message = _user_code_failed(f"importing problem file {path}", error)
+            raise ValueError(message) from error
         raise
     return module
 

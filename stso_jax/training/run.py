@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import math
 import pathlib
@@ -24,6 +25,7 @@ import sys
 import warnings
 
 import jax
+import jax.numpy as jnp
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
@@ -34,6 +36,7 @@ from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
 from stso_jax.problems import registry
+from stso_jax.rollouts import rollout
 from stso_jax.training import signals
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
@@ -194,8 +197,9 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
     if resume and run_config.fingerprint is not None:
-        _check_fingerprint(run_config, stamp, "resume")
-        stamp = {**stamp, **run_config.fingerprint}  # it keeps the file it started on
+        stamp = _check_fingerprint(run_config, stamp, "resume", built)
+    elif "source_sha256" in stamp:
+        stamp["behaviour"] = behaviour(built)
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
     check_memory(built, run_config.train)
     trainer = Trainer(
@@ -546,7 +550,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
     else:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
-    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what)
+    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what, built)
     return run_config, built
 
 
@@ -623,34 +627,102 @@ def _source_digest(source: str | None) -> dict:
 _PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
 
 
-def _check_fingerprint(run_config: RunConfig, now: dict, what: str) -> None:
-    """Refuse to ``what`` (resume, evaluate) a run whose problem is now built with other
-    shapes or steps; warn if its problem file changed."""
+def behaviour(problem: Problem) -> dict:
+    """What a problem does, in four numbers: one rollout of its initial design (of
+    ``jax.random.key(0)``) under the noise of ``key(1)`` — its state cost, Girsanov noise and
+    energy terms — and the energy of the actuators' force for unit controls on a zero state.
+
+    An edit of a problem's file that changes its dynamics, noise, initial state, actuation or
+    cost changes these; one that changes only its comments or the script around it does not.
+    Floats, None where not finite (as config.json stores them).
+    """
+    design = problem.init_design(jax.random.key(0))
+    trajectory = jax.jit(functools.partial(rollout, problem))(design, jax.random.key(1))
+    actuation = problem.actuation
+    force = actuation.force(
+        actuation.prepare(design["actuators"]),
+        jnp.ones((actuation.n_actuators,)),
+        jnp.zeros(problem.spde.state_shape),
+    )
+    numbers = {
+        name: getattr(trajectory, name) for name in ("state_cost", "noise_term", "energy_term")
+    }
+    numbers["force_energy"] = jnp.sum(force**2) * problem.grid.dV
+    return finite_json({name: float(value) for name, value in numbers.items()})
+
+
+_BEHAVIOUR = {
+    "state_cost": "a reference rollout's state cost",
+    "noise_term": "its noise term",
+    "energy_term": "its energy term",
+    "force_energy": "the actuators' force energy",
+}
+
+
+def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Problem) -> dict:
+    """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps. Refuses a run
+    whose problem is now built with other shapes or steps. A problem file edited since the run
+    started is run again (:func:`behaviour`): a problem that behaves otherwise is refused
+    (only warned about when loaded: nothing is written), one that behaves the same is taken
+    with its new digest; a run stored before behaviour was recorded is warned about."""
     stored = run_config.fingerprint
     if stored is None:
-        return
-    source_keys = ("source_file", "source_sha256")
+        return now
+    source_keys = ("source_file", "source_sha256", "behaviour")
     then = {k: v for k, v in stored.items() if k not in source_keys}
     shapes = {k: v for k, v in now.items() if k not in source_keys}
     if then != shapes:
         raise ValueError(_mismatch(then, shapes, what))
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
-        return
-    if "source_sha256" in now:
+        return stored
+    file = stored["source_file"]
+    if "source_sha256" not in now:
+        changed = f"the problem file {file} cannot be read now"
+    elif "behaviour" in stored:
+        differ = _behaviour_change(stored["behaviour"], behaviour(problem))
+        if not differ:
+            return {**stored, "source_sha256": now["source_sha256"]}
+        message = (
+            f"the problem file {file} changed since the run started, and the problem it "
+            f"builds now behaves differently ({differ})"
+        )
+        if what != "load":
+            raise ValueError(
+                f"cannot {what} this run: {message}; restore the file, or train the new "
+                "problem as a new run"
+            )
+        warnings.warn(f"{message}; the run is loaded with the problem built now", stacklevel=4)
+        return stored
+    else:
         changed = (
-            f"the problem file {stored['source_file']} changed since the run started (SHA-256 "
+            f"the problem file {file} changed since the run started (SHA-256 "
             f"{stored['source_sha256'][:12]}... then, {now['source_sha256'][:12]}... now)"
         )
-    else:
-        changed = f"the problem file {stored['source_file']} cannot be read now"
-
-    # a warning, not a refusal: the file may hold more than the problem (the script that
-    # trains it), and what it builds has the run's shapes and steps (checked above)
     warnings.warn(
         f"{changed}; the run is {_PAST[what]} with the problem the file builds now, which may not "
         "be the one it was trained on",
         stacklevel=4,
     )
+    return stored
+
+
+def _behaviour_change(then: dict, now: dict) -> str:
+    """The numbers of :func:`behaviour` that differ beyond float32 round-off (another CPU may
+    sum a rollout in another order), as ``name: then -> now``; "" if none."""
+    changed = []
+    for name in _BEHAVIOUR:
+        a, b = then.get(name), now.get(name)
+        if a is None or b is None:
+            same = a is b
+        else:
+            same = math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-30)
+        if not same:
+            changed.append(f"{_BEHAVIOUR[name]}: {_number(a)} then, {_number(b)} now")
+    return "; ".join(changed)
+
+
+def _number(value: float | None) -> str:
+    return "not finite" if value is None else f"{value:.6g}"
 
 
 def _mismatch(stored: dict, now: dict, what: str) -> str:
