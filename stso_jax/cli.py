@@ -263,7 +263,8 @@ def cmd_train(args) -> int:
         run_config = _inputs(lambda: RunConfig.load(stored))
         if run_config.problem is None:
             raise UsageError(_object_run(out))
-        options = dict(problem=args.problem or run_config.problem, resume=True, **overrides)
+        # the run's own problem, imported from its config.json's source wherever this runs
+        options = dict(problem=args.problem, resume=True, **overrides)
     else:
         if args.config is not None:
             run_config = _inputs(lambda: RunConfig.load(args.config))

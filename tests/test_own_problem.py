@@ -105,11 +105,15 @@ def test_a_problem_file_trains_is_killed_resumes_evaluates_and_plots(problem_fil
     argv = ["train", reference, "--out", str(straight), "--iterations", "60", *SETTINGS]
     assert cli.main([*argv, "--no-eval"]) == 0
 
-    # the same run in its own process, killed (SIGKILL: no chance to save) once it has
-    # written checkpoints, then resumed to the end from another working directory
+    # the same run in its own process, named by a relative path through "..", killed
+    # (SIGKILL: no chance to save) once it has written checkpoints, then resumed to the end
+    # from another working directory (where that path names nothing)
     cut = tmp_path / "cut"
-    argv = ["train", reference, "--out", str(cut), "--iterations", "60", *SETTINGS, "--no-eval"]
-    process = subprocess.Popen([*_stso(), *argv], cwd=problem_file.parent, text=True)
+    below = problem_file.parent / "below"
+    below.mkdir(exist_ok=True)
+    relative = f"../{problem_file.name}:build"
+    argv = ["train", relative, "--out", str(cut), "--iterations", "60", *SETTINGS, "--no-eval"]
+    process = subprocess.Popen([*_stso(), *argv], cwd=below, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:
         if RunDirectory(cut).has_checkpoint():
@@ -118,9 +122,10 @@ def test_a_problem_file_trains_is_killed_resumes_evaluates_and_plots(problem_fil
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=30)
     if process.returncode != -signal.SIGKILL:
+        assert process.returncode == 0, f"the run failed (exit {process.returncode})"
         pytest.skip("the run ended before it could be killed")  # never seen: 60 iterations
     config = json.loads((cut / "config.json").read_text())
-    assert config["problem"] == reference
+    assert config["problem"] == relative
     assert config["problem_source"] == f"{problem_file.resolve()}:build"
     assert config["problem_config"]["eps"] == 0.02
     resumed = subprocess.run(
@@ -306,6 +311,22 @@ def test_a_problem_file_that_fails_is_one_line_naming_its_line_and_writes_nothin
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(expected, err[0]), err
     assert not out.exists()
+
+
+def test_a_config_of_another_import_of_the_problem_file_is_taken(problem_file):
+    # `import my_ac` in a script and "my_ac.py:build" through the library are two imports of
+    # one file, with two classes of one config
+    from stso_jax.training.run import _run_config
+
+    spec = importlib.util.spec_from_file_location("my_ac_imported_by_a_script", problem_file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    reference = f"{problem_file}:build"
+    run_config, _ = _run_config(reference, None, module.AllenCahnConfig(eps=0.03), None, False, {})
+    assert isinstance(run_config.problem_config, run_config.entry.config_type)
+    assert run_config.problem_config.eps == 0.03
+    with pytest.raises(ValueError, match="problem_config must be a AllenCahnConfig, got"):
+        _run_config(reference, None, stso.TrainConfig(), None, False, {})
 
 
 def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkeypatch, capsys):

@@ -312,7 +312,7 @@ def _from_reference(reference: str) -> ProblemEntry:
     else:
         module, source = _import_module(target), reference
         if module is None:  # not importable from sys.path: a module in the working directory
-            path = pathlib.Path(*target.split(".")).with_suffix(".py").absolute()
+            path = pathlib.Path(*target.split(".")).with_suffix(".py").resolve()
             if not path.is_file():
                 raise ValueError(
                     f"cannot import module {target!r} of problem {reference!r}: it is not on "
@@ -358,7 +358,8 @@ def _is_file_reference(reference: str) -> bool:
 
 
 def _file_of(reference: str) -> pathlib.Path:
-    return pathlib.Path(reference.rpartition(":")[0]).expanduser().absolute()
+    # resolved: "sub/../lab.py" and "lab.py" are one file, imported as one module
+    return pathlib.Path(reference.rpartition(":")[0]).expanduser().resolve()
 
 
 def _import_file(path: pathlib.Path):

@@ -224,15 +224,32 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         return _resumed_config(run_dir, problem, overrides), None
     run_config = RunConfig.default("heat1d" if problem is None else problem)
     if problem_config is not None:
-        if not isinstance(problem_config, run_config.entry.config_type):
-            raise ValueError(
-                f"problem_config must be a {run_config.entry.config_type.__name__}, got "
-                f"{type(problem_config).__name__}"
-            )
+        problem_config = _as_config(problem_config, run_config.entry.config_type)
         run_config = dataclasses.replace(run_config, problem_config=problem_config)
     if config is not None:
         run_config = dataclasses.replace(run_config, train=config)
     return run_config.with_overrides(overrides), None
+
+
+def _as_config(value, config_type: type):
+    """``value`` as a ``config_type``. The class of one's own problem file may come from
+    another import of that file (``import lab`` in a script, ``"lab.py:build"`` through the
+    library, an edited file imported again): a dataclass of the same name and fields is taken
+    field by field."""
+    if isinstance(value, config_type):
+        return value
+    same = (
+        dataclasses.is_dataclass(value)
+        and not isinstance(value, type)
+        and type(value).__qualname__ == config_type.__qualname__
+        and {f.name for f in dataclasses.fields(value)}
+        == {f.name for f in dataclasses.fields(config_type)}
+    )
+    if not same:
+        raise ValueError(
+            f"problem_config must be a {config_type.__name__}, got {type(value).__name__}"
+        )
+    return config_type(**{f.name: getattr(value, f.name) for f in dataclasses.fields(value)})
 
 
 def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfig:
@@ -246,7 +263,7 @@ def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfi
                 "(or its reference), not with a Problem object"
             )
     elif problem is not None and stored.problem is not None:
-        if registry.resolve(problem).name != stored.problem and problem != stored.problem:
+        if problem != stored.problem and registry.resolve(problem).name != stored.problem:
             raise ValueError(
                 f"problem must be {stored.problem!r} to resume this run, got {problem!r}"
             )
