@@ -198,8 +198,8 @@ def main(argv=None) -> int:
             return _fail(args, error, EXIT_USAGE)
         except OSError as error:
             return _fail(args, error, EXIT_IO, "I/O error: ")
-        except KeyboardInterrupt:
-            return _fail(args, "interrupted", EXIT_INTERRUPTED)
+        except KeyboardInterrupt:  # a second signal: at once, no summary written
+            return _fail(args, _stopped_at_once(args), EXIT_INTERRUPTED)
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
         finally:
@@ -289,6 +289,7 @@ def cmd_train(args) -> int:
     # the engine loads here, so that --help, list and show never start JAX
     from stso_jax.training.run import train
 
+    args.run_directory = out  # what a second signal's message names (main)
     result = train(
         out=out,
         progress=not args.quiet,
@@ -416,6 +417,27 @@ def _inputs(thunk):
         return thunk()
     except ValueError as error:
         raise _checks.InputError(str(error)) from error
+
+
+def _stopped_at_once(args) -> str:
+    """What a command stopped at once by a second signal leaves: for ``train``, the run's
+    newest checkpoint and the command that goes on from it."""
+    out = getattr(args, "run_directory", None)
+    if out is None:
+        return "interrupted"
+    checkpoints = pathlib.Path(out) / "checkpoints"
+    steps = [int(p.name) for p in checkpoints.glob("*") if p.name.isdigit() and p.is_dir()]
+    if not steps:
+        return f"interrupted at once; {out} holds no checkpoint yet"
+    from stso_jax.training.run_config import RunConfig
+
+    try:
+        stored = RunConfig.load(pathlib.Path(out) / "config.json")
+        trained = max(steps) >= stored.train.iterations
+    except (OSError, ValueError):
+        trained = False
+    then = f"stso plot {out}" if trained else f"stso train --resume {out}"
+    return f"interrupted at once; checkpoint {max(steps)} in {out} is kept; continue with: {then}"
 
 
 def _fail(args, error, status: int, prefix: str = "") -> int:

@@ -492,3 +492,69 @@ def test_the_summary_holds_the_evaluation_of_the_latest_design_only(run_copy, mo
     assert Evaluation.load(run_copy / "evaluation.npz").iteration == 5
     positions = np.asarray(stso.load_run(run_copy).state.design["actuators"]["position"])
     np.testing.assert_allclose(renewed["actuator_positions"], positions.reshape(2, -1), rtol=1e-6)
+
+
+def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot(
+    run_copy, finished, monkeypatch, capsys
+):
+    from stso_jax.training import run as run_module
+    from stso_jax.training import trainer
+
+    def summary():
+        return json.loads((run_copy / "summary.json").read_text())
+
+    # Ctrl-C twice: the first stops the loop after its iteration, the second comes while the
+    # last checkpoint is written; the session still says where it stopped
+    fit, save = trainer.Trainer.fit, trainer._Loop.save
+
+    def first_signal(self, *, resume=False):
+        def at_6(i, row, state):
+            if i == 6:
+                os.kill(os.getpid(), signal.SIGINT)
+
+        self.callback = at_6
+        return fit(self, resume=resume)
+
+    def second_signal(self, state):
+        if int(state.iteration) == 7:
+            os.kill(os.getpid(), signal.SIGINT)
+        return save(self, state)
+
+    monkeypatch.setattr(trainer.Trainer, "fit", first_signal)
+    monkeypatch.setattr(trainer._Loop, "save", second_signal)
+    argv = ["train", "--resume", str(run_copy), "--quiet", "--iterations", "8"]
+    assert cli.main(argv) == 130
+    assert "after 7 iterations; checkpoint 7 saved" in capsys.readouterr().out
+    assert summary()["iterations"] == 7 and summary()["status"] == "interrupted"
+    monkeypatch.undo()
+
+    # a session stopped before it wrote its summary (signals during it): the message names
+    # the checkpoint and what goes on from it; stso plot writes the summary compare reads
+    def no_summary(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_module, "_summary", no_summary)
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "8"]) == 130
+    assert capsys.readouterr().err.strip() == (
+        f"stso train: interrupted at once; checkpoint 8 in {run_copy} is kept; continue with: "
+        f"stso plot {run_copy}"
+    )
+    assert summary()["iterations"] == 7
+    monkeypatch.undo()
+    assert cli.main(["plot", str(run_copy)]) == 0
+    written = summary()
+    assert written["iterations"] == 8 and written["status"] == "completed"
+    assert written["message"] == "completed 8 iterations" and written["checkpoint_latest"] == 8
+    assert np.isfinite(written["state_cost_ratio"])
+    capsys.readouterr()
+    assert cli.main(["compare", str(finished), str(run_copy)]) == 0
+
+    # trained to the end, stopped during the held-out evaluation: stso plot completes it
+    monkeypatch.setattr(run_module, "_evaluate_trained", no_summary)
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "10"]) == 130
+    assert summary()["status"] == "interrupted" and "stso plot" in summary()["message"]
+    monkeypatch.undo()
+    assert cli.main(["plot", str(run_copy)]) == 0
+    done = summary()
+    assert done["status"] == "completed" and done["message"] == "completed 10 iterations"
+    assert done["iterations"] == 10 and np.isfinite(done["state_cost_ratio"])

@@ -22,6 +22,7 @@ import math
 import pathlib
 import platform
 import sys
+import types
 import warnings
 
 import jax
@@ -165,6 +166,8 @@ def train(
             return result
         evaluation = None
         try:
+            if result.status == "completed" and signals.stop_requested():
+                raise KeyboardInterrupt  # a signal during the last checkpoint: not evaluated
             if result.status == "completed" and evaluate_after:
                 evaluation = _evaluate_trained(run_dir, built, run_config, result, progress)
             elif result.state is not None:  # e.g. stopped while compiling: nothing new trained
@@ -411,7 +414,7 @@ def load_run(path, *, problem: Problem | None = None, checkpoint="latest") -> Ru
 
 
 def _load(run_dir, run_config, problem, checkpoint) -> Run:
-    state, step = _restore(run_dir, run_config, problem, checkpoint)
+    state, step, _ = _restore(run_dir, run_config, problem, checkpoint)
     history = run_dir.read_metrics() if run_dir.metrics.exists() else {}
     return Run(run_dir.path, run_config, problem, state, step, history, run_dir.read_summary())
 
@@ -454,7 +457,7 @@ def evaluate_run(
             json_path, npz_path = run_dir.evaluation_paths(seed, checkpoint, rollouts)
             if json_path.exists() and not overwrite:
                 raise ValueError(f"{json_path} exists; pass --overwrite to replace it")
-            state, step = _restore(run_dir, run_config, built, checkpoint)
+            state, step, _ = _restore(run_dir, run_config, built, checkpoint)
             # a problem that is not linear-quadratic is refused here, before any rollout
             model = _lq_model(built) if baseline == "lqr" else None
         train = run_config.train
@@ -513,26 +516,50 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
     returns the files written. A run whose ``evaluation.npz`` is missing or of an earlier
     design (a run trained with ``--no-eval``, stopped, or resumed and stopped) has its latest
     design evaluated first, as ``stso train`` would have, and the evaluation added to its
-    ``summary.json``."""
+    ``summary.json`` (marked ``completed`` if the run was trained to the end); a run whose
+    session wrote no summary of its latest checkpoint (stopped at once, killed) gets one."""
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
         with _inputs():
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem, "plot")
-            state, step = _restore(run_dir, run_config, built, "latest")
+            state, step, history = _restore(run_dir, run_config, built, "latest")
         evaluation = _stored_evaluation(run_dir, step)
         if evaluation is None:
             evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
-        # a summary of this design gets its evaluation (one of an earlier session, left by a
-        # run killed before it wrote its own, stays as it is)
         summary = run_dir.read_summary()
-        if summary.get("iterations") == step:
+        if summary.get("iterations") == step:  # a summary of this design gets its evaluation
             updated = {**summary, **_evaluation_summary(built, run_config, evaluation, 0)}
-            if updated != summary:
-                run_dir.write_summary(updated)
-            summary = updated
-        return _draw(run_dir, built, run_config, evaluation, summary)
+            if summary.get("status") == "interrupted" and step >= run_config.train.iterations:
+                # trained to the end, stopped during its evaluation: finished now
+                updated.update(status="completed", message=f"completed {step} iterations")
+        else:
+            # none (a run stopped at once by a second signal, or killed) or one of an earlier
+            # session: the summary of the latest checkpoint, as its session would have written
+            updated = _summary(
+                run_dir, built, run_config, _session(run_dir, run_config, step, history), evaluation
+            )
+        if updated != summary:
+            run_dir.write_summary(updated)
+        return _draw(run_dir, built, run_config, evaluation, updated)
+
+
+def _session(run_dir, run_config, step: int, history: dict):
+    """What :func:`_summary` reads of a session that wrote no summary, from its checkpoint
+    ``step`` and history."""
+    completed = step >= run_config.train.iterations
+    message = (
+        f"completed {step} iterations"
+        if completed
+        else f"stopped after {step} iterations; continue with: stso train --resume {run_dir.path}"
+    )
+    return types.SimpleNamespace(
+        status="completed" if completed else "interrupted",
+        message=message,
+        iterations=step,
+        history=history,
+    )
 
 
 def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Path]:
@@ -572,8 +599,8 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
 
 
 def _restore(run_dir, run_config, problem, checkpoint):
-    """``(state, step)`` of ``checkpoint``: ``"latest"`` (the newest intact), ``"best"`` or a
-    step."""
+    """``(state, step, history)`` of ``checkpoint``: ``"latest"`` (the newest intact),
+    ``"best"`` or a step."""
     config = dataclasses.replace(run_config.train, devices=None)
     # the state's structure does not depend on the devices; this process may have fewer
     init_fn, _ = make_train(problem, config)
@@ -593,8 +620,8 @@ def _restore(run_dir, run_config, problem, checkpoint):
             step = _checks.positive_int("checkpoint", checkpoint, minimum=0)
             if step not in steps:
                 raise ValueError(f"checkpoint must be latest, best or one of {steps}, got {step}")
-        state, _ = ckpt.restore(init_fn(), step)
-    return state, int(state.iteration)
+        state, history = ckpt.restore(init_fn(), step)
+    return state, int(state.iteration), history
 
 
 # -- checks ---------------------------------------------------------------------------------

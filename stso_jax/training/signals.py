@@ -8,7 +8,8 @@ Inside :func:`handled` (the training loop, ``stso`` commands):
   completed iteration);
 * elsewhere (compiling, evaluating, drawing) a signal raises ``KeyboardInterrupt`` at once;
 * in a :func:`critical` section (writing a checkpoint) every signal waits for the end of the
-  section, so a checkpoint is never cut in half.
+  section, so a checkpoint is never cut in half; after a session's last checkpoint it only
+  requests a stop, so that the session can say how it ended.
 
 SIGHUP (a closed terminal or ssh session) is treated like SIGTERM; :func:`hung_up` tells the
 loop to stop writing progress to the terminal that is gone. Handlers are installed only on
@@ -88,8 +89,13 @@ def soft():
 
 
 @contextlib.contextmanager
-def critical():
-    """A section no signal interrupts; one that arrives inside is delivered at its end."""
+def critical(*, absorb: bool = False):
+    """A section no signal interrupts; one that arrives inside is delivered at its end.
+
+    ``absorb``: it only requests a stop instead (:func:`stop_requested`), second signal or
+    not: for the last checkpoint of a session, after which the session ends anyway and has
+    its summary to write (a second Ctrl-C there cut that, and the message naming the
+    checkpoint)."""
     _STATE.critical_depth += 1
     try:
         yield
@@ -97,7 +103,10 @@ def critical():
         _STATE.critical_depth -= 1
         if _STATE.critical_depth == 0 and _STATE.pending:
             _STATE.pending = False
-            _deliver()
+            if absorb:
+                _STATE.requested = True
+            else:
+                _deliver()
 
 
 def stop_requested() -> bool:

@@ -405,7 +405,7 @@ class _Loop:
             done = int(kept.iteration)
             for column in self.history.values():
                 del column[done:]
-            with signals.critical():
+            with signals.critical(absorb=True):  # the session ends here anyway
                 step = self.save(kept)
             if status == "completed":
                 message = f"completed {config.iterations} iterations"
@@ -435,7 +435,7 @@ class _Loop:
             f"stopped at iteration {i}: {what}, and the guard had to intervene "
             f"{int(self.state.skips)} time(s) in a row (max_skips={self.config.max_skips})"
         )
-        with signals.critical():
+        with signals.critical(absorb=True):  # the session ends here anyway
             if not any(math.isfinite(v) for v in self.history["loss"]):
                 for column in self.history.values():
                     column.clear()
