@@ -159,6 +159,8 @@ def region_tracking_cost(
     """
     _checks.positive("kappa", kappa)
     _checks.non_negative("terminal_kappa", terminal_kappa)
+    _checks.positive_int("n_channels", n_channels)
+    _checks.bounded_int("channel", channel, 0, n_channels - 1)
     mask = np.zeros((n_channels, *grid.shape))
     target = np.zeros((n_channels, *grid.shape))
     for box, value in regions:

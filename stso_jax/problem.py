@@ -124,12 +124,20 @@ class Problem:
         expected = jax.eval_shape(
             self.policy.init, jax.random.key(0), jnp.zeros(self.spde.state_shape), 0.0
         )
-        got_leaves, got_tree = jax.tree.flatten(design["policy"])
-        want_leaves, want_tree = jax.tree.flatten(expected)
-        if got_tree != want_tree or [jnp.shape(a) for a in got_leaves] != [
-            a.shape for a in want_leaves
-        ]:
-            raise ValueError("design['policy'] does not match the policy network's parameters")
+        got = _shapes(design["policy"])
+        want = _shapes(expected)
+        if got != want:
+            differ = [
+                f"{path} is {got.get(path, 'missing')} in the design, "
+                f"{want.get(path, 'absent')} in the policy"
+                for path in sorted(got.keys() | want.keys())
+                if got.get(path) != want.get(path)
+            ]
+            more = f" and {len(differ) - 2} more" if len(differ) > 2 else ""
+            raise ValueError(
+                "design['policy'] does not match the policy network's parameters (a design "
+                f"of another problem or policy?): {'; '.join(differ[:2])}{more}"
+            )
 
     def controls(self, policy_params, x: jax.Array, t: jax.Array, method=None) -> jax.Array:
         """``u = gain * policy(x, t / T)``, shape ``(N,)``; ``method``: the policy's method to
@@ -137,6 +145,15 @@ class Problem:
         coefficients the rollout read off its modal state)."""
         out = self.policy.apply(policy_params, x, t / self.horizon, method=method)
         return self.actuation.gain * out
+
+
+def _shapes(params) -> dict[str, tuple[int, ...]]:
+    """``{"Dense_0/kernel": shape, ...}`` of a parameter tree."""
+    leaves = jax.tree_util.tree_flatten_with_path(params)[0]
+    return {
+        "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path): tuple(jnp.shape(leaf))
+        for path, leaf in leaves
+    }
 
 
 def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> None:

@@ -290,6 +290,13 @@ BROKEN = {
         r"building problem 'raises\.py:build' failed: NameError: name 'undefined_name' is not "
         r"defined \(.*raises\.py, line 6, in build\)",
     ),
+    "cost_channel.py": (
+        "import dataclasses\nimport stso_jax as stso\n@dataclasses.dataclass(frozen=True)\n"
+        "class C:\n    n: int = 8\ndef build(config: C):\n    grid = stso.Grid1D(8, 1.0)\n"
+        "    stso.region_tracking_cost(grid, [((0.2, 0.5), 1.0)], kappa=1.0, n_channels=2,\n"
+        "                              channel=2)\n",
+        r"channel must be an integer in \[0, 1\], got 2 \(.*cost_channel\.py, line \d+, in build\)",
+    ),
     "returns_int.py": (
         "import dataclasses\n@dataclasses.dataclass(frozen=True)\nclass C:\n    n: int = 8\n"
         "def build(config: C):\n    return 5\n",
@@ -337,6 +344,8 @@ def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkey
     assert "eps" in capsys.readouterr().out
     assert cli.main(["show", "no_such_module:build"]) == 2
     assert "no_such_module.py does not exist" in capsys.readouterr().err
+    assert cli.main(["show", "lab_problem.py"]) == 2  # the factory's name left out
+    assert "'lab_problem.py:build'" in capsys.readouterr().err
 
 
 def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_path):

@@ -88,6 +88,17 @@ def test_bad_designs(pieces, no_compilation):
         problem.actuation.check_params({**good, "width": jnp.array([0.1, -0.1])})
     with pytest.raises(ValueError, match="policy"):
         problem.check_design({"policy": {"params": {}}, "actuators": good})
+    # a design of the problem on another grid: the layer that differs, both shapes
+    policy = problem.init_design(jax.random.key(0))["policy"]
+    kernel = policy["params"]["Dense_0"]["kernel"]
+    wider = {"params": {**policy["params"], "Dense_0": {**policy["params"]["Dense_0"]}}}
+    wider["params"]["Dense_0"]["kernel"] = jnp.zeros((kernel.shape[0] * 2, kernel.shape[1]))
+    shapes = (
+        rf"params/Dense_0/kernel is \({kernel.shape[0] * 2}, {kernel.shape[1]}\) in the design, "
+        rf"\({kernel.shape[0]}, {kernel.shape[1]}\) in the policy"
+    )
+    with pytest.raises(ValueError, match=shapes):
+        problem.check_design({"policy": wider, "actuators": good})
 
 
 def test_a_single_channel_cost_of_a_state_with_two_channels_is_refused(no_compilation):

@@ -214,6 +214,11 @@ def resolve(reference, *, source: str | None = None) -> ProblemEntry:
             _from_reference(source)  # the module that registers it
         if reference in _REGISTRY:
             return _REGISTRY[reference]
+        if reference.endswith(".py"):  # a file without the factory's name
+            raise ValueError(
+                f"problem reference {reference!r} names a file but not its factory: "
+                f"'{reference}:build' (or the name of the function that builds the Problem)"
+            )
         raise ValueError(
             f"problem must be one of {', '.join(names())}, or a reference 'module:attr' or "
             f"'file.py:attr'; got {reference!r}"
