@@ -69,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     show = commands.add_parser(
         "show", help="a problem's config and training fields: type, default, meaning"
     )
-    show.add_argument("problem", metavar="PROBLEM", help="a name (stso list) or module:attr")
+    show.add_argument(
+        "problem", metavar="PROBLEM", help="a name (stso list), module:attr or path/to/file.py:attr"
+    )
 
     train = commands.add_parser(
         "train",

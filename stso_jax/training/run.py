@@ -87,6 +87,8 @@ class Run:
 
     @property
     def design(self):
+        """The design of the loaded checkpoint, ``{"policy", "actuators"}`` (``state.design``):
+        what :func:`~stso_jax.evaluate` takes with :attr:`problem`."""
         return self.state.design
 
 
