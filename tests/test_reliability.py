@@ -549,6 +549,14 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     capsys.readouterr()
     assert cli.main(["compare", str(finished), str(run_copy)]) == 0
 
+    # resuming a run trained to the end compiles nothing (it only evaluates)
+    def not_again(self):
+        raise AssertionError("compiled the update of a run with nothing left to train")
+
+    monkeypatch.setattr(trainer._Loop, "compile", not_again)
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--no-eval"]) == 0
+    monkeypatch.undo()
+
     # trained to the end, stopped during the held-out evaluation: stso plot completes it
     monkeypatch.setattr(run_module, "_evaluate_trained", no_summary)
     assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "10"]) == 130

@@ -274,6 +274,8 @@ class _Loop:
 
     def run(self) -> TrainResult:
         trainer, config = self.trainer, self.config
+        if self.start >= config.iterations:  # trained already (resumed for its evaluation)
+            return self.finish("completed")
         try:
             # the first signal waits for the compile to end (interrupting XLA's lowering midway
             # can crash the interpreter when it exits); a second one stops it at once
