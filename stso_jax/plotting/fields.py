@@ -28,10 +28,12 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
                 ax.axvline(edge, color=style.TARGET, lw=1.4, ls="-.")
         ax.set_xlabel(style.X_LABEL)
         ax.set_title(title)
-    for i, position in enumerate(evaluation.position[:, 0]):
+    stacks = style.stacked(evaluation.position[:, 0])
+    for i, (position, _) in enumerate(stacks):
         axes[1].axvline(
             position, color="black", lw=1.6, ls="--", label="actuators" if i == 0 else None
         )
+    style.label_stacks(axes[1], stacks, t[-1], fontsize="small", fontweight="bold")
     axes[1].plot([], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions")
     axes[1].legend(loc="upper right", framealpha=0.9, fontsize="small")
     axes[0].set_ylabel(style.T_LABEL)
@@ -57,15 +59,18 @@ def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
         mean, std = system.state_mean[-1, channel], system.state_std[-1, channel]
         ax.fill_between(x, mean - 2 * std, mean + 2 * std, color=color, alpha=0.25, lw=0)
         ax.plot(x, mean, color=color, lw=2, label=f"{label} mean ± 2σ")
+    stacks = style.stacked(evaluation.position[:, 0])
+    bottom = ax.get_ylim()[0]
     ax.plot(
-        evaluation.position[:, 0],
-        np.full(len(evaluation.position), ax.get_ylim()[0]),
+        [x for x, _ in stacks],
+        np.full(len(stacks), bottom),
         "^",
         color="black",
         ms=9,
         clip_on=False,
         label="actuators",
     )
+    style.label_stacks(ax, stacks, bottom, fontsize="small", fontweight="bold")
     ax.set_xlabel(style.X_LABEL)
     ax.set_ylabel(f"{style.state_label(channel, problem.spde.state_shape[0])} at t = T")
     ax.set_xlim(0.0, problem.grid.lengths[0])

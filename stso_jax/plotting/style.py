@@ -76,6 +76,20 @@ def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
     return regions
 
 
+def stacked(positions: np.ndarray) -> list[tuple[float, int]]:
+    """``[(x, count), ...]`` of 1D actuator positions ``(N,)``, one entry per distinct
+    position (snapped actuators on one node draw as one marker; the count says how many)."""
+    values, counts = np.unique(np.round(np.asarray(positions, float), 9), return_counts=True)
+    return [(float(x), int(k)) for x, k in zip(values, counts)]
+
+
+def label_stacks(ax, stacks: list[tuple[float, int]], y: float, **text) -> None:
+    """``×k`` beside each position that holds ``k > 1`` actuators, at height ``y`` (data)."""
+    for x, count in stacks:
+        if count > 1:
+            ax.annotate(f"×{count}", (x, y), xytext=(4, 2), textcoords="offset points", **text)
+
+
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     """Trailing mean over ``window`` entries (shorter at the start), NaN-free input."""
     values = np.asarray(values, float)
