@@ -431,7 +431,7 @@ def _stopped_at_once(args) -> str:
     steps = [int(p.name) for p in checkpoints.glob("*") if p.name.isdigit() and p.is_dir()]
     if not steps:
         return f"interrupted at once; {out} holds no checkpoint yet"
-    from stso_jax.training.run_config import RunConfig
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
     try:
         stored = RunConfig.load(pathlib.Path(out) / "config.json")

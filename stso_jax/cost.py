@@ -154,7 +154,8 @@ def region_tracking_cost(
 ) -> TrackingCost:
     """Tracking of piecewise-constant targets on boxes: ``regions = [(box, target), ...]``.
 
-    ``box`` is as in :func:`region_mask`; ``target`` the desired value of ``channel`` there.
+    ``box`` is as in :func:`region_mask`; ``target`` the desired value of ``channel`` (one of
+    ``0 .. n_channels - 1``) there.
     Weight ``kappa`` on the union of boxes; ``terminal_kappa`` adds the same term at ``T``.
     """
     _checks.positive("kappa", kappa)

@@ -12,7 +12,7 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.training.checkpoints import Checkpoints, CheckpointWarning
+from stso_jax.training.checkpoints import Checkpoints, CheckpointWarning, _OrphanedReads
 from stso_jax.training.core import TrainState
 
 
@@ -96,6 +96,10 @@ def test_a_checkpoint_of_another_structure_is_refused_not_set_aside(tmp_path, ca
     assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["1"]
     # refused from the stored metadata, before orbax reads any array: a read that fails
     # leaves the others' asyncio tasks with errors nobody retrieves, logged when collected
+    # (seen here with the filter that quiets those of a damaged checkpoint taken off)
+    asyncio_logger = logging.getLogger("asyncio")
+    for quiet in [f for f in asyncio_logger.filters if isinstance(f, _OrphanedReads)]:
+        asyncio_logger.removeFilter(quiet)
     with caplog.at_level(logging.ERROR, logger="asyncio"):
         gc.collect()
     assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]
@@ -147,6 +151,9 @@ def test_an_unreadable_checkpoint_is_one_warning_not_a_page_of_orbax_tracebacks(
                 with pytest.warns(CheckpointWarning, match="checkpoint 2 .* cannot be read"):
                     state, _ = reader.restore(_state(problem))
             assert int(state.iteration) == 1
+        with Checkpoints(directory, read_only=True) as reader:  # asked for by its step
+            with pytest.raises(ValueError, match=r"checkpoint 2 in .* cannot be read \(Value"):
+                reader.restore(_state(problem), 2)
         time.sleep(0.2)  # the last reads complete
         gc.collect()
         assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]

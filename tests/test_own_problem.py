@@ -320,20 +320,35 @@ def test_a_problem_file_that_fails_is_one_line_naming_its_line_and_writes_nothin
     assert not out.exists()
 
 
-def test_a_config_of_another_import_of_the_problem_file_is_taken(problem_file):
+def _imported(name: str, path, monkeypatch):
+    """``path`` imported as module ``name``, as ``import name`` would."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_config_of_another_import_of_the_problem_file_is_taken(problem_file, monkeypatch):
     # `import my_ac` in a script and "my_ac.py:build" through the library are two imports of
     # one file, with two classes of one config
     from stso_jax.training.run import _run_config
 
-    spec = importlib.util.spec_from_file_location("my_ac_imported_by_a_script", problem_file)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _imported("my_ac_imported_by_a_script", problem_file, monkeypatch)
     reference = f"{problem_file}:build"
     run_config, _ = _run_config(reference, None, module.AllenCahnConfig(eps=0.03), None, False, {})
     assert isinstance(run_config.problem_config, run_config.entry.config_type)
     assert run_config.problem_config.eps == 0.03
-    with pytest.raises(ValueError, match="problem_config must be a AllenCahnConfig, got"):
+    wanted = r"problem_config must be a AllenCahnConfig \(of .*my_ac\.py\), got a "
+    with pytest.raises(ValueError, match=wanted + "TrainConfig"):
         _run_config(reference, None, stso.TrainConfig(), None, False, {})
+    # a class of the same name and fields in another file is another config
+    elsewhere = problem_file.parent / "elsewhere" / "my_ac.py"
+    elsewhere.parent.mkdir(exist_ok=True)
+    elsewhere.write_text(PROBLEM_FILE)
+    other = _imported("my_ac_of_elsewhere", elsewhere, monkeypatch)
+    with pytest.raises(ValueError, match=wanted + r"AllenCahnConfig \(of .*elsewhere"):
+        _run_config(reference, None, other.AllenCahnConfig(), None, False, {})
 
 
 def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkeypatch, capsys):
@@ -349,11 +364,15 @@ def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkey
 
 
 def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_path):
-    from stso_jax.training.run import _check_fingerprint, behaviour, fingerprint
+    from stso_jax.training.behaviour import behaviour
+    from stso_jax.training.run import _check_fingerprint, fingerprint
     from stso_jax.training.run_config import RunConfig
 
     path = tmp_path / "lab.py"
-    path.write_text(PROBLEM_FILE)
+    # the policy's output starts at zero (as the zoo's do): the probe must still see the gain
+    path.write_text(PROBLEM_FILE.replace("hidden=(8,)", "hidden=(8,), zero_init_output=True"))
+    assert "zero_init_output=True" in path.read_text()
+    original = path.read_text()
     run_config = RunConfig.default(f"{path}:build")
 
     def now():
@@ -363,30 +382,38 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
     problem, stamp = now()
     assert stamp["source_file"] == str(path.resolve()) and len(stamp["source_sha256"]) == 64
     started = {**stamp, "behaviour": behaviour(problem)}
-    assert started["behaviour"]["state_cost"] > 0 and started["behaviour"]["force_energy"] > 0
+    probe = started["behaviour"]
+    assert probe["state_cost"] > 0 and probe["force_energy"] > 0 and probe["policy_output"] == 0
     stored = dataclasses.replace(run_config, fingerprint=started)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert _check_fingerprint(stored, stamp, "resume", problem) == started
         # an edit that leaves the problem as it was: taken, with the file's new digest
-        path.write_text(PROBLEM_FILE + "\n# an edit\n")
+        path.write_text(original + "\n# an edit\n")
         problem, stamp = now()
         kept = _check_fingerprint(stored, stamp, "resume", problem)
     assert kept == {**started, "source_sha256": stamp["source_sha256"]} != started
 
-    # another cost target, another actuator width: refused, naming what moved
+    # another cost target, actuator width or gain: refused, naming what moved
     for old, new, moved in (
         ("((0.3, 0.7), 0.8)", "((0.3, 0.7), 0.6)", "state cost"),
         ("width=0.1", "width=0.15", "force energy"),
+        ("gain=5.0", "gain=50.0", "force energy"),
     ):
-        assert old in PROBLEM_FILE
-        path.write_text(PROBLEM_FILE.replace(old, new))
+        assert old in original
+        path.write_text(original.replace(old, new))
         problem, stamp = now()
         for what in ("resume", "evaluate", "plot"):
             with pytest.raises(ValueError, match=f"cannot {what} this run: .*behaves differently"):
                 _check_fingerprint(stored, stamp, what, problem)
         with pytest.warns(UserWarning, match=f"behaves differently .*{moved}"):
             assert _check_fingerprint(stored, stamp, "load", problem) == started
+        # a probe of another library version may differ for the library's reasons: a warning
+        of_another = dataclasses.replace(
+            run_config, fingerprint={**started, "behaviour": {**probe, "library": "0.0.1"}}
+        )
+        with pytest.warns(UserWarning, match="its probe moved, .*across library versions"):
+            _check_fingerprint(of_another, stamp, "resume", problem)
 
     # a run stored before behaviour was recorded: a warning, as then
     with pytest.warns(UserWarning, match=r"lab\.py changed since the run started"):
@@ -399,6 +426,30 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
     other = {**stamp, "n_steps": stamp["n_steps"] + 1}
     with pytest.raises(ValueError, match="differs from the one it was trained with .*n_steps"):
         _check_fingerprint(stored, other, "resume", problem)
+
+
+def test_a_module_edited_after_it_was_imported_is_warned_about_not_probed(tmp_path, monkeypatch):
+    # a notebook imported lab_module, then its file was edited: this process still builds the
+    # old problem, so probing it says nothing about the file; nothing new is recorded
+    from stso_jax.training.behaviour import behaviour
+    from stso_jax.training.run import _check_fingerprint, fingerprint
+    from stso_jax.training.run_config import RunConfig
+
+    module = tmp_path / "lab_module.py"
+    module.write_text(PROBLEM_FILE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "lab_module", raising=False)
+    run_config = RunConfig.default("lab_module:build")
+    problem = run_config.entry.build(run_config.problem_config)
+    stamp = fingerprint(problem, run_config.problem_source)
+    stored = dataclasses.replace(run_config, fingerprint={**stamp, "behaviour": behaviour(problem)})
+    module.write_text(PROBLEM_FILE.replace("((0.3, 0.7), 0.8)", "((0.3, 0.7), 0.2)"))
+    problem = run_config.entry.build(run_config.problem_config)  # the module imported before
+    stamp = fingerprint(problem, run_config.problem_source)
+    with pytest.warns(UserWarning, match="from code imported before the edit"):
+        kept = _check_fingerprint(stored, stamp, "resume", problem)
+    assert kept == stored.fingerprint  # the old digest: a fresh process probes the file again
+    monkeypatch.delitem(sys.modules, "lab_module")
 
 
 def test_an_installed_package_names_its_problems_by_entry_point(tmp_path, monkeypatch, capsys):

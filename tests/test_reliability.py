@@ -566,3 +566,26 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     done = summary()
     assert done["status"] == "completed" and done["message"] == "completed 10 iterations"
     assert done["iterations"] == 10 and np.isfinite(done["state_cost_ratio"])
+
+    # one Ctrl-C in the last iteration: trained to the end, asked to stop, not evaluated
+    def at_11(self, *, resume=False):
+        self.callback = lambda i, row, state: (
+            os.kill(os.getpid(), signal.SIGINT) if i == 11 else None
+        )
+        return fit(self, resume=resume)
+
+    monkeypatch.setattr(trainer.Trainer, "fit", at_11)
+    capsys.readouterr()
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "12"]) == 130
+    assert capsys.readouterr().out.strip() == (
+        "stso train: completed 12 iterations (SIGINT at the end of training: not evaluated; "
+        f"finish with: stso plot {run_copy})"
+    )
+    assert summary()["status"] == "interrupted" and "state_cost_ratio" not in summary()
+    # stso plot finishes it, as stso train would have: a design that diverges on held-out
+    # noise is not called completed
+    from stso_jax.evaluation import Evaluation
+
+    monkeypatch.setattr(Evaluation, "finite", property(lambda self: False))
+    assert cli.main(["plot", str(run_copy)]) == 0
+    assert summary()["status"] == "non_finite" and "not finite" in summary()["message"]

@@ -335,9 +335,15 @@ def _from_reference(reference: str) -> ProblemEntry:
 
 def _import_module(target: str):
     """The module ``target``, or None if neither it nor a package above it can be found (any
-    other failure, its own code's included, is a ``ValueError`` saying where it came from)."""
+    other failure, its own code's included, is a ``ValueError`` saying where it came from).
+    A module this call imports records the digest of its file (:func:`loaded_digest`)."""
     try:
-        return importlib.import_module(target)
+        fresh = target not in sys.modules
+        digest = _digest(source_file(f"{target}:_")) if fresh else None
+        module = importlib.import_module(target)
+        if digest is not None and not hasattr(module, _DIGEST):
+            setattr(module, _DIGEST, digest)
+        return module
     except Exception as error:
         missing = getattr(error, "name", None) if isinstance(error, ModuleNotFoundError) else None
         if missing is not None and (target + ".").startswith(missing + "."):
@@ -367,23 +373,46 @@ def _file_of(reference: str) -> pathlib.Path:
     return pathlib.Path(reference.rpartition(":")[0]).expanduser().resolve()
 
 
+_DIGEST = "__stso_sha256__"  # on a module: the SHA-256 of the file it was imported from
+
+
+def _digest(path: pathlib.Path | None) -> str | None:
+    try:
+        return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def loaded_digest(source: str | None) -> str | None:
+    """The SHA-256 of the file the module of a problem's ``source`` was imported from in this
+    process, if the library imported it (a module imported elsewhere, or not yet: None)."""
+    if source is None:
+        return None
+    if _is_file_reference(source):
+        module = sys.modules.get(_file_module_name(_file_of(source)))
+    else:
+        module = sys.modules.get(source.rpartition(":")[0])
+    return getattr(module, _DIGEST, None)
+
+
+def _file_module_name(path: pathlib.Path) -> str:
+    digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
+    return f"stso_problem_{''.join(c if c.isalnum() else '_' for c in path.stem)}_{digest}"
+
+
 def _import_file(path: pathlib.Path):
     """Import ``path`` as a module of its own: once per file and process, and again when the
     file has changed since (an edit in a notebook's session builds the edited problem)."""
-    digest = hashlib.sha1(str(path).encode()).hexdigest()[:10]
-    name = f"stso_problem_{''.join(c if c.isalnum() else '_' for c in path.stem)}_{digest}"
-    try:
-        content = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        content = None  # the import below says what is wrong with the file
+    name = _file_module_name(path)
+    content = _digest(path)  # None: the import below says what is wrong with the file
     previous = sys.modules.get(name)
-    if previous is not None and getattr(previous, "__stso_sha256__", None) == content:
+    if previous is not None and getattr(previous, _DIGEST, None) == content:
         return previous
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
         raise ValueError(f"problem file {path} cannot be imported")
     module = importlib.util.module_from_spec(spec)
-    module.__stso_sha256__ = content
+    setattr(module, _DIGEST, content)
     sys.modules[name] = module  # before running it: dataclasses look their module up
     try:
         spec.loader.exec_module(module)

@@ -86,6 +86,7 @@ class Checkpoints:
         attempt = 0
         while True:  # a writer sets one damaged checkpoint aside or more per turn
             attempt += 1
+            _reading()  # orbax reads every checkpoint's metadata here
             try:
                 self._manager = ocp.CheckpointManager(
                     self.directory,
@@ -158,16 +159,7 @@ class Checkpoints:
         if step is not None:
             if step not in steps:
                 raise ValueError(f"checkpoint must be one of {steps}, got {step}")
-            try:
-                return self._restore(target, step)
-            except Exception:
-                if not self._rotated(step):
-                    raise
-                raise ValueError(
-                    f"checkpoint {step} in {self.directory} was deleted while it was read "
-                    f"(a run training meanwhile keeps its latest {self.keep} and its best); "
-                    f"its checkpoints are now {self.all_steps()}"
-                ) from None
+            return self._restore_one(target, step)
         for _ in range(_READER_ATTEMPTS):
             rotated = False  # a candidate was deleted meanwhile by the run's writer
             for candidate in reversed(steps):
@@ -201,13 +193,34 @@ class Checkpoints:
         for _ in range(_READER_ATTEMPTS):
             step = self.best_step()
             if step is None:
-                raise ValueError(f"no checkpoint found in {self.directory}")
+                return self.restore(target)  # the latest, as orbax would have none as best
             try:
-                return self._restore(target, step)
-            except Exception:
-                if not self._rotated(step):
-                    raise
+                return self._restore_one(target, step)
+            except _Rotated:
+                continue
         raise ValueError(f"the best checkpoint in {self.directory} kept changing while read")
+
+    def _restore_one(self, target, step: int):
+        """Checkpoint ``step`` or a ``ValueError`` that says why not: another state (its
+        entries), deleted while read (:class:`_Rotated`), or damaged (orbax's reason)."""
+        try:
+            return self._restore(target, step)
+        except _Mismatch:
+            raise
+        except Exception as error:
+            if self._rotated(step):
+                raise _Rotated(
+                    f"checkpoint {step} in {self.directory} was deleted while it was read "
+                    f"(a run training meanwhile keeps its latest {self.keep} and its best); "
+                    f"its checkpoints are now {self.all_steps()}"
+                ) from None
+            if self._readable(step):  # intact files, another structure
+                raise self._mismatch(step, str(error)) from None
+            reason = " ".join(str(error).split())[:160]
+            raise ValueError(
+                f"checkpoint {step} in {self.directory} cannot be read "
+                f"({type(error).__name__}: {reason})"
+            ) from None
 
     def _rotated(self, step: int) -> bool:
         """Whether a reader's failed restore of ``step`` met the writer deleting it (then the
@@ -221,6 +234,7 @@ class Checkpoints:
         """Whether checkpoint ``step`` restores as saved, without a target structure."""
         # a process may have other devices than the one that saved: fall back to one
         fallback = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        _reading()
         try:
             self._manager.restore(
                 step,
@@ -292,6 +306,7 @@ class Checkpoints:
         )
 
     def _restore(self, target, step: int):
+        _reading()
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
         self._check_layout(abstract, step)
         restored = self._manager.restore(
@@ -335,6 +350,10 @@ class _Mismatch(ValueError):
     """A readable checkpoint of another state than the run's."""
 
 
+class _Rotated(ValueError):
+    """A checkpoint a reader listed was deleted by the run's writer while it read it."""
+
+
 def _quiet_orphaned_reads() -> None:
     """Keep the orphans of a failed orbax restore off the user's terminal.
 
@@ -343,15 +362,15 @@ def _quiet_orphaned_reads() -> None:
     closed loop (``RuntimeError: Event loop is closed``, printed through
     ``sys.unraisablehook``) and each failed read is logged by asyncio (``Task exception was
     never retrieved``, or of a Future), dozens of tracebacks around the one warning that
-    matters. Both are dropped, and only they: every other unraisable exception and asyncio
-    record goes where it went before. Installed by each :class:`Checkpoints` (once: again only if
-    something has replaced the hook since).
+    matters. Both are dropped, and only they, the first only within a minute of a read: every
+    other unraisable exception and asyncio record goes where it went before. Installed by each
+    :class:`Checkpoints` (once: again only if something has replaced the hook since).
     """
     hook = sys.unraisablehook
     if not getattr(hook, "_stso_orphans", False):
 
         def quiet(unraisable, previous=hook):
-            if not _closed_loop_callback(unraisable):
+            if not (_closed_loop_callback(unraisable) and _reading_recently()):
                 previous(unraisable)
 
         quiet._stso_orphans = True
@@ -359,6 +378,20 @@ def _quiet_orphaned_reads() -> None:
     logger = logging.getLogger("asyncio")
     if not any(isinstance(f, _OrphanedReads) for f in logger.filters):
         logger.addFilter(_OrphanedReads())
+
+
+_ORPHAN_SECONDS = 60.0  # how long after a read began its orphans may still complete
+_last_read = -math.inf  # time.monotonic() when a Checkpoints last began to read
+
+
+def _reading() -> None:
+    """Note that orbax is about to read checkpoints (their orphans are quieted from now)."""
+    global _last_read
+    _last_read = time.monotonic()
+
+
+def _reading_recently() -> bool:
+    return time.monotonic() - _last_read < _ORPHAN_SECONDS
 
 
 def _closed_loop_callback(unraisable) -> bool:

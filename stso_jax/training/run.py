@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import hashlib
+import inspect
 import math
 import pathlib
 import platform
@@ -26,7 +26,6 @@ import types
 import warnings
 
 import jax
-import jax.numpy as jnp
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
@@ -37,8 +36,8 @@ from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
 from stso_jax.problems import registry
-from stso_jax.rollouts import rollout
 from stso_jax.training import signals
+from stso_jax.training.behaviour import behaviour, behaviour_change
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import (
@@ -167,9 +166,14 @@ def train(
         if run_dir is None:
             return result
         evaluation = None
+        if result.status == "completed" and signals.stop_requested():
+            # a signal in the last iteration or its checkpoint: asked to stop, not evaluated
+            result.status = "interrupted"
+            result.message += (
+                f" ({signals.signal_name()} at the end of training: not evaluated; finish with: "
+                f"stso plot {run_dir.path})"
+            )
         try:
-            if result.status == "completed" and signals.stop_requested():
-                raise KeyboardInterrupt  # a signal during the last checkpoint: not evaluated
             if result.status == "completed" and evaluate_after:
                 evaluation = _evaluate_trained(run_dir, built, run_config, result, progress)
             elif result.state is not None:  # e.g. stopped while compiling: nothing new trained
@@ -203,8 +207,11 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     stamp = fingerprint(built, run_config.problem_source)
     if resume and run_config.fingerprint is not None:
         stamp = _check_fingerprint(run_config, stamp, "resume", built)
-    elif "source_sha256" in stamp:
-        stamp["behaviour"] = behaviour(built)
+    elif "source_sha256" in stamp and stamp["source_sha256"] == registry.loaded_digest(
+        run_config.problem_source
+    ):
+        # the problem was built from the file as it is: what a later session compares with
+        stamp["behaviour"] = _probe(built)
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
     check_memory(built, run_config.train)
     trainer = Trainer(
@@ -239,22 +246,36 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
 def _as_config(value, config_type: type):
     """``value`` as a ``config_type``. The class of one's own problem file may come from
     another import of that file (``import lab`` in a script, ``"lab.py:build"`` through the
-    library, an edited file imported again): a dataclass of the same name and fields is taken
-    field by field."""
+    library, an edited file imported again): a dataclass of the same name and fields, defined
+    in the same file, is taken field by field."""
     if isinstance(value, config_type):
         return value
+    kind = type(value)
     same = (
         dataclasses.is_dataclass(value)
         and not isinstance(value, type)
-        and type(value).__qualname__ == config_type.__qualname__
-        and {f.name for f in dataclasses.fields(value)}
-        == {f.name for f in dataclasses.fields(config_type)}
+        and kind.__qualname__ == config_type.__qualname__
+        and _defined_in(kind) is not None
+        and _defined_in(kind) == _defined_in(config_type)
+        and [f.name for f in dataclasses.fields(value)]
+        == [f.name for f in dataclasses.fields(config_type)]
     )
-    if not same:
-        raise ValueError(
-            f"problem_config must be a {config_type.__name__}, got {type(value).__name__}"
-        )
-    return config_type(**{f.name: getattr(value, f.name) for f in dataclasses.fields(value)})
+    if same:
+        return config_type(**{f.name: getattr(value, f.name) for f in dataclasses.fields(value)})
+    wanted = f"{config_type.__name__} (of {_defined_in(config_type) or config_type.__module__})"
+    got = f"{kind.__name__} (of {_defined_in(kind) or kind.__module__})"
+    if kind.__qualname__ == config_type.__qualname__ and dataclasses.is_dataclass(value):
+        got += ", with other fields" if _defined_in(kind) == _defined_in(config_type) else ""
+    raise ValueError(f"problem_config must be a {wanted}, got a {got}")
+
+
+def _defined_in(kind: type) -> str | None:
+    """The resolved file a class was defined in, or None."""
+    try:
+        file = inspect.getsourcefile(kind)
+    except TypeError:
+        return None
+    return None if file is None else str(pathlib.Path(file).resolve())
 
 
 def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfig:
@@ -325,11 +346,14 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluat
     )
     if not evaluation.finite:
         result.status = "non_finite"
-        result.message += (
-            "; the held-out evaluation of the final design is not finite (the design diverges "
-            "on noise it was not trained on)"
-        )
+        result.message += _NOT_FINITE
     return evaluation
+
+
+_NOT_FINITE = (
+    "; the held-out evaluation of the final design is not finite (the design diverges on noise "
+    "it was not trained on)"
+)
 
 
 def _evaluate_design(run_dir, problem, train, design, iteration: int, progress=False):
@@ -542,6 +566,8 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             updated = _summary(
                 run_dir, built, run_config, _session(run_dir, run_config, step, history), evaluation
             )
+        if updated.get("status") == "completed" and not evaluation.finite:
+            updated.update(status="non_finite", message=updated["message"] + _NOT_FINITE)
         if updated != summary:
             run_dir.write_summary(updated)
         return _draw(run_dir, built, run_config, evaluation, updated)
@@ -673,44 +699,17 @@ def _source_digest(source: str | None) -> dict:
 _PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
 
 
-def behaviour(problem: Problem) -> dict:
-    """What a problem does, in four numbers: one rollout of its initial design (of
-    ``jax.random.key(0)``) under the noise of ``key(1)`` — its state cost, Girsanov noise and
-    energy terms — and the energy of the actuators' force for unit controls on a zero state.
-
-    An edit of a problem's file that changes its dynamics, noise, initial state, actuation or
-    cost changes these; one that changes only its comments or the script around it does not.
-    Floats, None where not finite (as config.json stores them).
-    """
-    design = problem.init_design(jax.random.key(0))
-    trajectory = jax.jit(functools.partial(rollout, problem))(design, jax.random.key(1))
-    actuation = problem.actuation
-    force = actuation.force(
-        actuation.prepare(design["actuators"]),
-        jnp.ones((actuation.n_actuators,)),
-        jnp.zeros(problem.spde.state_shape),
-    )
-    numbers = {
-        name: getattr(trajectory, name) for name in ("state_cost", "noise_term", "energy_term")
-    }
-    numbers["force_energy"] = jnp.sum(force**2) * problem.grid.dV
-    return finite_json({name: float(value) for name, value in numbers.items()})
-
-
-_BEHAVIOUR = {
-    "state_cost": "a reference rollout's state cost",
-    "noise_term": "its noise term",
-    "energy_term": "its energy term",
-    "force_energy": "the actuators' force energy",
-}
-
-
 def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Problem) -> dict:
-    """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps. Refuses a run
-    whose problem is now built with other shapes or steps. A problem file edited since the run
-    started is run again (:func:`behaviour`): a problem that behaves otherwise is refused
-    (only warned about when loaded: nothing is written), one that behaves the same is taken
-    with its new digest; a run stored before behaviour was recorded is warned about."""
+    """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps.
+
+    Refuses a run whose problem is now built with other shapes or steps. A problem file edited
+    since the run started is probed again (:mod:`~stso_jax.training.behaviour`) when this
+    process built the problem from the file as it is now: a problem that behaves otherwise is
+    refused (only warned about when loaded: nothing is written), one that behaves the same is
+    taken with the file's new digest. A warning instead where that cannot be told: code
+    imported before the edit (a notebook's module), probes of two library versions or with
+    numbers that are not finite, a run stored before probes were recorded.
+    """
     stored = run_config.fingerprint
     if stored is None:
         return now
@@ -724,26 +723,32 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     file = stored["source_file"]
     if "source_sha256" not in now:
         changed = f"the problem file {file} cannot be read now"
-    elif "behaviour" in stored:
-        differ = _behaviour_change(stored["behaviour"], behaviour(problem))
-        if not differ:
-            return {**stored, "source_sha256": now["source_sha256"]}
-        message = (
-            f"the problem file {file} changed since the run started, and the problem it "
-            f"builds now behaves differently ({differ})"
-        )
-        if what != "load":
-            raise ValueError(
-                f"cannot {what} this run: {message}; restore the file, or train the new "
-                "problem as a new run"
-            )
-        warnings.warn(f"{message}; the run is loaded with the problem built now", stacklevel=4)
-        return stored
     else:
         changed = (
             f"the problem file {file} changed since the run started (SHA-256 "
             f"{stored['source_sha256'][:12]}... then, {now['source_sha256'][:12]}... now)"
         )
+        if "behaviour" not in stored:
+            pass  # a run of an earlier version: nothing to compare with
+        elif registry.loaded_digest(run_config.problem_source) != now["source_sha256"]:
+            changed += ", and this process built its problem from code imported before the edit"
+        else:
+            moved, sure = behaviour_change(stored["behaviour"], _probe(problem))
+            if not moved and sure:
+                return {**stored, "source_sha256": now["source_sha256"]}
+            if moved and sure:
+                message = f"{changed}, and the problem it builds now behaves differently ({moved})"
+                if what != "load":
+                    raise ValueError(
+                        f"cannot {what} this run: {message}; restore the file, or train the "
+                        "new problem as a new run"
+                    )
+                warnings.warn(
+                    f"{message}; the run is loaded with the problem built now", stacklevel=4
+                )
+                return stored
+            if moved:
+                changed += f" (its probe moved, {moved}; across library versions or overflowing)"
     warnings.warn(
         f"{changed}; the run is {_PAST[what]} with the problem the file builds now, which may not "
         "be the one it was trained on",
@@ -752,23 +757,14 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     return stored
 
 
-def _behaviour_change(then: dict, now: dict) -> str:
-    """The numbers of :func:`behaviour` that differ beyond float32 round-off (another CPU may
-    sum a rollout in another order), as ``name: then -> now``; "" if none."""
-    changed = []
-    for name in _BEHAVIOUR:
-        a, b = then.get(name), now.get(name)
-        if a is None or b is None:
-            same = a is b
-        else:
-            same = math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-30)
-        if not same:
-            changed.append(f"{_BEHAVIOUR[name]}: {_number(a)} then, {_number(b)} now")
-    return "; ".join(changed)
-
-
-def _number(value: float | None) -> str:
-    return "not finite" if value is None else f"{value:.6g}"
+def _probe(problem: Problem) -> dict:
+    """:func:`behaviour` of ``problem``, its compile shielded as the update's is: a first signal
+    waits for it, then stops the command."""
+    with signals.soft():
+        numbers = behaviour(problem)
+    if signals.stop_requested():
+        raise KeyboardInterrupt
+    return numbers
 
 
 def _mismatch(stored: dict, now: dict, what: str) -> str:

@@ -1,0 +1,102 @@
+"""What a problem does, in a few numbers: how a run notices that the problem file it was
+trained on now builds another problem.
+
+A run of a problem file of one's own records :func:`behaviour` when it starts. When the file's
+digest has changed, a later session builds the problem again, runs the same probe and compares
+(:func:`behaviour_change`): an edit of the dynamics, noise, initial state, actuators, their
+gain, the cost or the policy's output moves some of the numbers; an edit of a comment or of the
+script around the factory moves none.
+
+The probe is short on purpose: a few steps from the initial state, so that a chaotic system
+(whose long rollouts amplify float round-off) gives the same numbers on another CPU.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+import stso_jax
+from stso_jax._files import finite_json
+from stso_jax.coloured_noise import noise_model
+from stso_jax.problem import Problem
+
+PROBE_STEPS = 5
+RELATIVE_TOLERANCE = 1e-4  # float32 round-off of a few steps, summed in another order
+
+#: what each number is, for messages
+NUMBERS = {
+    "initial_energy": "the initial state's energy",
+    "force_energy": "the actuators' force energy at their gain",
+    "state_cost": f"the state cost of {PROBE_STEPS} probe steps",
+    "final_energy": f"the state's energy after {PROBE_STEPS} probe steps",
+    "policy_output": "the initial policy's output",
+}
+
+
+def behaviour(problem: Problem) -> dict:
+    """The probe of ``problem``: its initial design (of ``jax.random.key(0)``), the initial
+    state of ``key(1)``, and :data:`PROBE_STEPS` steps of its SPDE under the force of every
+    actuator at full gain (``u = gain``) and the noise of ``key(2)``.
+
+    Returns ``{name: float or None}`` (:data:`NUMBERS`; None where not finite, as config.json
+    stores it) and ``"library"``, the stso_jax version that ran it (a step of another version
+    may legitimately differ).
+    """
+    spde, actuation, cost = problem.spde, problem.actuation, problem.cost
+    dt, dV, rho = problem.dt, problem.grid.dV, problem.rho
+    noise = noise_model(spde, spde.noise_shape, modal=False)
+
+    def probe(design):
+        x0 = spde.initial_state(jax.random.key(1))
+        gain = jnp.full((actuation.n_actuators,), actuation.gain, x0.dtype)
+        force = actuation.force(actuation.prepare(design["actuators"]), gain, x0)
+
+        def step(carry, n):
+            x, state_cost = carry
+            dw = noise.increment(jax.random.key(2), n, dt, dV, x0.dtype)
+            x = spde.step(x, n * dt, dt * force + noise.kick(dw) / math.sqrt(rho))
+            return (x, state_cost + cost.running((n + 1) * dt, x) * dt), None
+
+        steps = jnp.arange(min(PROBE_STEPS, problem.n_steps))
+        (x, state_cost), _ = jax.lax.scan(step, (x0, jnp.zeros((), x0.dtype)), steps)
+        state_cost = state_cost + cost.terminal(x)
+        controls = problem.controls(design["policy"], x0, jnp.zeros((), x0.dtype))
+        return {
+            "initial_energy": jnp.sum(x0**2) * dV,
+            "force_energy": jnp.sum(force**2) * dV,
+            "state_cost": state_cost,
+            "final_energy": jnp.sum(x**2) * dV,
+            "policy_output": jnp.sum(controls**2),
+        }
+
+    numbers = jax.jit(probe)(problem.init_design(jax.random.key(0)))
+    stamp = {name: float(value) for name, value in jax.device_get(numbers).items()}
+    return {**finite_json(stamp), "library": stso_jax.__version__}
+
+
+def behaviour_change(then: dict, now: dict) -> tuple[str, bool]:
+    """``(what moved, sure)``: the numbers of two probes that differ beyond
+    :data:`RELATIVE_TOLERANCE`, as ``"label: a then, b now; ..."`` ("" if none), and whether
+    the verdict, changed or not, can be trusted: not when the probes come from two versions of
+    the library, or when a number is not finite in either. Numbers only one probe has (one of
+    another version) are left out."""
+    changed, sure = [], then.get("library") == now.get("library")
+    for name, label in NUMBERS.items():
+        if name not in then or name not in now:
+            continue
+        a, b = then[name], now[name]
+        if a is None or b is None:
+            sure = False  # an overflow says nothing about the rest of the problem
+            if a is None and b is None:
+                continue
+        elif math.isclose(a, b, rel_tol=RELATIVE_TOLERANCE, abs_tol=1e-30):
+            continue
+        changed.append(f"{label}: {_number(a)} then, {_number(b)} now")
+    return "; ".join(changed), sure
+
+
+def _number(value: float | None) -> str:
+    return "not finite" if value is None else f"{value:.6g}"
