@@ -494,6 +494,7 @@ def test_the_summary_holds_the_evaluation_of_the_latest_design_only(run_copy, mo
     np.testing.assert_allclose(renewed["actuator_positions"], positions.reshape(2, -1), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot(
     run_copy, finished, monkeypatch, capsys
 ):
