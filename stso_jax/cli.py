@@ -427,19 +427,19 @@ def _stopped_at_once(args) -> str:
     out = getattr(args, "run_directory", None)
     if out is None:
         return "interrupted"
-    checkpoints = pathlib.Path(out) / "checkpoints"
-    steps = [int(p.name) for p in checkpoints.glob("*") if p.name.isdigit() and p.is_dir()]
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+    from stso_jax.training.run_dir import RunDirectory  # on use: --help imports none
+
+    steps = RunDirectory(out).checkpoint_steps()
     if not steps:
         return f"interrupted at once; {out} holds no checkpoint yet"
-    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
-
     try:
         stored = RunConfig.load(pathlib.Path(out) / "config.json")
-        trained = max(steps) >= stored.train.iterations
+        trained = steps[-1] >= stored.train.iterations
     except (OSError, ValueError):
         trained = False
     then = f"stso plot {out}" if trained else f"stso train --resume {out}"
-    return f"interrupted at once; checkpoint {max(steps)} in {out} is kept; continue with: {then}"
+    return f"interrupted at once; checkpoint {steps[-1]} in {out} is kept; continue with: {then}"
 
 
 def _fail(args, error, status: int, prefix: str = "") -> int:

@@ -247,8 +247,14 @@ class RunDirectory:
             raise io_error(error, self.path) from None
 
     def has_checkpoint(self) -> bool:
-        return self.checkpoints.is_dir() and any(
-            p.name.isdigit() for p in self.checkpoints.iterdir()
+        return bool(self.checkpoint_steps())
+
+    def checkpoint_steps(self) -> list[int]:
+        """The steps of the checkpoints under ``checkpoints/``, sorted (read without orbax)."""
+        if not self.checkpoints.is_dir():
+            return []
+        return sorted(
+            int(p.name) for p in self.checkpoints.iterdir() if p.name.isdigit() and p.is_dir()
         )
 
     # -- metrics.csv ------------------------------------------------------------------------
