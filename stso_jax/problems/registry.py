@@ -339,7 +339,7 @@ def _import_module(target: str):
     A module this call imports records the digest of its file (:func:`loaded_digest`)."""
     try:
         fresh = target not in sys.modules
-        digest = _digest(source_file(f"{target}:_")) if fresh else None
+        digest = _digest(_module_file(target)) if fresh else None
         module = importlib.import_module(target)
         if digest is not None and not hasattr(module, _DIGEST):
             setattr(module, _DIGEST, digest)
@@ -356,8 +356,13 @@ def source_file(source: str) -> pathlib.Path | None:
     file reference, the module's file of ``module:attr``; None if it cannot be found."""
     if _is_file_reference(source):
         return _file_of(source)
+    return _module_file(source.rpartition(":")[0])
+
+
+def _module_file(name: str) -> pathlib.Path | None:
+    """The file module ``name`` is (or would be) imported from, without running it."""
     try:
-        spec = importlib.util.find_spec(source.rpartition(":")[0])
+        spec = importlib.util.find_spec(name)
     except (ImportError, ValueError):
         return None
     return pathlib.Path(spec.origin) if spec is not None and spec.origin else None
