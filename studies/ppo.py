@@ -3,16 +3,20 @@
 For a problem's default run (``runs/baselines/NAME-0``, or ``--run``), PPO trains a feedback on
 two fixed layouts: the co-designed actuators of that run, and evenly spaced ones
 (``placement="even"``). Its budget is the co-design's own number of simulated steps
-(iterations x rollouts x steps per rollout). Every policy is then scored on the same 1000
-held-out noise paths (the keys of ``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]``
-of PPO's deterministic policy, and of the co-designed policy on its actuators.
+(iterations x rollouts x steps per rollout, plus the screening of ``starts`` if the run had
+several), times ``--budget-fraction``; at least one PPO update (64 environments x one
+episode). Every policy is then scored on the same 1000 held-out noise paths (the keys of
+``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]`` of PPO's deterministic policy, and
+of the co-designed policy on its actuators, each with its standard error, and PPO minus the
+co-design paired on those paths.
 
     .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0]
     .venv/bin/python studies/ppo.py --run runs/mine [--out ppo-mine.json]   # any run
 
-Results: ``studies/results/ppo/<problem name>.json`` (or ``--out``); a Markdown row is
-printed. A problem whose actuator count has no even layout (a 2D grid needs a square number,
-3D a cube) is trained on its co-designed actuators only.
+Results: ``studies/results/ppo/<problem name>.json`` for ``--problem``, ``ppo-<run>.json`` in
+the working directory for ``--run`` (or ``--out``; an existing file needs ``--overwrite``), and
+printed as JSON. A problem whose actuator count has no even layout (a 2D grid needs a
+square number, 3D a cube) is trained on its co-designed actuators only.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from stso_jax.rollouts import rollout_keys
 
 RESULTS = Path(__file__).parent / "results" / "ppo"
 HELD_OUT = 1000
+PPO_ENVS = 64  # parallel environments: one PPO update is this many episodes
 
 
 def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, float]:
@@ -44,7 +49,7 @@ def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, flo
         env,
         total_timesteps=steps,
         eval_freq=steps,
-        num_envs=64,
+        num_envs=PPO_ENVS,
         num_steps=problem.n_steps,
         num_minibatches=8,
         num_epochs=4,
@@ -66,15 +71,36 @@ def main():
     parser.add_argument("--problem", default="heat1d")
     parser.add_argument("--run", help="run directory of the co-design (default runs/baselines)")
     parser.add_argument("--budget-fraction", type=float, default=1.0)
-    parser.add_argument("--out", help="results file (default studies/results/ppo/NAME.json)")
+    parser.add_argument("--out", help="results file (module docstring for the default)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = parser.parse_args()
     if not 0.0 < args.budget_fraction:
         parser.error(f"--budget-fraction must be > 0, got {args.budget_fraction}")
-    run = stso.load_run(args.run or f"runs/baselines/{args.problem}-0")
+    try:
+        run = stso.load_run(args.run or f"runs/baselines/{args.problem}-0")
+    except ValueError as error:
+        parser.error(str(error))
     problem, train = run.problem, run.config.train
-    out = Path(args.out) if args.out else RESULTS / f"{problem.name}.json"
+    if args.out:
+        out = Path(args.out)
+    elif args.run:
+        out = Path(f"ppo-{Path(args.run).resolve().name}.json")
+    else:
+        out = RESULTS / f"{problem.name}.json"
+    if out.exists() and not args.overwrite:
+        parser.error(f"{out} exists; pass --overwrite to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)  # before hours of training
-    budget = int(args.budget_fraction * train.iterations * train.rollouts * problem.n_steps)
+    iterations = train.iterations + (
+        train.starts * train.start_iterations if train.starts > 1 else 0
+    )
+    budget = int(args.budget_fraction * iterations * train.rollouts * problem.n_steps)
+    one_update = PPO_ENVS * problem.n_steps
+    if budget < one_update:
+        parser.error(
+            f"--budget-fraction {args.budget_fraction:g} gives {budget} steps, less than one PPO "
+            f"update ({PPO_ENVS} environments x {problem.n_steps} steps = {one_update}); it "
+            f"must be >= {one_update / (iterations * train.rollouts * problem.n_steps):.3g}"
+        )
     keys = rollout_keys(evaluation_key(train.seed, 0), HELD_OUT)
     codesigned = jax.device_get(run.state.design["actuators"])
     layouts = [("ppo_codesigned_actuators", codesigned)]
@@ -83,17 +109,20 @@ def main():
         layouts.append(("ppo_even", {"position": position, "width": codesigned["width"]}))
     except ValueError as error:
         print(f"{problem.name}: no even layout ({error}); co-designed actuators only")
-    record = {
-        "problem": problem.name,
-        "budget_steps": budget,
-        "codesign": summary(_codesign_objectives(problem, run.state.design, keys)),
-    }
+    codesign = _codesign_objectives(problem, run.state.design, keys)
+    record = {"problem": problem.name, "budget_steps": budget, "codesign": summary(codesign)}
     for name, actuators in layouts:
         samples, seconds = ppo_objective(problem, actuators, budget, keys)
-        record[name] = {**summary(samples), "seconds": seconds}
+        record[name] = {
+            **summary(samples),
+            "minus_codesign": summary(samples - codesign),  # paired: the same noise paths
+            "seconds": seconds,
+        }
+        paired = record[name]["minus_codesign"]
         print(
             f"{problem.name} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
-            f"({seconds:.0f} s)",
+            f"(minus the co-design's {paired['mean']:+.4g} ± {paired['se']:.2g}, paired; "
+            f"{seconds:.0f} s)",
             flush=True,
         )
     out.write_text(json.dumps(record, indent=1))
