@@ -136,8 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--baseline",
         choices=("lqr",),
-        help="also the gaps to the exact LQ optima (linear-quadratic problems: heat1d, heat2d, "
-        "eb1d)",
+        help="also the gaps to the exact LQ optima (a linear-quadratic problem: heat1d, heat2d, "
+        "eb1d, or one of your own, docs/baselines.md)",
     )
     evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 
