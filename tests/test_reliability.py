@@ -94,12 +94,13 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
         config = (out / "config.json").read_bytes()
         assert cli.main(train_args(out, "--force", "--set", *TINY)) == 2
         line = one_line(capsys)
-        assert f"is in use by pid {process.pid}" in line
+        assert f"is in use by pid {process.pid}" in line and "another --out" in line
         assert (out / "config.json").read_bytes() == config
         assert RunDirectory(out).has_checkpoint()
-        # another command that writes the run is refused as well
+        # another command that writes the run is refused as well (it has no --out to change)
         assert cli.main(["eval", str(out)]) == 2
-        assert f"pid {process.pid}" in one_line(capsys)
+        line = one_line(capsys)
+        assert f"pid {process.pid}" in line and "choose another --out" not in line
         process.send_signal(signal.SIGHUP)  # the terminal closed: checkpoint and stop
         stdout, stderr = process.communicate(timeout=60)
     finally:

@@ -115,7 +115,9 @@ class RunLock:
         self.path = pathlib.Path(path)
         self._file = None
 
-    def acquire(self, directory) -> None:
+    def acquire(self, directory, *, elsewhere: str = "") -> None:
+        """Take the lock, or :class:`RunBusyError` naming its holder (``elsewhere``: how the
+        refused command could go on somewhere else, e.g. ", or choose another --out")."""
         if fcntl is None:
             return
         try:
@@ -131,7 +133,7 @@ class RunLock:
             self._file = None
             raise RunBusyError(
                 f"{directory} is in use by {holder}; wait for it to finish or stop it "
-                "(Ctrl-C or kill PID: it saves a checkpoint), or choose another --out"
+                f"(Ctrl-C or kill PID: it saves a checkpoint){elsewhere}"
             ) from None
         self._file.seek(0)
         self._file.truncate()
@@ -212,7 +214,8 @@ class RunDirectory:
                 raise io_error(error, self.path) from None
         if self.held:
             raise ValueError(f"{self.path} is already open in this process")
-        self._lock.acquire(self.path)
+        new = mode in ("new", "force")  # a new run could go elsewhere; the others need this one
+        self._lock.acquire(self.path, elsewhere=", or choose another --out" if new else "")
         self.held = True
         try:
             if mode == "new":
