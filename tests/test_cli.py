@@ -203,9 +203,16 @@ def test_eval_uses_fresh_noise_from_its_own_stream_and_keeps_the_training_result
         key = keys.train_key(seed, i)
         other = evaluate(run.problem, run.design, key=key, rollouts=32).summary()
         assert other["state_cost_uncontrolled_mean"] != summary["state_cost_uncontrolled_mean"]
-    # a second evaluation with the same settings is refused, unless told to overwrite
+    # a second evaluation with the same settings is refused, unless told to overwrite; the
+    # refusal says when the file is of an earlier checkpoint (a run resumed since)
     assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 2
     assert "--overwrite" in capsys.readouterr().err
+    path = run_copy / "eval-seed1-r32.json"
+    step = json.loads(path.read_text())["checkpoint"]
+    path.write_text(json.dumps({**json.loads(path.read_text()), "checkpoint": step - 1}))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"(of checkpoint {step - 1}; this evaluation would be of checkpoint {step})" in err
     argv = ["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet", "--overwrite"]
     assert cli.main(argv) == 0
 

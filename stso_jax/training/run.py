@@ -31,7 +31,7 @@ from stso_jax import _checks, keys
 from stso_jax import config as configs
 from stso_jax._files import finite_json, write_json
 from stso_jax.baselines import lq_gaps, lq_model
-from stso_jax.config import TrainConfig
+from stso_jax.config import TrainConfig, load_json_object
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
@@ -481,9 +481,11 @@ def evaluate_run(
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem)
             json_path, npz_path = run_dir.evaluation_paths(seed, checkpoint, rollouts)
-            if json_path.exists() and not overwrite:
-                raise ValueError(f"{json_path} exists; pass --overwrite to replace it")
             state, step, _ = _restore(run_dir, run_config, built, checkpoint)
+            if json_path.exists() and not overwrite:
+                raise ValueError(
+                    f"{json_path} exists{_of_step(json_path, step)}; pass --overwrite to replace it"
+                )
             # a problem that is not linear-quadratic is refused here, before any rollout
             model = _lq_model(built) if baseline == "lqr" else None
         train = run_config.train
@@ -522,6 +524,18 @@ def _lq_model(problem):
             f"a quadratic tracking cost and linear actuation, as heat1d, heat2d and eb1d have): "
             f"{error}"
         ) from None
+
+
+def _of_step(path: pathlib.Path, step: int) -> str:
+    """``" (of checkpoint K; the run's is now N)"`` when the evaluation at ``path`` is of
+    another checkpoint than ``step`` (a run resumed since), else ""."""
+    try:
+        stored = load_json_object(path, "evaluation").get("checkpoint")
+    except ValueError:
+        return ""
+    if stored is None or stored == step:
+        return ""
+    return f" (of checkpoint {stored}; this evaluation would be of checkpoint {step})"
 
 
 def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> dict:
