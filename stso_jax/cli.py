@@ -541,6 +541,13 @@ def _print_comparison(comparison: dict) -> None:
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     for cells in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
+    differ = comparison.get("config_differences") or {}
+    if differ:
+        fields = "; ".join(
+            f"{name} ({', '.join(_show_value(v) for v in values)})"
+            for name, values in differ.items()
+        )
+        print(f"the runs' configs differ in: {fields}")
 
 
 def _print_summary(summary: dict) -> None:

@@ -46,6 +46,19 @@ def test_the_paired_standard_error_is_the_spread_of_the_ratio_over_replications(
     assert paired_ratio(2.0 * b[0], b[0]) == (pytest.approx(2.0), pytest.approx(0.0, abs=1e-12))
 
 
+def test_a_comparison_names_the_config_fields_its_runs_differ_in():
+    from stso_jax.training.compare import config_differences
+    from stso_jax.training.run_config import RunConfig
+
+    codesign = RunConfig.default("heat1d")
+    even = codesign.with_overrides({"placement": "even", "position_lr": 0.0, "seed": 5})
+    assert config_differences([codesign, even]) == {
+        "optimizer.position_lr": [0.01, 0.0],
+        "placement": ["random", "even"],
+    }  # the seed has a column of its own
+    assert config_differences([codesign, codesign.with_overrides({"seed": 1})]) == {}
+
+
 @pytest.mark.slow
 def test_summaries_are_read_and_printed_without_evaluating(runs, capsys):
     a, b = runs
@@ -53,6 +66,7 @@ def test_summaries_are_read_and_printed_without_evaluating(runs, capsys):
     out = capsys.readouterr().out
     comparison = compare_runs([a, b])
     assert comparison["mode"] == "summaries"
+    assert comparison["config_differences"] == {} and "differ in" not in out
     for path, row in zip((a, b), comparison["runs"]):
         summary = json.loads((path / "summary.json").read_text())
         assert row["state_cost_ratio"] == summary["state_cost_ratio"]

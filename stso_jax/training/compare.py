@@ -56,7 +56,8 @@ def compare_runs(
         ``state_cost_ratio``, ``control_effort_mean`` and, from its summary,
         ``train_seconds``; with common noise also ``relative_to_first`` (mean controlled
         state cost over the first run's, minus 1) and its standard error
-        ``relative_to_first_se``, and ``rollouts`` and ``eval_seed`` at the top.
+        ``relative_to_first_se``, and ``rollouts`` and ``eval_seed`` at the top; and
+        ``config_differences`` (:func:`config_differences`).
     Raises:
         ValueError: fewer than two runs, a directory that is not a run, a run without a
             summary (summary mode) or without a checkpoint, or runs of different systems
@@ -71,8 +72,10 @@ def compare_runs(
         rollouts = _checks.positive_int("rollouts", rollouts, 2)  # a standard error needs 2
     _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
     configs = [_run_config(path) for path in paths]
+    differ = config_differences(configs)
     if rollouts is None:
-        return {"mode": "summaries", "runs": [_from_summary(*pc) for pc in zip(paths, configs)]}
+        rows = [_from_summary(*pc) for pc in zip(paths, configs)]
+        return {"mode": "summaries", "runs": rows, "config_differences": differ}
     _check_same_system(paths, configs)
     rows, costs, uncontrolled = [], [], None
     for path in paths:
@@ -109,7 +112,44 @@ def compare_runs(
     for row, cost in zip(rows, costs):
         ratio, se = paired_ratio(cost, costs[0])
         row["relative_to_first"], row["relative_to_first_se"] = ratio - 1.0, se
-    return {"mode": "common_noise", "rollouts": rollouts, "eval_seed": eval_seed, "runs": rows}
+    return {
+        "mode": "common_noise",
+        "rollouts": rollouts,
+        "eval_seed": eval_seed,
+        "runs": rows,
+        "config_differences": differ,
+    }
+
+
+def config_differences(configs: list[RunConfig]) -> dict[str, list]:
+    """``{field: [its value in each run]}`` of the problem and training config fields that
+    are not the same in every run (the seed, a column of its own, left out): what a
+    comparison compares besides the designs, e.g. ``placement`` for a co-design against its
+    even baseline, or a coefficient of two different problems."""
+    flat = [
+        {
+            **_flat(config.to_dict().get("problem_config") or {}),
+            **_flat(config.to_dict().get("train_config") or {}),
+        }
+        for config in configs
+    ]
+    differ = {}
+    for name in sorted(set().union(*flat)):
+        values = [fields.get(name) for fields in flat]
+        if name != "seed" and any(v != values[0] for v in values[1:]):
+            differ[name] = values
+    return differ
+
+
+def _flat(fields: dict, prefix: str = "") -> dict:
+    """``{"optimizer.position_lr": 0.01, ...}`` of a config's nested dicts."""
+    out = {}
+    for name, value in fields.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{name}."))
+        else:
+            out[f"{prefix}{name}"] = value
+    return out
 
 
 _COST_KEYS = (
