@@ -430,7 +430,10 @@ def _stopped_at_once(args) -> str:
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
     from stso_jax.training.run_dir import RunDirectory  # on use: --help imports none
 
-    steps = RunDirectory(out).checkpoint_steps()
+    run = RunDirectory(out)
+    if not run.config.is_file():  # stopped while the run was being set up
+        return "interrupted before the run started; nothing was written"
+    steps = run.checkpoint_steps()
     if not steps:
         return f"interrupted at once; {out} holds no checkpoint yet"
     try:
@@ -494,14 +497,15 @@ def _positions(positions) -> str:
 
 
 def _print_gaps(gaps: dict) -> None:
-    positions = _positions(gaps["lq_codesign_snapped_position"])
+    positions = _positions(sorted(gaps["lq_codesign_snapped_position"]))
     print(
         f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
-        f"± {gaps['objective_trained_se']:.2g}; LQ optimum at these actuators "
+        f"± {gaps['objective_trained_se']:.2g} (standard errors); LQ optimum at these actuators "
         f"{gaps['lq_optimum']:.4g} (policy gap {100 * gaps['policy_gap_paired']:+.1f} % "
         f"± {100 * gaps['policy_gap_paired_se']:.1f}); LQ co-design optimum "
         f"{gaps['lq_codesign_optimum']:.4g} (design gap {100 * gaps['design_gap_paired']:+.1f} % "
-        f"± {100 * gaps['design_gap_paired_se']:.1f}) with actuators at {positions} (snapped)"
+        f"± {100 * gaps['design_gap_paired_se']:.1f}), "
+        f"{gaps['lq_codesign_snapped_optimum']:.4g} on grid nodes, actuators at {positions}"
     )
 
 
