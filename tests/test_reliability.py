@@ -101,6 +101,11 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
         assert cli.main(["eval", str(out)]) == 2
         line = one_line(capsys)
         assert f"pid {process.pid}" in line and "choose another --out" not in line
+        # a reader is told the run is training, not sent to a command that would be refused
+        assert f"pid {process.pid}" in RunDirectory(out).in_use_by()
+        assert cli.main(["compare", str(out), str(out)]) == 2
+        line = one_line(capsys)
+        assert f"in use by pid {process.pid}" in line and "--rollouts R" in line
         process.send_signal(signal.SIGHUP)  # the terminal closed: checkpoint and stop
         stdout, stderr = process.communicate(timeout=60)
     finally:
@@ -112,6 +117,7 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
     assert (out / "checkpoints" / str(done)).is_dir()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["iterations"] == done
+    assert RunDirectory(out).in_use_by() is None
     # the lock went with the process: the directory can be overwritten now
     assert cli.main(train_args(out, "--force", "--iterations", "2", "--set", *TINY)) == 0
 

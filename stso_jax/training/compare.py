@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import warnings
 
 import numpy as np
 
@@ -79,7 +80,14 @@ def compare_runs(
     _check_same_system(paths, configs)
     rows, costs, uncontrolled = [], [], None
     for path in paths:
+        holder = RunDirectory(path).in_use_by()
         run = load_run(path)
+        if holder is not None:
+            warnings.warn(
+                f"{path} is in use by {holder}: its checkpoint {run.checkpoint} (of "
+                f"{run.config.train.iterations} iterations) is what is compared",
+                stacklevel=2,
+            )
         evaluation = evaluate(
             run.problem,
             run.design,
@@ -206,6 +214,12 @@ def _facts(path, config: RunConfig, summary: dict) -> dict:
 def _from_summary(path: pathlib.Path, config: RunConfig) -> dict:
     summary = RunDirectory(path).read_summary()
     if summary.get("state_cost_ratio") is None:
+        holder = RunDirectory(path).in_use_by()
+        if holder is not None:
+            raise ValueError(
+                f"{path} is in use by {holder} and has no held-out evaluation yet: compare it "
+                "when it ends, or its latest checkpoint now on common noise (--rollouts R)"
+            )
         raise ValueError(
             f"{path} has no finite held-out evaluation in its summary.json (trained with "
             f"--no-eval, stopped, or diverged): evaluate it with stso plot {path}, or compare "

@@ -147,6 +147,22 @@ class RunLock:
             self._file.close()
             self._file = None
 
+    def holder(self) -> str | None:
+        """Who holds the lock now (its pid, host and command), or None if nobody does; takes
+        nothing (a reader's question)."""
+        if fcntl is None or self._file is not None or not self.path.is_file():
+            return None
+        try:
+            with open(self.path) as file:
+                try:
+                    fcntl.flock(file.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except OSError:
+                    return file.read().strip() or "another process"
+                fcntl.flock(file.fileno(), fcntl.LOCK_UN)
+        except OSError:
+            return None
+        return None
+
 
 # -- the directory ----------------------------------------------------------------------------
 
@@ -172,6 +188,10 @@ class RunDirectory:
         if not self.path.exists():
             return f"{self.path} does not exist"
         return f"{self.path} is not a run directory (no {CONFIG})"
+
+    def in_use_by(self) -> str | None:
+        """The process that holds this directory now (e.g. a run training), or None."""
+        return self._lock.holder()
 
     def holds_run(self) -> bool:
         """Whether any of the run's files is present."""
