@@ -301,8 +301,11 @@ def cmd_train(args) -> int:
     )
     if result.status == "interrupted":
         # a run trained to the end, stopped during its evaluation: the message names stso plot
-        trained = result.iterations >= RunConfig.load(out / "config.json").train.iterations
-        more = "" if trained else f"; continue with: stso train --resume {out}"
+        more = (
+            ""
+            if _trained(out, result.iterations)
+            else f"; continue with: stso train --resume {out}"
+        )
         print(f"stso train: {result.message}{more}")
         return EXIT_INTERRUPTED
     if result.status == "non_finite":
@@ -421,13 +424,23 @@ def _inputs(thunk):
         raise _checks.InputError(str(error)) from error
 
 
+def _trained(out, iterations: int) -> bool:
+    """Whether ``iterations`` are all the run ``out`` was configured for (what is left of it is
+    its evaluation: stso plot, not a resume)."""
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+
+    try:
+        return iterations >= RunConfig.load(pathlib.Path(out) / "config.json").train.iterations
+    except (OSError, ValueError):
+        return False
+
+
 def _stopped_at_once(args) -> str:
     """What a command stopped at once by a second signal leaves: for ``train``, the run's
     newest checkpoint and the command that goes on from it."""
     out = getattr(args, "run_directory", None)
     if out is None:
         return "interrupted"
-    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
     from stso_jax.training.run_dir import RunDirectory  # on use: --help imports none
 
     run = RunDirectory(out)
@@ -436,12 +449,7 @@ def _stopped_at_once(args) -> str:
     steps = run.checkpoint_steps()
     if not steps:
         return f"interrupted at once; {out} holds no checkpoint yet"
-    try:
-        stored = RunConfig.load(pathlib.Path(out) / "config.json")
-        trained = steps[-1] >= stored.train.iterations
-    except (OSError, ValueError):
-        trained = False
-    then = f"stso plot {out}" if trained else f"stso train --resume {out}"
+    then = f"stso plot {out}" if _trained(out, steps[-1]) else f"stso train --resume {out}"
     return f"interrupted at once; checkpoint {steps[-1]} in {out} is kept; continue with: {then}"
 
 

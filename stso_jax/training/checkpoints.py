@@ -164,23 +164,15 @@ class Checkpoints:
             rotated = False  # a candidate was deleted meanwhile by the run's writer
             for candidate in reversed(steps):
                 try:
-                    return self._restore(target, candidate)
-                except Exception as error:
-                    if not (self.directory / str(candidate)).is_dir():
-                        rotated = True  # its metadata too may have been half deleted
-                        continue
-                    if isinstance(error, _Mismatch):
-                        raise
-                    if self._readable(candidate):  # intact files, another structure
-                        raise self._mismatch(candidate, str(error)) from None
+                    return self._restore_one(target, candidate)
+                except _Rotated:
+                    rotated = True
+                except _Damaged as damaged:  # the next older one
                     if self.read_only:
-                        if (self.directory / str(candidate)).is_dir():
-                            self._skip(candidate, error)
-                        else:
-                            rotated = True  # it was being deleted
-                        continue
-                    self._set_aside(candidate, error)  # damaged files: the next older one
-                    self._manager.reload()
+                        self._skip(candidate, damaged.cause)
+                    else:
+                        self._set_aside(candidate, damaged.cause)
+                        self._manager.reload()
             if not rotated:
                 break
             self._manager.reload()  # list the writer's newer checkpoints
@@ -201,14 +193,16 @@ class Checkpoints:
         raise ValueError(f"the best checkpoint in {self.directory} kept changing while read")
 
     def _restore_one(self, target, step: int):
-        """Checkpoint ``step`` or a ``ValueError`` that says why not: another state (its
-        entries), deleted while read (:class:`_Rotated`), or damaged (orbax's reason)."""
+        """Checkpoint ``step``, or a ``ValueError`` that says why not: another state
+        (:class:`_Mismatch`, naming the entries), deleted while it was read (:class:`_Rotated`,
+        the steps listed again) or damaged (:class:`_Damaged`, orbax's reason)."""
         try:
             return self._restore(target, step)
         except _Mismatch:
             raise
         except Exception as error:
-            if self._rotated(step):
+            if not (self.directory / str(step)).is_dir():  # metadata may be half deleted too
+                self._manager.reload()
                 raise _Rotated(
                     f"checkpoint {step} in {self.directory} was deleted while it was read "
                     f"(a run training meanwhile keeps its latest {self.keep} and its best); "
@@ -216,19 +210,7 @@ class Checkpoints:
                 ) from None
             if self._readable(step):  # intact files, another structure
                 raise self._mismatch(step, str(error)) from None
-            reason = " ".join(str(error).split())[:160]
-            raise ValueError(
-                f"checkpoint {step} in {self.directory} cannot be read "
-                f"({type(error).__name__}: {reason})"
-            ) from None
-
-    def _rotated(self, step: int) -> bool:
-        """Whether a reader's failed restore of ``step`` met the writer deleting it (then the
-        steps are listed again)."""
-        if not self.read_only or (self.directory / str(step)).is_dir():
-            return False
-        self._manager.reload()
-        return True
+            raise _Damaged(step, self.directory, error) from None
 
     def _readable(self, step: int) -> bool:
         """Whether checkpoint ``step`` restores as saved, without a target structure."""
@@ -352,6 +334,17 @@ class _Mismatch(ValueError):
 
 class _Rotated(ValueError):
     """A checkpoint a reader listed was deleted by the run's writer while it read it."""
+
+
+class _Damaged(ValueError):
+    """A checkpoint whose files cannot be read; ``cause`` is orbax's error."""
+
+    def __init__(self, step: int, directory: pathlib.Path, cause: BaseException):
+        reason = " ".join(str(cause).split())[:160]
+        super().__init__(
+            f"checkpoint {step} in {directory} cannot be read ({type(cause).__name__}: {reason})"
+        )
+        self.cause = cause
 
 
 def _quiet_orphaned_reads() -> None:

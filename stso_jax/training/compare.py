@@ -134,12 +134,10 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     are not the same in every run (the seed, a column of its own, left out): what a
     comparison compares besides the designs, e.g. ``placement`` for a co-design against its
     even baseline, or a coefficient of two different problems."""
+    stored = [config.to_dict() for config in configs]
     flat = [
-        {
-            **_flat(config.to_dict().get("problem_config") or {}),
-            **_flat(config.to_dict().get("train_config") or {}),
-        }
-        for config in configs
+        {**_flat(s.get("problem_config") or {}), **_flat(s.get("train_config") or {})}
+        for s in stored
     ]
     differ = {}
     for name in sorted(set().union(*flat)):

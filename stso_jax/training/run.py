@@ -569,17 +569,16 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
         if evaluation is None:
             evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
         summary = run_dir.read_summary()
+        session = _session(run_dir, run_config, step, history)
         if summary.get("iterations") == step:  # a summary of this design gets its evaluation
             updated = {**summary, **_evaluation_summary(built, run_config, evaluation, 0)}
-            if summary.get("status") == "interrupted" and step >= run_config.train.iterations:
+            if summary.get("status") == "interrupted" and session.status == "completed":
                 # trained to the end, stopped during its evaluation: finished now
-                updated.update(status="completed", message=f"completed {step} iterations")
+                updated.update(status=session.status, message=session.message)
         else:
             # none (a run stopped at once by a second signal, or killed) or one of an earlier
             # session: the summary of the latest checkpoint, as its session would have written
-            updated = _summary(
-                run_dir, built, run_config, _session(run_dir, run_config, step, history), evaluation
-            )
+            updated = _summary(run_dir, built, run_config, session, evaluation)
         if updated.get("status") == "completed" and not evaluation.finite:
             updated.update(status="non_finite", message=updated["message"] + _NOT_FINITE)
         if updated != summary:
