@@ -11,12 +11,17 @@ from stso_jax import problems
 from stso_jax.baselines import lqr_problem
 from stso_jax.baselines.env import ProblemEnv, episode_objectives
 from stso_jax.baselines.ppo import make_ppo, mean_policy
+from stso_jax.problems.fisher_kpp1d import FisherKPP1DConfig
 from stso_jax.problems.heat1d import Heat1DConfig
 from stso_jax.problems.heat2d import Heat2DConfig
+from stso_jax.problems.heat3d import Heat3DConfig
 
 SMALL = {
     "heat1d": Heat1DConfig(n_points=12, dt=0.02, horizon=0.2),  # state coordinates
     "heat2d": Heat2DConfig(n=8, dt=0.05, horizon=0.3),  # modal coordinates, random X_0
+    # Q-Wiener noise: in the state's coordinates, and in the covariance's own modal ones
+    "fisher_kpp1d": FisherKPP1DConfig(n_points=12, horizon=0.2, noise_alpha=1.0, n_actuators=2),
+    "heat3d": Heat3DConfig(n=4, horizon=0.1, n_actuators=2),
 }
 
 

@@ -7,10 +7,13 @@ One episode is one rollout of :func:`stso_jax.rollouts.rollout` with the actuato
 * ``step(key, state, action)`` at step ``n`` applies ``u_n = action_scale * clip(action)``
   (``action_scale`` defaults to the actuation's gain, so an action is what the library's
   policy networks output), draws ``dW_n`` from ``(key_noise, n)`` (the rollout's noise, in the
-  rollout's coordinates, modal where it steps modally; the step's own ``key`` is not used),
-  and returns the next observation and the reward
+  rollout's coordinates, modal where it steps modally, coloured where the SPDE's noise is; the
+  step's own ``key`` is not used), and returns the next observation and the reward
 
-      r_n = -(running(t_{n+1}, X_{n+1}) + |Phi_n|^2 dV / 2) dt - [n = K - 1] terminal(X_K),
+      r_n = -(running(t_{n+1}, X_{n+1}) + |Phi_n|_Q^2 dV / 2) dt - [n = K - 1] terminal(X_K),
+
+  with ``|Phi|_Q = |Phi|`` under white noise and ``|Q^{-1/2} Phi|`` under Q-Wiener noise (the
+  control's energy as the rollout's ``P`` counts it);
 
   so that an episode's return is ``-(J + P/2)`` of the same rollout, to rounding;
 * the episode ends (``terminated``, and at ``max_steps_in_episode = K`` also truncated) after
@@ -39,7 +42,8 @@ except ImportError as error:  # pragma: no cover - exercised only without the ex
     raise ImportError("stso_jax.baselines.env needs gymnax: pip install 'stso_jax[rl]'") from error
 
 from stso_jax import _checks
-from stso_jax.noise import cylindrical_increment, key_words
+from stso_jax.coloured_noise import noise_model
+from stso_jax.noise import key_words
 from stso_jax.problem import Problem
 from stso_jax.rollouts import state_coordinates
 
@@ -102,6 +106,7 @@ class ProblemEnv(environment.Environment):
         self.problem = problem
         self.actuators = {k: np.asarray(v) for k, v in actuators.items()}
         self.coords = state_coordinates(problem)
+        self.noise_law = noise_model(problem.spde, self.coords.noise_shape, modal=self.coords.modal)
         self.obs_size = math.prod(problem.spde.state_shape) + int(observe_time)
 
     @property
@@ -138,11 +143,13 @@ class ProblemEnv(environment.Environment):
         action = jnp.clip(jnp.asarray(action, dtype), -self.action_bound, self.action_bound)
         u = self.action_scale * jnp.reshape(action, (problem.actuation.n_actuators,))
         phi = coords.force(coords.prepare(params.actuators), u, x).astype(dtype)
-        dw = cylindrical_increment(state.key_noise, n, coords.noise_shape, dt, dV, dtype)
-        z_next = coords.advance(z, t, dt * phi + dw / math.sqrt(problem.rho))
+        dw = self.noise_law.increment(state.key_noise, n, dt, dV, dtype)
+        kick = self.noise_law.kick(dw)
+        z_next = coords.advance(z, t, dt * phi + kick / math.sqrt(problem.rho))
         x_next = coords.decode(z_next)
         last = n + 1 >= problem.n_steps
-        cost = problem.cost.running(t + dt, x_next) * dt + 0.5 * jnp.sum(phi**2) * dV * dt
+        energy = jnp.sum(self.noise_law.cameron_martin(phi) ** 2) * dV
+        cost = problem.cost.running(t + dt, x_next) * dt + 0.5 * energy * dt
         cost = cost + jnp.where(last, problem.cost.terminal(x_next), 0.0)
         state = ProblemEnvState(time=n + 1, carry=z_next, key_noise=state.key_noise)
         obs = self._observation(x_next, n + 1)
