@@ -322,6 +322,36 @@ def test_the_screening_score_is_the_mean_of_the_finite_costs_of_the_second_half(
     assert screening_score([1.0, 2.0, float("nan"), float("inf")], 4) == math.inf
 
 
+def test_the_screening_leaves_out_the_cost_of_an_update_the_guard_undid(monkeypatch):
+    # iteration 3 (the last of each start's second half) reports a 100x cost, over
+    # max_cost_jump = 10: the guard undoes that update, and its cost, finite but of a design
+    # thrown away, is not the start's; each score is then iteration 2's cost alone
+    from stso_jax.training.starts import screen
+
+    config = tiny_run_config(starts=2, start_iterations=4, devices=1)
+    problem = problems.build("heat1d", config.problem_config)
+
+    def screening():
+        costs, undone = [], []
+
+        def on_step(metrics):
+            costs.append(float(metrics["state_cost_mean"]))
+            undone.append(bool(metrics["undone"]))
+
+        report = screen(
+            problem, config.train, *core.make_train(problem, config.train), on_step=on_step
+        )
+        return report, np.reshape(costs, (2, 4)), np.reshape(undone, (2, 4))
+
+    clean, costs, _ = screening()
+    np.testing.assert_allclose(clean["scores"], costs[:, 2:].mean(axis=1), rtol=1e-6)
+    poison_from(monkeypatch, 3, "cost", last=4)
+    report, poisoned, undone = screening()
+    assert undone.tolist() == [[False, False, False, True]] * 2
+    np.testing.assert_allclose(poisoned[:, 3], 100 * costs[:, 3], rtol=1e-6)
+    np.testing.assert_allclose(report["scores"], costs[:, 2], rtol=1e-6)
+
+
 def _policy_and_virtual_steps(schedule):
     """The policy's and the virtual positions' change in one update at iteration 3 of 12."""
     from stso_jax.optim import GridSnapState

@@ -28,9 +28,9 @@ class Stopped(Exception):
 
 def screening_score(costs: list[float], iterations: int) -> float:
     """A start's score: the mean of its finite training state costs over the second half of
-    its ``iterations`` screening iterations (an update the guard undid has a non-finite cost
-    row, so a start that met the guard is judged by the rest); +inf if the guard gave up
-    before the end, or no cost of the second half is finite."""
+    its ``iterations`` screening iterations (:func:`screen` gives an iteration whose update the
+    guard undid a NaN cost, so a start that met the guard is judged by the rest); +inf if the
+    guard gave up before the end, or no cost of the second half is finite."""
     window = np.asarray(costs[iterations // 2 :], float)
     window = window[np.isfinite(window)]
     if len(costs) < iterations or window.size == 0:
@@ -73,7 +73,10 @@ def screen(
                 raise Stopped
             state, metrics = jax.block_until_ready(step_fn(state))
             metrics = jax.device_get(metrics)
-            costs.append(float(metrics["state_cost_mean"]))
+            # an undone update's cost is of a design the guard threw away (non-finite, or a
+            # jump over max_cost_jump): not the start's
+            undone = bool(metrics["undone"])
+            costs.append(math.nan if undone else float(metrics["state_cost_mean"]))
             if on_step is not None:
                 on_step(metrics)
             if int(state.skips) > config.max_skips:
