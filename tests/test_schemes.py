@@ -190,3 +190,46 @@ def test_exponential_schemes_reject_dense_propagators_of_large_states():
             initial_state=lambda key: jnp.zeros((1, 3000)),
             scheme="etd1",
         )
+
+
+def test_the_explicit_limit_of_an_own_equation_is_that_of_its_linear_part():
+    """Euler keeps a decaying mode ``lambda`` bounded for ``dt <= -2 Re(lambda) / |lambda|^2``.
+    Periodic Laplacians of even size have ``lambda_max = 4 / dx^2`` per axis exactly, so the
+    limit is ``dx^2 / 2`` in 1D and ``1 / (2 / dx^2 + 2 / dy^2)`` in 2D (from the symbol);
+    central advection-diffusion is not diagonal in a real basis, and its dense matrix's
+    eigenvalues ``-eps 4 sin^2(k dx / 2) / dx^2 - i c sin(k dx) / dx`` give the closed form.
+    A larger ``dt`` is a ValueError naming dt and the limit, before anything is compiled."""
+    ring = stso.Grid1D(32, 1.0, "periodic")
+
+    def own(grid, dt, linear, scheme="explicit"):
+        zero = jnp.zeros((1, *grid.shape))
+        return stso.SemilinearSPDE(
+            grid, dt, linear=linear, initial_state=lambda key: zero, scheme=scheme
+        )
+
+    def lap(grid):
+        return lambda x: stso.laplacian(x[0], grid)[None]
+
+    assert own(ring, 1e-6, lap(ring)).max_stable_dt() == pytest.approx(ring.dx**2 / 2, rel=1e-9)
+    plate = stso.Grid((16, 12), (1.0, 0.5), "periodic")
+    dx, dy = plate.spacing
+    limit = own(plate, 1e-6, lap(plate)).max_stable_dt()
+    assert limit == pytest.approx(1.0 / (2 / dx**2 + 2 / dy**2), rel=1e-9)
+
+    eps, c = 0.01, 1.0
+    k = 2 * np.pi * np.fft.fftfreq(32, d=ring.dx)
+    lam = (
+        -eps * 4 * np.sin(k * ring.dx / 2) ** 2 / ring.dx**2
+        - 1j * c * np.sin(k * ring.dx) / ring.dx
+    )
+    lam = lam[lam.real < -1e-9]
+    expected = np.min(-2 * lam.real / np.abs(lam) ** 2)
+
+    def advection_diffusion(x):
+        return (eps * stso.laplacian(x[0], ring) - c * derivative(x[0], ring))[None]
+
+    got = own(ring, 1e-6, advection_diffusion).max_stable_dt()
+    assert got == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(ValueError, match=r"dt must be <= 0\.000488281 for the explicit scheme"):
+        own(ring, 1e-3, lap(ring))
+    assert own(ring, 1e-3, lap(ring), scheme="semi_implicit").max_stable_dt() is None

@@ -433,6 +433,32 @@ class SemilinearSPDE(AbstractSPDE):
     def linear(self, x):
         return self._linear(x)
 
+    def max_stable_dt(self) -> float | None:
+        """The explicit scheme's limit from ``linear`` alone, None for the other schemes.
+
+        Euler's step multiplies a mode of eigenvalue ``lambda`` by ``1 + dt lambda``; the
+        decaying modes (``Re lambda < 0``) stay bounded for ``dt <= -2 Re(lambda) /
+        |lambda|^2``, the smallest of which is returned (``2 / |lambda|`` for the Laplacian's
+        ``lambda ~ -4 d eps / dx^2``: ``dx^2 / (2 d eps)``). The eigenvalues come from the
+        symbol where ``linear`` is diagonal in the grid's transform basis, else from its dense
+        matrix (states of at most 2048 values; None above, unchecked). Growing modes are the
+        equation's own, and the nonlinear part is not looked at: a stiff ``nonlinear`` can
+        still need a smaller ``dt``."""
+        if self.scheme != "explicit":
+            return None
+        symbol = self.linear_symbol()
+        if symbol is not None:
+            eigenvalues = np.asarray(symbol, complex).ravel()
+        elif int(np.prod(self.state_shape)) <= DENSE_MAX_SIZE:
+            eigenvalues = np.linalg.eigvals(dense_matrix(self.linear, self.state_shape))
+        else:
+            return None
+        scale = max(float(np.abs(eigenvalues).max()), 1e-300)
+        decaying = eigenvalues[eigenvalues.real < -1e-12 * scale]
+        if decaying.size == 0:
+            return None
+        return float(np.min(-2.0 * decaying.real / np.abs(decaying) ** 2))
+
     def make_implicit_solver(self):
         if self.solver == "auto":
             return super().make_implicit_solver()
