@@ -4,8 +4,8 @@
 
 on ``[0, a]^2`` with 25 x 25 interior nodes, semi-implicit Euler–Maruyama with ``dt = 0.01`` up
 to ``T = 1``. The implicit solve is the separable eigen-solve of
-:class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^{3/2}`` flops per step, not a dense
-inverse; on grids of 512 x 512 and more the FFT sine-transform solve of
+:class:`~stso_jax.solvers.SeparableImplicitSolver` (``4 n^3`` multiply-adds per step on ``n x n``
+nodes, not a dense inverse; on grids of 512 x 512 and more the FFT sine-transform solve of
 :class:`~stso_jax.solvers.SpectralImplicitSolver`, see ``solver``); rollouts step in its
 orthonormal eigenbasis (the modal coordinates of :mod:`stso_jax.rollouts`), one change of basis
 per step. Cost
