@@ -15,8 +15,9 @@ with Chan's update in float64), and the first few trajectories as samples. Memor
 bounded for 2D problems and thousands of rollouts.
 
 Control effort per actuator (``control_effort_per_actuator``): with linear footprint
-actuation, ``P_i = sum_n u_{n,i}^2 M_ii dt`` with ``M`` the Gram matrix
-(:func:`~stso_jax.actuation.gram_matrix`), i.e. the energy actuator ``i`` would spend acting
+actuation, ``P_i = sum_n u_{n,i}^2 M_ii dt`` with ``M`` the Gram matrix of the energy
+(:func:`~stso_jax.actuation.energy_gram`: the footprints' Gram matrix under white noise, their
+Cameron–Martin one under Q-Wiener noise), i.e. the energy actuator ``i`` would spend acting
 alone. It is not a partition of ``P = sum_n u_n^T M u_n dt``: overlapping footprints add the
 cross terms ``2 u_i u_k M_ik``, which can have either sign. For actuation models without a
 footprint (nonlinear, state-dependent forces) it is ``sum_n u_{n,i}^2 dt``.
@@ -38,7 +39,7 @@ from tqdm.auto import tqdm
 from stso_jax import _checks
 from stso_jax import keys as key_streams
 from stso_jax._files import write_bytes
-from stso_jax.actuation import FootprintActuation, gram_matrix
+from stso_jax.actuation import FootprintActuation, energy_gram
 from stso_jax.problem import Design, Problem
 from stso_jax.rollouts import RolloutOptions, keyed_rollouts, rollout_keys
 from stso_jax.sharding import rollout_mesh
@@ -278,7 +279,8 @@ def _chunk_function(problem: Problem, save_every: int, n_samples: int, mesh):
         traj = keyed_rollouts(problem, design, keys, mesh=mesh, options=options)
         if isinstance(actuation, FootprintActuation):
             footprints = actuation.footprints(design["actuators"])
-            diagonal = jnp.diagonal(gram_matrix(footprints, problem.grid.dV))
+            covariance = problem.spde.noise_covariance
+            diagonal = jnp.diagonal(energy_gram(footprints, problem.grid.dV, covariance))
         else:
             diagonal = jnp.ones((actuation.n_actuators,))
         per_actuator = jnp.sum(traj.controls**2, axis=1) * diagonal * dt

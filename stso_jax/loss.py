@@ -26,13 +26,13 @@ Each is a small object (:class:`Direct`, :class:`Pathwise`, :class:`LikelihoodRa
   minimiser (the optimal control), no importance weights.
 
 The library's default is ``direct`` (:data:`stso_jax.config.DEFAULT_ESTIMATOR`), chosen by
-measurement (``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d
-and eb1d it reached the lowest held-out state cost in 7 of 8 runs (15–24 % below the next
-best; within 2 % of the best in the eighth) at the same cost per update. At the paper's temperatures the Gibbs weights collapse
-(effective sample size 1–3 of 100–200 rollouts), so ``pathwise`` and ``likelihood_ratio``
-follow the gradient of one or two lucky rollouts. ``likelihood_ratio`` is the estimator for
-simulators without gradients or for measured data; every run logs the paper's loss value
-(``stso_loss``) and the ESS whatever the estimator.
+measurement (``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d and
+eb1d it reached the lowest held-out state cost in 7 of 8 runs (15–24 % below the next best;
+within 2 % of the best in the eighth) at the same cost per update. At the paper's temperatures
+the Gibbs weights collapse (effective sample size 1–3 of 100–200 rollouts), so ``pathwise`` and
+``likelihood_ratio`` follow the gradient of one or two lucky rollouts. ``likelihood_ratio`` is
+the estimator for simulators without gradients or for measured data; every run logs the paper's
+loss value (``stso_loss``) and the ESS whatever the estimator.
 """
 
 from __future__ import annotations

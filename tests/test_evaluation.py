@@ -56,6 +56,20 @@ def test_effort_per_actuator_and_common_noise():
     expected = (c.sample_controls**2).sum(1) * diagonal * problem.dt
     np.testing.assert_allclose(c.effort_per_actuator, expected, rtol=1e-5)
     np.testing.assert_array_equal(ev.uncontrolled.control_effort, 0.0)
+    # under Q-Wiener noise the energy is the Cameron–Martin norm |Q^{-1/2} Phi|^2; with
+    # alpha = 2 on this Dirichlet grid Q^{-1/2} = I - Δ_h / lambda_1 is a 3-point stencil, so
+    # the footprints stay apart and the per-actuator efforts still add up to the total
+    spde = problem.spde.with_noise_covariance(stso.SpectralCovariance.power_law(problem.grid, 2.0))
+    coloured = stso.Problem(
+        spde,
+        problem.actuation,
+        problem.policy,
+        problem.cost,
+        horizon=problem.horizon,
+        rho=problem.rho,
+    )
+    c = evaluate(coloured, design, key=jax.random.key(2), rollouts=6).controlled
+    np.testing.assert_allclose(c.effort_per_actuator.sum(1), c.control_effort, rtol=1e-5)
     # a policy that outputs exactly zero makes the controlled system the uncontrolled one:
     # equal results (up to float32 rounding of two compiled programs, ~1e-7 relative) only if
     # both saw the same noise; other noise would change each cost by O(its spread, ~30%)

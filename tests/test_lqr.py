@@ -40,6 +40,26 @@ SHRUNK = {
 N_PATHS = 8000
 
 
+def _shrunk(name):
+    """A SHRUNK problem; ``NAME-coloured``: the same with Q-Wiener noise of a power law
+    (``alpha = 1``), which changes the step noise to ``B Q B^T`` and the energy's Gram matrix
+    to ``F^T Q^{-1} F dV``."""
+    base, _, coloured = name.partition("-")
+    problem = problems.get(base).build(SHRUNK[base])
+    if not coloured:
+        return problem
+    spde = problem.spde.with_noise_covariance(stso.SpectralCovariance.power_law(problem.grid, 1.0))
+    return stso.Problem(
+        spde,
+        problem.actuation,
+        problem.policy,
+        problem.cost,
+        horizon=problem.horizon,
+        rho=problem.rho,
+        name=f"{base}-coloured",
+    )
+
+
 def _f64(tree):
     return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), tree)
 
@@ -56,11 +76,13 @@ def _monte_carlo(problem, design, key, n_paths):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(SHRUNK))
+@pytest.mark.parametrize("name", [*sorted(SHRUNK), "heat1d-coloured", "heat2d-coloured"])
 def test_lqr_value_equals_monte_carlo_of_its_policy_and_a_wrong_model_fails(name):
     """E[J + P/2] of the LQR policy, rolled out by the library (its own step, noise, cost and,
     for heat2d, modal coordinates and random initial field), is within 4 standard errors of the
-    Riccati value (a false alarm has probability 6e-5 for a correct model). The same check
+    Riccati value (a false alarm has probability 6e-5 for a correct model); under coloured
+    noise (heat1d in state coordinates, heat2d in the covariance's own modal ones) that needs
+    the model's Q in both the noise and the energy. The same check
     rejects the value of a model with the noise variance halved: the gains are the same
     (certainty equivalence), only the predicted noise cost is wrong, by 6.7 (eb1d, whose cost
     is mostly the deterministic oscillation) to 17 standard errors here. For heat2d a model
@@ -68,17 +90,23 @@ def test_lqr_value_equals_monte_carlo_of_its_policy_and_a_wrong_model_fails(name
     the correct models: 0.2 to 0.8. Slow (8-18 s on the 2-core CPU under load): 8000 rollouts
     and the compilations of the model, the LQR and the rollout."""
     with jax.enable_x64(True):
-        problem = problems.get(name).build(SHRUNK[name])
+        problem = _shrunk(name)
         model = lq_model(problem)
         solution = lqr(problem, _distinct_actuators(problem), model=model)
         mean, se = _monte_carlo(solution.problem, solution.design, jax.random.key(1), N_PATHS)
         assert abs(mean - solution.value) < 4 * se
 
-        halved = dataclasses.replace(model, noise_variance=model.noise_variance / 2)
-        wrong = lqr(problem, solution.design, model=halved)
-        np.testing.assert_allclose(wrong.feedback, solution.feedback, rtol=1e-9, atol=1e-12)
-        assert abs(mean - wrong.value) > 4 * se
-        if name == "heat2d":
+        if name.endswith("-coloured"):
+            # the model of the same problem with white noise: its value is what the LQ
+            # baseline reported before it knew Q
+            white = lqr(_shrunk(name.split("-")[0]), solution.design)
+            assert abs(mean - white.value) > 4 * se
+        else:
+            halved = dataclasses.replace(model, noise_variance=model.noise_variance / 2)
+            wrong = lqr(problem, solution.design, model=halved)
+            np.testing.assert_allclose(wrong.feedback, solution.feedback, rtol=1e-9, atol=1e-12)
+            assert abs(mean - wrong.value) > 4 * se
+        if name.startswith("heat2d"):
             assert np.any(model.initial_covariance)
             fixed = dataclasses.replace(model, initial_covariance=0 * model.initial_covariance)
             assert abs(mean - lqr(problem, solution.design, model=fixed).value) > 4 * se

@@ -236,6 +236,16 @@ def gram_matrix(footprints: jax.Array, dV: float) -> jax.Array:
     return flat @ flat.T * dV
 
 
+def energy_gram(footprints: jax.Array, dV: float, covariance=None) -> jax.Array:
+    """The Gram matrix of the control's energy, ``P = sum_n u_n^T M u_n dt``, under the noise:
+    :func:`gram_matrix` under white noise (``covariance`` None), and under Q-Wiener noise of a
+    :class:`~stso_jax.coloured_noise.SpectralCovariance` the Cameron–Martin one,
+    ``M_ik = <Q^{-1/2} m_i, Q^{-1/2} m_k> dV``; footprints ``(N, *grid)`` -> ``(N, N)``."""
+    if covariance is None:
+        return gram_matrix(footprints, dV)
+    return gram_matrix(covariance.inverse_sqrt_coefficients(footprints), dV)
+
+
 def project(footprints: jax.Array, field: jax.Array, dV: float) -> jax.Array:
     """``b_i = sum_j m_i(xi_j) field(j) dV``; footprints ``(N, *grid)``, field ``grid`` -> (N,)."""
     flat = footprints.reshape(footprints.shape[0], -1)

@@ -16,7 +16,12 @@ where ``F`` (``m x N``) puts the footprints ``m_i`` on the control channel, and 
 
 ``D = diag(w dV)``, ``D_T = diag(w_T dV)`` from the cost's weights and ``M = F^T F dV`` the
 footprints' Gram matrix (:func:`~stso_jax.actuation.gram_matrix`), so ``P / 2`` is the energy
-term of DESIGN.md §2. ``x_0`` has the exact mean and covariance of ``spde.initial_state``.
+term of the rollouts. ``x_0`` has the exact mean and covariance of ``spde.initial_state``.
+
+Under Q-Wiener noise (``spde.noise_covariance``) the impulse's noise is ``rho^{-1/2} Q^{1/2}
+dW``, so the step noise is ``B Q^{1/2} xi_n`` (covariance ``sigma^2 B Q B^T``), and ``P`` is the
+control's Cameron–Martin norm, ``M = F^T Q^{-1} F dV``
+(:func:`~stso_jax.actuation.energy_gram`), as the rollouts count it.
 
 ``A``, ``B``, ``c`` are read off the problem's own step, in float64: ``c = step(0, 0, 0)``, and
 the rows of ``A`` and ``B`` are the vector-Jacobian products of the step with the unit
@@ -40,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stso_jax.actuation import FootprintActuation, Params, gram_matrix
+from stso_jax.actuation import FootprintActuation, Params, energy_gram
 from stso_jax.cost import TrackingCost
 from stso_jax.problem import Problem
 from stso_jax.spde.base import AbstractSPDE
@@ -71,7 +76,8 @@ class LQModel:
         input_map: ``B``, ``(n, m)``: the impulse's effect on the next state.
         offset: ``c``, ``(n,)`` (e.g. constant boundary forcing).
         noise_variance: ``sigma^2 = dt / (rho dV)``, the variance of each impulse component.
-        noise_gram: ``B B^T``, ``(n, n)``, or its diagonal ``(n,)`` where ``noise_diagonal``;
+        noise_gram: ``B Q B^T`` (``B B^T`` under white noise), ``(n, n)``, or its diagonal
+            ``(n,)`` where ``noise_diagonal``;
             the step noise covariance is ``noise_variance * noise_gram``.
         running: ``D dt``, ``(n, n)``: the state cost of ``x_n``, ``1 <= n < K``.
         final: ``D dt + D_T``, ``(n, n)``: the state cost of ``x_K``.
@@ -116,7 +122,9 @@ class LQModel:
         force = jnp.zeros((n_act, *problem.spde.noise_shape), footprints.dtype)
         force = force.at[:, actuation.channel].set(footprints).reshape(n_act, -1)  # F^T
         input_map = jnp.asarray(self.input_map, footprints.dtype)
-        return problem.dt * input_map @ force.T, gram_matrix(footprints, problem.grid.dV)
+        covariance = problem.spde.noise_covariance
+        gram = energy_gram(footprints, problem.grid.dV, covariance)
+        return problem.dt * input_map @ force.T, gram
 
 
 def lq_model(problem: Problem) -> LQModel:
@@ -159,7 +167,8 @@ def lq_model(problem: Problem) -> LQModel:
     else:
         basis = None
         running_matrix, final_matrix = np.diag(running), np.diag(final)
-    noise_gram = input_map @ input_map.T
+    noise_map = input_map @ _noise_sqrt(spde)  # B Q^{1/2}: the white coefficients' effect
+    noise_gram = noise_map @ noise_map.T
     off_diagonal = noise_gram - np.diag(np.diag(noise_gram))
     noise_diagonal = bool(np.abs(off_diagonal).max() <= 1e-14 * np.abs(noise_gram).max())
     if noise_diagonal:
@@ -181,6 +190,21 @@ def lq_model(problem: Problem) -> LQModel:
         initial_mean=mean,
         initial_covariance=0.5 * (covariance + covariance.T),
     )
+
+
+def _noise_sqrt(spde: AbstractSPDE) -> np.ndarray:
+    """``Q^{1/2}`` on the impulse's values (``I`` under white noise; under Q-Wiener noise the
+    same ``Q^{1/2}`` on each noise channel), float64 ``(m, m)``."""
+    size = int(np.prod(spde.noise_shape))
+    covariance = spde.noise_covariance
+    if covariance is None:
+        return np.eye(size)
+    grid = spde.grid
+    with jax.enable_x64(True):
+        eye = jnp.eye(grid.size, dtype=jnp.float64).reshape(-1, *grid.shape)
+        root = np.asarray(covariance.sqrt_from_coefficients(covariance.basis.forward(eye)))
+    root = root.reshape(grid.size, grid.size).T  # columns: Q^{1/2} of unit fields
+    return np.kron(np.eye(size // grid.size), root)
 
 
 def check_structure(problem: Problem) -> None:

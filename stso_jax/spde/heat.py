@@ -10,13 +10,14 @@ eigenvalues ``lambda_k = -(4 / dx^2) sin^2(k pi dx / (2 a))`` per axis, so a mod
 by ``1 / (1 - dt eps lambda_k)`` per semi-implicit step.
 
 Implicit solves (``solver``): a dense inverse, the separable eigen-solve per axis
-(:class:`~stso_jax.solvers.SeparableImplicitSolver`, ``4 N^{3/2}`` multiply-adds per step on
-a square grid of ``N`` nodes) or the spectral solve (:class:`~stso_jax.solvers.SpectralImplicitSolver`: sine, cosine or
-Fourier transforms per axis, ``O(N log N)`` where an axis is long enough for the FFT, see
+(:class:`~stso_jax.solvers.SeparableImplicitSolver`, ``4 N^{3/2}`` multiply-adds per step on a
+square grid of ``N`` nodes) or the spectral solve
+(:class:`~stso_jax.solvers.SpectralImplicitSolver`: sine, cosine or Fourier transforms per axis,
+``O(N log N)`` where an axis is long enough for the FFT, see
 :data:`~stso_jax.transforms.FFT_MIN_LENGTH`). ``"auto"`` takes the spectral solve from the grid
-sizes of :func:`~stso_jax.solvers.use_spectral` on (where it is measured to be faster), the
-dense inverse in 1D and the separable solve in 2D and 3D below them. The separable and the
-spectral solve also give rollouts their modal coordinates (:attr:`HeatEquation.modal_solver`).
+sizes of :func:`~stso_jax.solvers.use_spectral` on (where it is measured to be faster), the dense
+inverse in 1D and the separable solve in 2D and 3D below them. The separable and the spectral solve
+also give rollouts their modal coordinates (:attr:`HeatEquation.modal_solver`).
 """
 
 from __future__ import annotations
