@@ -191,12 +191,22 @@ def test_a_signal_during_the_screening_of_starts_exits_130_and_resume_runs_it_fr
 
 
 @pytest.mark.slow
-def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "iterations, max_skips, says",
+    [
+        (10, 1, "stopped at iteration 1: the loss was not finite"),
+        # the end comes before the guard gives up: still no design to keep, not 'completed'
+        (2, 5, "ended at iteration 1: the loss was not finite in every iteration of the run"),
+    ],
+)
+def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(
+    tmp_path, capsys, iterations, max_skips, says
+):
     out = tmp_path / "run"
-    argv = train_args(out, "--iterations", "10", "--rollouts", "8", "--set", *TINY)
-    assert cli.main([*argv, "actuator_gain=1e39", "max_skips=1"]) == 1
+    argv = train_args(out, "--iterations", str(iterations), "--rollouts", "8", "--set", *TINY)
+    assert cli.main([*argv, "actuator_gain=1e39", f"max_skips={max_skips}"]) == 1
     err = capsys.readouterr().err
-    assert "stopped at iteration 1" in err and "none is kept" in err
+    assert says in err and "none is kept" in err
     summary = json.loads((out / "summary.json").read_text())  # strict JSON: no NaN
     assert summary["status"] == "non_finite" and summary["checkpoint_latest"] is None
     text = (out / "summary.json").read_text()

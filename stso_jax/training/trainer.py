@@ -325,6 +325,10 @@ class _Loop:
             status = "interrupted"
         finally:
             self.close_bar()
+        if status == "completed" and not any(math.isfinite(v) for v in self.history["loss"]):
+            # fewer iterations than max_skips, every one undone: the guard never gave up, but
+            # no design of the run ever had finite rollouts
+            status = "non_finite"
         return self.finish(status)
 
     def screen(self, step_fn) -> TrainState | None:
@@ -433,10 +437,14 @@ class _Loop:
             what = f"the state cost jumped above {self.config.max_cost_jump:g}x its average"
         else:
             what = "the gradient or the updated design was not finite"
-        message = (
-            f"stopped at iteration {i}: {what}, and the guard had to intervene "
-            f"{int(self.state.skips)} time(s) in a row (max_skips={self.config.max_skips})"
-        )
+        skips = int(self.state.skips)
+        if skips > self.config.max_skips:
+            message = (
+                f"stopped at iteration {i}: {what}, and the guard had to intervene "
+                f"{skips} time(s) in a row (max_skips={self.config.max_skips})"
+            )
+        else:  # the last iteration came first
+            message = f"ended at iteration {i}: {what} in every iteration of the run"
         with signals.critical(absorb=True):  # the session ends here anyway
             if not any(math.isfinite(v) for v in self.history["loss"]):
                 for column in self.history.values():
