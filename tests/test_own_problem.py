@@ -388,17 +388,26 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert _check_fingerprint(stored, stamp, "resume", problem) == started
-        # an edit that leaves the problem as it was: taken, with the file's new digest
-        path.write_text(original + "\n# an edit\n")
-        problem, stamp = now()
+    # an edit that leaves the problem as it was: taken, said, and both digests kept
+    path.write_text(original + "\n# an edit\n")
+    problem, stamp = now()
+    with pytest.warns(UserWarning, match="behaves as before in the probe .*keeps both digests"):
         kept = _check_fingerprint(stored, stamp, "resume", problem)
-    assert kept == {**started, "source_sha256": stamp["source_sha256"]} != started
+    assert kept == {
+        **started,
+        "source_sha256": stamp["source_sha256"],
+        "source_sha256_earlier": [started["source_sha256"]],
+    }
 
-    # another cost target, actuator width or gain: refused, naming what moved
+    # another cost target, actuator width or gain, a forcing that starts after the first
+    # probe steps (t <= 0.2), a term acting only on states larger than they reach (|u| <= 1.9):
+    # refused, naming what moved
     for old, new, moved in (
         ("((0.3, 0.7), 0.8)", "((0.3, 0.7), 0.6)", "state cost"),
         ("width=0.1", "width=0.15", "force energy"),
         ("gain=5.0", "gain=50.0", "force energy"),
+        ("-(x**3)", "-(x**3) + jnp.where(t > 0.25, 0.3, 0.0)", "energy one step on at later"),
+        ("-(x**3)", "-(x**3) - jnp.where(jnp.abs(x) > 3.0, x, 0.0)", "energy one step on"),
     ):
         assert old in original
         path.write_text(original.replace(old, new))

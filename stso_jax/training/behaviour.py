@@ -7,8 +7,13 @@ digest has changed, a later session builds the problem again, runs the same prob
 gain, the cost or the policy's output moves some of the numbers; an edit of a comment or of the
 script around the factory moves none.
 
-The probe is short on purpose: a few steps from the initial state, so that a chaotic system
-(whose long rollouts amplify float round-off) gives the same numbers on another CPU.
+The probe is short on purpose, so that a chaotic system (whose long rollouts amplify float
+round-off) gives the same numbers on another CPU: a few steps from the initial state, then
+single steps at later times (a quarter, half and three quarters of the horizon, and its last
+step) from the states those steps reached and from a state three times as far from the initial
+one (so that an edit acting only at later times, or only on larger states, moves a number
+too). An edit acting only where none of this looks (a term switched on by a state the probe
+does not reach) is not seen.
 """
 
 from __future__ import annotations
@@ -33,13 +38,21 @@ NUMBERS = {
     "state_cost": f"the state cost of {PROBE_STEPS} probe steps",
     "final_energy": f"the state's energy after {PROBE_STEPS} probe steps",
     "policy_output": "the initial policy's output",
+    "later_step_energy": "the state's energy one step on at later times",
+    "later_state_cost": "the state cost at later times",
+    "later_policy_output": "the initial policy's output at later times",
 }
+
+#: the probe's later times, fractions of the horizon (the last step stands for 1)
+LATER = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 def behaviour(problem: Problem) -> dict:
     """The probe of ``problem``: its initial design (of ``jax.random.key(0)``), the initial
-    state of ``key(1)``, and :data:`PROBE_STEPS` steps of its SPDE under the force of every
-    actuator at full gain (``u = gain``) and the noise of ``key(2)``.
+    state of ``key(1)``, :data:`PROBE_STEPS` steps of its SPDE under the force of every
+    actuator at full gain (``u = gain``) and the noise of ``key(2)``, and from the state they
+    reach and one three times as far from the initial state, one step at each of the
+    :data:`LATER` times (noise of ``key(3)``) with the cost and the policy's output there.
 
     Returns ``{name: float or None}`` (:data:`NUMBERS`; None where not finite, as config.json
     stores it) and ``"library"``, the stso_jax version that ran it (a step of another version
@@ -64,12 +77,29 @@ def behaviour(problem: Problem) -> dict:
         (x, state_cost), _ = jax.lax.scan(step, (x0, jnp.zeros((), x0.dtype)), steps)
         state_cost = state_cost + cost.terminal(x)
         controls = problem.controls(design["policy"], x0, jnp.zeros((), x0.dtype))
+        far = x0 + 3.0 * (x - x0)
+        later_energy = later_cost = later_output = jnp.zeros((), x0.dtype)
+        for fraction in LATER:
+            n = min(round(fraction * problem.n_steps), problem.n_steps - 1)
+            t = jnp.asarray(n * dt, x0.dtype)
+            dw = noise.increment(jax.random.key(3), n, dt, dV, x0.dtype)
+            impulse = dt * force + noise.kick(dw) / math.sqrt(rho)
+            for state in (x, far):
+                moved = spde.step(state, t, impulse)
+                later_energy = later_energy + jnp.sum(moved**2) * dV
+                later_cost = later_cost + cost.running(t, state)
+                later_output = later_output + jnp.sum(
+                    problem.controls(design["policy"], state, t) ** 2
+                )
         return {
             "initial_energy": jnp.sum(x0**2) * dV,
             "force_energy": jnp.sum(force**2) * dV,
             "state_cost": state_cost,
             "final_energy": jnp.sum(x**2) * dV,
             "policy_output": jnp.sum(controls**2),
+            "later_step_energy": later_energy,
+            "later_state_cost": later_cost + cost.terminal(far),
+            "later_policy_output": later_output,
         }
 
     numbers = jax.jit(probe)(problem.init_design(jax.random.key(0)))

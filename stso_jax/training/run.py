@@ -37,7 +37,7 @@ from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
 from stso_jax.problems import registry
 from stso_jax.training import signals
-from stso_jax.training.behaviour import behaviour, behaviour_change
+from stso_jax.training.behaviour import PROBE_STEPS, behaviour, behaviour_change
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import (
@@ -719,14 +719,15 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     since the run started is probed again (:mod:`~stso_jax.training.behaviour`) when this
     process built the problem from the file as it is now: a problem that behaves otherwise is
     refused (only warned about when loaded: nothing is written), one that behaves the same is
-    taken with the file's new digest. A warning instead where that cannot be told: code
+    taken, with a warning, and the file's new digest (the earlier ones in
+    ``source_sha256_earlier``). A warning instead where that cannot be told: code
     imported before the edit (a notebook's module), probes of two library versions or with
     numbers that are not finite, a run stored before probes were recorded.
     """
     stored = run_config.fingerprint
     if stored is None:
         return now
-    source_keys = ("source_file", "source_sha256", "behaviour")
+    source_keys = ("source_file", "source_sha256", "source_sha256_earlier", "behaviour")
     then = {k: v for k, v in stored.items() if k not in source_keys}
     shapes = {k: v for k, v in now.items() if k not in source_keys}
     if then != shapes:
@@ -748,7 +749,22 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
         else:
             moved, sure = behaviour_change(stored["behaviour"], _probe(problem))
             if not moved and sure:
-                return {**stored, "source_sha256": now["source_sha256"]}
+                kept = "the run goes on with it and config.json keeps both digests"
+                if what != "resume":
+                    kept = f"the run is {_PAST[what]} with it"
+                warnings.warn(
+                    f"{changed}; the problem it builds now behaves as before in the probe "
+                    f"({PROBE_STEPS} steps from the initial state, one step at later times), so "
+                    f"{kept}. An edit that acts only where the probe does not look is not seen: "
+                    "if yours changes the problem, train it as a new run",
+                    stacklevel=4,
+                )
+                earlier = [*stored.get("source_sha256_earlier", []), stored["source_sha256"]]
+                return {
+                    **stored,
+                    "source_sha256": now["source_sha256"],
+                    "source_sha256_earlier": earlier,
+                }
             if moved and sure:
                 message = f"{changed}, and the problem it builds now behaves differently ({moved})"
                 if what != "load":
