@@ -129,8 +129,13 @@ def region_mask(grid: Grid, region) -> np.ndarray:
     region = tuple(region)
     if grid.ndim == 1 and len(region) == 2 and np.ndim(region[0]) == 0:
         region = (region,)
-    if len(region) != grid.ndim:
-        raise ValueError(f"region must have one (low, high) pair per axis, got {region!r}")
+    pairs = all(np.ndim(pair) == 1 and len(pair) == 2 for pair in region)
+    if len(region) != grid.ndim or not pairs:
+        example = ", ".join(f"({a}0, {a}1)" for a in "xyz"[: grid.ndim])
+        raise ValueError(
+            f"region must have one (low, high) pair per axis, ({example}) on this "
+            f"{grid.ndim}D grid, got {region!r}"
+        )
     inside = np.ones(grid.shape, dtype=bool)
     for axis, (low, high) in enumerate(region):
         if low > high:

@@ -1,6 +1,7 @@
 """``stso compare``: runs side by side from their summaries, or on common noise with paired
 standard errors."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -57,6 +58,16 @@ def test_a_comparison_names_the_config_fields_its_runs_differ_in():
         "placement": ["random", "even"],
     }  # the seed has a column of its own
     assert config_differences([codesign, codesign.with_overrides({"seed": 1})]) == {}
+    # two problem files with the same fields, or one file edited between the runs
+    lab, lin = (
+        dataclasses.replace(codesign, problem=f"{name}.py:build", problem_source=f"/w/{name}.py")
+        for name in ("lab", "lab_lin")
+    )
+    assert config_differences([lab, lin]) == {"problem": ["/w/lab.py", "/w/lab_lin.py"]}
+    then, now = (
+        dataclasses.replace(lab, fingerprint={"source_sha256": digest}) for digest in "ab"
+    )
+    assert config_differences([then, now]) == {"problem_sha256": ["a", "b"]}
 
 
 @pytest.mark.slow

@@ -66,6 +66,11 @@ def test_bad_problem_inputs(pieces, no_compilation):
         stso.GaussianActuation(grid, 2, width=0.0)
     with pytest.raises(ValueError, match="region"):
         stso.region_tracking_cost(grid, [((0.42, 0.43), 1.0)], kappa=1.0)
+    plate = stso.Grid((6, 6), (1.0, 1.0))
+    pair = r"one \(low, high\) pair per axis, \(\(x0, x1\), \(y0, y1\)\) on this 2D grid"
+    for box in ((0.0, 1.0), (0.0, 1.0, 0.0, 1.0), ((0.0, 1.0),)):  # a 1D box, flat, one axis
+        with pytest.raises(ValueError, match=pair):
+            stso.region_tracking_cost(plate, [(box, 0.0)], kappa=1.0)
 
 
 def test_bad_run_inputs(pieces, no_compilation):
@@ -77,6 +82,17 @@ def test_bad_run_inputs(pieces, no_compilation):
         stso.make_update(problem, optimizer, n_rollouts=4, estimator="ppo")
     with pytest.raises(ValueError, match="devices"):
         stso.make_update(problem, optimizer, n_rollouts=4, devices=len(jax.devices()) + 1)
+
+
+def test_a_problem_field_given_with_a_problem_object_says_it_has_no_config(
+    pieces, tmp_path, no_compilation
+):
+    problem = pieces[4]
+    with pytest.raises(ValueError, match="'kappa': a Problem object has no problem config"):
+        stso.train(problem, out=tmp_path / "run", kappa=3.0)
+    with pytest.raises(ValueError, match=r"'iteratons' \(did you mean 'iterations'\?\)"):
+        stso.train(problem, out=tmp_path / "run", iteratons=3)
+    assert not (tmp_path / "run").exists()
 
 
 def test_bad_designs(pieces, no_compilation):

@@ -133,10 +133,17 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     """``{field: [its value in each run]}`` of the problem and training config fields that
     are not the same in every run (the seed, a column of its own, left out): what a
     comparison compares besides the designs, e.g. ``placement`` for a co-design against its
-    even baseline, or a coefficient of two different problems."""
+    even baseline, or a coefficient of two different problems. ``problem`` is the problem's
+    name or file (``file.py:build``, resolved), ``problem_sha256`` the digest of that file
+    when the run started, so that two files, or one file edited between the runs, show too."""
     stored = [config.to_dict() for config in configs]
     flat = [
-        {**_flat(s.get("problem_config") or {}), **_flat(s.get("train_config") or {})}
+        {
+            "problem": s.get("problem_source") or s.get("problem"),
+            "problem_sha256": (s.get("fingerprint") or {}).get("source_sha256"),
+            **_flat(s.get("problem_config") or {}),
+            **_flat(s.get("train_config") or {}),
+        }
         for s in stored
     ]
     differ = {}

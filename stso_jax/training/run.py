@@ -226,6 +226,15 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         _check_problem(problem, "problem")
         if problem_config is not None:
             raise ValueError("problem_config needs a problem name, reference or factory")
+        unknown = [k for k in overrides if configs.resolve_path(TrainConfig, k) is None]
+        if unknown:
+            near = configs.did_you_mean(unknown[0], configs.field_paths(TrainConfig))
+            raise ValueError(
+                f"unknown field {unknown[0]!r}{near}: a Problem object has no problem config "
+                "to override, only the training's (TrainConfig) fields; build the Problem "
+                "with the value you want, or train from a factory reference "
+                "(\"file.py:build\") whose config has that field"
+            )
         if resume:
             return _resumed_config(run_dir, problem, overrides), problem
         train_config = configs.with_overrides(config or TrainConfig(), overrides)
