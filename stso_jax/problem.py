@@ -77,6 +77,9 @@ class Problem:
         self.n_steps = n_steps
         self.spde, self.actuation, self.policy, self.cost = spde, actuation, policy, cost
         self.name = name
+        check_grid = getattr(policy, "check_grid", None)  # a policy that is the grid's own
+        if check_grid is not None:
+            check_grid(spde.grid)
         out = jax.eval_shape(
             lambda k: policy.apply(
                 policy.init(k, jnp.zeros(spde.state_shape), 0.0), jnp.zeros(spde.state_shape), 0.0

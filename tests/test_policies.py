@@ -100,3 +100,21 @@ def test_modal_mlp_checks_its_modes():
         stso.ModalMLP(2, shape=(8, 8), boundaries=("dirichlet", "dirichlet"), modes=(9, 2))
     with pytest.raises(ValueError, match="one entry per axis"):
         stso.ModalMLP(2, shape=(8, 8), boundaries=("dirichlet",), modes=(2, 2))
+
+
+def test_a_modal_mlp_of_another_grid_is_refused_by_the_problem():
+    # the walkthrough's trap: Dirichlet modes on a periodic plate trained without complaint
+    grid = stso.Grid((8, 8), (1.0, 1.0), "periodic")
+    spde = stso.HeatEquation(grid, 0.1)
+    actuation = stso.GaussianActuation(grid, 2)
+    cost = stso.TrackingCost(grid, 0.0, 1.0)
+
+    def problem(shape, boundaries):
+        policy = stso.ModalMLP(2, shape=shape, boundaries=boundaries, modes=(2, 2))
+        return stso.Problem(spde, actuation, policy, cost, horizon=0.2, rho=1.0)
+
+    with pytest.raises(ValueError, match=r"ModalMLP boundaries \('dirichlet', 'dirichlet'\)"):
+        problem((8, 8), ("dirichlet", "dirichlet"))
+    with pytest.raises(ValueError, match=r"ModalMLP shape \(8, 6\) must be the grid's"):
+        problem((8, 6), ("periodic", "periodic"))
+    assert problem((8, 8), ("periodic", "periodic")).policy.boundaries == ("periodic",) * 2

@@ -55,6 +55,20 @@ class ModalMLP(nn.Module):
     zero_init_output: bool = False
     use_time: bool = False
 
+    def check_grid(self, grid) -> None:
+        """``ValueError`` unless the policy's shape and boundaries are ``grid``'s: modes of
+        another boundary kind are not the field's (:class:`~stso_jax.problem.Problem` calls
+        this for any policy that has it)."""
+        if tuple(self.shape) != tuple(grid.shape):
+            raise ValueError(
+                f"ModalMLP shape {tuple(self.shape)} must be the grid's shape {grid.shape}"
+            )
+        if tuple(self.boundaries) != tuple(grid.boundaries):
+            raise ValueError(
+                f"ModalMLP boundaries {tuple(self.boundaries)} must be the grid's boundaries "
+                f"{tuple(grid.boundaries)} (its modes are those of each axis's boundary)"
+            )
+
     def __post_init__(self):
         if not (len(self.shape) == len(self.boundaries) == len(self.modes)):
             raise ValueError(
