@@ -21,7 +21,8 @@ Exit status: 0 done; 1 a numerical failure (training stopped on non-finite updat
 non-finite evaluation); 2 bad input (one line names the field or file and what is allowed);
 74 an I/O failure (disk full, permission denied); 130 interrupted by SIGINT, SIGTERM or SIGHUP
 (a checkpoint is saved; continue with ``stso train --resume DIR``, which runs a run stopped
-before its first checkpoint from the start).
+before its first checkpoint from the start; a command stopped before it wrote its run
+directory says "nothing was written": run it again as it was).
 
 ``--help``, ``list`` and ``show`` do not start JAX.
 """
@@ -60,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Stochastic spatio-temporal optimisation: co-design a feedback policy and "
         "its actuators for a stochastic PDE.",
         epilog="Exit status: 0 done, 1 numerical failure, 2 bad input, 74 I/O failure, 130 "
-        "interrupted (continue with: stso train --resume DIR).",
+        "interrupted (continue with: stso train --resume DIR; or, where it says nothing was "
+        "written, run the command again).",
     )
     commands = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=_Parser

@@ -169,7 +169,9 @@ def _check_field(u: jax.Array, grid: Grid) -> None:
     if tuple(u.shape) != grid.shape:
         raise ValueError(
             f"field must have the grid's shape {grid.shape}, got {tuple(u.shape)}; "
-            "operators act on one field, use jax.vmap for batches"
+            "operators act on one field: for a state of shape (channels, *grid) pass one "
+            "channel, x[0], and put the channel axis back with [None]; use jax.vmap for "
+            "batches"
         )
 
 

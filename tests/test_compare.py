@@ -64,9 +64,7 @@ def test_a_comparison_names_the_config_fields_its_runs_differ_in():
         for name in ("lab", "lab_lin")
     )
     assert config_differences([lab, lin]) == {"problem": ["/w/lab.py", "/w/lab_lin.py"]}
-    then, now = (
-        dataclasses.replace(lab, fingerprint={"source_sha256": digest}) for digest in "ab"
-    )
+    then, now = (dataclasses.replace(lab, fingerprint={"source_sha256": digest}) for digest in "ab")
     assert config_differences([then, now]) == {"problem_sha256": ["a", "b"]}
 
 

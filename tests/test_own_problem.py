@@ -538,3 +538,24 @@ def test_the_fingerprint_is_what_config_json_gives_back():
     stamp = fingerprint(problem)
     assert json.loads(json.dumps(stamp)) == stamp
     assert stamp["grid"]["boundary"] == ["periodic", "neumann"]
+
+
+def test_a_moved_problem_file_says_how_to_point_the_run_at_it(tmp_path, monkeypatch):
+    from stso_jax.training.run_config import RunConfig
+
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_moved.py").write_text(PROBLEM_FILE)
+    monkeypatch.chdir(lab)
+    RunConfig.default("lab_moved.py:build").save(tmp_path / "config.json")
+    moved = tmp_path / "elsewhere"
+    moved.mkdir()
+    (lab / "lab_moved.py").rename(moved / "lab_moved.py")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"lab_moved\.py does not exist .*set \"problem_source\""):
+        RunConfig.load(tmp_path / "config.json")
+    stored = json.loads((tmp_path / "config.json").read_text())
+    stored["problem_source"] = f"{moved / 'lab_moved.py'}:build"
+    (tmp_path / "config.json").write_text(json.dumps(stored))
+    run_config = RunConfig.load(tmp_path / "config.json")
+    assert run_config.entry.build(run_config.problem_config).name == "allen_cahn"

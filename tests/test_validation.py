@@ -129,3 +129,16 @@ def test_a_single_channel_cost_of_a_state_with_two_channels_is_refused(no_compil
     )
     problem = stso.Problem(beam, actuation, stso.MLP(1), displacement, horizon=0.02, rho=1.0)
     assert problem.cost.weight.shape == (2, 8)
+
+
+def test_a_factory_without_an_annotation_and_an_operator_on_a_whole_state_say_what_to_do():
+    from stso_jax.problems.registry import entry_from_factory
+
+    def build(config):
+        return None
+
+    with pytest.raises(ValueError, match="parameter 'config' has no annotation; annotate it"):
+        entry_from_factory(build, name="lab")
+    grid = stso.Grid1D(8)
+    with pytest.raises(ValueError, match=r"pass one channel, x\[0\], .* with \[None\]"):
+        stso.laplacian(jnp.zeros((1, 8)), grid)

@@ -207,7 +207,10 @@ def footprint_offsets(grid: Grid, position: jax.Array) -> jax.Array:
 
 class GaussianActuation(FootprintActuation):
     """``m_i(xi) = exp(-|xi - x_i|^2 / (2 s_i^2))``: smooth in positions and widths; on a
-    periodic axis ``xi - x_i`` is the minimum image (:func:`footprint_offsets`)."""
+    periodic axis ``xi - x_i`` is the minimum image (:func:`footprint_offsets`).
+
+    Arguments as :class:`AbstractActuation`: ``width`` (the initial ``s_i``) in length units,
+    ``init_low`` / ``init_high`` in fractions of the side lengths."""
 
     def footprints(self, params):
         offset = footprint_offsets(self.grid, params["position"])
@@ -217,7 +220,8 @@ class GaussianActuation(FootprintActuation):
 
 class IndicatorActuation(FootprintActuation):
     """``m_i(xi) = 1`` if ``max_k |xi_k - x_ik| <= s_i`` else 0 (a box of half-width ``s_i``;
-    on a periodic axis ``xi - x_i`` is the minimum image, :func:`footprint_offsets`).
+    on a periodic axis ``xi - x_i`` is the minimum image, :func:`footprint_offsets`). Arguments
+    as :class:`AbstractActuation` (``width`` in length units, the init box in fractions).
 
     Piecewise constant in the parameters: its gradient with respect to positions and widths is
     zero almost everywhere, so only a gradient-free or grid-snapped search moves such actuators.

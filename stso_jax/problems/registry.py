@@ -140,6 +140,12 @@ def entry_from_factory(
             f"(build(config: MyConfig) -> Problem), got {len(parameters)}"
         )
     config_type = parameters[0].annotation
+    if config_type is inspect.Parameter.empty:
+        raise ValueError(
+            f"problem {name!r}: the factory's parameter {parameters[0].name!r} has no "
+            "annotation; annotate it with the config dataclass (build(config: MyConfig) -> "
+            "Problem), which is how the library knows the problem's fields"
+        )
     if isinstance(config_type, str):
         # only this annotation: evaluating the return annotation (``-> stso.Problem``) would
         # import the engine, and ``stso show`` reads configs without it
@@ -223,8 +229,19 @@ def resolve(reference, *, source: str | None = None) -> ProblemEntry:
             f"problem must be one of {', '.join(names())}, or a reference 'module:attr' or "
             f"'file.py:attr'; got {reference!r}"
         )
-    if source is not None and _is_file_reference(source) and _file_of(source).is_file():
-        return dataclasses.replace(_from_reference(source), name=reference)
+    if source is not None and _is_file_reference(source):
+        if _file_of(source).is_file():
+            return dataclasses.replace(_from_reference(source), name=reference)
+        try:
+            return _from_reference(reference)
+        except ValueError:
+            file, _, attr = source.rpartition(":")
+            raise ValueError(
+                f"problem file {file} does not exist (the run's problem {reference!r}): put it "
+                'back, or, if it moved, set "problem_source" in the run\'s config.json to '
+                f"its new place (/new/path/{pathlib.Path(file).name}:{attr}); the run checks "
+                "that the file there builds the problem it was trained on"
+            ) from None
     return _from_reference(reference)
 
 

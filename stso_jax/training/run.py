@@ -233,7 +233,7 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
                 f"unknown field {unknown[0]!r}{near}: a Problem object has no problem config "
                 "to override, only the training's (TrainConfig) fields; build the Problem "
                 "with the value you want, or train from a factory reference "
-                "(\"file.py:build\") whose config has that field"
+                '("file.py:build") whose config has that field'
             )
         if resume:
             return _resumed_config(run_dir, problem, overrides), problem
