@@ -531,8 +531,9 @@ def _print_comparison(comparison: dict) -> None:
             "each run's held-out evaluation from its summary (its own seed's noise: "
             "independent estimates; --rollouts R compares on common noise)"
         )
-    header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled", "effort"]
-    header += ["vs first"] if common else ["train s"]
+    header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled", "effort P"]
+    header += ["J + P/2"]
+    header += ["J vs first", "J + P/2 vs first"] if common else ["train s"]
     rows = []
     for row in comparison["runs"]:
         cells = [
@@ -543,11 +544,11 @@ def _print_comparison(comparison: dict) -> None:
             f"{row['state_cost_ratio']:.4f}",
             f"{row['state_cost_controlled_mean']:.4g} ± {row['state_cost_controlled_std']:.3g}",
             f"{row['control_effort_mean']:.4g}",
+            f"{row['objective_mean']:.4g}",
         ]
         if common:
-            cells.append(
-                f"{100 * row['relative_to_first']:+.2f} % ± {100 * row['relative_to_first_se']:.2f}"
-            )
+            for key in ("relative_to_first", "objective_relative_to_first"):
+                cells.append(f"{100 * row[key]:+.2f} % ± {100 * row[f'{key}_se']:.2f}")
         else:
             seconds = row.get("train_seconds")
             cells.append("" if seconds is None else f"{seconds:.3g}")

@@ -81,6 +81,8 @@ def test_summaries_are_read_and_printed_without_evaluating(runs, capsys):
         assert row["state_cost_ratio"] == summary["state_cost_ratio"]
         assert row["seed"] == summary["seed"] and str(path) in out
         assert f"{summary['state_cost_ratio']:.4f}" in out
+        objective = summary["state_cost_controlled_mean"] + summary["control_effort_mean"] / 2
+        assert row["objective_mean"] == pytest.approx(objective) and f"{objective:.4g}" in out
 
 
 @pytest.mark.slow
@@ -92,14 +94,21 @@ def test_common_noise_evaluates_every_design_on_the_same_rollouts(runs, tmp_path
     # the same noise: the uncontrolled system, which no design touches, costs the same
     assert first["state_cost_uncontrolled_mean"] == second["state_cost_uncontrolled_mean"]
     # and each design's cost is its evaluation on evaluation stream 2 of seed 0
-    costs = []
+    costs, objectives = [], []
     for path in (a, b):
         run = stso.load_run(path)
         evaluation = stso.evaluate(run.problem, run.design, rollouts=16, seed=0, eval_seed=2)
         costs.append(np.asarray(evaluation.controlled.state_cost))
+        objectives.append(costs[-1] + 0.5 * np.asarray(evaluation.controlled.control_effort))
     ratio, se = paired_ratio(costs[1], costs[0])
     assert second["relative_to_first"] == pytest.approx(ratio - 1.0, rel=1e-6)
     assert second["relative_to_first_se"] == pytest.approx(se, rel=1e-6)
+    # the objective training minimises, J + P/2, paired the same way
+    assert second["objective_mean"] == pytest.approx(np.mean(objectives[1]), rel=1e-6)
+    ratio_objective, se_objective = paired_ratio(objectives[1], objectives[0])
+    assert second["objective_relative_to_first"] == pytest.approx(ratio_objective - 1, rel=1e-6)
+    assert second["objective_relative_to_first_se"] == pytest.approx(se_objective, rel=1e-6)
+    assert ratio_objective != pytest.approx(ratio, rel=1e-3)  # not the state cost's again
 
     out_json, out_png = tmp_path / "c.json", tmp_path / "c.png"
     argv = ["compare", str(a), str(b), "--rollouts", "16", "--seed", "2", "--quiet"]

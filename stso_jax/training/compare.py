@@ -54,11 +54,12 @@ def compare_runs(
         ``{"mode": "summaries" | "common_noise", "runs": [...]}``, one dict per run with its
         ``path``, ``problem``, ``iterations``, ``estimator``, ``seed``, held-out
         ``state_cost_controlled_mean`` / ``_std``, ``state_cost_uncontrolled_mean``,
-        ``state_cost_ratio``, ``control_effort_mean`` and, from its summary,
-        ``train_seconds``; with common noise also ``relative_to_first`` (mean controlled
-        state cost over the first run's, minus 1) and its standard error
-        ``relative_to_first_se``, and ``rollouts`` and ``eval_seed`` at the top; and
-        ``config_differences`` (:func:`config_differences`).
+        ``state_cost_ratio``, ``control_effort_mean`` (``P``), ``objective_mean`` (``J +
+        P/2``, what training minimises) and, from its summary, ``train_seconds``; with
+        common noise also ``relative_to_first`` (mean controlled state cost over the first
+        run's, minus 1) and its standard error ``relative_to_first_se``, the same of the
+        objective (``objective_relative_to_first``, ``_se``), and ``rollouts`` and
+        ``eval_seed`` at the top; and ``config_differences`` (:func:`config_differences`).
     Raises:
         ValueError: fewer than two runs, a directory that is not a run, a run without a
             summary (summary mode) or without a checkpoint, or runs of different systems
@@ -78,7 +79,7 @@ def compare_runs(
         rows = [_from_summary(*pc) for pc in zip(paths, configs)]
         return {"mode": "summaries", "runs": rows, "config_differences": differ}
     _check_same_system(paths, configs)
-    rows, costs, uncontrolled = [], [], None
+    rows, costs, objectives, uncontrolled = [], [], [], None
     for path in paths:
         holder = RunDirectory(path).in_use_by()
         run = load_run(path)
@@ -98,6 +99,8 @@ def compare_runs(
         )
         controlled = np.asarray(evaluation.controlled.state_cost, float)
         costs.append(controlled)
+        effort = np.asarray(evaluation.controlled.control_effort, float)
+        objectives.append(controlled + 0.5 * effort)
         # the uncontrolled system on the same noise costs the same in every run, unless the
         # runs' problems differ where the fingerprint does not look (the cost, the noise)
         free = np.asarray(evaluation.uncontrolled.state_cost, float)
@@ -115,11 +118,14 @@ def compare_runs(
                 **_facts(path, run.config, run.summary),
                 "iterations": int(run.state.iteration),
                 **{k: summary[k] for k in _COST_KEYS},
+                "objective_mean": float(np.mean(objectives[-1])),
             }
         )
-    for row, cost in zip(rows, costs):
+    for row, cost, objective in zip(rows, costs, objectives):
         ratio, se = paired_ratio(cost, costs[0])
         row["relative_to_first"], row["relative_to_first_se"] = ratio - 1.0, se
+        ratio, se = paired_ratio(objective, objectives[0])
+        row["objective_relative_to_first"], row["objective_relative_to_first_se"] = ratio - 1, se
     return {
         "mode": "common_noise",
         "rollouts": rollouts,
@@ -135,12 +141,14 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     comparison compares besides the designs, e.g. ``placement`` for a co-design against its
     even baseline, or a coefficient of two different problems. ``problem`` is the problem's
     name or file (``file.py:build``, resolved), ``problem_sha256`` the digest of that file
-    when the run started, so that two files, or one file edited between the runs, show too."""
+    when the run started (its first 12 hex digits), so that two files, or one file edited
+    between the runs, show too."""
     stored = [config.to_dict() for config in configs]
     flat = [
         {
             "problem": s.get("problem_source") or s.get("problem"),
-            "problem_sha256": (s.get("fingerprint") or {}).get("source_sha256"),
+            "problem_sha256": ((s.get("fingerprint") or {}).get("source_sha256") or "")[:12]
+            or None,
             **_flat(s.get("problem_config") or {}),
             **_flat(s.get("train_config") or {}),
         }
@@ -233,6 +241,10 @@ def _from_summary(path: pathlib.Path, config: RunConfig) -> dict:
     row = _facts(path, config, summary)
     row["iterations"] = summary["iterations"]
     row.update({k: summary.get(k) for k in _COST_KEYS})
+    effort = row["control_effort_mean"]
+    row["objective_mean"] = (
+        None if effort is None else row["state_cost_controlled_mean"] + effort / 2
+    )
     row["eval_rollouts"] = summary.get("eval_rollouts")
     return row
 
