@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import stso_jax as stso
 from stso_jax import problems
 from stso_jax.evaluation import evaluate
 from stso_jax.problems.heat2d import Heat2DConfig
@@ -74,3 +75,19 @@ def test_softlimb_tip_measures_shapes_and_animation(tmp_path):
     assert [p.name for p in paths] == ["softlimb_shapes.png", "softlimb_rollout.gif"]
     with Image.open(paths[1]) as gif:
         assert gif.format == "GIF" and gif.n_frames >= 2
+
+
+def test_a_periodic_field_is_drawn_over_the_whole_domain():
+    """On a periodic axis the last node is at L - dx: the field is closed with its first slice
+    at x = L (the same point), so a contour plot covers [0, L] and is continuous across."""
+    from stso_jax.plotting.fields_2d import _closed, _closed_axes
+
+    grid = stso.Grid((4, 3), (2.0, 1.0), ("periodic", "dirichlet"))
+    field = np.arange(12.0).reshape(4, 3)
+    x, y = _closed_axes(grid)
+    np.testing.assert_allclose(x, [0.0, 0.5, 1.0, 1.5, 2.0])
+    np.testing.assert_allclose(y, grid.axes[1])  # a bounded axis keeps its nodes
+    closed = _closed(grid, field)
+    assert closed.shape == (5, 3)
+    np.testing.assert_array_equal(closed[4], field[0])
+    np.testing.assert_array_equal(closed[:4], field)
