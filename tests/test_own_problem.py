@@ -559,3 +559,21 @@ def test_a_moved_problem_file_says_how_to_point_the_run_at_it(tmp_path, monkeypa
     (tmp_path / "config.json").write_text(json.dumps(stored))
     run_config = RunConfig.load(tmp_path / "config.json")
     assert run_config.entry.build(run_config.problem_config).name == "allen_cahn"
+
+
+def test_a_config_field_removed_from_the_problem_file_names_the_value_the_run_had(
+    tmp_path, monkeypatch
+):
+    from stso_jax.training.run_config import RunConfig
+
+    path = tmp_path / "lab_field.py"
+    monkeypatch.chdir(tmp_path)
+    path.write_text(PROBLEM_FILE.replace("    kappa: float = 100.0\n", "    kappa: float = 70.0\n"))
+    RunConfig.default("lab_field.py:build").save(tmp_path / "config.json")
+    path.write_text(
+        PROBLEM_FILE.replace("    kappa: float = 100.0\n", "").replace(
+            "kappa=config.kappa", "kappa=70.0"
+        )
+    )
+    with pytest.raises(ValueError, match=r"trained with kappa=70\.0, which AllenCahnConfig no"):
+        RunConfig.load(tmp_path / "config.json")

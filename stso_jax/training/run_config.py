@@ -191,7 +191,17 @@ class RunConfig:
         if problem is None:
             return cls(None, None, train, None, fingerprint), missing
         entry = registry.resolve(problem, source=source)
-        problem_config = configs.from_dict(entry.config_type, data["problem_config"])
+        stored = data["problem_config"]
+        known = {f.name for f in dataclasses.fields(entry.config_type)}
+        gone = sorted(set(stored) - known) if isinstance(stored, dict) else []
+        if gone and (source or entry.source):
+            values = ", ".join(f"{name}={stored[name]!r}" for name in gone)
+            raise ValueError(
+                f"the run was trained with {values}, which {entry.config_type.__name__} no "
+                "longer has: its problem file was edited since; put the field(s) back (with "
+                "those values), or train the edited problem as a new run"
+            )
+        problem_config = configs.from_dict(entry.config_type, stored)
         missing.update(
             configs.missing_fields(entry.config_type, data["problem_config"], "problem_config.")
         )
