@@ -230,6 +230,17 @@ def test_the_explicit_limit_of_an_own_equation_is_that_of_its_linear_part():
 
     got = own(ring, 1e-6, advection_diffusion).max_stable_dt()
     assert got == pytest.approx(expected, rel=1e-9)
+    # a symmetric linear part that no transform diagonalises (a reaction varying in space):
+    # its dense matrix's eigenvalues, here by the symmetric solver
+    rod = stso.Grid1D(24, 1.0, "dirichlet")
+    decay = jnp.asarray(1.0 + 50.0 * rod.x**2)
+
+    def varying(x):
+        return (stso.laplacian(x[0], rod) - decay * x[0])[None]
+
+    lam = np.linalg.eigvals(stso.dense_matrix(varying, (1, 24))).real
+    expected = np.min(-2 * lam / lam**2)
+    assert own(rod, 1e-6, varying).max_stable_dt() == pytest.approx(expected, rel=1e-9)
     with pytest.raises(ValueError, match=r"dt must be <= 0\.000488281 for the explicit scheme"):
         own(ring, 1e-3, lap(ring))
     assert own(ring, 1e-3, lap(ring), scheme="semi_implicit").max_stable_dt() is None

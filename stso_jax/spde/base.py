@@ -82,6 +82,8 @@ from stso_jax.solvers import (
 from stso_jax.transforms import SpectralBasis
 
 SCHEMES = ("semi_implicit", "explicit", "exponential", "etd1", "etdrk2")
+# the largest non-symmetric linear part whose eigenvalues the explicit check computes
+EXPLICIT_CHECK_MAX_NONSYMMETRIC = 1024
 EXPONENTIAL_SCHEMES = ("etd1", "etdrk2")
 SOLVERS = ("auto", "dense", "spectral")
 
@@ -441,16 +443,24 @@ class SemilinearSPDE(AbstractSPDE):
         |lambda|^2``, the smallest of which is returned (``2 / |lambda|`` for the Laplacian's
         ``lambda ~ -4 d eps / dx^2``: ``dx^2 / (2 d eps)``). The eigenvalues come from the
         symbol where ``linear`` is diagonal in the grid's transform basis, else from its dense
-        matrix (states of at most 2048 values; None above, unchecked). Growing modes are the
+        matrix (states of at most 2048 values, 1024 where the matrix is not symmetric: seconds
+        of eigenvalues at that size; None above, unchecked). Growing modes are the
         equation's own, and the nonlinear part is not looked at: a stiff ``nonlinear`` can
         still need a smaller ``dt``."""
         if self.scheme != "explicit":
             return None
         symbol = self.linear_symbol()
+        size = int(np.prod(self.state_shape))
         if symbol is not None:
             eigenvalues = np.asarray(symbol, complex).ravel()
-        elif int(np.prod(self.state_shape)) <= DENSE_MAX_SIZE:
-            eigenvalues = np.linalg.eigvals(dense_matrix(self.linear, self.state_shape))
+        elif size <= DENSE_MAX_SIZE:
+            matrix = dense_matrix(self.linear, self.state_shape)
+            if np.allclose(matrix, matrix.T, rtol=0.0, atol=1e-12 * np.abs(matrix).max()):
+                eigenvalues = np.linalg.eigvalsh(matrix).astype(complex)
+            elif size <= EXPLICIT_CHECK_MAX_NONSYMMETRIC:
+                eigenvalues = np.linalg.eigvals(matrix)
+            else:
+                return None
         else:
             return None
         scale = max(float(np.abs(eigenvalues).max()), 1e-300)
