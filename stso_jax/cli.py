@@ -519,6 +519,11 @@ def _print_gaps(gaps: dict) -> None:
     )
 
 
+def _number(value) -> str:
+    """A table cell: 4 significant digits, or "-" where a summary has no value."""
+    return "-" if value is None else f"{value:.4g}"
+
+
 def _print_comparison(comparison: dict) -> None:
     common = comparison["mode"] == "common_noise"
     if common:
@@ -543,8 +548,8 @@ def _print_comparison(comparison: dict) -> None:
             str(row["seed"]),
             f"{row['state_cost_ratio']:.4f}",
             f"{row['state_cost_controlled_mean']:.4g} ± {row['state_cost_controlled_std']:.3g}",
-            f"{row['control_effort_mean']:.4g}",
-            f"{row['objective_mean']:.4g}",
+            _number(row["control_effort_mean"]),
+            _number(row["objective_mean"]),
         ]
         if common:
             for key in ("relative_to_first", "objective_relative_to_first"):

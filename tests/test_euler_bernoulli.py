@@ -149,7 +149,7 @@ def test_explicit_scheme_limit_is_the_forward_euler_stability_bound():
         stso.EulerBernoulliBeam(grid, 0.999 * limit, scheme="explicit", **kw)
         with pytest.raises(ValueError, match="dt must be <="):
             stso.EulerBernoulliBeam(grid, 1.001 * limit, scheme="explicit", **kw)
-        with pytest.raises(ValueError, match="dt must be <= 0"):  # undamped: never stable
+        with pytest.raises(ValueError, match="unstable at every dt"):  # undamped: never stable
             stso.EulerBernoulliBeam(grid, 1e-9, scheme="explicit")
 
 
@@ -170,7 +170,7 @@ def test_bad_inputs_raise_before_any_compilation(caplog):
     caplog.set_level(logging.WARNING)
     with jax.log_compiles(True):
         for kwargs, message in (
-            (dict(dt=0.01, scheme="explicit"), "dt must be <= 0"),
+            (dict(dt=0.01, scheme="explicit"), "unstable at every dt"),
             (dict(dt=0.01, scheme="explicit", kelvin_voigt=1e-3, viscous_damping=0.5), "dt must"),
             (dict(dt=0.01, viscous_damping=-1.0), "viscous_damping"),
             (dict(dt=0.0), "dt must be"),

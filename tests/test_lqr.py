@@ -41,11 +41,15 @@ N_PATHS = 8000
 
 
 def _shrunk(name):
-    """A SHRUNK problem; ``NAME-coloured``: the same with Q-Wiener noise of a power law
+    """A SHRUNK problem; ``NAME-coloured``: the same (heat2d with the spectral solve, whose
+    basis is the covariance's, so that it rolls out modally) with Q-Wiener noise of a power law
     (``alpha = 1``), which changes the step noise to ``B Q B^T`` and the energy's Gram matrix
     to ``F^T Q^{-1} F dV``."""
     base, _, coloured = name.partition("-")
-    problem = problems.get(base).build(SHRUNK[base])
+    config = SHRUNK[base]
+    if coloured and base == "heat2d":  # the spectral solve: modal rollouts under Q
+        config = dataclasses.replace(config, solver="spectral")
+    problem = problems.get(base).build(config)
     if not coloured:
         return problem
     spde = problem.spde.with_noise_covariance(stso.SpectralCovariance.power_law(problem.grid, 1.0))
@@ -81,8 +85,8 @@ def test_lqr_value_equals_monte_carlo_of_its_policy_and_a_wrong_model_fails(name
     """E[J + P/2] of the LQR policy, rolled out by the library (its own step, noise, cost and,
     for heat2d, modal coordinates and random initial field), is within 4 standard errors of the
     Riccati value (a false alarm has probability 6e-5 for a correct model); under coloured
-    noise (heat1d in state coordinates, heat2d in the covariance's own modal ones) that needs
-    the model's Q in both the noise and the energy. The same check
+    noise (heat1d in state coordinates, heat2d with its spectral solve in the covariance's own
+    modal ones) that needs the model's Q in both the noise and the energy. The same check
     rejects the value of a model with the noise variance halved: the gains are the same
     (certainty equivalence), only the predicted noise cost is wrong, by 6.7 (eb1d, whose cost
     is mostly the deterministic oscillation) to 17 standard errors here. For heat2d a model

@@ -554,6 +554,11 @@ def test_a_moved_problem_file_says_how_to_point_the_run_at_it(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ValueError, match=r"lab_moved\.py does not exist .*set \"problem_source\""):
         RunConfig.load(tmp_path / "config.json")
+    # a file of that name here is tried, and its own error kept
+    (tmp_path / "lab_moved.py").write_text("x = 1\n")
+    with pytest.raises(ValueError, match="has no attribute 'build'"):
+        RunConfig.load(tmp_path / "config.json")
+    (tmp_path / "lab_moved.py").unlink()
     stored = json.loads((tmp_path / "config.json").read_text())
     stored["problem_source"] = f"{moved / 'lab_moved.py'}:build"
     (tmp_path / "config.json").write_text(json.dumps(stored))
@@ -577,3 +582,35 @@ def test_a_config_field_removed_from_the_problem_file_names_the_value_the_run_ha
     )
     with pytest.raises(ValueError, match=r"trained with kappa=70\.0, which AllenCahnConfig no"):
         RunConfig.load(tmp_path / "config.json")
+
+
+def test_a_probe_number_that_is_not_finite_in_both_probes_hides_no_change():
+    """The probe's farther state is an extrapolation: for a concentration decaying under
+    ``sqrt(c)`` it is negative and its numbers are NaN, in the probe of the run and in that of
+    the edited file alike. They agree; a number finite in both that moved is still a sure
+    change (another cost target), while an overflow in only one probe leaves it unsure."""
+    from stso_jax.training.behaviour import behaviour, behaviour_change
+
+    grid = stso.Grid1D(8, 1.0, "neumann")
+
+    def problem(target):
+        spde = stso.SemilinearSPDE(
+            grid,
+            0.05,
+            linear=lambda x: -10.0 * x,
+            nonlinear=lambda t, x: 0.1 * jnp.sqrt(x),
+            initial_state=lambda key: jnp.ones((1, 8)),
+        )
+        actuation = stso.GaussianActuation(grid, 1, gain=0.1, width=0.2)
+        cost = stso.region_tracking_cost(grid, [((0.0, 1.0), target)], kappa=1.0)
+        return stso.Problem(spde, actuation, stso.MLP(1, hidden=(4,)), cost, horizon=0.5, rho=1e4)
+
+    then, now = behaviour(problem(0.8)), behaviour(problem(0.5))
+    assert then["far_step_energy"] is None and then["later_step_energy"] is not None
+    moved, sure = behaviour_change(then, now)
+    assert sure and "the state cost of 5 probe steps" in moved
+    assert "energy one step on from a farther state" not in moved  # NaN in both: agrees
+    assert behaviour_change(then, behaviour(problem(0.8))) == ("", True)
+    overflowed = {**then, "state_cost": None}
+    assert behaviour_change(then, overflowed)[1] is False  # finite in one probe only
+    assert behaviour_change(then, {**now, "library": "0.0.1"})[1] is False

@@ -241,6 +241,9 @@ def test_the_explicit_limit_of_an_own_equation_is_that_of_its_linear_part():
     lam = np.linalg.eigvals(stso.dense_matrix(varying, (1, 24))).real
     expected = np.min(-2 * lam / lam**2)
     assert own(rod, 1e-6, varying).max_stable_dt() == pytest.approx(expected, rel=1e-9)
+    # central advection alone: oscillating modes that never decay, amplified at every dt
+    with pytest.raises(ValueError, match="unstable at every dt .* oscillating modes"):
+        own(ring, 1e-6, lambda x: -c * derivative(x[0], ring)[None])
     with pytest.raises(ValueError, match=r"dt must be <= 0\.000488281 for the explicit scheme"):
         own(ring, 1e-3, lap(ring))
     assert own(ring, 1e-3, lap(ring), scheme="semi_implicit").max_stable_dt() is None

@@ -9,7 +9,8 @@ and the impulse ``w = vec(dt Phi + rho^{-1/2} dW)`` (``m`` values),
     x_{n+1} = A x_n + B w_n + c = A x_n + G u_n + c + B xi_n,
     G = dt B F,   xi_n ~ Normal(0, sigma^2 I_m),   sigma^2 = dt / (rho dV),
 
-where ``F`` (``m x N``) puts the footprints ``m_i`` on the control channel, and its objective is
+under white noise (Q-Wiener noise below), where ``F`` (``m x N``) puts the footprints ``m_i``
+on the control channel, and its objective is
 
     E[J + P/2] = E[ sum_{n=1}^{K} (x_n - x*)^T D (x_n - x*) dt + (x_K - x*)^T D_T (x_K - x*)
                     + sum_{n=0}^{K-1} u_n^T M u_n dt / 2 ],
@@ -68,7 +69,7 @@ class LQModel:
     Attributes:
         problem: the problem the model was read from (static).
         diagonal: whether ``A`` is symmetric and the model in its eigenbasis (static).
-        noise_diagonal: whether ``B B^T`` is diagonal there (the heat equation's ``B`` is
+        noise_diagonal: whether ``B Q B^T`` is diagonal there (the heat equation's ``B`` is
             ``A``), stored as its diagonal (static).
         has_offset: whether ``c != 0`` (static).
         basis: ``Q``, ``(n, n)`` orthogonal, or None.

@@ -2,7 +2,7 @@
 
 For the chain and objective of :mod:`stso_jax.baselines.linear_model`,
 
-    x_{n+1} = A x_n + G u_n + c + B xi_n,   xi_n ~ Normal(0, sigma^2 I),
+    x_{n+1} = A x_n + G u_n + c + B xi_n,   xi_n ~ Normal(0, sigma^2 Q)  (Q = I: white noise),
     E[J + P/2] = E[ sum_{n=1}^{K} (x_n - x*)^T Q_n (x_n - x*) + sum_{n=0}^{K-1} u_n^T R u_n ],
 
 with ``Q_n = D dt`` (``n < K``), ``Q_K = D dt + D_T``, ``R = M dt / 2``, the optimal expected
@@ -15,7 +15,7 @@ optimal control is the time-varying affine feedback ``u_n = K_n x_n + k_n``. Bac
     K_n = -H^{-1} G^T S_{n+1} A,                k_n = -H^{-1} b,
     S_n = q_n + A^T S_{n+1} A + (G^T S_{n+1} A)^T K_n,
     v_n = -q_n x* + A^T w + K_n^T b,
-    r_n = r_{n+1} + sigma^2 tr(S_{n+1} B B^T) + x*^T q_n x* + c^T S_{n+1} c + 2 v_{n+1}^T c
+    r_n = r_{n+1} + sigma^2 tr(S_{n+1} B Q B^T) + x*^T q_n x* + c^T S_{n+1} c + 2 v_{n+1}^T c
           + k_n^T b,
 
 and the exact expected objective of the optimal policy is, with ``x_0 ~ (mu_0, Sigma_0)``,
@@ -71,7 +71,8 @@ class _Matrices:
         self.transition = const(model.transition)
         self.running, self.final = const(model.running), const(model.final)
         self.target = const(model.target)
-        # the heat equation's B is A itself, so in A's eigenbasis B B^T is diagonal: tr(S W)
+        # the heat equation's B is A itself, so in A's eigenbasis B Q B^T is diagonal (Q is
+        # white, or diagonal in the same transform basis): tr(S W)
         # is then a sum over diag(S); a zero offset c drops its terms
         self.noise_diagonal = model.noise_diagonal
         self.noise = model.noise_variance * const(model.noise_gram)
@@ -90,7 +91,7 @@ class _Matrices:
         return matrix * self.transition[None, :] if self.diagonal else matrix @ self.transition
 
     def trace_noise(self, s):
-        """``tr(S W)``, ``W = sigma^2 B B^T``."""
+        """``tr(S W)``, ``W = sigma^2 B Q B^T``."""
         return jnp.diagonal(s) @ self.noise if self.noise_diagonal else jnp.sum(s * self.noise)
 
     def add_offset(self, x):

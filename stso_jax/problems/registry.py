@@ -229,19 +229,18 @@ def resolve(reference, *, source: str | None = None) -> ProblemEntry:
             f"problem must be one of {', '.join(names())}, or a reference 'module:attr' or "
             f"'file.py:attr'; got {reference!r}"
         )
-    if source is not None and _is_file_reference(source):
+    if source is not None and is_file_reference(source):
         if _file_of(source).is_file():
             return dataclasses.replace(_from_reference(source), name=reference)
-        try:
-            return _from_reference(reference)
-        except ValueError:
-            file, _, attr = source.rpartition(":")
-            raise ValueError(
-                f"problem file {file} does not exist (the run's problem {reference!r}): put it "
-                'back, or, if it moved, set "problem_source" in the run\'s config.json to '
-                f"its new place (/new/path/{pathlib.Path(file).name}:{attr}); the run checks "
-                "that the file there builds the problem it was trained on"
-            ) from None
+        if not (is_file_reference(reference) and not _file_of(reference).is_file()):
+            return _from_reference(reference)  # its own errors (a file here without attr)
+        file, _, attr = source.rpartition(":")
+        raise ValueError(
+            f"problem file {file} does not exist (the run's problem {reference!r}): put it "
+            'back, or, if it moved, set "problem_source" in the run\'s config.json to '
+            f"its new place (/new/path/{pathlib.Path(file).name}:{attr}); the run checks "
+            "that the file there builds the problem it was trained on"
+        )
     return _from_reference(reference)
 
 
@@ -325,7 +324,7 @@ def _from_reference(reference: str) -> ProblemEntry:
         raise ValueError(
             f"problem reference must be 'module:attr' or 'path/file.py:attr', got {reference!r}"
         )
-    if _is_file_reference(reference):
+    if is_file_reference(reference):
         path = _file_of(reference)
         if not path.is_file():
             raise ValueError(f"problem file {target} does not exist (reference {reference!r})")
@@ -371,7 +370,7 @@ def _import_module(target: str):
 def source_file(source: str) -> pathlib.Path | None:
     """The file a problem's source (:attr:`ProblemEntry.source`) is read from: the file of a
     file reference, the module's file of ``module:attr``; None if it cannot be found."""
-    if _is_file_reference(source):
+    if is_file_reference(source):
         return _file_of(source)
     return _module_file(source.rpartition(":")[0])
 
@@ -385,7 +384,8 @@ def _module_file(name: str) -> pathlib.Path | None:
     return pathlib.Path(spec.origin) if spec is not None and spec.origin else None
 
 
-def _is_file_reference(reference: str) -> bool:
+def is_file_reference(reference: str) -> bool:
+    """Whether ``reference`` names a file (``path/file.py:attr``) rather than a module."""
     target = reference.rpartition(":")[0]
     return target.endswith(".py") or "/" in target or os.sep in target
 
@@ -410,7 +410,7 @@ def loaded_digest(source: str | None) -> str | None:
     process, if the library imported it (a module imported elsewhere, or not yet: None)."""
     if source is None:
         return None
-    if _is_file_reference(source):
+    if is_file_reference(source):
         module = sys.modules.get(_file_module_name(_file_of(source)))
     else:
         module = sys.modules.get(source.rpartition(":")[0])

@@ -146,6 +146,12 @@ class AbstractSPDE(abc.ABC):
         self.noise_channels = noise_channels
         self.noise_gain = float(_checks.positive("noise_gain", noise_gain))
         stable = self.max_stable_dt()
+        if scheme == "explicit" and stable == 0.0:
+            raise ValueError(
+                f"scheme='explicit' is unstable at every dt for this {type(self).__name__}: "
+                "its linear part has oscillating modes that do not decay (Euler amplifies them "
+                "at each step); use 'semi_implicit' or an exponential scheme"
+            )
         if scheme == "explicit" and stable is not None and self.dt > stable:
             raise ValueError(
                 f"dt must be <= {stable:.6g} for the explicit scheme of {type(self).__name__} "
@@ -441,30 +447,36 @@ class SemilinearSPDE(AbstractSPDE):
         Euler's step multiplies a mode of eigenvalue ``lambda`` by ``1 + dt lambda``; the
         decaying modes (``Re lambda < 0``) stay bounded for ``dt <= -2 Re(lambda) /
         |lambda|^2``, the smallest of which is returned (``2 / |lambda|`` for the Laplacian's
-        ``lambda ~ -4 d eps / dx^2``: ``dx^2 / (2 d eps)``). The eigenvalues come from the
+        ``lambda ~ -4 d eps / dx^2``: ``dx^2 / (2 d eps)``). An oscillating mode that does not
+        decay (``Re lambda >= 0``, ``Im lambda != 0``: central advection without diffusion) is
+        amplified at every ``dt``, and the limit is then 0 (the scheme is refused, as the
+        beam's is); real growing modes are the equation's own. The eigenvalues come from the
         symbol where ``linear`` is diagonal in the grid's transform basis, else from its dense
         matrix (states of at most 2048 values, 1024 where the matrix is not symmetric: seconds
-        of eigenvalues at that size; None above, unchecked). Growing modes are the
-        equation's own, and the nonlinear part is not looked at: a stiff ``nonlinear`` can
-        still need a smaller ``dt``."""
+        of eigenvalues at that size; None above, unchecked). The condition is on the
+        eigenvalues only: for a non-normal linear part (advection between walls) it is
+        necessary, not sufficient, and the nonlinear part is not looked at either, so a
+        smaller ``dt`` may still be needed."""
         if self.scheme != "explicit":
             return None
         symbol = self.linear_symbol()
         size = int(np.prod(self.state_shape))
         if symbol is not None:
             eigenvalues = np.asarray(symbol, complex).ravel()
-        elif size <= DENSE_MAX_SIZE:
+        elif size > DENSE_MAX_SIZE:
+            return None
+        elif _symmetric(self.linear, self.state_shape):
             matrix = dense_matrix(self.linear, self.state_shape)
-            if np.allclose(matrix, matrix.T, rtol=0.0, atol=1e-12 * np.abs(matrix).max()):
-                eigenvalues = np.linalg.eigvalsh(matrix).astype(complex)
-            elif size <= EXPLICIT_CHECK_MAX_NONSYMMETRIC:
-                eigenvalues = np.linalg.eigvals(matrix)
-            else:
-                return None
+            eigenvalues = np.linalg.eigvalsh(0.5 * (matrix + matrix.T)).astype(complex)
+        elif size <= EXPLICIT_CHECK_MAX_NONSYMMETRIC:
+            eigenvalues = np.linalg.eigvals(dense_matrix(self.linear, self.state_shape))
         else:
             return None
-        scale = max(float(np.abs(eigenvalues).max()), 1e-300)
-        decaying = eigenvalues[eigenvalues.real < -1e-12 * scale]
+        tolerance = 1e-9 * max(float(np.abs(eigenvalues).max()), 1e-300)
+        oscillating = np.abs(eigenvalues.imag) > tolerance
+        if np.any(oscillating & (eigenvalues.real >= -tolerance)):
+            return 0.0
+        decaying = eigenvalues[eigenvalues.real < -tolerance]
         if decaying.size == 0:
             return None
         return float(np.min(-2.0 * decaying.real / np.abs(decaying) ** 2))
@@ -491,6 +503,17 @@ class SemilinearSPDE(AbstractSPDE):
 
     def initial_state(self, key):
         return self._initial_state(key)
+
+
+def _symmetric(fn: Callable[[jax.Array], jax.Array], state_shape: tuple[int, ...]) -> bool:
+    """Whether the linear map ``fn`` is symmetric, ``<fn(x), y> = <x, fn(y)>``, on two random
+    states (float64): decides the eigensolver without building the matrix twice."""
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+        x, y = (jnp.asarray(rng.normal(size=state_shape)) for _ in range(2))
+        left, right = float(jnp.vdot(fn(x), y)), float(jnp.vdot(x, fn(y)))
+        scale = float(jnp.linalg.norm(fn(x)) * jnp.linalg.norm(y)) + 1e-300
+    return abs(left - right) <= 1e-10 * scale
 
 
 def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:

@@ -41,6 +41,9 @@ NUMBERS = {
     "later_step_energy": "the state's energy one step on at later times",
     "later_state_cost": "the state cost at later times",
     "later_policy_output": "the initial policy's output at later times",
+    "far_step_energy": "the energy one step on from a farther state",
+    "far_state_cost": "the state cost of a farther state",
+    "far_policy_output": "the initial policy's output at a farther state",
 }
 
 #: the probe's later times, fractions of the horizon (the last step stands for 1)
@@ -51,7 +54,7 @@ def behaviour(problem: Problem) -> dict:
     """The probe of ``problem``: its initial design (of ``jax.random.key(0)``), the initial
     state of ``key(1)``, :data:`PROBE_STEPS` steps of its SPDE under the force of every
     actuator at full gain (``u = gain``) and the noise of ``key(2)``, and from the state they
-    reach and one three times as far from the initial state, one step at each of the
+    reach and, apart, one three times as far from the initial state, one step at each of the
     :data:`LATER` times (noise of ``key(3)``) with the cost and the policy's output there.
 
     Returns ``{name: float or None}`` (:data:`NUMBERS`; None where not finite, as config.json
@@ -77,30 +80,29 @@ def behaviour(problem: Problem) -> dict:
         (x, state_cost), _ = jax.lax.scan(step, (x0, jnp.zeros((), x0.dtype)), steps)
         state_cost = state_cost + cost.terminal(x)
         controls = problem.controls(design["policy"], x0, jnp.zeros((), x0.dtype))
-        far = x0 + 3.0 * (x - x0)
-        later_energy = later_cost = later_output = jnp.zeros((), x0.dtype)
-        for fraction in LATER:
-            n = min(round(fraction * problem.n_steps), problem.n_steps - 1)
-            t = jnp.asarray(n * dt, x0.dtype)
-            dw = noise.increment(jax.random.key(3), n, dt, dV, x0.dtype)
-            impulse = dt * force + noise.kick(dw) / math.sqrt(rho)
-            for state in (x, far):
-                moved = spde.step(state, t, impulse)
-                later_energy = later_energy + jnp.sum(moved**2) * dV
-                later_cost = later_cost + cost.running(t, state)
-                later_output = later_output + jnp.sum(
-                    problem.controls(design["policy"], state, t) ** 2
-                )
-        return {
+        numbers = {
             "initial_energy": jnp.sum(x0**2) * dV,
             "force_energy": jnp.sum(force**2) * dV,
             "state_cost": state_cost,
             "final_energy": jnp.sum(x**2) * dV,
             "policy_output": jnp.sum(controls**2),
-            "later_step_energy": later_energy,
-            "later_state_cost": later_cost + cost.terminal(far),
-            "later_policy_output": later_output,
         }
+        # the farther state is an extrapolation the dynamics may never reach (a negative
+        # concentration): its numbers are kept apart, so that a NaN there hides nothing else
+        for prefix, state in (("later", x), ("far", x0 + 3.0 * (x - x0))):
+            energy = cost_there = output = jnp.zeros((), x0.dtype)
+            for fraction in LATER:
+                n = min(round(fraction * problem.n_steps), problem.n_steps - 1)
+                t = jnp.asarray(n * dt, x0.dtype)
+                dw = noise.increment(jax.random.key(3), n, dt, dV, x0.dtype)
+                moved = spde.step(state, t, dt * force + noise.kick(dw) / math.sqrt(rho))
+                energy = energy + jnp.sum(moved**2) * dV
+                cost_there = cost_there + cost.running(t, state)
+                output = output + jnp.sum(problem.controls(design["policy"], state, t) ** 2)
+            numbers[f"{prefix}_step_energy"] = energy
+            numbers[f"{prefix}_state_cost"] = cost_there + cost.terminal(state)
+            numbers[f"{prefix}_policy_output"] = output
+        return numbers
 
     numbers = jax.jit(probe)(problem.init_design(jax.random.key(0)))
     stamp = {name: float(value) for name, value in jax.device_get(numbers).items()}
@@ -110,22 +112,27 @@ def behaviour(problem: Problem) -> dict:
 def behaviour_change(then: dict, now: dict) -> tuple[str, bool]:
     """``(what moved, sure)``: the numbers of two probes that differ beyond
     :data:`RELATIVE_TOLERANCE`, as ``"label: a then, b now; ..."`` ("" if none), and whether
-    the verdict, changed or not, can be trusted: not when the probes come from two versions of
-    the library, or when a number is not finite in either. Numbers only one probe has (one of
-    another version) are left out."""
-    changed, sure = [], then.get("library") == now.get("library")
+    the verdict can be trusted. Not when the probes come from two versions of the library; a
+    number finite in both that moved is a sure change; otherwise a number finite in one probe
+    only (an overflow in one, which says little about the rest) leaves the verdict unsure. A
+    number not finite in both agrees; numbers only one probe has (one of another version) are
+    left out."""
+    changed, moved_finite, half_finite = [], False, False
     for name, label in NUMBERS.items():
         if name not in then or name not in now:
             continue
         a, b = then[name], now[name]
+        if a is None and b is None:
+            continue
         if a is None or b is None:
-            sure = False  # an overflow says nothing about the rest of the problem
-            if a is None and b is None:
-                continue
+            half_finite = True
         elif math.isclose(a, b, rel_tol=RELATIVE_TOLERANCE, abs_tol=1e-30):
             continue
+        else:
+            moved_finite = True
         changed.append(f"{label}: {_number(a)} then, {_number(b)} now")
-    return "; ".join(changed), sure
+    same_library = then.get("library") == now.get("library")
+    return "; ".join(changed), same_library and (moved_finite or not half_finite)
 
 
 def _number(value: float | None) -> str:

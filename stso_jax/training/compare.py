@@ -141,8 +141,9 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     comparison compares besides the designs, e.g. ``placement`` for a co-design against its
     even baseline, or a coefficient of two different problems. ``problem`` is the problem's
     name or file (``file.py:build``, resolved), ``problem_sha256`` the digest of that file
-    when the run started (its first 12 hex digits), so that two files, or one file edited
-    between the runs, show too."""
+    the run was last checked against (its first 12 hex digits; the earlier ones of a run
+    resumed after a harmless edit are in its config.json), so that two files, or one file
+    edited between the runs, show too."""
     stored = [config.to_dict() for config in configs]
     flat = [
         {

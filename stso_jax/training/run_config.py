@@ -194,12 +194,15 @@ class RunConfig:
         stored = data["problem_config"]
         known = {f.name for f in dataclasses.fields(entry.config_type)}
         gone = sorted(set(stored) - known) if isinstance(stored, dict) else []
-        if gone and (source or entry.source):
+        if gone and entry.source is not None:  # a problem of one's own (file or module)
             values = ", ".join(f"{name}={stored[name]!r}" for name in gone)
+            edited = "its problem file was edited since"
+            if not registry.is_file_reference(source or entry.source):
+                edited = "its module changed since (edited, or another version installed)"
             raise ValueError(
                 f"the run was trained with {values}, which {entry.config_type.__name__} no "
-                "longer has: its problem file was edited since; put the field(s) back (with "
-                "those values), or train the edited problem as a new run"
+                f"longer has: {edited}; put the field(s) back (with those values), or train "
+                "the edited problem as a new run"
             )
         problem_config = configs.from_dict(entry.config_type, stored)
         missing.update(
