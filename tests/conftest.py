@@ -61,6 +61,20 @@ def small_heat_problem(
     return stso.Problem(spde, actuation, policy, cost, horizon=horizon, rho=rho, name="small")
 
 
+def with_coloured_noise(problem, alpha, name=None):
+    """``problem`` with Q-Wiener noise of a power law ``alpha`` (SpectralCovariance)."""
+    covariance = stso.SpectralCovariance.power_law(problem.grid, alpha)
+    return stso.Problem(
+        problem.spde.with_noise_covariance(covariance),
+        problem.actuation,
+        problem.policy,
+        problem.cost,
+        horizon=problem.horizon,
+        rho=problem.rho,
+        name=name or problem.name,
+    )
+
+
 @pytest.fixture
 def small_problem():
     return small_heat_problem()

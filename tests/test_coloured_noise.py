@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import small_heat_problem
+from conftest import small_heat_problem, with_coloured_noise
 
 import stso_jax as stso
 from stso_jax import rollouts
@@ -191,15 +191,7 @@ class _WhitePairing(QWienerNoise):
 
 
 def _coloured(problem, alpha):
-    spde = problem.spde.with_noise_covariance(SpectralCovariance.power_law(problem.grid, alpha))
-    return stso.Problem(
-        spde,
-        problem.actuation,
-        problem.policy,
-        problem.cost,
-        horizon=problem.horizon,
-        rho=problem.rho,
-    )
+    return with_coloured_noise(problem, alpha)
 
 
 def _ring(rho):

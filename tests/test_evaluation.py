@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import small_heat_problem
+from conftest import small_heat_problem, with_coloured_noise
 
 import stso_jax as stso
 from stso_jax.evaluation import evaluate
@@ -59,15 +59,7 @@ def test_effort_per_actuator_and_common_noise():
     # under Q-Wiener noise the energy is the Cameron–Martin norm |Q^{-1/2} Phi|^2; with
     # alpha = 2 on this Dirichlet grid Q^{-1/2} = I - Δ_h / lambda_1 is a 3-point stencil, so
     # the footprints stay apart and the per-actuator efforts still add up to the total
-    spde = problem.spde.with_noise_covariance(stso.SpectralCovariance.power_law(problem.grid, 2.0))
-    coloured = stso.Problem(
-        spde,
-        problem.actuation,
-        problem.policy,
-        problem.cost,
-        horizon=problem.horizon,
-        rho=problem.rho,
-    )
+    coloured = with_coloured_noise(problem, 2.0)
     c = evaluate(coloured, design, key=jax.random.key(2), rollouts=6).controlled
     np.testing.assert_allclose(c.effort_per_actuator.sum(1), c.control_effort, rtol=1e-5)
     # a policy that outputs exactly zero makes the controlled system the uncontrolled one:

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from conftest import with_coloured_noise
 
 import stso_jax as stso
 from stso_jax import problems
@@ -52,16 +53,7 @@ def _shrunk(name):
     problem = problems.get(base).build(config)
     if not coloured:
         return problem
-    spde = problem.spde.with_noise_covariance(stso.SpectralCovariance.power_law(problem.grid, 1.0))
-    return stso.Problem(
-        spde,
-        problem.actuation,
-        problem.policy,
-        problem.cost,
-        horizon=problem.horizon,
-        rho=problem.rho,
-        name=f"{base}-coloured",
-    )
+    return with_coloured_noise(problem, 1.0, name=f"{base}-coloured")
 
 
 def _f64(tree):
