@@ -508,15 +508,21 @@ def _positions(positions) -> str:
 
 def _print_gaps(gaps: dict) -> None:
     positions = _positions(sorted(gaps["lq_codesign_snapped_position"]))
+    policy = _percent(gaps["policy_gap_paired"], gaps["policy_gap_paired_se"])
+    design = _percent(gaps["design_gap_paired"], gaps["design_gap_paired_se"])
     print(
         f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
         f"± {gaps['objective_trained_se']:.2g} (standard errors); LQ optimum at these actuators "
-        f"{gaps['lq_optimum']:.4g} (policy gap {100 * gaps['policy_gap_paired']:+.1f} % "
-        f"± {100 * gaps['policy_gap_paired_se']:.1f}); LQ co-design optimum "
-        f"{gaps['lq_codesign_optimum']:.4g} (design gap {100 * gaps['design_gap_paired']:+.1f} % "
-        f"± {100 * gaps['design_gap_paired_se']:.1f}), "
+        f"{gaps['lq_optimum']:.4g} (policy gap {policy}); LQ co-design optimum "
+        f"{gaps['lq_codesign_optimum']:.4g} (design gap {design}), "
         f"{gaps['lq_codesign_snapped_optimum']:.4g} on grid nodes, actuators at {positions}"
     )
+
+
+def _percent(value: float, se: float) -> str:
+    """``+4.2 % ± 0.043``: the standard error to two significant digits, so that a small one
+    (paired gaps are often hundredths of a percent) does not print as 0.0."""
+    return f"{100 * value:+.1f} % ± {100 * se:.2g}"
 
 
 def _number(value) -> str:

@@ -317,6 +317,8 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]
     assert gaps["policy_gap_paired"] > -4 * gaps["policy_gap_paired_se"]
     assert gaps["design_gap"] >= gaps["policy_gap"]
+    se = 100 * gaps["policy_gap_paired_se"]
+    assert f"policy gap {100 * gaps['policy_gap_paired']:+.1f} % ± {se:.2g})" in out
 
 
 @pytest.mark.slow

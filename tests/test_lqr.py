@@ -440,6 +440,20 @@ def test_heat2d_initial_field_states_its_law():
         assert np.all(np.abs(np.cov(samples.T) - covariance) < 5 * se + 1e-15)
 
 
+def test_the_initial_law_of_an_own_equation_is_read_from_its_callable():
+    # the walkthrough's trap: a moments() method on a SemilinearSPDE's initial_state callable
+    # was never seen (only the library SPDEs' `initial` was), and the refusal asked for it
+    grid = stso.Grid1D(6, 1.0, "dirichlet")
+    rng = np.random.default_rng(0)
+    initial = _GaussianInitial(rng.normal(size=(1, 6)), 0.1 * rng.normal(size=(6, 6)))
+    spde = stso.SemilinearSPDE(
+        grid, 0.05, linear=lambda x: stso.laplacian(x[0], grid)[None], initial_state=initial
+    )
+    mean, covariance = initial_moments(spde)
+    np.testing.assert_array_equal(mean, initial.mean.reshape(-1))
+    np.testing.assert_array_equal(covariance, initial.moments()[1])
+
+
 def test_bad_baseline_options_are_value_errors():
     """Checked on the host, before anything is compiled, naming the parameter."""
     problem = problems.get("heat1d").build(SHRUNK["heat1d"])

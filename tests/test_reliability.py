@@ -207,6 +207,7 @@ def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(
     assert cli.main([*argv, "actuator_gain=1e39", f"max_skips={max_skips}"]) == 1
     err = capsys.readouterr().err
     assert says in err and "none is kept" in err
+    assert "the uncontrolled system is finite on 4 rollouts" in err  # the gain of 1e39 did it
     summary = json.loads((out / "summary.json").read_text())  # strict JSON: no NaN
     assert summary["status"] == "non_finite" and summary["checkpoint_latest"] is None
     text = (out / "summary.json").read_text()

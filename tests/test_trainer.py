@@ -393,3 +393,25 @@ def test_the_cosine_schedules_scale_each_update_by_their_factor():
         np.testing.assert_array_equal(scheduled, const)
     for const, scheduled in zip(virtual, actuators_virtual):
         np.testing.assert_allclose(scheduled, factor * const, **close)
+
+
+def test_a_run_that_never_had_a_finite_loss_says_whether_the_problem_diverges_by_itself():
+    from stso_jax.training.trainer import _why_never_finite
+
+    grid = stso.Grid1D(8, 1.0, "neumann")
+
+    def problem(growth):
+        spde = stso.SemilinearSPDE(
+            grid,
+            0.1,
+            linear=lambda x: growth * x,
+            nonlinear=lambda t, x: x**3,
+            initial_state=lambda key: jnp.ones((1, 8)),
+        )
+        actuation = stso.GaussianActuation(grid, 1)
+        cost = stso.TrackingCost(grid, 0.0, 1.0)
+        return stso.Problem(spde, actuation, stso.MLP(1, hidden=(4,)), cost, horizon=2.0, rho=1e4)
+
+    # u' = -5 u + u^3 from 1 decays; u' = 5 u + u^3 overflows in float32 within the horizon
+    assert "the uncontrolled system is finite" in _why_never_finite(problem(-5.0), 0)
+    assert "diverges by itself" in _why_never_finite(problem(5.0), 0)

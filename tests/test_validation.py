@@ -139,6 +139,19 @@ def test_a_factory_without_an_annotation_and_an_operator_on_a_whole_state_say_wh
 
     with pytest.raises(ValueError, match="parameter 'config' has no annotation; annotate it"):
         entry_from_factory(build, name="lab")
+
+    def undocumented(config: stso.config.TrainConfig):
+        return None
+
+    # without a docstring of its own, a factory is described by its module's first line
+    described = entry_from_factory(undocumented, name="lab").description
+    assert described == __doc__.splitlines()[0]
     grid = stso.Grid1D(8)
     with pytest.raises(ValueError, match=r"pass one channel, x\[0\], .* with \[None\]"):
         stso.laplacian(jnp.zeros((1, 8)), grid)
+
+
+def test_an_actuator_channel_of_the_state_says_what_the_index_counts(no_compilation):
+    grid = stso.Grid1D(8)
+    with pytest.raises(ValueError, match=r"must be in \[0, 0\], got 1: it counts the force"):
+        stso.GaussianActuation(grid, 1, channel=1)

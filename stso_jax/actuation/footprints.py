@@ -101,7 +101,12 @@ class AbstractActuation(abc.ABC):
         self.init_low, self.init_high = float(init_low), float(init_high)
         self.n_noise_channels = _checks.positive_int("n_noise_channels", n_noise_channels)
         if not 0 <= channel < n_noise_channels:
-            raise ValueError(f"channel must be in [0, {n_noise_channels - 1}], got {channel}")
+            raise ValueError(
+                f"channel must be in [0, {n_noise_channels - 1}], got {channel}: it counts the "
+                f"force's {n_noise_channels} channel(s), the SPDE's noise_channels in their "
+                "order, not the state's channels (with noise_channels=(1,) the state's channel "
+                "1 is the force's channel 0; n_noise_channels=len(noise_channels))"
+            )
         self.channel = channel
         self.placement = _checks.one_of("placement", placement, PLACEMENTS)
         if placement == "even":

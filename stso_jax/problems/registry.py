@@ -156,8 +156,10 @@ def entry_from_factory(
                 f"problem {name!r}: cannot read the annotation of the factory's parameter: {error}"
             ) from None
     check_config_type(name, config_type)
-    if description is None:
-        description = (inspect.getdoc(factory) or "").strip().splitlines()[:1]
+    if description is None:  # the factory's docstring, else its module's: the first line
+        module = sys.modules.get(getattr(factory, "__module__", None) or "")
+        text = inspect.getdoc(factory) or (inspect.getdoc(module) if module else None) or ""
+        description = text.strip().splitlines()[:1]
         description = description[0] if description else ""
     return ProblemEntry(
         name,

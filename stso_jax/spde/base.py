@@ -150,7 +150,9 @@ class AbstractSPDE(abc.ABC):
             raise ValueError(
                 f"scheme='explicit' is unstable at every dt for this {type(self).__name__}: "
                 "its linear part has oscillating modes that do not decay (Euler amplifies them "
-                "at each step); use 'semi_implicit' or an exponential scheme"
+                "at each step); use an exponential scheme ('exponential', 'etd1' or 'etdrk2'), "
+                "which keeps their amplitude ('semi_implicit' is stable but damps a mode of "
+                "frequency w by about (dt w)^2 / 2 per step)"
             )
         if scheme == "explicit" and stable is not None and self.dt > stable:
             raise ValueError(
@@ -377,7 +379,10 @@ class SemilinearSPDE(AbstractSPDE):
         linear: ``x -> A x``, state shape in and out; must be linear in ``x`` (checked at
             construction on random states in float64: a cubic or a constant term belongs in
             ``nonlinear``).
-        initial_state: ``key -> X_0``.
+        initial_state: ``key -> X_0``; a random one whose law is known may say so with a
+            ``moments()`` method returning the mean ``state_shape`` and the covariance
+            ``(size, size)`` of the flattened state (C order, channel by channel), which the
+            exact LQ baselines need (:func:`stso_jax.baselines.initial_moments`).
         nonlinear: ``(t, x) -> F(t, x)``; default 0.
         solver: the implicit solve of ``"semi_implicit"``: ``"auto"`` (spectral where
             ``linear`` is diagonal in the grid's transform basis and the grid is large enough,
@@ -428,7 +433,7 @@ class SemilinearSPDE(AbstractSPDE):
         check_linear(linear, state_shape)
         self._linear = linear
         self._nonlinear = nonlinear
-        self._initial_state = initial_state
+        self.initial = initial_state  # a moments() method states its law (the LQ baselines)
         super().__init__(
             grid,
             dt,
@@ -500,9 +505,6 @@ class SemilinearSPDE(AbstractSPDE):
         if self._nonlinear is None:
             return jnp.zeros_like(x)
         return self._nonlinear(t, x)
-
-    def initial_state(self, key):
-        return self._initial_state(key)
 
 
 def _symmetric(fn: Callable[[jax.Array], jax.Array], state_shape: tuple[int, ...]) -> bool:

@@ -321,7 +321,7 @@ def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | N
             if value != before[section][name] and name not in RESUMABLE_FIELDS:
                 raise ValueError(
                     f"{name} cannot change when resuming (the run has {before[section][name]!r}, "
-                    f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may"
+                    f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may change on a resume"
                 )
     done = _iterations_done(run_dir) if run_dir is not None else None
     schedule = stored.train.lr_schedule

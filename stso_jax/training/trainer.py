@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 from stso_jax import keys
 from stso_jax.config import TrainConfig
 from stso_jax.problem import Design, Problem
-from stso_jax.rollouts import batch_rollout
+from stso_jax.rollouts import RolloutOptions, batch_rollout
 from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training import signals, starts
 from stso_jax.training.checkpoints import Checkpoints
@@ -445,15 +445,19 @@ class _Loop:
             )
         else:  # the last iteration came first
             message = f"ended at iteration {i}: {what} in every iteration of the run"
+        never = not any(math.isfinite(v) for v in self.history["loss"])
+        if never:
+            message += "; no design of this run gave a finite loss, none is kept"
+            message += _why_never_finite(self.trainer.problem, self.config.seed)
         with signals.critical(absorb=True):  # the session ends here anyway
-            if not any(math.isfinite(v) for v in self.history["loss"]):
+            if never:
                 for column in self.history.values():
                     column.clear()
                 if self.ckpt is not None:
                     for step in self.ckpt.all_steps():
                         self.ckpt.delete(step)
                     self.trainer.run_dir.write_metrics(self.trainer.columns, self.history)
-                return None, message + "; no design of this run gave a finite loss, none is kept"
+                return None, message
             step = self.save(self.state)
         if step is None:
             return self.state, message + "; the last good design is kept"
@@ -507,3 +511,28 @@ class _Loop:
             except OSError:
                 pass
             self.bar = None
+
+
+def _why_never_finite(problem: Problem, seed: int) -> str:
+    """Where a run that never had a finite loss went wrong: whether 4 rollouts of the
+    uncontrolled system are finite (a few seconds of compiling, only on this path)."""
+    try:
+        with signals.soft():
+            options = RolloutOptions(controlled=False)
+            design = problem.init_design(keys.init_key(seed))
+            traj = jax.jit(lambda k: batch_rollout(problem, design, k, 4, options=options))(
+                keys.train_key(seed, 0)
+            )
+            finite = bool(np.all(np.isfinite(np.asarray(traj.state_cost))))
+    except KeyboardInterrupt:
+        return ""
+    if finite:
+        return (
+            " (the uncontrolled system is finite on 4 rollouts: the control drives it to "
+            "overflow; a smaller actuator gain or learning rate may help)"
+        )
+    return (
+        " (the uncontrolled system is not finite either, on 4 rollouts: the problem diverges "
+        "by itself, e.g. a time step too large for the explicit part of its step, or a "
+        "coefficient of the wrong sign)"
+    )
