@@ -30,6 +30,7 @@ directory says "nothing was written": run it again as it was).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import pathlib
 import sys
@@ -520,9 +521,14 @@ def _print_gaps(gaps: dict) -> None:
 
 
 def _percent(value: float, se: float) -> str:
-    """``+4.2 % ± 0.043``: the standard error to two significant digits, so that a small one
-    (paired gaps are often hundredths of a percent) does not print as 0.0."""
-    return f"{100 * value:+.1f} % ± {100 * se:.2g}"
+    """``+4.200 % ± 0.043``: the standard error to two significant digits and the value to
+    as many decimals (at least one), so that a small error (paired gaps are often hundredths
+    of a percent) neither prints as 0.0 nor hides the value's own digits."""
+    value, se = 100 * value, 100 * se
+    decimals = 1
+    if se > 0 and math.isfinite(se):
+        decimals = min(6, max(1, 1 - math.floor(math.log10(se))))
+    return f"{value:+.{decimals}f} % ± {se:.{decimals}f}"
 
 
 def _number(value) -> str:

@@ -93,9 +93,9 @@ def study(name: str, overrides: dict, tag: str) -> dict:
         gaps["held_out_ratio"] = run.summary["state_cost_ratio"]
         seeds.append(gaps)
         print(
-            f"{name} seed {seed}: policy gap {100 * gaps['policy_gap_paired']:+.1f} % "
-            f"± {100 * gaps['policy_gap_paired_se']:.1f}, design gap "
-            f"{100 * gaps['design_gap_paired']:+.1f} % ± {100 * gaps['design_gap_paired_se']:.1f}",
+            f"{name} seed {seed}: policy gap "
+            f"{_gap(gaps['policy_gap_paired'], gaps['policy_gap_paired_se'])}, design gap "
+            f"{_gap(gaps['design_gap_paired'], gaps['design_gap_paired_se'])}",
             flush=True,
         )
     record = {

@@ -317,8 +317,16 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]
     assert gaps["policy_gap_paired"] > -4 * gaps["policy_gap_paired_se"]
     assert gaps["design_gap"] >= gaps["policy_gap"]
-    se = 100 * gaps["policy_gap_paired_se"]
-    assert f"policy gap {100 * gaps['policy_gap_paired']:+.1f} % ± {se:.2g})" in out
+    policy = cli._percent(gaps["policy_gap_paired"], gaps["policy_gap_paired_se"])
+    assert f"policy gap {policy})" in out
+
+
+def test_a_gap_prints_its_standard_error_to_two_digits_and_its_value_to_as_many_decimals():
+    assert cli._percent(0.042, 0.00043) == "+4.200 % ± 0.043"  # was "+4.2 % ± 0.0"
+    assert cli._percent(0.00012, 0.00043) == "+0.012 % ± 0.043"
+    assert cli._percent(0.5, 0.013) == "+50.0 % ± 1.3"
+    assert cli._percent(0.5, 1.2) == "+50.0 % ± 120.0"  # never scientific
+    assert cli._percent(0.0, 0.0) == "+0.0 % ± 0.0"  # the LQR against itself
 
 
 @pytest.mark.slow

@@ -453,6 +453,14 @@ def test_the_initial_law_of_an_own_equation_is_read_from_its_callable():
     np.testing.assert_array_equal(mean, initial.mean.reshape(-1))
     np.testing.assert_array_equal(covariance, initial.moments()[1])
 
+    class Shifted(stso.SemilinearSPDE):  # X_0 is no longer what moments() describes
+        def initial_state(self, key):
+            return super().initial_state(key) + 5.0
+
+    shifted = Shifted(grid, 0.05, linear=spde.linear, initial_state=initial)
+    with pytest.raises(ValueError, match="initial_state is not its initial callable"):
+        initial_moments(shifted)
+
 
 def test_bad_baseline_options_are_value_errors():
     """Checked on the host, before anything is compiled, naming the parameter."""

@@ -413,5 +413,9 @@ def test_a_run_that_never_had_a_finite_loss_says_whether_the_problem_diverges_by
         return stso.Problem(spde, actuation, stso.MLP(1, hidden=(4,)), cost, horizon=2.0, rho=1e4)
 
     # u' = -5 u + u^3 from 1 decays; u' = 5 u + u^3 overflows in float32 within the horizon
-    assert "the uncontrolled system is finite" in _why_never_finite(problem(-5.0), 0)
-    assert "diverges by itself" in _why_never_finite(problem(5.0), 0)
+    def why(growth):
+        built = problem(growth)
+        return _why_never_finite(built, built.init_design(jax.random.key(0)), 0)
+
+    assert "the uncontrolled system is finite" in why(-5.0)
+    assert "dynamics diverge by themselves" in why(5.0)

@@ -285,6 +285,13 @@ def initial_moments(spde: AbstractSPDE) -> tuple[np.ndarray, np.ndarray]:
     n = math.prod(spde.state_shape)
     initial = getattr(spde, "initial", None)
     if callable(initial) and callable(getattr(initial, "moments", None)):
+        key = jax.random.key(0)
+        drawn = np.asarray(spde.initial_state(key), np.float64).reshape(n)
+        if not np.array_equal(drawn, np.asarray(initial(key), np.float64).reshape(n)):
+            raise ValueError(
+                f"{type(spde).__name__}.initial_state is not its initial callable, whose "
+                "moments() therefore do not describe X_0: state the law of initial_state itself"
+            )
         mean, covariance = initial.moments()
         mean = np.asarray(mean, np.float64).reshape(n)
         covariance = np.asarray(covariance, np.float64)
@@ -301,7 +308,7 @@ def initial_moments(spde: AbstractSPDE) -> tuple[np.ndarray, np.ndarray]:
     if not np.array_equal(first, second):
         raise ValueError(
             f"the initial state of {type(spde).__name__} is random and its law unknown: give "
-            "its initial callable a moments() method returning (mean, covariance) "
-            "(see stso_jax.spde.RandomSineField)"
+            "its initial callable (a SemilinearSPDE's initial_state, a library SPDE's initial) "
+            "a moments() method returning (mean, covariance) (see stso_jax.spde.RandomSineField)"
         )
     return first, np.zeros((n, n))

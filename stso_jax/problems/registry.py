@@ -46,7 +46,8 @@ class ProblemEntry:
     Attributes:
         name: what ``config.json`` records and ``stso list`` prints: the registered name, or
             the reference the problem was found by (``file.py:build``).
-        description: one line for ``stso list`` (default: the factory's docstring's first line).
+        description: one line for ``stso list`` (default: the first line of the factory's
+            docstring, else of its module's where the module is a file).
         config_type: the frozen dataclass of the problem's parameters.
         build: ``config -> Problem``.
         train_defaults: overrides of :class:`~stso_jax.config.TrainConfig` defaults by field
@@ -89,9 +90,10 @@ def register_problem(
 
     ``build(config: MyConfig) -> Problem`` takes one parameter annotated with a frozen config
     dataclass whose fields all have defaults. ``description`` defaults to the first line of
-    ``build``'s docstring; ``train_defaults``, ``plot`` and ``metrics`` are as in
-    :class:`ProblemEntry`. Returns ``build`` (so the decorated function stays callable), with
-    its entry attached; registering another factory under a taken name raises ``ValueError``.
+    ``build``'s docstring, else of its module's; ``train_defaults``, ``plot`` and ``metrics``
+    are as in :class:`ProblemEntry`. Returns ``build`` (so the decorated function stays
+    callable), with its entry attached; registering another factory under a taken name raises
+    ``ValueError``.
     """
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"problem name must be a non-empty string without ':', got {name!r}")
@@ -158,7 +160,9 @@ def entry_from_factory(
     check_config_type(name, config_type)
     if description is None:  # the factory's docstring, else its module's: the first line
         module = sys.modules.get(getattr(factory, "__module__", None) or "")
-        text = inspect.getdoc(factory) or (inspect.getdoc(module) if module else None) or ""
+        # a module of a file only: a notebook's __main__ has the interpreter's docstring
+        of_file = module is not None and getattr(module, "__file__", None) is not None
+        text = inspect.getdoc(factory) or (inspect.getdoc(module) if of_file else None) or ""
         description = text.strip().splitlines()[:1]
         description = description[0] if description else ""
     return ProblemEntry(

@@ -448,7 +448,8 @@ class _Loop:
         never = not any(math.isfinite(v) for v in self.history["loss"])
         if never:
             message += "; no design of this run gave a finite loss, none is kept"
-            message += _why_never_finite(self.trainer.problem, self.config.seed)
+            design = jax.device_get(self.state.design)  # the initial design, never replaced
+            message += _why_never_finite(self.trainer.problem, design, self.config.seed)
         with signals.critical(absorb=True):  # the session ends here anyway
             if never:
                 for column in self.history.values():
@@ -513,26 +514,28 @@ class _Loop:
             self.bar = None
 
 
-def _why_never_finite(problem: Problem, seed: int) -> str:
+def _why_never_finite(problem: Problem, design: Design, seed: int) -> str:
     """Where a run that never had a finite loss went wrong: whether 4 rollouts of the
-    uncontrolled system are finite (a few seconds of compiling, only on this path)."""
+    uncontrolled system (``design``'s physics, if any) are finite (a few seconds of compiling,
+    only on this path); "" if that cannot be told."""
     try:
         with signals.soft():
             options = RolloutOptions(controlled=False)
-            design = problem.init_design(keys.init_key(seed))
             traj = jax.jit(lambda k: batch_rollout(problem, design, k, 4, options=options))(
                 keys.train_key(seed, 0)
             )
             finite = bool(np.all(np.isfinite(np.asarray(traj.state_cost))))
-    except KeyboardInterrupt:
+    except (Exception, KeyboardInterrupt):  # a diagnosis only: the run ends as it was going to
         return ""
     if finite:
         return (
-            " (the uncontrolled system is finite on 4 rollouts: the control drives it to "
-            "overflow; a smaller actuator gain or learning rate may help)"
+            " (the uncontrolled system is finite on 4 rollouts, so the controlled rollouts of "
+            "the initial design overflow: try a smaller actuator gain or initial policy "
+            "output)"
         )
     return (
-        " (the uncontrolled system is not finite either, on 4 rollouts: the problem diverges "
-        "by itself, e.g. a time step too large for the explicit part of its step, or a "
-        "coefficient of the wrong sign)"
+        " (the uncontrolled rollouts' state cost is not finite either, on 4 rollouts: the "
+        "dynamics diverge by themselves, e.g. a time step too large for the explicit part of "
+        "the step or a coefficient of the wrong sign, or the cost or initial state is not "
+        "finite)"
     )
