@@ -285,9 +285,11 @@ def initial_moments(spde: AbstractSPDE) -> tuple[np.ndarray, np.ndarray]:
     n = math.prod(spde.state_shape)
     initial = getattr(spde, "initial", None)
     if callable(initial) and callable(getattr(initial, "moments", None)):
-        key = jax.random.key(0)
-        drawn = np.asarray(spde.initial_state(key), np.float64).reshape(n)
-        if not np.array_equal(drawn, np.asarray(initial(key), np.float64).reshape(n)):
+        with jax.ensure_compile_time_eval():  # concrete also when called under a trace
+            key = jax.random.key(0)
+            drawn = np.asarray(spde.initial_state(key), np.float64).reshape(n)
+            direct = np.asarray(initial(key), np.float64).reshape(n)
+        if not np.array_equal(drawn, direct):
             raise ValueError(
                 f"{type(spde).__name__}.initial_state is not its initial callable, whose "
                 "moments() therefore do not describe X_0: state the law of initial_state itself"
