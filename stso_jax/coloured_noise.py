@@ -83,12 +83,13 @@ class SpectralCovariance:
         """``q_k = (1 + lambda_k / lambda_1)^(-alpha)``, ``alpha >= 0`` (module docstring)."""
         return cls(grid, power_law_eigenvalues(grid, alpha))
 
-    def matrix(self) -> np.ndarray:
-        """``Q`` as a dense ``(grid.size, grid.size)`` float64 matrix on flattened fields (for
-        checks on small grids)."""
+    def matrix(self, power: float = 1.0) -> np.ndarray:
+        """``Q^power`` (``B diag(q^power) B^T``; ``Q`` by default, ``Q^{1/2}`` with 0.5) as a
+        dense ``(grid.size, grid.size)`` float64 matrix on flattened fields (for checks and
+        the exact baselines on small grids)."""
         with jax.enable_x64(True):
             eye = jnp.eye(self.grid.size, dtype=jnp.float64).reshape(-1, *self.grid.shape)
-            coefficients = self.basis.forward(eye) * jnp.asarray(self.eigenvalues)
+            coefficients = self.basis.forward(eye) * jnp.asarray(self.eigenvalues**power)
             columns = np.asarray(self.basis.inverse(coefficients), dtype=np.float64)
         return columns.reshape(self.grid.size, -1).T
 

@@ -200,12 +200,7 @@ def _noise_sqrt(spde: AbstractSPDE) -> np.ndarray:
     covariance = spde.noise_covariance
     if covariance is None:
         return np.eye(size)
-    grid = spde.grid
-    with jax.enable_x64(True):
-        eye = jnp.eye(grid.size, dtype=jnp.float64).reshape(-1, *grid.shape)
-        root = np.asarray(covariance.sqrt_from_coefficients(covariance.basis.forward(eye)))
-    root = root.reshape(grid.size, grid.size).T  # columns: Q^{1/2} of unit fields
-    return np.kron(np.eye(size // grid.size), root)
+    return np.kron(np.eye(size // spde.grid.size), covariance.matrix(0.5))
 
 
 def check_structure(problem: Problem) -> None:
