@@ -1,6 +1,8 @@
 """Actuation: footprints (and their wrap on periodic axes), the Gram / projection identities
 behind N and P, validation."""
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -175,3 +177,37 @@ def test_periodic_positions_initialise_and_check_round_the_domain():
     x = np.asarray(act.init_params(jax.random.key(0))["position"])
     assert x.min() >= 0.0 and x.max() < 1.0
     act.check_params({"position": jnp.full((200, 1), 0.99), "width": jnp.full((200,), 0.1)})
+
+
+def test_a_footprint_narrower_than_the_grid_warns_and_has_no_position_gradient():
+    """A width meant as a fraction of the domain but read in length units (0.008 for 0.08 on a
+    domain of length 10) makes every footprint one node: the warning names width and the
+    spacing, and the reason holds: for the cost sum_j m(xi_j) xi_j the position gradient is
+    sum_j xi_j (xi_j - x) / s^2 m(xi_j), 32 e^-8 (two neighbours, weight e^-8 each) at s = dx/4
+    and s sqrt(2 pi) / dx = 2 sqrt(2 pi) at s = 2 dx (a Riemann sum of a Gaussian's second
+    moment), a ratio of 2e-3."""
+    grid = stso.Grid1D(40, 10.0, "dirichlet")
+    with pytest.warns(UserWarning, match=r"width=0\.008 is under a quarter of the node spacing"):
+        stso.GaussianActuation(grid, 1, width=0.008)
+
+    def pull(position, width):  # a cost that the actuator's position moves smoothly
+        m = stso.GaussianActuation(grid, 1, width=2 * grid.dx).footprints(
+            {"position": position, "width": width}
+        )
+        return jnp.sum(m * jnp.asarray(grid.x))
+
+    x = jnp.array([[float(grid.x[20])]])
+    sane = float(jax.grad(pull)(x, jnp.array([2 * grid.dx]))[0, 0])
+    narrow = float(jax.grad(pull)(x, jnp.array([grid.dx / 4]))[0, 0])
+    assert sane == pytest.approx(2 * np.sqrt(2 * np.pi), rel=1e-3)
+    assert narrow == pytest.approx(32 * np.exp(-8), rel=1e-3)
+
+
+def test_a_footprint_wider_than_an_eighth_of_a_ring_warns_and_sane_widths_do_not():
+    with pytest.warns(UserWarning, match=r"over L/8 = 0\.25 on periodic axis 0"):
+        stso.GaussianActuation(stso.Grid1D(32, 2.0, "periodic"), 1, width=0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        stso.GaussianActuation(stso.Grid1D(32, 2.0, "periodic"), 1, width=0.25)  # = L / 8
+        stso.GaussianActuation(stso.Grid1D(32, 2.0, "dirichlet"), 1, width=0.6)  # walls
+        stso.GaussianActuation(stso.Grid2D(8, 8, 1.0, 1.0), 2)  # the default, 2 dx

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
+import warnings
 from typing import ClassVar
 
 import jax
@@ -203,7 +205,7 @@ def footprint_offsets(grid: Grid, position: jax.Array) -> jax.Array:
     minimum_image`, in ``[-L/2, L/2]``), so a footprint wraps round the domain: an actuator at
     ``x = 0`` weighs the nodes at ``dx`` and ``L - dx`` alike. Only the nearest image counts,
     which is the periodic footprint as long as it is negligible at distance ``L / 2`` (a
-    Gaussian of width ``s <= L / 8`` is below ``e^-32`` there).
+    Gaussian of width ``s <= L / 8`` is below ``e^-8`` there).
     """
     points = jnp.asarray(grid.points, dtype=position.dtype)
     offset = points[None] - position.reshape((position.shape[0],) + (1,) * grid.ndim + (-1,))
@@ -215,7 +217,34 @@ class GaussianActuation(FootprintActuation):
     periodic axis ``xi - x_i`` is the minimum image (:func:`footprint_offsets`).
 
     Arguments as :class:`AbstractActuation`: ``width`` (the initial ``s_i``) in length units,
-    ``init_low`` / ``init_high`` in fractions of the side lengths."""
+    ``init_low`` / ``init_high`` in fractions of the side lengths.
+
+    Warns (``UserWarning``) for a width under a quarter of the largest node spacing, where the
+    footprint is below ``e^-8`` at the next node and so gives its position next to no gradient
+    (often a width meant as a fraction of the domain), and for one over ``L / 8`` on a
+    periodic axis of side ``L``, where the nearest image no longer stands for the periodic
+    footprint (:func:`footprint_offsets`)."""
+
+    def __init__(self, grid: Grid, n_actuators: int, **kwargs):
+        super().__init__(grid, n_actuators, **kwargs)
+        spacing = max(grid.spacing)
+        if self.width < spacing / 4:
+            warnings.warn(
+                f"width={self.width:g} is under a quarter of the node spacing {spacing:g}: "
+                "each footprint is one node (below e^-8 at the next), so its position gets "
+                "next to no gradient; width is in length units (the domain's sides are "
+                f"{', '.join(f'{side:g}' for side in grid.lengths)})",
+                stacklevel=2,
+            )
+        for axis, (side, kind) in enumerate(zip(grid.lengths, grid.boundaries)):
+            if kind == "periodic" and self.width > side / 8:
+                warnings.warn(
+                    f"width={self.width:g} is over L/8 = {side / 8:g} on periodic axis "
+                    f"{axis}: a footprint counts only its nearest image, so it has a kink "
+                    f"(weight {math.exp(-(side**2) / (8 * self.width**2)):.2g}) half the "
+                    "domain away from its actuator",
+                    stacklevel=2,
+                )
 
     def footprints(self, params):
         offset = footprint_offsets(self.grid, params["position"])
