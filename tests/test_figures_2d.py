@@ -12,6 +12,8 @@ from PIL import Image
 import stso_jax as stso
 from stso_jax import problems
 from stso_jax.evaluation import evaluate
+from stso_jax.plotting import fields, style
+from stso_jax.problems.allen_cahn1d import AllenCahn1DConfig
 from stso_jax.problems.heat2d import Heat2DConfig
 from stso_jax.problems.softlimb2d import SoftLimb2DConfig
 
@@ -80,14 +82,27 @@ def test_softlimb_tip_measures_shapes_and_animation(tmp_path):
 def test_a_periodic_field_is_drawn_over_the_whole_domain():
     """On a periodic axis the last node is at L - dx: the field is closed with its first slice
     at x = L (the same point), so a contour plot covers [0, L] and is continuous across."""
-    from stso_jax.plotting.fields_2d import _closed, _closed_axes
-
     grid = stso.Grid((4, 3), (2.0, 1.0), ("periodic", "dirichlet"))
     field = np.arange(12.0).reshape(4, 3)
-    x, y = _closed_axes(grid)
+    x, y = style.closed_axes(grid)
     np.testing.assert_allclose(x, [0.0, 0.5, 1.0, 1.5, 2.0])
     np.testing.assert_allclose(y, grid.axes[1])  # a bounded axis keeps its nodes
-    closed = _closed(grid, field)
+    closed = style.closed(grid, field)
     assert closed.shape == (5, 3)
     np.testing.assert_array_equal(closed[4], field[0])
     np.testing.assert_array_equal(closed[:4], field)
+
+
+def test_a_periodic_1d_field_is_drawn_up_to_x_equals_l(tmp_path, monkeypatch):
+    """The 1D figures close a ring as the 2D ones do: the last point is x = L, the node at 0."""
+    problem, evaluation = _evaluation("allen_cahn1d", AllenCahn1DConfig(n_points=16, horizon=0.1))
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda figure, path, **_: drawn.append(figure) or path)
+    fields.final_snapshot(problem, evaluation, tmp_path / "final.png")
+    mean = evaluation.controlled.state_mean[-1, 0]
+    (line,) = [ln for ln in drawn[0].axes[0].lines if ln.get_label() == "controlled mean ± 2σ"]
+    np.testing.assert_allclose(line.get_xdata(), np.append(problem.grid.x, 1.0))
+    np.testing.assert_allclose(line.get_ydata(), np.append(mean, mean[0]))
+    fields.space_time(problem, evaluation, tmp_path / "spacetime.png")
+    mesh = drawn[1].axes[1].collections[0]  # the controlled rollout's pcolormesh
+    assert mesh.get_array().shape == (len(evaluation.times), 17)

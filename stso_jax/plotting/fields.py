@@ -1,4 +1,5 @@
-"""Figures of the state field of a 1D problem, from a held-out evaluation."""
+"""Figures of the state field of a 1D problem, from a held-out evaluation (a periodic axis
+drawn up to ``x = L``, where the node at 0 is repeated)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ from stso_jax.plotting import style
 def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channel: int = 0):
     """Contours of one random rollout, uncontrolled and controlled on the same noise, with the
     actuator positions and the desired regions (1D problems)."""
-    x, t = problem.grid.x, evaluation.times
+    grid, t = problem.grid, evaluation.times
+    (x,) = style.closed_axes(grid)  # a periodic axis drawn up to x = L, the node at 0 again
     fields = [
-        evaluation.uncontrolled.samples[sample, :, channel],
-        evaluation.controlled.samples[sample, :, channel],
+        np.stack([style.closed(grid, row) for row in system.samples[sample, :, channel]])
+        for system in (evaluation.uncontrolled, evaluation.controlled)
     ]
     limit = max(np.max(np.abs(f)) for f in fields)
     figure = style.new_figure(10.0, 4.2)
@@ -46,7 +48,8 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
 def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
     """Mean ±2σ of the state at the final time over the held-out rollouts, controlled and
     uncontrolled, with the desired regions shaded (1D problems)."""
-    x = problem.grid.x
+    grid = problem.grid
+    (x,) = style.closed_axes(grid)
     figure = style.new_figure(7.5, 4.2)
     ax = figure.subplots()
     for i, (low, high, target) in enumerate(style.desired_regions(problem, channel)):
@@ -56,7 +59,8 @@ def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
         (evaluation.uncontrolled, style.UNCONTROLLED, "uncontrolled"),
         (evaluation.controlled, style.CONTROLLED, "controlled"),
     ):
-        mean, std = system.state_mean[-1, channel], system.state_std[-1, channel]
+        mean = style.closed(grid, system.state_mean[-1, channel])
+        std = style.closed(grid, system.state_std[-1, channel])
         ax.fill_between(x, mean - 2 * std, mean + 2 * std, color=color, alpha=0.25, lw=0)
         ax.plot(x, mean, color=color, lw=2, label=f"{label} mean ± 2σ")
     stacks = style.stacked(evaluation.position[:, 0])

@@ -30,6 +30,8 @@ from stso_jax.plotting.style import (
     CONTROLLED,
     TARGET,
     UNCONTROLLED,
+    closed,
+    closed_axes,
     new_figure,
     save,
     state_label,
@@ -82,7 +84,7 @@ def field_snapshots(
     magenta (2D problems whose state is a field on the grid; ``stso plot`` draws it as
     ``field_snapshots.png`` for those without a figure of their own)."""
     grid = problem.grid
-    x, y = _closed_axes(grid)
+    x, y = closed_axes(grid)
     times = evaluation.times
     frames = [0, len(times) // 2, len(times) - 1]
     systems = (
@@ -121,9 +123,9 @@ def field_snapshots(
     for r, row in enumerate(panels):
         for c, (heading, field) in enumerate(row):
             ax = axes[r, c]
-            filled = ax.contourf(x, y, _closed(grid, field).T, levels=levels, cmap=cmap)
+            filled = ax.contourf(x, y, closed(grid, field).T, levels=levels, cmap=cmap)
             if mask is not None:
-                outline = _closed(grid, mask.astype(float)).T
+                outline = closed(grid, mask.astype(float)).T
                 ax.contour(x, y, outline, levels=[0.5], colors=TARGET, linewidths=1.5)
             if r == 1:
                 _mark_actuators(ax, evaluation.position, s=70, zorder=3, label="actuators")
@@ -139,26 +141,6 @@ def field_snapshots(
     where = ", the cost's region outlined in green" if mask is not None else ""
     figure.suptitle(title or f"{problem.name}: one held-out rollout, both systems{where}")
     return save(figure, path)
-
-
-def _closed_axes(grid) -> list[np.ndarray]:
-    """The node coordinates per axis, with ``L`` appended on a periodic axis (whose last node
-    is at ``L - dx``), so that a contour plot covers the whole domain."""
-    return [
-        np.append(axis, length) if periodic else axis
-        for axis, length, periodic in zip(grid.axes, grid.lengths, grid.periodic)
-    ]
-
-
-def _closed(grid, field: np.ndarray) -> np.ndarray:
-    """``field`` (``grid.shape``) with its first slice repeated at the end of each periodic
-    axis: the value at ``x = L`` is the one at ``x = 0``."""
-    field = np.asarray(field)
-    for axis, periodic in enumerate(grid.periodic):
-        if periodic:
-            first = np.take(field, [0], axis=axis)
-            field = np.concatenate([field, first], axis=axis)
-    return field
 
 
 # -- softlimb2d -----------------------------------------------------------------------------

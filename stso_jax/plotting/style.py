@@ -76,6 +76,26 @@ def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
     return regions
 
 
+def closed_axes(grid) -> list[np.ndarray]:
+    """The node coordinates per axis, with ``L`` appended on a periodic axis (whose last node
+    is at ``L - dx``), so that a contour plot covers the whole domain."""
+    return [
+        np.append(axis, length) if periodic else axis
+        for axis, length, periodic in zip(grid.axes, grid.lengths, grid.periodic)
+    ]
+
+
+def closed(grid, field: np.ndarray) -> np.ndarray:
+    """``field`` (``grid.shape``) with its first slice repeated at the end of each periodic
+    axis: the value at ``x = L`` is the one at ``x = 0``."""
+    field = np.asarray(field)
+    for axis, periodic in enumerate(grid.periodic):
+        if periodic:
+            first = np.take(field, [0], axis=axis)
+            field = np.concatenate([field, first], axis=axis)
+    return field
+
+
 def stacked(positions: np.ndarray) -> list[tuple[float, int]]:
     """``[(x, count), ...]`` of 1D actuator positions ``(N,)``, one entry per distinct
     position (snapped actuators on one node draw as one marker; the count says how many)."""
