@@ -211,6 +211,32 @@ def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, t
 
 
 @pytest.mark.slow
+def test_a_problem_object_that_behaves_otherwise_is_not_resumed_or_evaluated(
+    problem_file, tmp_path
+):
+    """A notebook cell re-run with another coefficient before a resume: the run's probe of the
+    object it was trained on (config.json) tells the two apart, as for an edited file."""
+    spec = importlib.util.spec_from_file_location("ac_probe_module", problem_file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "object"
+    options = dict(rollouts=4, devices=1, eval_rollouts=4, plot=False, progress=False)
+    stso.train(module.build(module.AllenCahnConfig()), out=out, iterations=2, **options)
+    assert "behaviour" in json.loads((out / "config.json").read_text())["fingerprint"]
+    for field in ({"kappa": 50.0}, {"eps": 0.02}):
+        other = module.build(module.AllenCahnConfig(**field))
+        with pytest.raises(ValueError, match="cannot resume this run: the Problem given now"):
+            stso.train(other, out=out, resume=True, iterations=3, progress=False)
+    with pytest.raises(ValueError, match="cannot evaluate this run: the Problem given now"):
+        stso.evaluate_run(out, problem=other, rollouts=4)
+    with pytest.warns(UserWarning, match="loaded with the Problem given now"):
+        stso.load_run(out, problem=other)
+    same = module.build(module.AllenCahnConfig())  # another object of the same problem
+    resumed = stso.train(same, out=out, resume=True, iterations=3, **options)
+    assert resumed.status == "completed" and resumed.iterations == 3
+
+
+@pytest.mark.slow
 def test_a_registered_factory_runs_by_name(problem_file, tmp_path):
     source = problem_file.read_text().replace(
         "def build(",

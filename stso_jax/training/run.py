@@ -207,10 +207,12 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     stamp = fingerprint(built, run_config.problem_source)
     if resume and run_config.fingerprint is not None:
         stamp = _check_fingerprint(run_config, stamp, "resume", built)
-    elif "source_sha256" in stamp and stamp["source_sha256"] == registry.loaded_digest(
-        run_config.problem_source
+    elif run_config.problem is None or (
+        "source_sha256" in stamp
+        and stamp["source_sha256"] == registry.loaded_digest(run_config.problem_source)
     ):
-        # the problem was built from the file as it is: what a later session compares with
+        # a Problem object (no config to rebuild it from), or a problem built from the file as
+        # it is: what a later session compares the problem it is given or builds with
         stamp["behaviour"] = _probe(built)
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
     check_memory(built, run_config.train)
@@ -731,7 +733,8 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     taken, with a warning, and the file's new digest (the earlier ones in
     ``source_sha256_earlier``). A warning instead where that cannot be told: code
     imported before the edit (a notebook's module), probes of two library versions or with
-    numbers that are not finite, a run stored before probes were recorded.
+    numbers that are not finite, a run stored before probes were recorded. A run of a Problem
+    object is probed against the object given now (:func:`_check_object`).
     """
     stored = run_config.fingerprint
     if stored is None:
@@ -741,6 +744,8 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     shapes = {k: v for k, v in now.items() if k not in source_keys}
     if then != shapes:
         raise ValueError(_mismatch(then, shapes, what))
+    if run_config.problem is None and "behaviour" in stored:
+        return _check_object(stored, problem, what)
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
         return stored
     file = stored["source_file"]
@@ -792,6 +797,30 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
         "be the one it was trained on",
         stacklevel=4,
     )
+    return stored
+
+
+def _check_object(stored: dict, problem: Problem, what: str) -> dict:
+    """The fingerprint of a run trained on a Problem object, given ``problem`` now: refused
+    (warned about when loaded) if the probe says it behaves otherwise, e.g. a notebook cell
+    re-run with another coefficient before a resume."""
+    moved, sure = behaviour_change(stored["behaviour"], _probe(problem))
+    if not moved:
+        return stored
+    message = f"the Problem given now behaves otherwise than the one trained on ({moved})"
+    if not sure:
+        warnings.warn(
+            f"{message}, across library versions or overflowing; the run is {_PAST[what]} with "
+            "the Problem given now, which may not be the one it was trained on",
+            stacklevel=5,
+        )
+    elif what == "load":
+        warnings.warn(f"{message}; the run is loaded with the Problem given now", stacklevel=5)
+    else:
+        raise ValueError(
+            f"cannot {what} this run: {message}; pass the Problem it was trained on, or train "
+            "this one as a new run"
+        )
     return stored
 
 
