@@ -474,3 +474,31 @@ def test_bad_baseline_options_are_value_errors():
         lq_gaps(problem, design, key=jax.random.key(0), rollouts=1)
     with pytest.raises(ValueError, match="actuators.position"):
         lqr(problem, {"position": np.full((4, 1), 3.0), "width": np.full(4, 0.05)})
+
+
+def test_lq_codesign_wraps_positions_round_a_periodic_axis():
+    """A target centred on the seam x = 0 of a ring: by symmetry V(x) = V(-x), the optimum is
+    x = 0, and a start just below L must cross the seam to reach it (clipped to the node range
+    it stopped at L - dx, a worse value)."""
+    grid = stso.Grid1D(16, 1.0, "periodic")
+    spde = stso.SemilinearSPDE(
+        grid,
+        0.05,
+        linear=lambda x: 0.02 * stso.laplacian(x[0], grid)[None] - 0.5 * x,
+        initial_state=lambda key: jnp.zeros((1, 16)),
+    )
+    regions = [((0.0, 0.13), 1.0), ((0.87, 0.99), 1.0)]  # nodes -2 dx ... 2 dx round the seam
+    cost = stso.region_tracking_cost(grid, regions, kappa=100.0)
+    actuation = stso.GaussianActuation(grid, 1, gain=5.0, width=0.1)
+    problem = stso.Problem(spde, actuation, stso.MLP(1), cost, horizon=0.5, rho=100.0)
+    model = lq_model(problem)
+    start = {"position": np.array([[1.0 - 1.3 * grid.dx]]), "width": np.array([0.1])}
+    result = lq_codesign(
+        problem, key=jax.random.key(0), initial=start, starts=1, iterations=100, model=model
+    )
+    (x,) = result.position[0]
+    assert 0.0 <= x < 1.0 and min(x, 1.0 - x) < 0.05 * grid.dx
+    with jax.enable_x64(True):
+        edge = {"position": jnp.array([[1.0 - grid.dx]]), "width": jnp.array([0.1])}
+        assert result.value < float(lq_value(model, edge)) * (1 - 1e-3)
+    np.testing.assert_allclose(result.snapped_position, [[0.0]])

@@ -79,6 +79,9 @@ def lq_codesign(
 ) -> CodesignResult:
     """Minimise the LQR value over actuator positions (and widths) from several starts.
 
+    Positions are kept as training keeps them: in the node range on a wall axis, wrapped into
+    ``[0, L)`` on a periodic one (where the random starts are drawn too).
+
     Args:
         problem: a linear-quadratic problem.
         key: draws the random starts.
@@ -109,8 +112,10 @@ def lq_codesign(
     n_act, ndim = actuation.n_actuators, grid.ndim
 
     with jax.enable_x64(True):
+        # the node range on a wall axis; [0, L) on a periodic one, where positions wrap
+        periodic = jnp.asarray(grid.periodic)
         lower = jnp.asarray(grid.lower)
-        upper = jnp.asarray(grid.upper)
+        upper = jnp.where(periodic, jnp.asarray(grid.lengths), jnp.asarray(grid.upper))
         draws = jax.random.uniform(key, (starts, n_act, ndim), jnp.float64)
         positions = lower + draws * (upper - lower)
         width0 = (
@@ -123,7 +128,9 @@ def lq_codesign(
             if footprints_coincide(problem, {"position": first, "width": width0}):
                 # coinciding footprints make H singular and the gradient undefined there
                 nudge = jax.random.normal(jax.random.fold_in(key, 1), first.shape, jnp.float64)
-                first = jnp.clip(first + 0.01 * jnp.asarray(grid.spacing) * nudge, lower, upper)
+                first = _keep_in(
+                    first + 0.01 * jnp.asarray(grid.spacing) * nudge, lower, upper, periodic
+                )
             positions = positions.at[0].set(first)
         options = {
             "iterations": iterations,
@@ -132,7 +139,7 @@ def lq_codesign(
             "min_width": float(min_width),
         }
         results = [
-            _optimise(model, {"position": p, "width": width0}, lower, upper, **options)
+            _optimise(model, {"position": p, "width": width0}, lower, upper, periodic, **options)
             for p in positions
         ]
         best_values = np.array([float(r[1]) for r in results])
@@ -158,14 +165,16 @@ def lq_codesign(
 
 
 @functools.partial(jax.jit, static_argnames=("iterations", "learning_rate", "widths", "min_width"))
-def _optimise(model, params, lower, upper, *, iterations, learning_rate, widths, min_width):
+def _optimise(
+    model, params, lower, upper, periodic, *, iterations, learning_rate, widths, min_width
+):
     """Adam from one start: ``(best params, best value, values)``, ``values`` those of the
     iterates before each step (so ``best`` is one of them or the final iterate)."""
     optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01))
 
     def project(params):
         return {
-            "position": jnp.clip(params["position"], lower, upper),
+            "position": _keep_in(params["position"], lower, upper, periodic),
             "width": jnp.maximum(params["width"], min_width),
         }
 
@@ -189,3 +198,12 @@ def _optimise(model, params, lower, upper, *, iterations, learning_rate, widths,
     (params, _, best), values = jax.lax.scan(step, carry, None, length=iterations)
     best_params, best_value = keep_better(best, (params, lq_value(model, params)))
     return best_params, best_value, values
+
+
+def _keep_in(position, lower, upper, periodic):
+    """Positions ``(..., ndim)`` clipped to ``[lower, upper]`` on a wall axis and wrapped into
+    ``[0, upper = L)`` on a periodic one (``lower`` is 0 there), as training keeps them."""
+    wrapped = jnp.mod(position, upper)
+    return jnp.where(
+        periodic, jnp.where(wrapped >= upper, 0.0, wrapped), jnp.clip(position, lower, upper)
+    )
