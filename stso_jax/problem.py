@@ -14,8 +14,9 @@ import jax
 import jax.numpy as jnp
 
 from stso_jax import _checks
-from stso_jax.actuation import AbstractActuation
+from stso_jax.actuation import AbstractActuation, FootprintActuation
 from stso_jax.cost import AbstractCost, TrackingCost
+from stso_jax.grid import Grid
 from stso_jax.spde.base import AbstractSPDE
 
 Design = typing.NewType("Design", dict)
@@ -67,6 +68,7 @@ class Problem:
                 f"shape {spde.noise_shape} (channels where control and noise enter x grid)"
             )
         _check_cost_channels(cost, spde.state_shape)
+        _check_same_grid(spde.grid, actuation, cost)
         self.horizon = float(_checks.positive("horizon", horizon))
         self.rho = float(_checks.positive("rho", rho))
         n_steps = round(self.horizon / spde.dt)
@@ -157,6 +159,23 @@ def _shapes(params) -> dict[str, tuple[int, ...]]:
         "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path): tuple(jnp.shape(leaf))
         for path, leaf in leaves
     }
+
+
+def _check_same_grid(grid, actuation, cost) -> None:
+    """Footprints and a tracking cost on another grid of the same shape (another side length
+    or boundary) would place actuators and regions in the wrong coordinates and integrate with
+    the wrong ``dV``; only their shapes are checked elsewhere."""
+    parts = []
+    if isinstance(actuation, FootprintActuation):
+        parts.append(("actuation", actuation.grid))
+    if isinstance(getattr(cost, "grid", None), Grid):
+        parts.append(("cost", cost.grid))
+    for label, other in parts:
+        if other != grid:
+            raise ValueError(
+                f"{label} is on {other}, the SPDE on {grid}: build both on the SPDE's grid "
+                "(spde.grid)"
+            )
 
 
 def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> None:

@@ -66,6 +66,18 @@ def test_bad_problem_inputs(pieces, no_compilation):
         stso.GaussianActuation(grid, 2, width=0.0)
     with pytest.raises(ValueError, match="region"):
         stso.region_tracking_cost(grid, [((0.42, 0.43), 1.0)], kappa=1.0)
+    # same shape, another side or boundary: regions and footprints in the wrong coordinates
+    for kind, other_grid in (
+        ("actuation", stso.Grid1D(8, 2.0)),
+        ("cost", stso.Grid1D(8, 1.0, "neumann")),
+    ):
+        other_actuation = (
+            stso.GaussianActuation(other_grid, 2) if kind == "actuation" else actuation
+        )
+        other_cost = stso.region_tracking_cost(other_grid, [((0.2, 0.4), 1.0)], kappa=1.0)
+        other_cost = other_cost if kind == "cost" else cost
+        with pytest.raises(ValueError, match=rf"{kind} is on Grid\(shape=\(8,\).*the SPDE on"):
+            stso.Problem(spde, other_actuation, stso.MLP(2), other_cost, horizon=1.0, rho=1.0)
     plate = stso.Grid((6, 6), (1.0, 1.0))
     pair = r"one \(low, high\) pair per axis, \(\(x0, x1\), \(y0, y1\)\) on this 2D grid"
     for box in ((0.0, 1.0), (0.0, 1.0, 0.0, 1.0), ((0.0, 1.0),)):  # a 1D box, flat, one axis
