@@ -47,6 +47,7 @@ _EXPORTS = {
     "cylindrical_increment": "stso_jax.noise",
     "SpectralCovariance": "stso_jax.coloured_noise",
     "power_law_eigenvalues": "stso_jax.coloured_noise",
+    "even_nodes": "stso_jax.placement",
     "even_positions": "stso_jax.placement",
     "AllenCahnEquation": "stso_jax.spde",
     "CahnHilliardEquation": "stso_jax.spde",

@@ -14,7 +14,7 @@ import pytest
 
 import stso_jax as stso
 from stso_jax import problems, rollouts
-from stso_jax.placement import even_positions
+from stso_jax.placement import even_nodes, even_positions
 
 # small versions of each default config: a few nodes, a few steps
 SMALL = {
@@ -146,6 +146,29 @@ def test_even_placement_is_the_centres_of_equal_segments():
     b = actuation.init_params(jax.random.key(1))["position"]
     np.testing.assert_array_equal(a, b)
     np.testing.assert_allclose(np.asarray(a)[:, 0], [2.75, 8.25, 13.75, 19.25], rtol=1e-6)
+
+
+def test_even_nodes_keep_the_centres_symmetry_where_a_centre_is_half_way_between_nodes():
+    """Centres half-way between nodes: on 8 cell-centred Neumann nodes L/4 and 3L/4 (rounded
+    half to even: 0.3125 and 0.8125, not mirror images), on a ring of 10 nodes 0.5 and 1.5
+    (0.4 and 1.6: gaps 1.2 and 0.8). Elsewhere the nodes are the grid's nearest."""
+    wall = stso.Grid1D(8, 1.0, "neumann")
+    x = even_nodes(wall, 2)[:, 0]
+    np.testing.assert_allclose(x, [0.3125, 0.6875])
+    np.testing.assert_allclose(x + x[::-1], 1.0)  # mirror images
+    ring = stso.Grid1D(10, 2.0, "periodic")
+    x = even_nodes(ring, 2)[:, 0]
+    np.testing.assert_allclose(np.diff(np.append(x, x[0] + 2.0)), [1.0, 1.0])
+    square = stso.Grid2D(8, 10, 1.0, 2.0, ("neumann", "periodic"))
+    lattice = even_nodes(square, 4)
+    np.testing.assert_allclose(sorted(set(lattice[:, 0])), [0.3125, 0.6875])
+    np.testing.assert_allclose(sorted(set(lattice[:, 1])), [0.6, 1.6])
+    for grid, n in ((stso.Grid1D(64, 1.0, "dirichlet"), 4), (stso.Grid3D(16, 16, 16), 8)):
+        snapped = np.asarray(grid.snap(jnp.asarray(even_positions(grid, n))))
+        np.testing.assert_allclose(even_nodes(grid, n), snapped, atol=1e-12)
+    actuation = stso.GaussianActuation(wall, 2, width=0.2, placement="even")
+    positions = np.asarray(actuation.init_params(jax.random.key(0))["position"])[:, 0]
+    np.testing.assert_allclose(positions, [0.3125, 0.6875], rtol=1e-6)
 
 
 @pytest.mark.slow

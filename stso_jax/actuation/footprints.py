@@ -29,7 +29,7 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.grid import Grid
-from stso_jax.placement import PLACEMENTS, even_positions
+from stso_jax.placement import PLACEMENTS, even_nodes, even_positions
 
 Params = dict
 
@@ -130,9 +130,10 @@ class AbstractActuation(abc.ABC):
 
     def init_params(self, key: jax.Array) -> Params:
         """Initial parameters: positions by ``placement`` (uniform in the initial box, or
-        evenly spaced; ``key`` unused then), all widths ``width``."""
+        evenly spaced, on the nodes of :func:`~stso_jax.placement.even_nodes`; ``key`` unused
+        then), all widths ``width``."""
         if self.placement == "even":
-            even = even_positions(self.grid, self.n_actuators)
+            even = even_nodes(self.grid, self.n_actuators)
             position = self.grid.clip(jnp.asarray(even, dtype=jnp.zeros(()).dtype))
         else:
             lengths = jnp.asarray(self.grid.lengths)
