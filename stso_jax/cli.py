@@ -597,6 +597,14 @@ def _print_summary(summary: dict) -> None:
         f"control effort {summary['control_effort_mean']:.4g}; actuators at {positions} "
         f"after {summary['iterations']} iterations ({summary['estimator']})"
     )
+    skipped = summary.get("skipped_updates", 0)  # every intervention, the undone ones too
+    if skipped:
+        print(
+            f"the guard intervened in {skipped} of the {summary['iterations']} updates "
+            f"({summary.get('undone_updates', 0)} undone for bad rollouts; metrics.csv "
+            "columns skipped, undone; docs/reliability.md): many mean the learning rates or "
+            "the problem's dt are too large"
+        )
 
 
 if __name__ == "__main__":

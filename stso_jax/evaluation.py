@@ -100,7 +100,7 @@ class Evaluation:
     @property
     def ratio(self) -> float:
         """Mean controlled over mean uncontrolled state cost on the same noise."""
-        return float(np.mean(self.controlled.state_cost) / np.mean(self.uncontrolled.state_cost))
+        return _mean(self.controlled.state_cost) / _mean(self.uncontrolled.state_cost)
 
     @property
     def finite(self) -> bool:
@@ -115,13 +115,13 @@ class Evaluation:
         """Scalars and short lists for ``summary.json``."""
         c, u = self.controlled, self.uncontrolled
         return {
-            "state_cost_controlled_mean": float(np.mean(c.state_cost)),
-            "state_cost_controlled_std": float(np.std(c.state_cost)),
-            "state_cost_uncontrolled_mean": float(np.mean(u.state_cost)),
-            "state_cost_uncontrolled_std": float(np.std(u.state_cost)),
+            "state_cost_controlled_mean": _mean(c.state_cost),
+            "state_cost_controlled_std": _std(c.state_cost),
+            "state_cost_uncontrolled_mean": _mean(u.state_cost),
+            "state_cost_uncontrolled_std": _std(u.state_cost),
             "state_cost_ratio": self.ratio,
-            "control_effort_mean": float(np.mean(c.control_effort)),
-            "control_effort_std": float(np.std(c.control_effort)),
+            "control_effort_mean": _mean(c.control_effort),
+            "control_effort_std": _std(c.control_effort),
             "control_effort_per_actuator": np.mean(c.effort_per_actuator, axis=0).tolist(),
             "actuator_positions": self.position.tolist(),
             "actuator_widths": self.width.tolist(),
@@ -175,6 +175,16 @@ class Evaluation:
                 iteration=int(data["iteration"]) if "iteration" in data.files else None,
                 **systems,
             )
+
+
+def _mean(values: np.ndarray) -> float:
+    """The mean of per-rollout float32 numbers, summed in float64 (a cost near 1e20, which
+    float32 holds, would overflow in a float32 sum of squares)."""
+    return float(np.mean(np.asarray(values, np.float64)))
+
+
+def _std(values: np.ndarray) -> float:
+    return float(np.std(np.asarray(values, np.float64)))
 
 
 def evaluate(

@@ -1,6 +1,8 @@
 """Held-out evaluation: chunking does not change results, moments match a direct computation,
 per-actuator effort matches its definition, and both systems see the same noise."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -69,3 +71,16 @@ def test_effort_per_actuator_and_common_noise():
     ev = evaluate(problem, {**design, "policy": silent}, key=jax.random.key(2), rollouts=6)
     np.testing.assert_allclose(ev.controlled.state_cost, ev.uncontrolled.state_cost, rtol=1e-6)
     assert np.std(ev.controlled.state_cost) > 0.1 * np.mean(ev.controlled.state_cost)
+
+
+def test_summary_statistics_of_costs_near_float32s_limit_are_finite():
+    """Per-rollout float32 costs of 1e25 are finite; their squares are not (float32 ends at
+    3.4e38), so the spread is taken in float64: 1e25 * sqrt(p (1 - p)) for two values."""
+    problem, design = _setup()
+    ev = evaluate(problem, design, key=jax.random.key(2), rollouts=4, n_samples=1)
+    huge = np.array([1e25, 3e25, 1e25, 3e25], np.float32)
+    ev = dataclasses.replace(ev, controlled=dataclasses.replace(ev.controlled, state_cost=huge))
+    summary = ev.summary()
+    assert summary["state_cost_controlled_mean"] == pytest.approx(2e25, rel=1e-6)
+    assert summary["state_cost_controlled_std"] == pytest.approx(1e25, rel=1e-6)
+    assert np.isfinite(ev.ratio)

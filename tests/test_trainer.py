@@ -1,6 +1,7 @@
 """Trainer: resume is bit-identical, the NaN guard stops and keeps the last good state, key
 streams are disjoint, and configs survive a JSON round trip."""
 
+import json
 import math
 
 import jax
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 import stso_jax as stso
-from stso_jax import keys, problems
+from stso_jax import cli, keys, problems
 from stso_jax.training import core
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.run_config import RunConfig
@@ -144,6 +145,21 @@ def test_a_non_finite_update_is_skipped_and_the_design_before_it_kept(tmp_path, 
     np.testing.assert_array_equal(result.history["undone"], [0] * 9)
     restored, _ = t.restore()
     assert_trees_equal(restored.design, result.design)
+
+
+@pytest.mark.slow
+def test_a_completed_run_counts_its_undone_updates_where_the_user_sees_them(
+    tmp_path, monkeypatch, capsys
+):
+    """Two cost jumps in a run that completes: summary.json and stso train's last line say so."""
+    poison_from(monkeypatch, 6, "cost", last=8)
+    out = tmp_path / "run"
+    argv = ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", "--no-plot"]
+    settings = [f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
+    assert cli.main([*argv, "--set", *settings]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["undone_updates"] == 2 and summary["skipped_updates"] == 2
+    assert "the guard intervened in 2 of the 12 updates (2 undone" in capsys.readouterr().out
 
 
 @pytest.mark.slow

@@ -417,6 +417,7 @@ def _summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
         summary["train_seconds"] = float(history["seconds"][-1])
         summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
         summary["skipped_updates"] = int(sum(history.get("skipped", [])))
+        summary["undone_updates"] = int(sum(history.get("undone", [])))
     starts = run_dir.read_starts()
     if starts:
         summary["start_chosen"] = starts["chosen"]
