@@ -18,7 +18,9 @@ read, not retrained); the table is printed as Markdown.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import re
 import statistics
 from pathlib import Path
 
@@ -40,20 +42,33 @@ def run_one(name: str, variant: str, seed: int, report_only: bool = False) -> di
     return study_run(name, out, seed=seed, overrides=VARIANTS[variant], plot=plot)
 
 
+def target(name: str) -> str:
+    """The held-out ratio target its module docstring states (``<= 0.25``), "–" if none."""
+    doc = importlib.import_module(f"stso_jax.problems.{name}").__doc__ or ""
+    found = re.search(r"Target: held-out ratio.*?``(<= [0-9.]+)``", doc, re.S)
+    return found.group(1) if found else "–"
+
+
 def report(rows: dict) -> str:
-    """A Markdown table: per problem, the held-out ratio of each seed and the median of the
-    finished ones, for both variants ("NaN" for a run the guard stopped)."""
+    """The Markdown table of docs/results_zoo.md: per problem, its target, the held-out ratio
+    of each seed and the median of the finished ones for both variants ("NaN" for a run the
+    guard stopped), and the even median over the co-design's."""
     lines = [
-        "| problem | co-design, seeds 0/1/2 | median | even, seeds 0/1/2 | median |",
-        "|---|---|---|---|---|",
+        "| problem | target | co-design, seeds 0 / 1 / 2 | median | even, seeds 0 / 1 / 2 "
+        "| median | even / co-design |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, variants in rows.items():
-        cells = [name]
+        cells, medians = [f"`{name}`", target(name)], {}
         for variant in VARIANTS:
             ratios = [r.get("state_cost_ratio") for r in variants.get(variant, [])]
             cells.append(" / ".join("NaN" if r is None else f"{r:.3f}" for r in ratios) or "–")
             finished = [r for r in ratios if r is not None]
-            cells.append(f"{statistics.median(finished):.3f}" if finished else "–")
+            medians[variant] = statistics.median(finished) if finished else None
+            median = "–" if medians[variant] is None else f"{medians[variant]:.3f}"
+            cells.append(f"**{median}**" if variant == "codesign" and finished else median)
+        both = medians["codesign"] and medians["even"]
+        cells.append(f"{medians['even'] / medians['codesign']:.1f}x" if both else "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

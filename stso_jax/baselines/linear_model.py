@@ -54,6 +54,10 @@ from stso_jax.spde.base import AbstractSPDE
 # relative size of ||step(x, t, w) - (A x + B w + c)|| the probe accepts: float64 rounding of
 # a step is ~1e-15 relative, a nonlinear term at probe scale 1 or 100 is orders above this
 AFFINE_TOLERANCE = 1e-9
+#: the most state values an LQ model is built for: its matrices are dense ``(n, n)`` float64,
+#: the Riccati recursion keeps one per step, and the co-design search evaluates it and its
+#: gradient hundreds of times (docs/baselines.md gives its time at 1000 values)
+LQ_MAX_STATES = 2048
 PROBE_SCALES = (1.0, 100.0)
 
 
@@ -204,9 +208,18 @@ def _noise_sqrt(spde: AbstractSPDE) -> np.ndarray:
 
 
 def check_structure(problem: Problem) -> None:
-    """``ValueError`` unless the cost is a quadratic tracking cost and the actuation a
-    footprint with the linear force ``m^T u`` (what :func:`lq_model` can write as matrices)."""
+    """``ValueError`` unless the cost is a quadratic tracking cost, the actuation a footprint
+    with the linear force ``m^T u`` (what :func:`lq_model` can write as matrices) and the
+    state has at most :data:`LQ_MAX_STATES` values."""
     cost, actuation = problem.cost, problem.actuation
+    n = math.prod(problem.spde.state_shape)
+    if n > LQ_MAX_STATES:
+        raise ValueError(
+            f"problem {problem.name!r} has {n} state values, over the {LQ_MAX_STATES} the exact "
+            "LQ baselines are built for: their matrices are dense (n, n) and the co-design "
+            "search evaluates a Riccati recursion over them hundreds of times (hours at this "
+            "size); compare on a coarser grid of the same problem (e.g. --set n=12 for heat3d)"
+        )
     if not (
         isinstance(cost, TrackingCost)
         and type(cost).running is TrackingCost.running

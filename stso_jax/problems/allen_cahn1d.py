@@ -20,7 +20,7 @@ Parameter choices:
 * eight actuators: with four, drawn uniformly, a seed often has none within a footprint's reach
   of one region; the gradient of a Gaussian footprint does not reach further, so that region
   was never switched (ratio 0.65 on seed 0).
-* ``rho = 100``: the noise (pointwise standard deviation ~0.2 about ``u = -1``) does not
+* ``rho = 100``: the noise (pointwise standard deviation ~0.25 about ``u = -1`` at ``T``) does not
   nucleate the other phase within the horizon, so the uncontrolled cost is the pattern's.
 * ``dt = 0.02``: the explicit reaction is stable at the phases for ``dt <= 1``; 0.02 resolves
   a switch, which takes ``~ 0.3`` at the trained forcing.

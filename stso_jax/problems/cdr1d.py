@@ -1,5 +1,6 @@
-"""cdr1d — regulate an unstable convection–diffusion–reaction flow to zero (controlgym's
-convection_diffusion_reaction, with noise and learned actuator positions).
+"""cdr1d — regulate an unstable convection–diffusion–reaction flow to zero (the equation of
+controlgym's convection_diffusion_reaction, with parameters of its own, noise and learned
+actuator positions).
 
     u_t = D u_xx - c u_x + r u + sum_i m_i(x) u_i + rho^{-1/2} dW/dt,  periodic on [0, L),
     u(0, x) = 0.5 + cos(2 pi x / L),
@@ -12,6 +13,10 @@ uniformly over the ring; the policy is a 64-64 ReLU MLP.
 
 Parameter choices:
 
+* only the equation, its signs and the ring are controlgym's: its defaults (a smaller
+  diffusivity, speed and reaction rate, a pulse as initial state, 200 nodes, a horizon of 10,
+  eight top-hat actuators) grow slowly; the values below make the instability the task
+  within a short horizon.
 * ``D = 0.01``, ``r = 1``: the mean grows at rate 1 and the first Fourier pair at 0.61, the
   others decay; ``c = 0.5`` carries a disturbance half-way round the ring in ``T`` and turns
   the unstable pair into a travelling wave (cell Péclet number ``c dx / 2D = 0.39``).
@@ -20,7 +25,7 @@ Parameter choices:
   ratio near 0 (0.002 at ``T = 2`` with ``r = 1.5``), which says little.
 * exact step: backward Euler would damp the advected modes numerically and do part of the
   controller's work.
-* ``rho = 100``, ``kappa = 10``, ``gain = 2``: the uncontrolled ``J`` is about 19 (7.5 per
+* ``rho = 100``, ``kappa = 10``, ``gain = 2``: the uncontrolled ``J`` is about 18 (7.5 per
   unit time at the start); the trained controls are ``|u| ~ 2``.
 * training: 300 updates of 64 rollouts, the library's learning rates.
 

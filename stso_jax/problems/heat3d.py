@@ -15,14 +15,14 @@ uniformly in the cube; the policy is an MLP with one hidden layer of 32 ReLU uni
 
 Parameter choices:
 
-* 16^3 nodes: the smallest grid on which a box of side ``0.25 a`` holds 4^3 nodes; the update
-  stays within the zoo's budget (about 0.1 s with 32 rollouts on the 2-core CPU: 300 updates
+* 16^3 nodes: a box of side ``0.25 a`` holds 4^3 nodes (as on every grid from 13^3 on); the
+  update stays within the zoo's budget (about 0.1 s with 32 rollouts on the 2-core CPU: 300 updates
   in 30 s).
 * coloured noise, ``alpha = 2``: white noise has a pointwise variance that grows with the
   grid (``1 / dV`` per unit time) and, in 3D, is not a function in the limit; for
   ``alpha > d / 2 = 1.5`` the covariance is trace class and the noise a field with bounded
   pointwise variance. It also shows the option in a default run.
-* ``eps = 0.05``: the lowest mode of a box of side 0.25 decays at ``3 eps (pi / 0.25)^2 = 2.4``
+* ``eps = 0.05``: the lowest mode of a box of side 0.25 decays at ``3 eps (pi / 0.25)^2 = 24``
   per unit time, so holding the targets takes sustained forcing (trained ``|u|`` up to ~5
   with width ``0.1 a`` footprints), hence ``gain = 20``.
 * ``kappa = 1e4``: the boxes hold 4^3 nodes each, 1.3 % of the volume, so the uncontrolled

@@ -16,7 +16,8 @@ Parameter choices:
 * ``L = 22``, the domain of the deep-RL control studies of KS (Bucci et al. 2019): three
   unstable wavenumber pairs (growth rates 0.075, 0.22, 0.19 at ``k = 1, 2, 3``) and a
   low-dimensional chaotic attractor. 64 nodes (``dx = 0.34``) resolve its dissipation range:
-  the grid's shortest wave decays at ``q^4 ~ 7000`` per unit time.
+  the grid's shortest wave decays at ``16 / dx^4 - 4 / dx^2 ~ 1100`` per unit time (the
+  symbol of the finite differences at the Nyquist wavenumber).
 * ETDRK2 at ``dt = 0.1`` takes the stiff ``u_xxxx`` exactly (the explicit limit is
   ``1.7e-3``); it is stable on the attractor to ``dt = 0.25`` (tests/test_schemes.py), and 0.1
   leaves a margin for controlled and noisy states.
