@@ -164,40 +164,78 @@ def lq_codesign(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "learning_rate", "widths", "min_width"))
-def _optimise(
-    model, params, lower, upper, periodic, *, iterations, learning_rate, widths, min_width
-):
+#: Adam steps per compiled call: a signal (Ctrl-C) is handled between calls, so a search on a
+#: large state stops within one chunk's time instead of one start's
+CHUNK = 20
+
+
+def _optimise(model, params, lower, upper, periodic, **options):
     """Adam from one start: ``(best params, best value, values)``, ``values`` those of the
-    iterates before each step (so ``best`` is one of them or the final iterate)."""
-    optimizer = optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01))
+    iterates before each step (so ``best`` is one of them or the final iterate). Runs in
+    compiled chunks of :data:`CHUNK` steps (the same steps as one scan)."""
+    bounds = (lower, upper, periodic)
+    carry = _begin(params, *bounds, **options)
+    values, done = [], 0
+    while done < options["iterations"]:
+        length = min(CHUNK, options["iterations"] - done)
+        carry, chunk = _steps(model, carry, *bounds, length=length, **options)
+        values.append(chunk)
+        done += length
+    best_params, best_value = _end(model, carry)
+    return best_params, best_value, jnp.concatenate(values)
 
-    def project(params):
-        return {
-            "position": _keep_in(params["position"], lower, upper, periodic),
-            "width": jnp.maximum(params["width"], min_width),
-        }
 
-    def keep_better(best, candidate):
-        (best_params, best_value), (params, value) = best, candidate
-        better = value < best_value  # False for NaN
-        best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
-        return best_params, jnp.where(better, value, best_value)
+def _adam(iterations, learning_rate):
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01))
+
+
+def _project(params, lower, upper, periodic, min_width):
+    return {
+        "position": _keep_in(params["position"], lower, upper, periodic),
+        "width": jnp.maximum(params["width"], min_width),
+    }
+
+
+def _keep_better(best, candidate):
+    (best_params, best_value), (params, value) = best, candidate
+    better = value < best_value  # False for NaN
+    best_params = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_params, params)
+    return best_params, jnp.where(better, value, best_value)
+
+
+_STATIC = ("iterations", "learning_rate", "widths", "min_width")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _begin(params, lower, upper, periodic, *, iterations, learning_rate, widths, min_width):
+    params = _project(params, lower, upper, periodic, min_width)
+    state = _adam(iterations, learning_rate).init(params)
+    return params, state, (params, jnp.asarray(math.inf, params["position"].dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("length", *_STATIC))
+def _steps(
+    model, carry, lower, upper, periodic, *, length, iterations, learning_rate, widths, min_width
+):
+    optimizer = _adam(iterations, learning_rate)
 
     def step(carry, _):
         params, state, best = carry
         value, grad = jax.value_and_grad(lambda p: lq_value(model, p))(params)
         if not widths:
             grad = {**grad, "width": jnp.zeros_like(grad["width"])}
-        best = keep_better(best, (params, value))
+        best = _keep_better(best, (params, value))
         updates, state = optimizer.update(grad, state, params)
-        return (project(optax.apply_updates(params, updates)), state, best), value
+        params = _project(optax.apply_updates(params, updates), lower, upper, periodic, min_width)
+        return (params, state, best), value
 
-    params = project(params)
-    carry = (params, optimizer.init(params), (params, jnp.asarray(math.inf)))
-    (params, _, best), values = jax.lax.scan(step, carry, None, length=iterations)
-    best_params, best_value = keep_better(best, (params, lq_value(model, params)))
-    return best_params, best_value, values
+    return jax.lax.scan(step, carry, None, length=length)
+
+
+@jax.jit
+def _end(model, carry):
+    params, _, best = carry
+    return _keep_better(best, (params, lq_value(model, params)))
 
 
 def _keep_in(position, lower, upper, periodic):
