@@ -125,6 +125,9 @@ def region_mask(grid: Grid, region) -> np.ndarray:
     """Indicator of a box on ``grid``: ``region`` is one ``(low, high)`` pair per axis.
 
     Bounds are in length units and inclusive; returns a float64 array of shape ``grid.shape``.
+    On a periodic axis of length ``L`` a box wraps round the ring, as footprints do: a node is
+    inside if one of its images ``x + k L`` is, so ``(1.8, 2.2)`` on a ring of length 2 holds
+    the nodes from 1.8 to 0.2, and ``(0.8, 1.0)`` on a ring of length 1 the node at 0.
     """
     region = tuple(region)
     if grid.ndim == 1 and len(region) == 2 and np.ndim(region[0]) == 0:
@@ -141,8 +144,14 @@ def region_mask(grid: Grid, region) -> np.ndarray:
         if low > high:
             raise ValueError(f"region bounds must satisfy low <= high, got {(low, high)}")
         coords = grid.points[..., axis]
-        tol = 1e-9 * grid.lengths[axis]
-        inside &= (coords >= low - tol) & (coords <= high + tol)
+        length = grid.lengths[axis]
+        tol = 1e-9 * length
+        if grid.periodic[axis]:
+            # distance from low up to the node's next image at or above it
+            ahead = np.mod(coords - low + tol, length) - tol
+            inside &= ahead <= high - low + tol
+        else:
+            inside &= (coords >= low - tol) & (coords <= high + tol)
     if not inside.any():
         raise ValueError(f"region {region!r} contains no grid node")
     return inside.astype(np.float64)

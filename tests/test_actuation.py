@@ -211,3 +211,19 @@ def test_a_footprint_wider_than_an_eighth_of_a_ring_warns_and_sane_widths_do_not
         stso.GaussianActuation(stso.Grid1D(32, 2.0, "periodic"), 1, width=0.25)  # = L / 8
         stso.GaussianActuation(stso.Grid1D(32, 2.0, "dirichlet"), 1, width=0.6)  # walls
         stso.GaussianActuation(stso.Grid2D(8, 8, 1.0, 1.0), 2)  # the default, 2 dx
+
+
+def test_target_boxes_wrap_round_a_periodic_axis_as_footprints_do():
+    """A box across the seam holds the nodes on both sides of it (a node is inside if one of
+    its images x + k L is); on a wall axis the same bounds end at the wall."""
+    ring = stso.Grid1D(10, 2.0, "periodic")  # nodes 0, 0.2, ..., 1.8
+    np.testing.assert_array_equal(np.flatnonzero(stso.region_mask(ring, (1.8, 2.2))), [0, 1, 9])
+    np.testing.assert_array_equal(np.flatnonzero(stso.region_mask(ring, (1.6, 2.0))), [0, 8, 9])
+    np.testing.assert_array_equal(np.flatnonzero(stso.region_mask(ring, (-0.2, 0.0))), [0, 9])
+    np.testing.assert_array_equal(np.flatnonzero(stso.region_mask(ring, (0.4, 0.8))), [2, 3, 4])
+    assert stso.region_mask(ring, (0.1, 2.5)).all()  # a box longer than the ring
+    wall = stso.Grid1D(9, 2.0, "dirichlet")  # nodes 0.2 ... 1.8
+    np.testing.assert_array_equal(np.flatnonzero(stso.region_mask(wall, (1.8, 2.2))), [8])
+    plate = stso.Grid2D(10, 9, 2.0, 2.0, ("periodic", "dirichlet"))
+    mask = stso.region_mask(plate, ((1.8, 2.2), (1.8, 2.2)))
+    assert set(zip(*np.nonzero(mask))) == {(0, 8), (1, 8), (9, 8)}
