@@ -68,7 +68,18 @@ class SpectralCovariance:
         self.grid = grid
         self.basis = SpectralBasis(grid)
         q = np.asarray(eigenvalues, dtype=np.float64)
-        _checks.shape("eigenvalues", q.shape, self.basis.shape)
+        if q.shape != self.basis.shape:
+            hint = ""
+            if q.shape == grid.shape:
+                hint = (
+                    f": the coefficients' layout is not the grid's {grid.shape}; "
+                    "SpectralBasis(grid).to_coefficient_layout(eigenvalues) permutes "
+                    "eigenvalues given per field axis into it"
+                )
+            raise ValueError(
+                f"eigenvalues must have shape {self.basis.shape} (SpectralBasis(grid).shape), "
+                f"got {q.shape}{hint}"
+            )
         if not np.all(np.isfinite(q)) or not np.all(q > 0):
             raise ValueError(
                 f"eigenvalues must be finite and > 0 (Q positive definite), got min "

@@ -151,6 +151,10 @@ def test_bad_covariances_are_refused_naming_the_argument():
         SpectralCovariance(grid, np.ones(7))
     with pytest.raises(ValueError, match="eigenvalues must be finite and > 0"):
         SpectralCovariance(grid, np.r_[np.ones(7), 0.0])
+    # eigenvalues laid out as the field: the message names the permutation to use
+    box = stso.Grid3D(5, 4, 3, 1.0, 1.0, 1.0, ("periodic", "dirichlet", "neumann"))
+    with pytest.raises(ValueError, match=r"got \(5, 4, 3\): .*to_coefficient_layout"):
+        SpectralCovariance(box, np.ones((5, 4, 3)))
     with pytest.raises(ValueError, match="alpha must be"):
         SpectralCovariance.power_law(grid, -1.0)
     spde = stso.HeatEquation(grid, 0.01)
