@@ -158,6 +158,16 @@ def test_a_factory_without_an_annotation_and_an_operator_on_a_whole_state_say_wh
     # without a docstring of its own, a factory is described by its module's first line
     described = entry_from_factory(undocumented, name="lab").description
     assert described == __doc__.splitlines()[0]
+
+    def runs_on(config: stso.config.TrainConfig):
+        """A 3D reaction-diffusion on a box, periodic in x,
+        Dirichlet in y. More detail follows.
+
+        And a second paragraph."""
+
+    # a first sentence that runs on into the next line is joined, not cut at the line's end
+    described = entry_from_factory(runs_on, name="lab").description
+    assert described == "A 3D reaction-diffusion on a box, periodic in x, Dirichlet in y."
     grid = stso.Grid1D(8)
     with pytest.raises(ValueError, match=r"pass one channel, x\[0\], .* with \[None\]"):
         stso.laplacian(jnp.zeros((1, 8)), grid)

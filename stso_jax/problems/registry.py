@@ -28,6 +28,7 @@ import importlib.util
 import inspect
 import os
 import pathlib
+import re
 import sys
 import traceback
 import warnings
@@ -46,7 +47,7 @@ class ProblemEntry:
     Attributes:
         name: what ``config.json`` records and ``stso list`` prints: the registered name, or
             the reference the problem was found by (``file.py:build``).
-        description: one line for ``stso list`` (default: the first line of the factory's
+        description: one line for ``stso list`` (default: the first sentence of the factory's
             docstring, else of its module's where the module is a file).
         config_type: the frozen dataclass of the problem's parameters.
         build: ``config -> Problem``.
@@ -77,6 +78,14 @@ class ProblemEntry:
         return self.config_type()
 
 
+def _first_sentence(text: str) -> str:
+    """The first sentence of a docstring's first paragraph, on one line (a first line that
+    runs on into the next is joined, not cut)."""
+    paragraph = text.strip().split("\n\n")[0]
+    joined = " ".join(line.strip() for line in paragraph.splitlines())
+    return re.split(r"(?<=[.!?])\s+(?=[A-Z])", joined, maxsplit=1)[0]
+
+
 def register_problem(
     name: str,
     build: Callable | None = None,
@@ -89,7 +98,7 @@ def register_problem(
     """Register ``build`` as problem ``name``; as a decorator, ``@register_problem("name")``.
 
     ``build(config: MyConfig) -> Problem`` takes one parameter annotated with a frozen config
-    dataclass whose fields all have defaults. ``description`` defaults to the first line of
+    dataclass whose fields all have defaults. ``description`` defaults to the first sentence of
     ``build``'s docstring, else of its module's; ``train_defaults``, ``plot`` and ``metrics``
     are as in :class:`ProblemEntry`. Returns ``build`` (so the decorated function stays
     callable), with its entry attached; registering another factory under a taken name raises
@@ -163,8 +172,7 @@ def entry_from_factory(
         # a module of a file only: a notebook's __main__ has the interpreter's docstring
         of_file = module is not None and getattr(module, "__file__", None) is not None
         text = inspect.getdoc(factory) or (inspect.getdoc(module) if of_file else None) or ""
-        description = text.strip().splitlines()[:1]
-        description = description[0] if description else ""
+        description = _first_sentence(text)
     return ProblemEntry(
         name,
         description,
