@@ -100,7 +100,7 @@ def test_check_params_rejects_positions_outside_and_nonpositive_widths():
     act = stso.GaussianActuation(grid, 2)
     good = {"position": jnp.array([[0.1], [0.9]]), "width": jnp.array([0.1, 0.1])}
     act.check_params(good)
-    with pytest.raises(ValueError, match="position"):
+    with pytest.raises(ValueError, match=r"outside: actuator 1: \[1\.2"):  # names which
         act.check_params({**good, "position": jnp.array([[0.1], [1.2]])})
     with pytest.raises(ValueError, match="position must have shape"):
         act.check_params({**good, "position": jnp.array([0.1, 0.9])})

@@ -151,11 +151,15 @@ class AbstractActuation(abc.ABC):
         """Host-side check of concrete parameters; raises ``ValueError`` naming the problem."""
         position = np.asarray(params["position"])
         _checks.shape("actuators.position", position.shape, (self.n_actuators, self.grid.ndim))
-        if not np.all(self.grid.contains(position)):
+        inside = self.grid.contains(position)
+        if not np.all(inside):
+            outside = np.flatnonzero(~inside)
+            shown = ", ".join(f"{i}: {position[i].tolist()}" for i in outside[:3])
+            more = f" and {len(outside) - 3} more" if len(outside) > 3 else ""
             raise ValueError(
                 "actuators.position must lie inside the grid's node range "
                 f"[{self.grid.lower.tolist()}, {self.grid.upper.tolist()}] ([0, L] on a "
-                f"periodic axis), got {position.tolist()}"
+                f"periodic axis); outside: actuator {shown}{more}"
             )
         width = np.asarray(params["width"])
         _checks.shape("actuators.width", width.shape, (self.n_actuators,))
