@@ -15,6 +15,7 @@ import pytest
 import stso_jax as stso
 from stso_jax import problems, rollouts
 from stso_jax.placement import even_nodes, even_positions
+from stso_jax.plotting import fields_3d, style
 
 # small versions of each default config: a few nodes, a few steps
 SMALL = {
@@ -199,7 +200,7 @@ def test_heat3d_steps_in_spectral_modal_coordinates_under_its_coloured_noise():
 
 
 @pytest.mark.slow
-def test_a_3d_run_draws_its_final_field_on_three_planes(tmp_path):
+def test_a_3d_run_draws_its_final_field_on_three_planes(tmp_path, monkeypatch):
     """draw_run_figures gives a 3D problem final_slices.png (a PNG) and none of the 1D
     figures (no history given: no convergence figures either)."""
     from stso_jax.plotting import draw_run_figures
@@ -210,3 +211,13 @@ def test_a_3d_run_draws_its_final_field_on_three_planes(tmp_path):
     written = draw_run_figures(problem, evaluation, {}, {}, tmp_path)
     assert [p.name for p in written] == ["final_slices.png"]
     assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the planes pass through a node the cost weights, whose boxes are outlined on each
+    drawn = []
+    monkeypatch.setattr(style, "save", lambda figure, path, **_: drawn.append(figure) or path)
+    fields_3d.final_slices(problem, evaluation, tmp_path / "again.png")
+    panels = drawn[0].axes[:6]
+    assert all(len(ax.collections) == 2 for ax in panels)  # the field and the boxes' outline
+    inside = problem.cost.weight[0] > 0
+    planes = [float(ax.get_title().rsplit("= ", 1)[1]) for ax in panels[:3]]  # z, y, x
+    index = [int(np.argmin(np.abs(axis - v))) for axis, v in zip(problem.grid.axes, planes[::-1])]
+    assert inside[tuple(index)]

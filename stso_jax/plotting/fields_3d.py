@@ -14,12 +14,19 @@ NAMES = "xyz"
 def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
     """The mean final state over the held-out rollouts, uncontrolled (top) and controlled
     (bottom), on the three axis-aligned planes through the node where the controlled mean is
-    largest in magnitude, with the actuators projected onto each plane (3D problems)."""
+    largest in magnitude among the nodes the cost weights (all nodes if it weights every one
+    or none), those nodes outlined, the actuators projected onto each plane (3D problems).
+    A periodic axis is drawn up to ``L``."""
     grid = problem.grid
-    coordinates = grid.axes
+    coordinates = style.closed_axes(grid)
     controlled = evaluation.controlled.state_mean[-1, channel]
-    fields = (evaluation.uncontrolled.state_mean[-1, channel], controlled)
-    centre = np.unravel_index(np.argmax(np.abs(controlled)), controlled.shape)
+    fields = tuple(
+        style.closed(grid, f) for f in (evaluation.uncontrolled.state_mean[-1, channel], controlled)
+    )
+    mask = _weighted(problem, channel)
+    magnitude = np.abs(controlled) if mask is None else np.where(mask, np.abs(controlled), -1.0)
+    centre = np.unravel_index(np.argmax(magnitude), controlled.shape)
+    outline = None if mask is None else style.closed(grid, mask.astype(float))
     limit = max(float(np.max(np.abs(f))) for f in fields) or 1.0
     figure = style.new_figure(12.0, 7.5)
     axes = figure.subplots(2, 3)
@@ -38,6 +45,17 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
                 vmax=limit,
                 rasterized=True,
             )
+            if outline is not None:
+                cut = np.take(outline, centre[normal], axis=normal).T
+                if 0 < cut.max():  # the plane passes through weighted nodes
+                    ax.contour(
+                        coordinates[a],
+                        coordinates[b],
+                        cut,
+                        levels=[0.5],
+                        colors=style.TARGET,
+                        linewidths=1.5,
+                    )
             ax.plot(
                 evaluation.position[:, a],
                 evaluation.position[:, b],
@@ -61,3 +79,13 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
         f"{evaluation.n_rollouts} held-out rollouts"
     )
     return style.save(figure, path)
+
+
+def _weighted(problem, channel: int) -> np.ndarray | None:
+    """The nodes the cost weights on ``channel`` (a tracking cost's ``weight > 0``), or None
+    if it has no weights or weights every node or none."""
+    weight = getattr(problem.cost, "weight", None)
+    if weight is None:
+        return None
+    weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)[channel] > 0
+    return weight if weight.any() and not weight.all() else None

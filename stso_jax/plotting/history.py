@@ -66,7 +66,8 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
 
 def actuator_positions(problem, history: dict, path, *, channel: int = 0):
     """Actuator positions over the iterations: lines against iteration in 1D (desired regions
-    shaded), paths in the domain in 2D."""
+    shaded), paths in the domain in 2D (in 3D their projection on the x-y plane). A move
+    across the seam of a periodic axis breaks the line instead of crossing the domain."""
     it = np.asarray(history["iteration"])
     n = problem.actuation.n_actuators
     figure = style.new_figure(7.5, 4.2 if problem.grid.ndim == 1 else 6.0)
@@ -76,14 +77,20 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
         for k, (low, high, _) in enumerate(style.desired_regions(problem, channel)):
             ax.axhspan(low, high, color=style.REGION, label="desired region" if k == 0 else None)
         for i in range(n):
-            ax.plot(it, history[f"position_{i}"], color=colors[i], lw=1.5, label=f"actuator {i}")
+            iters, xs = _seamless(problem.grid, [0], it, history[f"position_{i}"])
+            ax.plot(iters, xs, color=colors[i], lw=1.5, label=f"actuator {i}")
         ax.set_xlabel("iteration")
         ax.set_ylabel(style.X_LABEL)
         ax.set_ylim(0.0, problem.grid.lengths[0])
     else:
         for i in range(n):
             xs, ys = history[f"position_{i}_x"], history[f"position_{i}_y"]
-            ax.plot(xs, ys, color=colors[i], lw=1.2, label=f"actuator {i}")
+            ax.plot(
+                *_seamless(problem.grid, [0, 1], xs, ys),
+                color=colors[i],
+                lw=1.2,
+                label=f"actuator {i}",
+            )
             ax.plot(xs[0], ys[0], "o", color=colors[i], mfc="none")
             ax.plot(xs[-1], ys[-1], "s", color=colors[i])
         ax.set_xlim(0.0, problem.grid.lengths[0])
@@ -95,6 +102,20 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
     title = f"{problem.name}: actuator positions during training"
     ax.set_title(title if problem.grid.ndim == 1 else f"{title} (○ start, ■ end)")
     return style.save(figure, path)
+
+
+def _seamless(grid, axes: list[int], *columns) -> list[np.ndarray]:
+    """``columns`` (equal lengths) with a NaN row inserted wherever a column of a position
+    on a periodic axis (``axes[k]`` for the k-th of the last ``len(axes)`` columns) jumps by
+    more than half the axis: the actuator crossed the seam, not the domain."""
+    columns = [np.asarray(c, dtype=float) for c in columns]
+    positions = columns[len(columns) - len(axes) :]
+    jump = np.zeros(max(len(columns[0]) - 1, 0), dtype=bool)
+    for axis, values in zip(axes, positions):
+        if grid.periodic[axis]:
+            jump |= np.abs(np.diff(values)) > grid.lengths[axis] / 2
+    cuts = np.flatnonzero(jump) + 1
+    return [np.insert(c, cuts, np.nan) for c in columns]
 
 
 def compare_convergence(histories: list[tuple[str, dict]], path, *, held_out=None):
