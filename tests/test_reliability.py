@@ -122,6 +122,27 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
     assert cli.main(train_args(out, "--force", "--iterations", "2", "--set", *TINY)) == 0
 
 
+def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
+    """Only what a run writes goes: the eval files by their exact names, the figures by their
+    formats; your notes beside them (eval-notes.md, figures/mine.svg, a folder) stay."""
+    run = tmp_path / "run"
+    ours = ["config.json", "metrics.csv", "summary.json", "evaluation.npz", "starts.json"]
+    ours += ["eval-seed1.json", "eval-seed2-best-r100.npz", "eval-seed0-step40.json"]
+    ours += ["checkpoints/5/state", "figures/convergence.png", "figures/rollout.gif"]
+    yours = ["eval-notes.md", "notes.txt", "figures/mine.svg", "figures/drafts/a.png"]
+    for name in ours + yours:
+        (run / name).parent.mkdir(parents=True, exist_ok=True)
+        (run / name).write_text("x")
+    RunDirectory(run).delete_run_files()
+    left = sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
+    assert left == sorted(yours)
+    only_figures = tmp_path / "figures-only"
+    (only_figures / "figures").mkdir(parents=True)
+    (only_figures / "figures" / "a.png").write_text("x")
+    RunDirectory(only_figures).delete_run_files()
+    assert not (only_figures / "figures").exists()  # emptied, so removed
+
+
 # -- exit codes and signals -----------------------------------------------------------------
 
 

@@ -36,6 +36,7 @@ import io
 import math
 import os
 import pathlib
+import re
 import shutil
 import socket
 import sys
@@ -58,6 +59,10 @@ STARTS = "starts.json"
 FIGURES = "figures"
 LOCK = ".lock"
 EVAL_PREFIX = "eval-"
+#: the names :meth:`RunDirectory.eval_paths` gives, the only ``eval-*`` files ``--force`` deletes
+EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
+#: what the figures are written as (``--force`` leaves other files in ``figures/``)
+FIGURE_SUFFIXES = (".png", ".gif")
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
 
@@ -257,15 +262,26 @@ class RunDirectory:
             )
 
     def delete_run_files(self) -> None:
-        """Delete the run's own files (:data:`RUN_ENTRIES` and ``eval-*``), nothing else."""
-        targets = [self.path / entry for entry in RUN_ENTRIES]
-        targets += sorted(self.path.glob(f"{EVAL_PREFIX}*"))
+        """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/``,
+        the evaluations ``stso eval`` names (:meth:`eval_paths`), and in ``figures/`` the
+        formats figures are written in (:data:`FIGURE_SUFFIXES`); ``figures/`` itself only
+        if nothing else is left in it."""
+        targets = [self.path / entry for entry in RUN_ENTRIES if entry != FIGURES]
+        targets += sorted(
+            p for p in self.path.glob(f"{EVAL_PREFIX}*") if EVAL_FILE.fullmatch(p.name)
+        )
+        if self.figures.is_dir():
+            targets += sorted(
+                p for p in self.figures.iterdir() if p.is_file() and p.suffix in FIGURE_SUFFIXES
+            )
         try:
             for target in targets:
                 if target.is_dir():
                     shutil.rmtree(target)
                 elif target.exists():
                     target.unlink()
+            if self.figures.is_dir() and not any(self.figures.iterdir()):
+                self.figures.rmdir()
         except OSError as error:
             raise io_error(error, self.path) from None
 
