@@ -181,6 +181,19 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert "config.json does not exist" in capsys.readouterr().err
 
 
+def test_a_resume_may_take_another_device_count_and_says_what_that_changes(run_copy, capsys):
+    """A run trained on more cores than this machine has continues here with --devices N
+    (the same noise; the rounding of the sums over another split of the rollouts)."""
+    summary = json.loads((run_copy / "summary.json").read_text())
+    summary["devices"] = 3  # as if its last session ran on a 3-core machine
+    (run_copy / "summary.json").write_text(json.dumps(summary))
+    argv = ["train", "--resume", str(run_copy), "--devices", "1", "--iterations", "5"]
+    assert cli.main([*argv, "--no-eval", "--no-plot", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "split its rollouts over 3 device(s), this one over 1" in err
+    assert json.loads((run_copy / "config.json").read_text())["train_config"]["devices"] == 1
+
+
 @pytest.mark.slow
 def test_eval_uses_fresh_noise_from_its_own_stream_and_keeps_the_training_results(run_copy, capsys):
     before = {name: (run_copy / name).read_bytes() for name in ("summary.json", "evaluation.npz")}

@@ -97,6 +97,10 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
         assert f"is in use by pid {process.pid}" in line and "another --out" in line
         assert (out / "config.json").read_bytes() == config
         assert RunDirectory(out).has_checkpoint()
+        # a new run there (no --force) is told who holds it, not sent to --resume
+        assert cli.main(train_args(out, "--set", *TINY)) == 2
+        line = one_line(capsys)
+        assert f"is in use by pid {process.pid}" in line and "--resume" not in line
         # another command that writes the run is refused as well (it has no --out to change)
         assert cli.main(["eval", str(out)]) == 2
         line = one_line(capsys)

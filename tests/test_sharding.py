@@ -21,6 +21,7 @@ from jax.scipy.special import logsumexp
 import stso_jax as stso
 from stso_jax.loss import girsanov_integrand
 from stso_jax.sharding import configure_cpu_devices, rollout_mesh
+from stso_jax.training.devices import available_cores, configure_devices
 
 N_DEVICES = 4
 N_ROLLOUTS = 16  # 4 per device
@@ -190,6 +191,14 @@ def test_bad_device_count_is_a_value_error(small_problem, devices):
         stso.make_update(small_problem, optimizer, n_rollouts=4, devices=devices)
 
 
+def test_more_devices_than_cores_are_jaxs_to_judge_once_its_backend_runs():
+    """A process that started JAX with more CPU devices than cores (a notebook's own
+    jax_num_cpu_devices): the core count no longer decides, the devices JAX has do."""
+    jax.devices()  # the backend runs
+    cores = available_cores()
+    assert configure_devices(8, cores + 1) is None
+
+
 @pytest.mark.slow
 def test_cli_devices_not_dividing_rollouts_exits_2_with_one_line(tmp_path):
     """``stso train --devices 2 --rollouts 3``: status 2 and one line, before any training."""
@@ -204,7 +213,8 @@ def test_cli_devices_not_dividing_rollouts_exits_2_with_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr[-4000:]
     expected = "rollouts must be a multiple of the number of devices (2), got 3"
     if len(os.sched_getaffinity(0)) < 2:  # a one-core machine refuses the second device
-        expected = "devices must be between 1 and the 1 CPU core(s), got 2"
+        expected = "devices must be between 1 and the 1 CPU core(s), got 2 (a resumed run may "
+        expected += "take another count: --devices N)"
     assert proc.stderr.splitlines() == [f"stso train: error: {expected}"]
 
 

@@ -74,9 +74,26 @@ def configure_devices(rollouts: int, devices: int | None = None) -> int | None:
         return None
     cores = available_cores()
     if devices is not None and not 1 <= devices <= cores:
-        raise ValueError(f"devices must be between 1 and the {cores} CPU core(s), got {devices}")
+        if devices > cores and _backend_running():
+            return None  # JAX's devices are set already: rollout_device_count checks those
+        raise ValueError(
+            f"devices must be between 1 and the {cores} CPU core(s), got {devices} (a resumed "
+            "run may take another count: --devices N)"
+        )
     n = devices if devices is not None else cpu_device_count(rollouts, cores)
     try:
         return configure_cpu_devices(n)
     except RuntimeError:
         return None
+
+
+def _backend_running() -> bool:
+    """Whether JAX's backend has started (its CPU device count can no longer change): setting
+    the count is refused then; otherwise the setting is put back as it was."""
+    previous = jax.config.jax_num_cpu_devices
+    try:
+        jax.config.update("jax_num_cpu_devices", max(previous, 0) + 1)
+    except RuntimeError:
+        return True
+    jax.config.update("jax_num_cpu_devices", previous)
+    return False

@@ -52,9 +52,10 @@ from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.trainer import Trainer, TrainResult
 
 # Fields a resumed run may change: more iterations continue the same run (the keys of
-# iteration i do not depend on the total; at constant learning rates nothing else does),
-# anything else would make it a different run.
-RESUMABLE_FIELDS = ("iterations",)
+# iteration i do not depend on the total; at constant learning rates nothing else does), and
+# the devices split the same rollouts (float32 rounding apart); anything else would make it a
+# different run.
+RESUMABLE_FIELDS = ("iterations", "devices")
 BASELINES = ("lqr",)
 
 
@@ -205,6 +206,8 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
+    if resume:
+        _warn_other_devices(run_dir, run_config.train)
     if resume and run_config.fingerprint is not None:
         stamp = _check_fingerprint(run_config, stamp, "resume", built)
     elif run_config.problem is None or (
@@ -220,6 +223,23 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
     )
     return run_config, built, trainer
+
+
+def _warn_other_devices(run_dir: RunDirectory, train: TrainConfig) -> None:
+    """Warn if this session splits the rollouts over another device count than the run's
+    last one (``summary.json``): the noise is the same, the sums' rounding is not."""
+    try:
+        before = run_dir.read_summary().get("devices")
+    except ValueError:  # a damaged summary: nothing to compare with
+        return
+    now = rollout_device_count(train.rollouts, train.devices)
+    if isinstance(before, int) and before != now:
+        warnings.warn(
+            f"the run's last session split its rollouts over {before} device(s), this one "
+            f"over {now}: the same noise, but from here on the run equals one on {before} "
+            "device(s) only to float32 rounding, not bit for bit",
+            stacklevel=4,
+        )
 
 
 def _run_config(problem, config, problem_config, run_dir, resume, overrides):
@@ -369,13 +389,16 @@ _NOT_FINITE = (
 
 def _evaluate_design(run_dir, problem, train, design, iteration: int, progress=False):
     """The held-out evaluation of the run's design after ``iteration`` iterations (evaluation
-    stream 0 of its seed), saved as ``evaluation.npz`` with that iteration."""
+    stream 0 of its seed), saved as ``evaluation.npz`` with that iteration. On the run's
+    devices where this process has them, else on every device (an evaluation does not depend
+    on the device count: ``stso plot`` of a run trained on more cores than this machine's)."""
+    devices = train.devices if train.devices and train.devices <= jax.device_count() else None
     evaluation = evaluate(
         problem,
         design,
         rollouts=train.eval_rollouts,
         seed=train.seed,
-        devices=rollout_device_count(train.eval_rollouts, train.devices),
+        devices=rollout_device_count(train.eval_rollouts, devices),
         progress=progress,
     )
     evaluation = dataclasses.replace(evaluation, iteration=iteration)

@@ -254,6 +254,11 @@ class RunDirectory:
 
     def check_new(self) -> None:
         """:class:`RunExistsError` if the directory holds a run (a new one may not start there)."""
+        holder = self.in_use_by()
+        if holder is not None:
+            raise RunExistsError(
+                f"{self.path} is in use by {holder}; wait for it to end, or choose another --out"
+            )
         if self.holds_run():
             raise RunExistsError(
                 f"{self.path} already holds a run; continue it (stso train --resume "
