@@ -34,6 +34,7 @@ import math
 import os
 import pathlib
 import sys
+import traceback
 import warnings
 
 from stso_jax import _checks
@@ -41,6 +42,7 @@ from stso_jax._files import write_json
 from stso_jax.config import ESTIMATORS, SNAP_MODES, describe_fields, parse_assignment
 
 EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
+EXIT_INTERNAL = 70  # sysexits' EX_SOFTWARE: an error none of the others describes (a bug)
 FLAGS = ("iterations", "rollouts", "seed", "estimator", "snap", "devices")
 
 
@@ -207,6 +209,14 @@ def main(argv=None) -> int:
             return _fail(args, _stopped_at_once(args), EXIT_INTERRUPTED)
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
+        except Exception as error:  # not bad input, I/O or numbers: a bug, with its traceback
+            traceback.print_exc()
+            return _fail(
+                args,
+                f"internal error ({type(error).__name__}: {error}); the traceback above is "
+                "worth a bug report",
+                EXIT_INTERNAL,
+            )
         finally:
             sys.unraisablehook = default_hook
 

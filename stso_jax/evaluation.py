@@ -30,6 +30,7 @@ import functools
 import io
 import math
 import pathlib
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -147,7 +148,7 @@ class Evaluation:
         """Read a file written by :meth:`save`; ``ValueError`` if it is not one."""
         try:
             return cls._load(path)
-        except (OSError, ValueError, KeyError, EOFError) as error:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
             raise ValueError(f"{path} is not a readable evaluation: {error}") from None
 
     @classmethod

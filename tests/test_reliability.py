@@ -289,6 +289,39 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(run_copy, ca
     assert json.loads((run_copy / "eval-seed0.json").read_text())["checkpoint"] == 2
 
 
+def test_plot_and_compare_draw_past_cut_files_with_warnings(run_copy, tmp_path, capsys):
+    """A cut evaluation.npz is evaluated again, a cut summary.json written afresh from the
+    checkpoint (as after a kill), and a run whose metrics.csv is damaged has no curve in a
+    comparison's figure: warnings, exit 0, no traceback."""
+    evaluation = (run_copy / "evaluation.npz").read_bytes()
+    (run_copy / "evaluation.npz").write_bytes(evaluation[:500])
+    summary = (run_copy / "summary.json").read_text()
+    (run_copy / "summary.json").write_text(summary[:40])
+    assert cli.main(["plot", str(run_copy)]) == 0
+    err = capsys.readouterr().err
+    assert "is not a readable evaluation" in err and "evaluating the run again" in err
+    assert "taken as missing" in err and "Traceback" not in err
+    fresh = json.loads((run_copy / "summary.json").read_text())
+    assert fresh["status"] == "completed" and fresh["state_cost_ratio"] > 0
+    other = Path(shutil.copytree(run_copy, tmp_path / "other"))
+    (other / "metrics.csv").write_text("iteration,loss\ngarbage,row,more\n")
+    figure = tmp_path / "curves.png"
+    assert cli.main(["compare", str(run_copy), str(other), "--plot", str(figure)]) == 0
+    err = capsys.readouterr().err
+    assert f"{other} has no curve" in err and "Traceback" not in err and figure.is_file()
+
+
+def test_an_error_no_other_code_describes_exits_70_with_its_traceback(monkeypatch, capsys):
+    def broken(args):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(cli, "cmd_list", broken)
+    assert cli.main(["list"]) == 70
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "RuntimeError: a bug" in err
+    assert err.strip().splitlines()[-1].startswith("stso list: error: internal error")
+
+
 @pytest.mark.slow
 def test_a_reader_of_a_run_changes_none_of_its_checkpoints(run_copy, monkeypatch):
     # load_run holds no lock (the run may be training in another process): a checkpoint it

@@ -186,10 +186,15 @@ _COST_KEYS = (
 def plot_comparison(comparison: dict, path) -> pathlib.Path:
     """Draw the training curves of the compared runs (their ``metrics.csv``) into ``path``,
     each run's held-out controlled state cost of ``comparison`` as a dashed line."""
-    histories = [
-        (row["path"], RunDirectory(row["path"]).read_metrics()) for row in comparison["runs"]
-    ]
-    levels = [row["state_cost_controlled_mean"] for row in comparison["runs"]]
+    histories, levels = [], []
+    for row in comparison["runs"]:
+        try:
+            history = RunDirectory(row["path"]).read_metrics()
+        except ValueError as error:  # a missing or damaged metrics.csv: no curve of that run
+            warnings.warn(f"{error}; {row['path']} has no curve in {path}", stacklevel=2)
+            continue
+        histories.append((row["path"], history))
+        levels.append(row["state_cost_controlled_mean"])
     return compare_convergence(histories, path, held_out=levels)
 
 

@@ -477,7 +477,7 @@ def load_run(path, *, problem: Problem | None = None, checkpoint="latest") -> Ru
 def _load(run_dir, run_config, problem, checkpoint) -> Run:
     state, step, _ = _restore(run_dir, run_config, problem, checkpoint)
     history = run_dir.read_metrics() if run_dir.metrics.exists() else {}
-    return Run(run_dir.path, run_config, problem, state, step, history, run_dir.read_summary())
+    return Run(run_dir.path, run_config, problem, state, step, history, _readable_summary(run_dir))
 
 
 def evaluate_run(
@@ -603,7 +603,7 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
         evaluation = _stored_evaluation(run_dir, step)
         if evaluation is None:
             evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
-        summary = run_dir.read_summary()
+        summary = _readable_summary(run_dir)
         session = _session(run_dir, run_config, step, history)
         if summary.get("iterations") == step:  # a summary of this design gets its evaluation
             updated = {**summary, **_evaluation_summary(built, run_config, evaluation, 0)}
@@ -619,6 +619,16 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
         if updated != summary:
             run_dir.write_summary(updated)
         return _draw(run_dir, built, run_config, evaluation, updated)
+
+
+def _readable_summary(run_dir: RunDirectory) -> dict:
+    """``summary.json``, or {} with a warning if it cannot be read (cut by a crash or an
+    edit): ``stso plot`` then writes a fresh one from the checkpoint, as after a kill."""
+    try:
+        return run_dir.read_summary()
+    except ValueError as error:
+        warnings.warn(f"{error}; taken as missing", stacklevel=3)
+        return {}
 
 
 def _session(run_dir, run_config, step: int, history: dict):

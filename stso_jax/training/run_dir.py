@@ -332,6 +332,9 @@ class RunDirectory:
         if not rows:
             raise ValueError(f"{self.metrics} is empty (no header)")
         header, body = rows[0], rows[1:]
+        missing = [name for name in LEADING_COLUMNS if name not in header]
+        if missing:
+            raise ValueError(f"{self.metrics} has no column {missing[0]!r} (not a run's metrics)")
         if body and not text.endswith("\n"):
             body = body[:-1]
         parsed = []
