@@ -181,6 +181,29 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert "config.json does not exist" in capsys.readouterr().err
 
 
+def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys):
+    """config.json keeps what the run started with: editing kappa or the seed by hand would
+    make the resumed run another one that config.json then misdescribes."""
+    path = run_copy / "config.json"
+    original = path.read_text()
+    for section, field, value in (("problem_config", "kappa", 5.0), ("train_config", "seed", 7)):
+        data = json.loads(original)
+        before = data[section][field]
+        data[section][field] = value
+        path.write_text(json.dumps(data))
+        assert cli.main(["train", "--resume", str(run_copy), "--iterations", "5"]) == 2
+        err = capsys.readouterr().err
+        assert f"config.json was edited since the run started ({field}: {before!r} then" in err
+        assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
+        assert "cannot evaluate this run: config.json was edited" in capsys.readouterr().err
+    with pytest.warns(UserWarning, match="loaded with the edited config"):
+        load_run(run_copy)
+    data = json.loads(original)
+    data["train_config"]["iterations"] = 6  # what a resume may change anyway
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--quiet"]) == 0
+
+
 def test_a_resume_may_take_another_device_count_and_says_what_that_changes(run_copy, capsys):
     """A run trained on more cores than this machine has continues here with --devices N
     (the same noise; the rounding of the sums over another split of the rollouts)."""

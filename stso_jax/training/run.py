@@ -206,6 +206,8 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
+    if not resume:
+        stamp["trained_with"] = _trained_with(run_config)
     if resume:
         _warn_other_devices(run_dir, run_config.train)
     if resume and run_config.fingerprint is not None:
@@ -774,10 +776,12 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     if stored is None:
         return now
     source_keys = ("source_file", "source_sha256", "source_sha256_earlier", "behaviour")
+    source_keys += ("trained_with",)
     then = {k: v for k, v in stored.items() if k not in source_keys}
     shapes = {k: v for k, v in now.items() if k not in source_keys}
     if then != shapes:
         raise ValueError(_mismatch(then, shapes, what))
+    _check_trained_with(run_config, stored.get("trained_with"), what)
     if run_config.problem is None and "behaviour" in stored:
         return _check_object(stored, problem, what)
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
@@ -832,6 +836,43 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
         stacklevel=4,
     )
     return stored
+
+
+def _trained_with(run_config: RunConfig) -> dict:
+    """The config fields a run starts with that no session may change (all but
+    :data:`RESUMABLE_FIELDS`), kept in the fingerprint: a hand edit of ``config.json``'s
+    configs is then noticed."""
+    data = run_config.to_dict()
+    problem = data["problem_config"] or {}
+    train = {k: v for k, v in data["train_config"].items() if k not in RESUMABLE_FIELDS}
+    return finite_json({"problem_config": problem, "train_config": train})
+
+
+def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> None:
+    """Refuse (warn when loading) a run whose ``config.json`` configs now differ from those
+    it started with; fields only one of them has (another library version's) are left out."""
+    if not isinstance(then, dict):
+        return  # a run stored before this was recorded
+    now = _trained_with(run_config)
+    changed = [
+        f"{name}: {then[section][name]!r} then, {value!r} now"
+        for section in ("problem_config", "train_config")
+        for name, value in now[section].items()
+        if name in (then.get(section) or {}) and then[section][name] != value
+    ]
+    if not changed:
+        return
+    message = (
+        f"config.json was edited since the run started ({'; '.join(changed[:3])}), so it no "
+        "longer says what the run was trained with"
+    )
+    if what == "load":
+        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
+        return
+    raise ValueError(
+        f"cannot {what} this run: {message}; restore those values, or train the edited config "
+        "as a new run (stso train --config DIR/config.json --out NEW)"
+    )
 
 
 def _check_object(stored: dict, problem: Problem, what: str) -> dict:
