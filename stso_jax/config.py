@@ -96,9 +96,9 @@ class TrainConfig:
             ``pathwise`` or ``likelihood_ratio`` (the paper's), ``naive`` (diverges; kept to
             show why).
         optimizer: learning rates, Adam's decay rates, grid snap and width floor.
-        max_skips: how many times in a row the guard against bad updates may intervene
-            (undo or skip an update, halving the learning rates) before the run stops (>= 0;
-            0 stops at the first).
+        max_skips: how many times the guard against bad updates may intervene (undo or skip
+            an update, halving the learning rates) with no update kept in between before the
+            run stops (>= 0; 0 stops at the first).
         max_cost_jump: the guard undoes the update that made a design whose mean training
             state cost exceeds this multiple of its running average (> 1; null: only
             non-finite losses and gradients count as bad).

@@ -116,7 +116,7 @@ def test_a_non_finite_loss_undoes_the_update_before_it_until_the_run_stops(tmp_p
     result = t.fit()
     assert result.status == "non_finite"
     assert "stopped at iteration 8: the loss was not finite" in result.message
-    assert "intervene 3 time(s) in a row" in result.message
+    assert "intervene 3 time(s) with no update kept in between" in result.message
     assert "kept as checkpoint 9" in result.message
     assert result.iterations == 9 and result.checkpoint == 9 and steps_in(run_dir) == [5, 9]
     at_5, _ = t.restore(5)
@@ -160,6 +160,36 @@ def test_a_completed_run_counts_its_undone_updates_where_the_user_sees_them(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["undone_updates"] == 2 and summary["skipped_updates"] == 2
     assert "the guard intervened in 2 of the 12 updates (2 undone" in capsys.readouterr().out
+
+
+def test_a_run_whose_every_update_is_undone_stops_though_undos_alternate(monkeypatch):
+    """Every design but the initial one gives NaN rollouts: undo, an accepted update from the
+    restored design, undo, ... The accepted updates are thrown away each time, so the count
+    goes on (it was reset by each, and such a run 'completed' on its initial design)."""
+    run_config = tiny_run_config(max_skips=2)
+    problem = problems.build(run_config.problem, run_config.problem_config)
+    initial = jax.device_get(core.make_train(problem, run_config.train)[0]().design)
+    real = core.apply_update
+
+    def bad_once_moved(loss_fn, optimizer, design, opt_state, key):
+        design_new, opt_state, metrics = real(loss_fn, optimizer, design, opt_state, key)
+        moved = jnp.any(
+            jnp.stack(
+                [jnp.any(a != b) for a, b in zip(jax.tree.leaves(design), jax.tree.leaves(initial))]
+            )
+        )
+        return (
+            design_new,
+            opt_state,
+            {**metrics, "loss": jnp.where(moved, jnp.nan, metrics["loss"])},
+        )
+
+    monkeypatch.setattr(core, "apply_update", bad_once_moved)
+    result = trainer(run_config).fit()
+    assert result.status == "non_finite" and result.iterations == 6
+    np.testing.assert_array_equal(result.history["undone"], [0, 1, 0, 1, 0, 1])
+    assert "intervene 3 time(s) with no update kept in between" in result.message
+    assert_trees_equal(result.design, initial)
 
 
 @pytest.mark.slow

@@ -45,7 +45,8 @@ class TrainState(NamedTuple):
         iteration: int32 scalar, the number of iterations done (the next iteration's index).
         lr_scale: float32 scalar, the factor on every learning rate (1, halved each time the
             guard intervenes).
-        skips: int32 scalar, how many iterations in a row the guard intervened.
+        skips: int32 scalar, how many times the guard intervened since an update was last
+            kept (an iteration that evaluates a design an undo restored keeps the count).
         fallback_design, fallback_opt_state: the state the last applied update started from
             (what an undone update returns to).
         cost_ema: float32 scalar, the running average of the mean training state cost over
@@ -155,7 +156,10 @@ def make_train(
             pick(opt_state, state.opt_state, undone_opt_state),
             state.iteration + 1,
             lr_scale,
-            jnp.where(ok, 0, state.skips + 1),
+            # an accepted update of a design an undo restored (the previous iteration's) does
+            # not end the count: otherwise undo, accept, undo, ... never stops a run whose
+            # every update is undone
+            jnp.where(ok, jnp.where(_restored(state), state.skips, 0), state.skips + 1),
             jax.tree.map(lambda a, b: jnp.where(ok, a, b), state.design, state.fallback_design),
             jax.tree.map(
                 lambda a, b: jnp.where(ok, a, b), state.opt_state, state.fallback_opt_state
@@ -165,3 +169,10 @@ def make_train(
         return new_state, metrics
 
     return init_fn, jax.jit(step_fn, in_shardings=sharding, out_shardings=sharding)
+
+
+def _restored(state: TrainState) -> jax.Array:
+    """Whether the design is the fallback itself, as after an undo (bool scalar): the update
+    that made it was thrown away, so accepting one from it proves nothing yet."""
+    same = jax.tree.map(lambda a, b: jnp.all(a == b), state.design, state.fallback_design)
+    return jnp.all(jnp.stack(jax.tree.leaves(same)))

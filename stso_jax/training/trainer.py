@@ -9,9 +9,9 @@ writes checkpoints and ``metrics.csv``, and ends in one of three ways:
   the last completed iteration is checkpointed (nothing, if the screening of starts had not
   finished: a run that screens starts has no state worth keeping before it has chosen one);
 * ``non_finite`` — the guard of :mod:`stso_jax.training.core` (which undoes or skips a bad
-  update and halves the learning rates) intervened more than ``max_skips`` times in a row.
-  The state the guard kept — the last design whose rollouts were fine — is saved as the
-  latest checkpoint.
+  update and halves the learning rates) intervened more than ``max_skips`` times with no
+  update kept in between. The state the guard kept — the last design whose rollouts were
+  fine — is saved as the latest checkpoint.
 
 With ``config.starts`` > 1 a fresh run first screens that many initial designs and trains
 from the best (:mod:`stso_jax.training.starts`), so its first ``start_iterations`` rows repeat
@@ -441,7 +441,8 @@ class _Loop:
         if skips > self.config.max_skips:
             message = (
                 f"stopped at iteration {i}: {what}, and the guard had to intervene "
-                f"{skips} time(s) in a row (max_skips={self.config.max_skips})"
+                f"{skips} time(s) with no update kept in between "
+                f"(max_skips={self.config.max_skips})"
             )
         else:  # the last iteration came first
             message = f"ended at iteration {i}: {what} in every iteration of the run"
