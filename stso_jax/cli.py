@@ -453,6 +453,8 @@ def _stopped_at_once(args) -> str:
     newest checkpoint and the command that goes on from it."""
     out = getattr(args, "run_directory", None)
     if out is None:
+        if args.command == "eval":
+            return "interrupted; an evaluation is written only once complete (both files or none)"
         return "interrupted"
     from stso_jax.training.run_dir import RunDirectory  # on use: --help imports none
 

@@ -239,6 +239,11 @@ def _from_summary(path: pathlib.Path, config: RunConfig) -> dict:
                 f"{path} is in use by {holder} and has no held-out evaluation yet: compare it "
                 "when it ends, or its latest checkpoint now on common noise (--rollouts R)"
             )
+        if not RunDirectory(path).has_checkpoint():
+            raise ValueError(
+                f"{path} has no held-out evaluation and no checkpoint (no design of it ever "
+                "had a finite loss, or it was stopped before its first): nothing to compare"
+            )
         raise ValueError(
             f"{path} has no finite held-out evaluation in its summary.json (trained with "
             f"--no-eval, stopped, or diverged): evaluate it with stso plot {path}, or compare "

@@ -546,8 +546,9 @@ def evaluate_run(
         }
         if model is not None:
             summary["lqr"] = _lqr_gaps(built, state.design, model, train.seed, seed, evaluation)
-        evaluation.save(npz_path)
-        write_json(json_path, summary)
+        with signals.critical():  # both files or neither: a signal waits for the pair
+            evaluation.save(npz_path)
+            write_json(json_path, summary)
         summary["path"] = str(json_path)
         return summary
 
