@@ -181,6 +181,16 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert "config.json does not exist" in capsys.readouterr().err
 
 
+def test_compare_of_a_run_with_no_design_says_there_is_nothing_to_compare(
+    run_dir, run_copy, capsys
+):
+    shutil.rmtree(run_copy / "checkpoints")
+    (run_copy / "summary.json").write_text(json.dumps({"status": "non_finite"}))
+    assert cli.main(["compare", str(run_dir), str(run_copy)]) == 2
+    err = capsys.readouterr().err
+    assert "no held-out evaluation and no checkpoint" in err and "stso plot" not in err
+
+
 def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys):
     """config.json keeps what the run started with: editing kappa or the seed by hand would
     make the resumed run another one that config.json then misdescribes."""
