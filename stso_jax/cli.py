@@ -585,6 +585,13 @@ def _print_comparison(comparison: dict) -> None:
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     for cells in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip())
+    unfinished = [
+        f"{row['path']} ({row['status']})"
+        for row in comparison["runs"]
+        if row.get("status") not in (None, "completed")
+    ]
+    if unfinished:
+        print(f"not completed: {'; '.join(unfinished)}")
     differ = comparison.get("config_differences") or {}
     if differ:
         fields = "; ".join(

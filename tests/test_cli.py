@@ -191,6 +191,13 @@ def test_compare_of_a_run_with_no_design_says_there_is_nothing_to_compare(
     assert "no held-out evaluation and no checkpoint" in err and "stso plot" not in err
 
 
+def test_compare_names_the_runs_that_did_not_complete(run_dir, run_copy, capsys):
+    summary = json.loads((run_copy / "summary.json").read_text())
+    (run_copy / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))
+    assert cli.main(["compare", str(run_dir), str(run_copy)]) == 0
+    assert f"not completed: {run_copy} (interrupted)" in capsys.readouterr().out
+
+
 def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys):
     """config.json keeps what the run started with: editing kappa or the seed by hand would
     make the resumed run another one that config.json then misdescribes."""

@@ -52,7 +52,8 @@ def compare_runs(
         progress: show each evaluation's progress.
     Returns:
         ``{"mode": "summaries" | "common_noise", "runs": [...]}``, one dict per run with its
-        ``path``, ``problem``, ``iterations``, ``estimator``, ``seed``, held-out
+        ``path``, ``problem``, ``iterations``, ``estimator``, ``seed``, ``status`` (its
+        summary's: ``completed``, ``interrupted``, ``non_finite``), held-out
         ``state_cost_controlled_mean`` / ``_std``, ``state_cost_uncontrolled_mean``,
         ``state_cost_ratio``, ``control_effort_mean`` (``P``), ``objective_mean`` (``J +
         P/2``, what training minimises) and, from its summary, ``train_seconds``; with
@@ -227,6 +228,7 @@ def _facts(path, config: RunConfig, summary: dict) -> dict:
         "estimator": train.estimator,
         "seed": train.seed,
         "train_seconds": summary.get("train_seconds"),
+        "status": summary.get("status"),
     }
 
 
