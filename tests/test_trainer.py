@@ -192,6 +192,31 @@ def test_a_run_whose_every_update_is_undone_stops_though_undos_alternate(monkeyp
     assert_trees_equal(result.design, initial)
 
 
+def test_isolated_undos_in_a_run_whose_updates_leave_the_design_as_it_was_do_not_add_up(
+    monkeypatch,
+):
+    """policy_lr = 0: accepted updates leave the design unchanged (its positions on their
+    nodes), so only the optimiser's counters tell an undo from a kept update. NaN rollouts at
+    iterations 2, 5 and 8 are three separate interventions, each followed by kept updates:
+    with max_skips = 2 the run completes."""
+    real = core.apply_update
+
+    def nan_at_2_5_8(loss_fn, optimizer, design, opt_state, key):
+        design_new, opt_state, metrics = real(loss_fn, optimizer, design, opt_state, key)
+        data = jax.random.key_data(key)
+        hit = jnp.any(
+            jnp.stack(
+                [jnp.all(data == jax.random.key_data(keys.train_key(0, i))) for i in (2, 5, 8)]
+            )
+        )
+        return design_new, opt_state, {**metrics, "loss": jnp.where(hit, jnp.nan, metrics["loss"])}
+
+    monkeypatch.setattr(core, "apply_update", nan_at_2_5_8)
+    result = trainer(tiny_run_config(max_skips=2, policy_lr=0.0)).fit()
+    assert result.status == "completed" and result.iterations == 12
+    np.testing.assert_array_equal(np.flatnonzero(result.history["undone"]), [2, 5, 8])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("what", ["loss", "cost"])
 def test_one_bad_design_is_undone_and_the_run_goes_on(tmp_path, monkeypatch, what):

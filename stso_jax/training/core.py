@@ -46,7 +46,7 @@ class TrainState(NamedTuple):
         lr_scale: float32 scalar, the factor on every learning rate (1, halved each time the
             guard intervenes).
         skips: int32 scalar, how many times the guard intervened since an update was last
-            kept (an iteration that evaluates a design an undo restored keeps the count).
+            kept (an iteration right after an undo keeps the count).
         fallback_design, fallback_opt_state: the state the last applied update started from
             (what an undone update returns to).
         cost_ema: float32 scalar, the running average of the mean training state cost over
@@ -172,7 +172,15 @@ def make_train(
 
 
 def _restored(state: TrainState) -> jax.Array:
-    """Whether the design is the fallback itself, as after an undo (bool scalar): the update
-    that made it was thrown away, so accepting one from it proves nothing yet."""
-    same = jax.tree.map(lambda a, b: jnp.all(a == b), state.design, state.fallback_design)
-    return jnp.all(jnp.stack(jax.tree.leaves(same)))
+    """Whether the last iteration undid its update (bool scalar): accepting one from the
+    design it restored proves nothing yet. Read off the optimiser's step counters (Adam's
+    ``count``): an applied update leaves them one above the fallback's, a skipped one too
+    (its state is the last applied one's), an undo sets them back to the fallback's. The
+    design alone cannot tell: an accepted update can leave it as it was (a learning rate of
+    0, positions that stay on their nodes)."""
+    counters = [
+        jnp.all(a == b)
+        for a, b in zip(jax.tree.leaves(state.opt_state), jax.tree.leaves(state.fallback_opt_state))
+        if jnp.issubdtype(a.dtype, jnp.integer)
+    ]
+    return jnp.all(jnp.stack(counters)) if counters else jnp.asarray(False)
