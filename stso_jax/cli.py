@@ -209,12 +209,13 @@ def main(argv=None) -> int:
             return _fail(args, _stopped_at_once(args), EXIT_INTERRUPTED)
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
-        except Exception as error:  # not bad input, I/O or numbers: a bug, with its traceback
+        except Exception as error:  # not bad input, I/O or numbers: with its traceback
             traceback.print_exc()
             return _fail(
                 args,
-                f"internal error ({type(error).__name__}: {error}); the traceback above is "
-                "worth a bug report",
+                f"unexpected error ({type(error).__name__}: {error}); the traceback above "
+                "says where it came from (your problem's code, memory, or a bug of stso_jax "
+                "worth reporting)",
                 EXIT_INTERNAL,
             )
         finally:

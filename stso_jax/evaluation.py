@@ -101,7 +101,10 @@ class Evaluation:
     @property
     def ratio(self) -> float:
         """Mean controlled over mean uncontrolled state cost on the same noise."""
-        return _mean(self.controlled.state_cost) / _mean(self.uncontrolled.state_cost)
+        with np.errstate(divide="ignore", invalid="ignore"):  # an uncontrolled cost of 0
+            return float(
+                np.float64(_mean(self.controlled.state_cost)) / _mean(self.uncontrolled.state_cost)
+            )
 
     @property
     def finite(self) -> bool:

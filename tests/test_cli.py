@@ -215,6 +215,18 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
         assert "cannot evaluate this run: config.json was edited" in capsys.readouterr().err
     with pytest.warns(UserWarning, match="loaded with the edited config"):
         load_run(run_copy)
+    # a nested config is compared field by field; one a newer version added is left out
+    data = json.loads(original)
+    data["train_config"]["optimizer"]["b1"] = 0.5
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
+    assert "(optimizer.b1: 0.9 then, 0.5 now)" in capsys.readouterr().err
+    data = json.loads(original)
+    del data["fingerprint"]["trained_with"]["train_config"]["optimizer"]["b2"]
+    del data["train_config"]["optimizer"]["b2"]  # as written before b2 existed
+    path.write_text(json.dumps(data))
+    with pytest.warns(UserWarning, match="b2"):  # the default it takes, not a refusal
+        load_run(run_copy)
     data = json.loads(original)
     data["train_config"]["iterations"] = 6  # what a resume may change anyway
     path.write_text(json.dumps(data))

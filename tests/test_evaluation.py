@@ -84,3 +84,7 @@ def test_summary_statistics_of_costs_near_float32s_limit_are_finite():
     assert summary["state_cost_controlled_mean"] == pytest.approx(2e25, rel=1e-6)
     assert summary["state_cost_controlled_std"] == pytest.approx(1e25, rel=1e-6)
     assert np.isfinite(ev.ratio)
+    # an uncontrolled cost of exactly 0 (a cost of one's own): the ratio is inf, not an error
+    zero = np.zeros(4, np.float32)
+    ev = dataclasses.replace(ev, uncontrolled=dataclasses.replace(ev.uncontrolled, state_cost=zero))
+    assert ev.ratio == np.inf and ev.summary()["state_cost_ratio"] == np.inf

@@ -319,7 +319,7 @@ def test_an_error_no_other_code_describes_exits_70_with_its_traceback(monkeypatc
     assert cli.main(["list"]) == 70
     err = capsys.readouterr().err
     assert "Traceback" in err and "RuntimeError: a bug" in err
-    assert err.strip().splitlines()[-1].startswith("stso list: error: internal error")
+    assert err.strip().splitlines()[-1].startswith("stso list: error: unexpected error")
 
 
 @pytest.mark.slow

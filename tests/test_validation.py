@@ -78,6 +78,16 @@ def test_bad_problem_inputs(pieces, no_compilation):
         other_cost = other_cost if kind == "cost" else cost
         with pytest.raises(ValueError, match=rf"{kind} is on Grid\(shape=\(8,\).*the SPDE on"):
             stso.Problem(spde, other_actuation, stso.MLP(2), other_cost, horizon=1.0, rho=1.0)
+    # the same grid up to the rounding of its side (3 * 0.1 against 0.3) is the same grid
+    ulp = stso.GaussianActuation(stso.Grid1D(8, 3 * 0.1), 2)
+    stso.Problem(
+        stso.HeatEquation(stso.Grid1D(8, 0.3), 0.1),
+        ulp,
+        stso.MLP(2),
+        stso.region_tracking_cost(stso.Grid1D(8, 0.3), [((0.06, 0.12), 1.0)], kappa=1.0),
+        horizon=1.0,
+        rho=1.0,
+    )
     plate = stso.Grid((6, 6), (1.0, 1.0))
     pair = r"one \(low, high\) pair per axis, \(\(x0, x1\), \(y0, y1\)\) on this 2D grid"
     for box in ((0.0, 1.0), (0.0, 1.0, 0.0, 1.0), ((0.0, 1.0),)):  # a 1D box, flat, one axis

@@ -145,7 +145,7 @@ def lq_codesign(
         best_values = np.array([float(r[1]) for r in results])
         history = np.stack([np.asarray(r[2]) for r in results])
         if not np.any(np.isfinite(best_values)):
-            raise ValueError("the LQ value was not finite from any start")
+            raise _checks.NumericalError("the LQ value was not finite from any start")
         best = int(np.argmin(np.where(np.isfinite(best_values), best_values, np.inf)))
         best_params = jax.tree.map(np.asarray, results[best][0])
         snapped = {

@@ -123,7 +123,7 @@ def train(
         out: run directory (None: train in memory, no evaluation or figures).
         resume: continue the run in ``out`` from its latest checkpoint, or from the start if
             it was stopped before its first one (its ``config.json`` is the config; only
-            ``iterations`` may change, to no fewer than the run has done).
+            ``iterations`` may change, to no fewer than the run has done, and ``devices``).
         force: overwrite an existing run in ``out`` (only the run's own files are deleted).
         progress: show progress (compiling, iterations, evaluation).
         evaluate_after, plot: with ``out``, evaluate the final design and draw the figures.
@@ -841,11 +841,13 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
 
 def _trained_with(run_config: RunConfig) -> dict:
     """The config fields a run starts with that no session may change (all but
-    :data:`RESUMABLE_FIELDS`), kept in the fingerprint: a hand edit of ``config.json``'s
-    configs is then noticed."""
+    :data:`RESUMABLE_FIELDS`, and ``iterations`` too under a learning-rate schedule), kept in
+    the fingerprint: a hand edit of ``config.json``'s configs is then noticed."""
     data = run_config.to_dict()
     problem = data["problem_config"] or {}
-    train = {k: v for k, v in data["train_config"].items() if k not in RESUMABLE_FIELDS}
+    # under a schedule over the iterations their number is part of every learning rate
+    kept = RESUMABLE_FIELDS if run_config.train.lr_schedule == "constant" else ("devices",)
+    train = {k: v for k, v in data["train_config"].items() if k not in kept}
     return finite_json({"problem_config": problem, "train_config": train})
 
 
@@ -856,10 +858,9 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
         return  # a run stored before this was recorded
     now = _trained_with(run_config)
     changed = [
-        f"{name}: {then[section][name]!r} then, {value!r} now"
+        f"{name}: {a!r} then, {b!r} now"
         for section in ("problem_config", "train_config")
-        for name, value in now[section].items()
-        if name in (then.get(section) or {}) and then[section][name] != value
+        for name, a, b in _differences(then.get(section) or {}, now[section])
     ]
     if not changed:
         return
@@ -874,6 +875,18 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
         f"cannot {what} this run: {message}; restore those values, or train the edited config "
         "as a new run (stso train --config DIR/config.json --out NEW)"
     )
+
+
+def _differences(then: dict, now: dict, prefix: str = ""):
+    """``(dotted name, then, now)`` of the fields both dicts have that differ, nested dicts
+    (``optimizer``) field by field: one side's own fields (another version's) are left out."""
+    for name, value in now.items():
+        if name not in then:
+            continue
+        if isinstance(value, dict) and isinstance(then[name], dict):
+            yield from _differences(then[name], value, f"{prefix}{name}.")
+        elif then[name] != value:
+            yield f"{prefix}{name}", then[name], value
 
 
 def _check_object(stored: dict, problem: Problem, what: str) -> dict:
