@@ -198,6 +198,7 @@ def test_compare_names_the_runs_that_did_not_complete(run_dir, run_copy, capsys)
     assert f"not completed: {run_copy} (interrupted)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys):
     """config.json keeps what the run started with: editing kappa or the seed by hand would
     make the resumed run another one that config.json then misdescribes."""
@@ -233,6 +234,7 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--quiet"]) == 0
 
 
+@pytest.mark.slow
 def test_a_resume_may_take_another_device_count_and_says_what_that_changes(run_copy, capsys):
     """A run trained on more cores than this machine has continues here with --devices N
     (the same noise; the rounding of the sums over another split of the rollouts)."""

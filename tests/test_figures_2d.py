@@ -93,6 +93,7 @@ def test_a_periodic_field_is_drawn_over_the_whole_domain():
     np.testing.assert_array_equal(closed[:4], field)
 
 
+@pytest.mark.slow
 def test_a_periodic_1d_field_is_drawn_up_to_x_equals_l(tmp_path, monkeypatch):
     """The 1D figures close a ring as the 2D ones do: the last point is x = L, the node at 0."""
     problem, evaluation = _evaluation("allen_cahn1d", AllenCahn1DConfig(n_points=16, horizon=0.1))

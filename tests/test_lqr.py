@@ -479,6 +479,7 @@ def test_bad_baseline_options_are_value_errors():
         lqr(problem, {"position": np.full((4, 1), 3.0), "width": np.full(4, 0.05)})
 
 
+@pytest.mark.slow
 def test_lq_codesign_wraps_positions_round_a_periodic_axis():
     """A target centred on the seam x = 0 of a ring: by symmetry V(x) = V(-x), the optimum is
     x = 0, and a start just below L must cross the seam to reach it (clipped to the node range

@@ -289,6 +289,7 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(run_copy, ca
     assert json.loads((run_copy / "eval-seed0.json").read_text())["checkpoint"] == 2
 
 
+@pytest.mark.slow
 def test_plot_and_compare_draw_past_cut_files_with_warnings(run_copy, tmp_path, capsys):
     """A cut evaluation.npz is evaluated again, a cut summary.json written afresh from the
     checkpoint (as after a kill), and a run whose metrics.csv is damaged has no curve in a

@@ -162,6 +162,7 @@ def test_a_completed_run_counts_its_undone_updates_where_the_user_sees_them(
     assert "the guard intervened in 2 of the 12 updates (2 undone" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_run_whose_every_update_is_undone_stops_though_undos_alternate(monkeypatch):
     """Every design but the initial one gives NaN rollouts: undo, an accepted update from the
     restored design, undo, ... The accepted updates are thrown away each time, so the count
