@@ -206,10 +206,10 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
-    if not resume:
-        stamp["trained_with"] = _trained_with(run_config)
     if resume:
         _warn_other_devices(run_dir, run_config.train)
+    else:
+        stamp["trained_with"] = _trained_with(run_config)
     if resume and run_config.fingerprint is not None:
         stamp = _check_fingerprint(run_config, stamp, "resume", built)
     elif run_config.problem is None or (
@@ -776,10 +776,16 @@ def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Pro
     stored = run_config.fingerprint
     if stored is None:
         return now
-    source_keys = ("source_file", "source_sha256", "source_sha256_earlier", "behaviour")
-    source_keys += ("trained_with",)
-    then = {k: v for k, v in stored.items() if k not in source_keys}
-    shapes = {k: v for k, v in now.items() if k not in source_keys}
+    # what is compared below, not as shapes: the file's digests, probe and configs
+    checked_apart = (
+        "source_file",
+        "source_sha256",
+        "source_sha256_earlier",
+        "behaviour",
+        "trained_with",
+    )
+    then = {k: v for k, v in stored.items() if k not in checked_apart}
+    shapes = {k: v for k, v in now.items() if k not in checked_apart}
     if then != shapes:
         raise ValueError(_mismatch(then, shapes, what))
     _check_trained_with(run_config, stored.get("trained_with"), what)
