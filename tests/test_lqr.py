@@ -336,8 +336,8 @@ def test_problems_that_are_not_linear_quadratic_are_refused():
     with pytest.raises(ValueError, match="moments"):
         lq_model(random_start)
     # linear-quadratic but too large for dense matrices: refused before anything is built
-    with pytest.raises(ValueError, match=r"'heat3d' has 4096 state values, over the 2048"):
-        lq_model(problems.build("heat3d", problems.get("heat3d").config_type()))
+    with pytest.raises(ValueError, match=r"'heat3d' has 2197 state values, over the 2048"):
+        lq_model(problems.build("heat3d", problems.get("heat3d").config_type(n=13)))
 
 
 def test_time_varying_affine_uses_the_gain_of_each_step():

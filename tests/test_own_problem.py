@@ -389,6 +389,7 @@ def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkey
     assert "'lab_problem.py:build'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_path):
     from stso_jax.training.behaviour import behaviour
     from stso_jax.training.run import _check_fingerprint, fingerprint
@@ -614,6 +615,7 @@ def test_a_config_field_removed_from_the_problem_file_names_the_value_the_run_ha
         RunConfig.load(tmp_path / "config.json")
 
 
+@pytest.mark.slow
 def test_a_probe_number_that_is_not_finite_in_both_probes_hides_no_change():
     """The probe's farther state is an extrapolation: for a concentration decaying under
     ``sqrt(c)`` it is negative and its numbers are NaN, in the probe of the run and in that of
