@@ -203,6 +203,16 @@ class Grid:
         nearest = offset - lengths * jnp.round(offset / lengths)
         return jnp.where(jnp.asarray(self.periodic), nearest, offset)
 
+    def matches(self, other: Grid) -> bool:
+        """Whether ``other`` is this grid: the same shape and boundaries, and side lengths
+        equal to 1e-9 relative (a side computed two ways, ``3 * 0.1`` and ``0.3``, is one)."""
+        return (
+            isinstance(other, Grid)
+            and other.shape == self.shape
+            and other.boundaries == self.boundaries
+            and all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(other.lengths, self.lengths))
+        )
+
     def contains(self, position: np.ndarray) -> np.ndarray:
         """Whether each position ``(..., ndim)`` lies in the domain: in the closed node range on
         a wall axis, in ``[0, L]`` on a periodic axis, up to the rounding of the positions' own

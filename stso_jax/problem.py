@@ -7,7 +7,6 @@ The design is one pytree, so one ``jax.grad`` and one optax update serve policy 
 
 from __future__ import annotations
 
-import math
 import typing
 
 import flax.linen as nn
@@ -172,12 +171,7 @@ def _check_same_grid(grid, actuation, cost) -> None:
     if isinstance(getattr(cost, "grid", None), Grid):
         parts.append(("cost", cost.grid))
     for label, other in parts:
-        same = (
-            other.shape == grid.shape
-            and other.boundaries == grid.boundaries
-            and all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(other.lengths, grid.lengths))
-        )  # side lengths computed two ways (3 * 0.1 and 0.3) are one grid
-        if not same:
+        if not grid.matches(other):
             raise ValueError(
                 f"{label} is on {other}, the SPDE on {grid}: build both on the SPDE's grid "
                 "(spde.grid)"

@@ -35,6 +35,7 @@ from stso_jax.plotting.style import (
     new_figure,
     save,
     state_label,
+    weighted_nodes,
 )
 
 ACTUATOR = "magenta"
@@ -111,12 +112,7 @@ def field_snapshots(
     else:
         cmap = "viridis"
     levels = np.linspace(low, high, 25) if high > low else np.linspace(low - 1, low + 1, 3)
-    weight = getattr(problem.cost, "weight", None)
-    mask = None
-    if weight is not None:
-        weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)
-        if np.any(weight[channel] > 0) and not np.all(weight[channel] > 0):
-            mask = weight[channel] > 0
+    mask = weighted_nodes(problem, channel)
     columns = len(panels[0])
     figure = new_figure(4.0 * columns, 7.6)
     axes = figure.subplots(2, columns, sharex=True, sharey=True, squeeze=False)

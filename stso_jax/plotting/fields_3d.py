@@ -23,7 +23,7 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
     fields = tuple(
         style.closed(grid, f) for f in (evaluation.uncontrolled.state_mean[-1, channel], controlled)
     )
-    mask = _weighted(problem, channel)
+    mask = style.weighted_nodes(problem, channel)
     magnitude = np.abs(controlled) if mask is None else np.where(mask, np.abs(controlled), -1.0)
     centre = np.unravel_index(np.argmax(magnitude), controlled.shape)
     outline = None if mask is None else style.closed(grid, mask.astype(float))
@@ -79,13 +79,3 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
         f"{evaluation.n_rollouts} held-out rollouts"
     )
     return style.save(figure, path)
-
-
-def _weighted(problem, channel: int) -> np.ndarray | None:
-    """The nodes the cost weights on ``channel`` (a tracking cost's ``weight > 0``), or None
-    if it has no weights or weights every node or none."""
-    weight = getattr(problem.cost, "weight", None)
-    if weight is None:
-        return None
-    weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)[channel] > 0
-    return weight if weight.any() and not weight.all() else None

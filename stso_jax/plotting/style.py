@@ -76,6 +76,17 @@ def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
     return regions
 
 
+def weighted_nodes(problem, channel: int) -> np.ndarray | None:
+    """The nodes the cost weights on ``channel`` (a tracking cost's ``weight > 0``, shape
+    ``grid.shape``), or None if it has no weights or weights every node or none: what a
+    field figure outlines."""
+    weight = getattr(problem.cost, "weight", None)
+    if weight is None:
+        return None
+    weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)[channel] > 0
+    return weight if weight.any() and not weight.all() else None
+
+
 def closed_axes(grid) -> list[np.ndarray]:
     """The node coordinates per axis, with ``L`` appended on a periodic axis (whose last node
     is at ``L - dx``), so that a contour plot covers the whole domain."""

@@ -239,7 +239,7 @@ class AbstractSPDE(abc.ABC):
                     "covariance must be a stso_jax.SpectralCovariance or None, got "
                     f"{type(covariance).__name__}"
                 )
-            if covariance.grid != self.grid:
+            if not self.grid.matches(covariance.grid):
                 raise ValueError(
                     f"covariance must be on the SPDE's grid {self.grid}, got {covariance.grid}"
                 )

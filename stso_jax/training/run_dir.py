@@ -59,7 +59,7 @@ STARTS = "starts.json"
 FIGURES = "figures"
 LOCK = ".lock"
 EVAL_PREFIX = "eval-"
-#: the names :meth:`RunDirectory.eval_paths` gives, the only ``eval-*`` files ``--force`` deletes
+#: the names :meth:`RunDirectory.evaluation_paths` gives: the eval- files --force deletes
 EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
 #: what the figures are written as (``--force`` leaves other files in ``figures/``)
 FIGURE_SUFFIXES = (".png", ".gif")
@@ -268,7 +268,7 @@ class RunDirectory:
 
     def delete_run_files(self) -> None:
         """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/``,
-        the evaluations ``stso eval`` names (:meth:`eval_paths`), and in ``figures/`` the
+        the evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/`` the
         formats figures are written in (:data:`FIGURE_SUFFIXES`); ``figures/`` itself only
         if nothing else is left in it."""
         targets = [self.path / entry for entry in RUN_ENTRIES if entry != FIGURES]
