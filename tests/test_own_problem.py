@@ -392,7 +392,7 @@ def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkey
 @pytest.mark.slow
 def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_path):
     from stso_jax.training.behaviour import behaviour
-    from stso_jax.training.run import _check_fingerprint, fingerprint
+    from stso_jax.training.fingerprint import check_fingerprint, fingerprint
     from stso_jax.training.run_config import RunConfig
 
     path = tmp_path / "lab.py"
@@ -414,12 +414,12 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
     stored = dataclasses.replace(run_config, fingerprint=started)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert _check_fingerprint(stored, stamp, "resume", problem) == started
+        assert check_fingerprint(stored, stamp, "resume", problem) == started
     # an edit that leaves the problem as it was: taken, said, and both digests kept
     path.write_text(original + "\n# an edit\n")
     problem, stamp = now()
     with pytest.warns(UserWarning, match="behaves as before in the probe .*keeps both digests"):
-        kept = _check_fingerprint(stored, stamp, "resume", problem)
+        kept = check_fingerprint(stored, stamp, "resume", problem)
     assert kept == {
         **started,
         "source_sha256": stamp["source_sha256"],
@@ -440,24 +440,24 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
         path.write_text(original.replace(old, new))
         problem, stamp = now()
         with pytest.raises(ValueError, match=f"cannot resume this run: .*{moved}"):
-            _check_fingerprint(stored, stamp, "resume", problem)
+            check_fingerprint(stored, stamp, "resume", problem)
         if old != "((0.3, 0.7), 0.8)":  # each check probes (a compile): the rest once
             continue
         for what in ("evaluate", "plot"):
             with pytest.raises(ValueError, match=f"cannot {what} this run: .*behaves differently"):
-                _check_fingerprint(stored, stamp, what, problem)
+                check_fingerprint(stored, stamp, what, problem)
         with pytest.warns(UserWarning, match=f"behaves differently .*{moved}"):
-            assert _check_fingerprint(stored, stamp, "load", problem) == started
+            assert check_fingerprint(stored, stamp, "load", problem) == started
         # a probe of another library version may differ for the library's reasons: a warning
         of_another = dataclasses.replace(
             run_config, fingerprint={**started, "behaviour": {**probe, "library": "0.0.1"}}
         )
         with pytest.warns(UserWarning, match="its probe moved, .*across library versions"):
-            _check_fingerprint(of_another, stamp, "resume", problem)
+            check_fingerprint(of_another, stamp, "resume", problem)
 
     # a run stored before behaviour was recorded: a warning, as then
     with pytest.warns(UserWarning, match=r"lab\.py changed since the run started"):
-        _check_fingerprint(
+        check_fingerprint(
             dataclasses.replace(run_config, fingerprint=stamp | {"source_sha256": "0" * 64}),
             stamp,
             "evaluate",
@@ -465,14 +465,14 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
         )
     other = {**stamp, "n_steps": stamp["n_steps"] + 1}
     with pytest.raises(ValueError, match="differs from the one it was trained with .*n_steps"):
-        _check_fingerprint(stored, other, "resume", problem)
+        check_fingerprint(stored, other, "resume", problem)
 
 
 def test_a_module_edited_after_it_was_imported_is_warned_about_not_probed(tmp_path, monkeypatch):
     # a notebook imported lab_module, then its file was edited: this process still builds the
     # old problem, so probing it says nothing about the file; nothing new is recorded
     from stso_jax.training.behaviour import behaviour
-    from stso_jax.training.run import _check_fingerprint, fingerprint
+    from stso_jax.training.fingerprint import check_fingerprint, fingerprint
     from stso_jax.training.run_config import RunConfig
 
     module = tmp_path / "lab_module.py"
@@ -487,7 +487,7 @@ def test_a_module_edited_after_it_was_imported_is_warned_about_not_probed(tmp_pa
     problem = run_config.entry.build(run_config.problem_config)  # the module imported before
     stamp = fingerprint(problem, run_config.problem_source)
     with pytest.warns(UserWarning, match="from code imported before the edit"):
-        kept = _check_fingerprint(stored, stamp, "resume", problem)
+        kept = check_fingerprint(stored, stamp, "resume", problem)
     assert kept == stored.fingerprint  # the old digest: a fresh process probes the file again
     monkeypatch.delitem(sys.modules, "lab_module")
 
@@ -559,7 +559,7 @@ def test_a_2d_problem_with_a_boundary_per_axis_resumes_loads_and_plots_its_field
 
 
 def test_the_fingerprint_is_what_config_json_gives_back():
-    from stso_jax.training.run import fingerprint
+    from stso_jax.training.fingerprint import fingerprint
 
     grid = stso.Grid2D(np.int64(6), 4, 1.0, 0.5, ("periodic", "neumann"))  # NumPy sizes too
     spde = stso.HeatEquation(grid, 0.05)

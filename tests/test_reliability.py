@@ -482,7 +482,7 @@ def test_run_files_are_as_readable_as_any_new_file(tmp_path):
 
 
 def test_a_resumed_run_changes_its_iterations_only_at_constant_learning_rates(tmp_path):
-    from stso_jax.training.run import resumed_config
+    from stso_jax.training.fingerprint import resumed_config
     from stso_jax.training.run_config import RunConfig
 
     stored = RunConfig.default("heat1d").with_overrides({"iterations": 10, "lr_schedule": "cosine"})
@@ -508,25 +508,24 @@ def test_python_resumes_a_run_by_its_directory_alone(run_copy):
 
 
 def test_too_few_devices_are_explained_by_their_cause(monkeypatch):
-    from stso_jax.training import run
+    from stso_jax.training import devices
 
-    monkeypatch.setattr(run, "_warned_devices", False)
-    monkeypatch.setattr(run, "configure_devices", lambda rollouts, devices: None)
-    monkeypatch.setattr(run, "cpu_only", lambda: True)
-    monkeypatch.setattr(run, "available_cores", lambda: 2)
-    monkeypatch.setattr(run, "rollout_device_count", lambda rollouts, devices: 1)
-    config = stso.TrainConfig(rollouts=15)
+    monkeypatch.setattr(devices, "_warned_devices", False)
+    monkeypatch.setattr(devices, "configure_devices", lambda rollouts, devices: None)
+    monkeypatch.setattr(devices, "cpu_only", lambda: True)
+    monkeypatch.setattr(devices, "available_cores", lambda: 2)
+    monkeypatch.setattr(devices, "rollout_device_count", lambda rollouts, devices: 1)
     with pytest.warns(UserWarning, match="rollouts=15 does not split evenly over them; a multiple"):
-        run._use_devices(config)
-    monkeypatch.setattr(run, "_warned_devices", False)
+        devices.use_devices(15)
+    monkeypatch.setattr(devices, "_warned_devices", False)
     with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
-        run._use_devices(stso.TrainConfig(rollouts=16))
+        devices.use_devices(16)
     # both at once (24 rollouts split over at most 12 of 16 cores, but JAX runs on 1): the
     # early start is what costs most, so it is what the warning names
-    monkeypatch.setattr(run, "_warned_devices", False)
-    monkeypatch.setattr(run, "available_cores", lambda: 16)
+    monkeypatch.setattr(devices, "_warned_devices", False)
+    monkeypatch.setattr(devices, "available_cores", lambda: 16)
     with pytest.warns(UserWarning, match="JAX was started before stso_jax could split"):
-        run._use_devices(stso.TrainConfig(rollouts=24))
+        devices.use_devices(24)
 
 
 @pytest.mark.slow

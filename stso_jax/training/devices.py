@@ -12,6 +12,7 @@ import importlib.metadata
 import importlib.util
 import os
 import pkgutil
+import warnings
 
 import jax
 
@@ -97,3 +98,39 @@ def _backend_running() -> bool:
         return True
     jax.config.update("jax_num_cpu_devices", previous)
     return False
+
+
+def use_devices(rollouts: int, devices: int | None = None) -> None:
+    """Split ``rollouts`` over as many CPU devices as the command line would
+    (:func:`configure_devices`), if JAX's backend has not started yet; warn once if it has
+    and uses fewer cores."""
+    configure_devices(rollouts, devices)
+    if devices is None and cpu_only():
+        cores = available_cores()
+        wanted = min(cores, rollouts)
+        have = rollout_device_count(rollouts, None)
+        if have >= wanted:
+            return
+        if have < cpu_device_count(rollouts, cores):
+            _warn_devices_once(
+                f"training on {have} CPU device(s) although this machine has {cores} cores: "
+                "JAX was started before stso_jax could split the rollouts over them; call "
+                "stso_jax.configure_devices(rollouts) before any other JAX operation"
+            )
+        else:
+            _warn_devices_once(
+                f"training on {have} CPU device(s) although this machine has {cores} cores: "
+                f"rollouts={rollouts} does not split evenly over them; a multiple of "
+                f"{cores} uses every core"
+            )
+
+
+_warned_devices = False
+
+
+def _warn_devices_once(message: str) -> None:
+    global _warned_devices
+    if _warned_devices:
+        return
+    _warned_devices = True
+    warnings.warn(message, stacklevel=3)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import inspect
 import math
 import pathlib
@@ -29,7 +28,7 @@ import jax
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
-from stso_jax._files import finite_json, write_json
+from stso_jax._files import write_json
 from stso_jax.baselines import lq_gaps, lq_model
 from stso_jax.config import TrainConfig, load_json_object
 from stso_jax.evaluation import Evaluation, evaluate
@@ -37,25 +36,20 @@ from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
 from stso_jax.problems import registry
 from stso_jax.training import signals
-from stso_jax.training.behaviour import PROBE_STEPS, behaviour, behaviour_change
 from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
-from stso_jax.training.devices import (
-    available_cores,
-    configure_devices,
-    cpu_device_count,
-    cpu_only,
-    rollout_device_count,
+from stso_jax.training.devices import rollout_device_count, use_devices
+from stso_jax.training.fingerprint import (
+    check_fingerprint,
+    fingerprint,
+    probe,
+    resumed_config,
+    trained_with,
 )
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.trainer import Trainer, TrainResult
 
-# Fields a resumed run may change: more iterations continue the same run (the keys of
-# iteration i do not depend on the total; at constant learning rates nothing else does), and
-# the devices split the same rollouts (float32 rounding apart); anything else would make it a
-# different run.
-RESUMABLE_FIELDS = ("iterations", "devices")
 BASELINES = ("lqr",)
 
 
@@ -144,7 +138,7 @@ def train(
         if resume and run_dir is None:
             raise ValueError("resume needs out (the run directory)")
         run_config, built = _run_config(problem, config, problem_config, run_dir, resume, overrides)
-        _use_devices(run_config.train)
+        use_devices(run_config.train.rollouts, run_config.train.devices)
     mode = "resume" if resume else ("force" if force else "new")
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
@@ -209,16 +203,16 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     if resume:
         _warn_other_devices(run_dir, run_config.train)
     else:
-        stamp["trained_with"] = _trained_with(run_config)
+        stamp["trained_with"] = trained_with(run_config)
     if resume and run_config.fingerprint is not None:
-        stamp = _check_fingerprint(run_config, stamp, "resume", built)
+        stamp = check_fingerprint(run_config, stamp, "resume", built)
     elif run_config.problem is None or (
         "source_sha256" in stamp
         and stamp["source_sha256"] == registry.loaded_digest(run_config.problem_source)
     ):
         # a Problem object (no config to rebuild it from), or a problem built from the file as
         # it is: what a later session compares the problem it is given or builds with
-        stamp["behaviour"] = _probe(built)
+        stamp["behaviour"] = probe(built)
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
     check_memory(built, run_config.train)
     trainer = Trainer(
@@ -332,43 +326,6 @@ def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfi
             "object (stso_jax.train(problem, out=..., resume=True))"
         )
     return resumed_config(stored, overrides, run_dir)
-
-
-def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | None = None):
-    """The stored config of a run with ``overrides``; ``ValueError`` if they change anything
-    but :data:`RESUMABLE_FIELDS`, lower ``iterations`` below what the run has done, or change
-    it where the learning rates follow a schedule over the iterations (``lr_schedule``)."""
-    updated = stored.with_overrides(overrides) if overrides else stored
-    before, after = stored.to_dict(), updated.to_dict()
-    for section in ("problem_config", "train_config"):
-        for name, value in (after[section] or {}).items():
-            if value != before[section][name] and name not in RESUMABLE_FIELDS:
-                raise ValueError(
-                    f"{name} cannot change when resuming (the run has {before[section][name]!r}, "
-                    f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may change on a resume"
-                )
-    done = _iterations_done(run_dir) if run_dir is not None else None
-    schedule = stored.train.lr_schedule
-    if updated.train.iterations != stored.train.iterations and schedule != "constant" and done:
-        raise ValueError(
-            f"iterations cannot change when resuming a run with lr_schedule={schedule!r}: its "
-            f"learning rates follow a cosine over the {stored.train.iterations} iterations, so "
-            "the run would match no config; start a new run (stso train --config "
-            "DIR/config.json --set iterations=N --out NEW)"
-        )
-    if done is not None and updated.train.iterations < done:
-        raise ValueError(
-            f"iterations must be >= {done} to resume this run (it has done {done}), got "
-            f"{updated.train.iterations}"
-        )
-    return updated
-
-
-def _iterations_done(run_dir: RunDirectory) -> int | None:
-    if not run_dir.has_checkpoint():
-        return None
-    steps = [int(p.name) for p in run_dir.checkpoints.iterdir() if p.name.isdigit()]
-    return max(steps) if steps else None
 
 
 def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluation:
@@ -683,7 +640,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
     else:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
-    _check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what, built)
+    check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what, built)
     return run_config, built
 
 
@@ -714,228 +671,6 @@ def _restore(run_dir, run_config, problem, checkpoint):
 
 
 # -- checks ---------------------------------------------------------------------------------
-
-
-def fingerprint(problem: Problem, source: str | None = None) -> dict:
-    """What must not change between the sessions of one run: the problem's name, grid, state
-    and noise shapes, actuators, steps, ``dt``, ``rho`` and its policy's parameter shapes; and
-    the SHA-256 of the file of a problem of one's own (``source``: ``file.py:attr`` or
-    ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
-    params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
-    grid = problem.grid
-    stamp = {
-        "name": problem.name,
-        "grid": {
-            "shape": list(grid.shape),
-            "lengths": list(grid.lengths),
-            "boundary": grid.boundary,
-        },
-        "state_shape": list(problem.spde.state_shape),
-        "n_actuators": problem.actuation.n_actuators,
-        "n_steps": problem.n_steps,
-        "dt": problem.dt,
-        "rho": problem.rho,
-        "policy": type(problem.policy).__name__,
-        "policy_shapes": [list(x.shape) for x in jax.tree.leaves(params)],
-        **_source_digest(source),
-    }
-    # as config.json gives it back (a per-axis boundary is a tuple here, a list there; a
-    # NumPy integer a Python one)
-    return finite_json(stamp)
-
-
-def _source_digest(source: str | None) -> dict:
-    """``{"source_file": path, "source_sha256": hex}`` of a problem's file; {} for the
-    library's problems and where the file cannot be found or read."""
-    path = None if source is None else registry.source_file(source)
-    if path is None:
-        return {}
-    try:
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return {}
-    return {"source_file": str(path), "source_sha256": digest}
-
-
-_PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
-
-
-def _check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Problem) -> dict:
-    """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps.
-
-    Refuses a run whose problem is now built with other shapes or steps. A problem file edited
-    since the run started is probed again (:mod:`~stso_jax.training.behaviour`) when this
-    process built the problem from the file as it is now: a problem that behaves otherwise is
-    refused (only warned about when loaded: nothing is written), one that behaves the same is
-    taken, with a warning, and the file's new digest (the earlier ones in
-    ``source_sha256_earlier``). A warning instead where that cannot be told: code
-    imported before the edit (a notebook's module), probes of two library versions or with
-    numbers that are not finite, a run stored before probes were recorded. A run of a Problem
-    object is probed against the object given now (:func:`_check_object`).
-    """
-    stored = run_config.fingerprint
-    if stored is None:
-        return now
-    # what is compared below, not as shapes: the file's digests, probe and configs
-    checked_apart = (
-        "source_file",
-        "source_sha256",
-        "source_sha256_earlier",
-        "behaviour",
-        "trained_with",
-    )
-    then = {k: v for k, v in stored.items() if k not in checked_apart}
-    shapes = {k: v for k, v in now.items() if k not in checked_apart}
-    if then != shapes:
-        raise ValueError(_mismatch(then, shapes, what))
-    _check_trained_with(run_config, stored.get("trained_with"), what)
-    if run_config.problem is None and "behaviour" in stored:
-        return _check_object(stored, problem, what)
-    if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
-        return stored
-    file = stored["source_file"]
-    if "source_sha256" not in now:
-        changed = f"the problem file {file} cannot be read now"
-    else:
-        changed = (
-            f"the problem file {file} changed since the run started (SHA-256 "
-            f"{stored['source_sha256'][:12]}... then, {now['source_sha256'][:12]}... now)"
-        )
-        if "behaviour" not in stored:
-            pass  # a run of an earlier version: nothing to compare with
-        elif registry.loaded_digest(run_config.problem_source) != now["source_sha256"]:
-            changed += ", and this process built its problem from code imported before the edit"
-        else:
-            moved, sure = behaviour_change(stored["behaviour"], _probe(problem))
-            if not moved and sure:
-                kept = "the run goes on with it and config.json keeps both digests"
-                if what != "resume":
-                    kept = f"the run is {_PAST[what]} with it"
-                warnings.warn(
-                    f"{changed}; the problem it builds now behaves as before in the probe "
-                    f"({PROBE_STEPS} steps from the initial state, one step at later times), so "
-                    f"{kept}. An edit that acts only where the probe does not look is not seen: "
-                    "if yours changes the problem, train it as a new run",
-                    stacklevel=4,
-                )
-                earlier = [*stored.get("source_sha256_earlier", []), stored["source_sha256"]]
-                return {
-                    **stored,
-                    "source_sha256": now["source_sha256"],
-                    "source_sha256_earlier": earlier,
-                }
-            if moved and sure:
-                message = f"{changed}, and the problem it builds now behaves differently ({moved})"
-                if what != "load":
-                    raise ValueError(
-                        f"cannot {what} this run: {message}; restore the file, or train the "
-                        "new problem as a new run"
-                    )
-                warnings.warn(
-                    f"{message}; the run is loaded with the problem built now", stacklevel=4
-                )
-                return stored
-            if moved:
-                changed += f" (its probe moved, {moved}; across library versions or overflowing)"
-    warnings.warn(
-        f"{changed}; the run is {_PAST[what]} with the problem the file builds now, which may not "
-        "be the one it was trained on",
-        stacklevel=4,
-    )
-    return stored
-
-
-def _trained_with(run_config: RunConfig) -> dict:
-    """The config fields a run starts with that no session may change (all but
-    :data:`RESUMABLE_FIELDS`, and ``iterations`` too under a learning-rate schedule), kept in
-    the fingerprint: a hand edit of ``config.json``'s configs is then noticed."""
-    data = run_config.to_dict()
-    problem = data["problem_config"] or {}
-    # under a schedule over the iterations their number is part of every learning rate
-    kept = RESUMABLE_FIELDS if run_config.train.lr_schedule == "constant" else ("devices",)
-    train = {k: v for k, v in data["train_config"].items() if k not in kept}
-    return finite_json({"problem_config": problem, "train_config": train})
-
-
-def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> None:
-    """Refuse (warn when loading) a run whose ``config.json`` configs now differ from those
-    it started with; fields only one of them has (another library version's) are left out."""
-    if not isinstance(then, dict):
-        return  # a run stored before this was recorded
-    now = _trained_with(run_config)
-    changed = [
-        f"{name}: {a!r} then, {b!r} now"
-        for section in ("problem_config", "train_config")
-        for name, a, b in _differences(then.get(section) or {}, now[section])
-    ]
-    if not changed:
-        return
-    message = (
-        f"config.json was edited since the run started ({'; '.join(changed[:3])}), so it no "
-        "longer says what the run was trained with"
-    )
-    if what == "load":
-        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
-        return
-    raise ValueError(
-        f"cannot {what} this run: {message}; restore those values, or train the edited config "
-        "as a new run (stso train --config DIR/config.json --out NEW)"
-    )
-
-
-def _differences(then: dict, now: dict, prefix: str = ""):
-    """``(dotted name, then, now)`` of the fields both dicts have that differ, nested dicts
-    (``optimizer``) field by field: one side's own fields (another version's) are left out."""
-    for name, value in now.items():
-        if name not in then:
-            continue
-        if isinstance(value, dict) and isinstance(then[name], dict):
-            yield from _differences(then[name], value, f"{prefix}{name}.")
-        elif then[name] != value:
-            yield f"{prefix}{name}", then[name], value
-
-
-def _check_object(stored: dict, problem: Problem, what: str) -> dict:
-    """The fingerprint of a run trained on a Problem object, given ``problem`` now: refused
-    (warned about when loaded) if the probe says it behaves otherwise, e.g. a notebook cell
-    re-run with another coefficient before a resume."""
-    moved, sure = behaviour_change(stored["behaviour"], _probe(problem))
-    if not moved:
-        return stored
-    message = f"the Problem given now behaves otherwise than the one trained on ({moved})"
-    if not sure:
-        warnings.warn(
-            f"{message}, across library versions or overflowing; the run is {_PAST[what]} with "
-            "the Problem given now, which may not be the one it was trained on",
-            stacklevel=5,
-        )
-    elif what == "load":
-        warnings.warn(f"{message}; the run is loaded with the Problem given now", stacklevel=5)
-    else:
-        raise ValueError(
-            f"cannot {what} this run: {message}; pass the Problem it was trained on, or train "
-            "this one as a new run"
-        )
-    return stored
-
-
-def _probe(problem: Problem) -> dict:
-    """:func:`behaviour` of ``problem``, its compile shielded as the update's is: a first signal
-    waits for it, then stops the command."""
-    with signals.soft():
-        numbers = behaviour(problem)
-    if signals.stop_requested():
-        raise KeyboardInterrupt
-    return numbers
-
-
-def _mismatch(stored: dict, now: dict, what: str) -> str:
-    changed = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
-    details = "; ".join(f"{k}: {stored.get(k)!r} then, {now.get(k)!r} now" for k in changed[:3])
-    return (
-        f"cannot {what} this run: the problem built now differs from the one it was trained "
-        f"with ({details})"
-    )
 
 
 def _check_problem(problem, what: str) -> None:
@@ -971,41 +706,6 @@ def _available_memory() -> int | None:
     except (OSError, ValueError, IndexError):
         return None
     return None
-
-
-def _use_devices(train: TrainConfig) -> None:
-    """Split the rollouts over as many CPU devices as the command line would, if JAX's
-    backend has not started yet; warn once if it has and uses fewer cores."""
-    configure_devices(train.rollouts, train.devices)
-    if train.devices is None and cpu_only():
-        cores = available_cores()
-        wanted = min(cores, train.rollouts)
-        have = rollout_device_count(train.rollouts, None)
-        if have >= wanted:
-            return
-        if have < cpu_device_count(train.rollouts, cores):
-            _warn_devices_once(
-                f"training on {have} CPU device(s) although this machine has {cores} cores: "
-                "JAX was started before stso_jax could split the rollouts over them; call "
-                "stso_jax.configure_devices(rollouts) before any other JAX operation"
-            )
-        else:
-            _warn_devices_once(
-                f"training on {have} CPU device(s) although this machine has {cores} cores: "
-                f"rollouts={train.rollouts} does not split evenly over them; a multiple of "
-                f"{cores} uses every core"
-            )
-
-
-_warned_devices = False
-
-
-def _warn_devices_once(message: str) -> None:
-    global _warned_devices
-    if _warned_devices:
-        return
-    _warned_devices = True
-    warnings.warn(message, stacklevel=3)
 
 
 @contextlib.contextmanager

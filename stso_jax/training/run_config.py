@@ -40,7 +40,7 @@ class RunConfig:
             or absolute file, :attr:`ProblemEntry.source`); None for the library's problems.
         fingerprint: what the built problem looked like when the run started (name, shapes,
             steps, ``dt``, ``rho``, the SHA-256 of a problem file of one's own;
-            :func:`stso_jax.training.run.fingerprint`), checked when the run is resumed or
+            :func:`stso_jax.training.fingerprint.fingerprint`), checked when the run is resumed or
             evaluated.
     """
 
