@@ -244,7 +244,9 @@ def cmd_show(args) -> int:
     ):
         fields = describe_fields(config)
         print(f"\n{title}:")
-        width = max(len(f.name) for f in fields)
+        if not fields:
+            print("  (none)")
+        width = max((len(f.name) for f in fields), default=0)
         for f in fields:
             default = _show_value(f.default)
             print(f"  {f.name:<{width}}  {f.type} = {default}")

@@ -401,8 +401,9 @@ def with_overrides(config, overrides: dict[str, Any]):
         target = values
         for part in parents:
             target = target[part]
-        if isinstance(target[leaf], dict) and isinstance(value, dict):
-            target[leaf] = {**target[leaf], **value}  # a nested config: the fields given
+        nested = path not in field_paths(type(config))  # a nested config, not a dict field
+        if nested and isinstance(target[leaf], dict) and isinstance(value, dict):
+            target[leaf] = {**target[leaf], **value}  # the nested config's fields given
         else:
             target[leaf] = value
     return from_dict(type(config), values)

@@ -372,8 +372,9 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
 def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     argv = ["eval", str(run_copy), "--rollouts", "32", "--baseline", "lqr", "--quiet"]
     assert cli.main(argv) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "policy gap" in out and "design gap" in out
+    assert err == ""  # --quiet: no progress lines
     gaps = json.loads((run_copy / "eval-seed0-r32.json").read_text())["lqr"]
     # the optimum on grid nodes is printed beside the grid positions it is of, in order
     nodes = sorted(gaps["lq_codesign_snapped_position"])

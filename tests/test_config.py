@@ -85,6 +85,14 @@ def test_overrides_reach_every_field():
     assert updated.problem_config.n_points == 32
     assert updated.train.iterations == 7 and updated.train.optimizer.snap == "round"
     assert updated.train.optimizer.b2 == 0.99
+    # a nested config takes the fields given; a dict-valued field is replaced whole
+    nested = run_config.with_overrides({"optimizer": {"b2": 0.9}}).train.optimizer
+    assert nested.b2 == 0.9 and nested.b1 == run_config.train.optimizer.b1
+    rates = run_config.with_overrides({"learning_rates": {"gain": 0.1}})
+    assert rates.train.optimizer.learning_rates == {"gain": 0.1}
+    for value in ({}, {"other": 1.0}):
+        again = rates.with_overrides({"optimizer.learning_rates": value})
+        assert again.train.optimizer.learning_rates == value
 
 
 @pytest.mark.parametrize(

@@ -191,6 +191,9 @@ def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, t
     assert first.status == "interrupted" and first.iterations == 6
     config = json.loads((out / "config.json").read_text())
     assert config["problem"] is None and config["fingerprint"]["name"] == "allen_cahn"
+    # a resume takes its config.json, not a config it would silently drop
+    with pytest.raises(ValueError, match="uses its own config.json; pass overrides only"):
+        stso.train(problem, stso.TrainConfig(iterations=50), out=out, resume=True)
     result = stso.train(problem, out=out, resume=True, iterations=10, progress=False)
     assert result.status == "completed" and result.iterations == 10
     straight = stso.train(problem, out=tmp_path / "straight", iterations=10, **options)
@@ -275,6 +278,17 @@ def test_show_lists_every_field_with_its_default(problem_file, capsys):
     assert cli.main(["show", f"{problem_file}:build"]) == 0
     out = capsys.readouterr().out
     assert "eps" in out and "diffusivity" in out and "float = 0.01" in out
+
+
+def test_show_takes_a_problem_config_without_fields(tmp_path, capsys):
+    path = tmp_path / "bare.py"
+    path.write_text(
+        "import dataclasses\n\n\n@dataclasses.dataclass(frozen=True)\nclass BareConfig:\n"
+        "    pass\n\n\ndef build(config: BareConfig):\n    raise AssertionError\n"
+    )
+    assert cli.main(["show", f"{path}:build"]) == 0
+    out = capsys.readouterr().out
+    assert "problem fields (BareConfig):\n  (none)" in out and "iterations" in out
 
 
 def test_help_list_and_show_do_not_start_jax(problem_file):

@@ -240,6 +240,8 @@ def _warn_other_devices(run_dir: RunDirectory, train: TrainConfig) -> None:
 
 def _run_config(problem, config, problem_config, run_dir, resume, overrides):
     """``(run_config, built problem or None)`` before the run directory is opened."""
+    if resume and (config is not None or problem_config is not None):
+        raise ValueError("a resumed run uses its own config.json; pass overrides only")
     if isinstance(problem, Problem):
         _check_problem(problem, "problem")
         if problem_config is not None:
@@ -258,8 +260,6 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         train_config = configs.with_overrides(config or TrainConfig(), overrides)
         return RunConfig(None, None, train_config), problem
     if resume:
-        if config is not None or problem_config is not None:
-            raise ValueError("a resumed run uses its own config.json; pass overrides only")
         return _resumed_config(run_dir, problem, overrides), None
     run_config = RunConfig.default("heat1d" if problem is None else problem)
     if problem_config is not None:
@@ -502,6 +502,8 @@ def evaluate_run(
             **_evaluation_summary(built, run_config, evaluation, seed),
         }
         if model is not None:
+            if progress:
+                print(f"{built.name}: the exact LQ optima (Riccati, LQ co-design)", file=sys.stderr)
             summary["lqr"] = _lqr_gaps(built, state.design, model, train.seed, seed, evaluation)
         with signals.critical():  # both files or neither: a signal waits for the pair
             evaluation.save(npz_path)
@@ -534,7 +536,6 @@ def _of_step(path: pathlib.Path, step: int) -> str:
 
 
 def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> dict:
-    print(f"{problem.name}: the exact LQ optima (Riccati, LQ co-design)", file=sys.stderr)
     controlled = evaluation.controlled
     return lq_gaps(
         problem,
