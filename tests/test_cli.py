@@ -229,6 +229,11 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     with pytest.warns(UserWarning, match="b2"):  # the default it takes, not a refusal
         load_run(run_copy)
     data = json.loads(original)
+    del data["fingerprint"]["noise_shape"]  # a run stored before it was recorded
+    data["fingerprint"]["entry_of_a_later_version"] = 1
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--seed", "1", "--quiet"]) == 0
+    data = json.loads(original)
     data["train_config"]["iterations"] = 6  # what a resume may change anyway
     path.write_text(json.dumps(data))
     assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--quiet"]) == 0

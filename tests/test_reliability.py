@@ -500,6 +500,35 @@ def test_a_resumed_run_changes_its_iterations_only_at_constant_learning_rates(tm
         resumed_config(constant, {"iterations": 3}, run_dir)
 
 
+def test_a_field_of_the_problem_named_as_a_resumable_one_does_not_change(tmp_path):
+    from stso_jax.training.fingerprint import resumed_config
+    from stso_jax.training.run_config import RunConfig
+
+    path = tmp_path / "solver.py"
+    path.write_text(
+        "import dataclasses\n\n\n@dataclasses.dataclass(frozen=True)\nclass SolverConfig:\n"
+        "    iterations: int = 3\n\n\ndef build(config: SolverConfig):\n    raise AssertionError\n"
+    )
+    stored = RunConfig.default(f"{path}:build")
+    run_dir = RunDirectory(tmp_path / "run")
+    assert resumed_config(stored, {"train.iterations": 9}, run_dir).train.iterations == 9
+    with pytest.raises(ValueError, match="^iterations cannot change when resuming .* training's"):
+        resumed_config(stored, {"problem.iterations": 9}, run_dir)
+
+
+@pytest.mark.slow
+def test_a_scheduled_run_stopped_before_its_first_checkpoint_takes_other_iterations(tmp_path):
+    """Nothing trained yet: the resume starts again, under the iterations it is given."""
+    out = tmp_path / "cosine"
+    tiny = ["--rollouts", "4", "--no-eval", "--set", *TINY, "lr_schedule=cosine"]
+    assert cli.main(train_args(out, "--iterations", "2", *tiny)) == 0
+    shutil.rmtree(out / "checkpoints")  # as if stopped while compiling
+    assert cli.main(["train", "--resume", str(out), "--iterations", "3", "--quiet"]) == 0
+    stored = json.loads((out / "config.json").read_text())
+    assert stored["fingerprint"]["trained_with"]["train_config"]["iterations"] == 3
+    assert cli.main(["train", "--resume", str(out), "--iterations", "4", "--quiet"]) == 2
+
+
 @pytest.mark.slow
 def test_python_resumes_a_run_by_its_directory_alone(run_copy):
     result = stso.train(out=run_copy, resume=True, iterations=6, progress=False, plot=False)

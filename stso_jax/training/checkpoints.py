@@ -39,6 +39,7 @@ import orbax.checkpoint as ocp
 from stso_jax import _checks
 from stso_jax._files import RunIOError, finite_json
 from stso_jax.training import signals
+from stso_jax.training.run_dir import step_directories
 
 _SCORE = "score"
 _READER_ATTEMPTS = 5  # a reader lists the checkpoints again after a writer's rotation
@@ -251,7 +252,7 @@ class Checkpoints:
 
     def _warn(self, step: int, error: BaseException, state: str, done: str) -> None:
         """``checkpoint STEP in DIR <state> (<error>); <done>, using checkpoint K``."""
-        older = [s for s in _step_dirs(self.directory) if s < step]
+        older = [s for s in step_directories(self.directory) if s < step]
         what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
         reason = " ".join(str(error).split())[:160]
         warnings.warn(
@@ -426,16 +427,10 @@ def _some(paths: list[str]) -> str:
     return ", ".join(paths[:3]) + (f" and {len(paths) - 3} more" if len(paths) > 3 else "")
 
 
-def _step_dirs(directory: pathlib.Path) -> list[int]:
-    if not directory.is_dir():
-        return []
-    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit() and p.is_dir())
-
-
 def _unreadable_steps(directory: pathlib.Path) -> list[int]:
     """Steps whose metadata or metrics files are not JSON (what orbax reads on start)."""
     damaged = []
-    for step in _step_dirs(directory):
+    for step in step_directories(directory):
         for name in ("_CHECKPOINT_METADATA", "metrics/metrics"):
             path = directory / str(step) / name
             if not path.exists():

@@ -30,20 +30,22 @@ from stso_jax.training.run_dir import RunDirectory
 RESUMABLE_FIELDS = ("iterations", "devices")
 
 
-def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | None = None):
-    """The stored config of a run with ``overrides``; ``ValueError`` if they change anything
-    but :data:`RESUMABLE_FIELDS`, lower ``iterations`` below what the run has done, or change
-    it where the learning rates follow a schedule over the iterations (``lr_schedule``)."""
+def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory) -> RunConfig:
+    """The stored config of the run in ``run_dir`` with ``overrides``; ``ValueError`` if they
+    change anything but the training's :data:`RESUMABLE_FIELDS`, lower ``iterations`` below
+    what the run has done, or change it where the learning rates follow a schedule over the
+    iterations (``lr_schedule``) and the run has trained."""
     updated = stored.with_overrides(overrides) if overrides else stored
     before, after = stored.to_dict(), updated.to_dict()
     for section in ("problem_config", "train_config"):
-        for name, value in (after[section] or {}).items():
-            if value != before[section][name] and name not in RESUMABLE_FIELDS:
+        resumable = RESUMABLE_FIELDS if section == "train_config" else ()
+        for name, then, now in _differences(before[section] or {}, after[section] or {}):
+            if name not in resumable:
                 raise ValueError(
-                    f"{name} cannot change when resuming (the run has {before[section][name]!r}, "
-                    f"got {value!r}); only {', '.join(RESUMABLE_FIELDS)} may change on a resume"
+                    f"{name} cannot change when resuming (the run has {then!r}, got {now!r}); "
+                    f"only the training's {', '.join(RESUMABLE_FIELDS)} may change on a resume"
                 )
-    done = iterations_done(run_dir) if run_dir is not None else None
+    done = iterations_done(run_dir)
     schedule = stored.train.lr_schedule
     if updated.train.iterations != stored.train.iterations and schedule != "constant" and done:
         raise ValueError(
@@ -61,15 +63,15 @@ def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory | N
 
 
 def iterations_done(run_dir: RunDirectory) -> int | None:
-    if not run_dir.has_checkpoint():
-        return None
-    steps = [int(p.name) for p in run_dir.checkpoints.iterdir() if p.name.isdigit()]
-    return max(steps) if steps else None
+    """The step of the run's newest checkpoint directory; None if it has none."""
+    steps = run_dir.checkpoint_steps()
+    return steps[-1] if steps else None
 
 
 def fingerprint(problem: Problem, source: str | None = None) -> dict:
     """What must not change between the sessions of one run: the problem's name, grid, state
-    and noise shapes, actuators, steps, ``dt``, ``rho`` and its policy's parameter shapes; and
+    and noise shapes, actuators, steps, ``dt``, ``rho``, its policy's class and parameter
+    shapes; and
     the SHA-256 of the file of a problem of one's own (``source``: ``file.py:attr`` or
     ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
     params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
@@ -82,6 +84,7 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
             "boundary": grid.boundary,
         },
         "state_shape": list(problem.spde.state_shape),
+        "noise_shape": list(problem.spde.noise_shape),
         "n_actuators": problem.actuation.n_actuators,
         "n_steps": problem.n_steps,
         "dt": problem.dt,
@@ -111,10 +114,16 @@ def _source_digest(source: str | None) -> dict:
 _PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
 
 
-def check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Problem) -> dict:
+def check_fingerprint(
+    run_config: RunConfig, now: dict, what: str, problem: Problem, *, trained: bool = True
+) -> dict:
     """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps.
 
-    Refuses a run whose problem is now built with other shapes or steps. A problem file edited
+    Refuses a run whose problem is now built with other shapes or steps (entries only one of
+    the two fingerprints has, another library version's, are left out), or whose
+    ``config.json`` configs were edited (:func:`trained_with`; a resume of a run that has not
+    ``trained`` yet, stopped before its first checkpoint, starts again and may take other
+    ``iterations`` under a learning-rate schedule too). A problem file edited
     since the run started is probed again (:mod:`~stso_jax.training.behaviour`) when this
     process built the problem from the file as it is now: a problem that behaves otherwise is
     refused (only warned about when loaded: nothing is written), one that behaves the same is
@@ -135,10 +144,11 @@ def check_fingerprint(run_config: RunConfig, now: dict, what: str, problem: Prob
         "behaviour",
         "trained_with",
     )
-    then = {k: v for k, v in stored.items() if k not in checked_apart}
-    shapes = {k: v for k, v in now.items() if k not in checked_apart}
-    if then != shapes:
-        raise ValueError(_mismatch(then, shapes, what))
+    both = (set(stored) & set(now)) - set(checked_apart)
+    if any(stored[k] != now[k] for k in both):
+        raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
+    if not trained and isinstance(stored.get("trained_with"), dict):
+        stored = _with_iterations(stored, run_config.train.iterations)
     _check_trained_with(run_config, stored.get("trained_with"), what)
     if run_config.problem is None and "behaviour" in stored:
         return _check_object(stored, problem, what)
@@ -206,6 +216,17 @@ def trained_with(run_config: RunConfig) -> dict:
     kept = RESUMABLE_FIELDS if run_config.train.lr_schedule == "constant" else ("devices",)
     train = {k: v for k, v in data["train_config"].items() if k not in kept}
     return finite_json({"problem_config": problem, "train_config": train})
+
+
+def _with_iterations(stored: dict, iterations: int) -> dict:
+    """``stored`` whose ``trained_with`` holds ``iterations``, if it holds any (it does under
+    a learning-rate schedule)."""
+    then = stored["trained_with"]
+    train = then.get("train_config")
+    if not isinstance(train, dict) or "iterations" not in train:
+        return stored
+    train = {**train, "iterations": iterations}
+    return {**stored, "trained_with": {**then, "train_config": train}}
 
 
 def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> None:

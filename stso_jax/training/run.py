@@ -42,6 +42,7 @@ from stso_jax.training.devices import rollout_device_count, use_devices
 from stso_jax.training.fingerprint import (
     check_fingerprint,
     fingerprint,
+    iterations_done,
     probe,
     resumed_config,
     trained_with,
@@ -205,7 +206,8 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     else:
         stamp["trained_with"] = trained_with(run_config)
     if resume and run_config.fingerprint is not None:
-        stamp = check_fingerprint(run_config, stamp, "resume", built)
+        trained = bool(iterations_done(run_dir))
+        stamp = check_fingerprint(run_config, stamp, "resume", built, trained=trained)
     elif run_config.problem is None or (
         "source_sha256" in stamp
         and stamp["source_sha256"] == registry.loaded_digest(run_config.problem_source)

@@ -295,11 +295,7 @@ class RunDirectory:
 
     def checkpoint_steps(self) -> list[int]:
         """The steps of the checkpoints under ``checkpoints/``, sorted (read without orbax)."""
-        if not self.checkpoints.is_dir():
-            return []
-        return sorted(
-            int(p.name) for p in self.checkpoints.iterdir() if p.name.isdigit() and p.is_dir()
-        )
+        return step_directories(self.checkpoints)
 
     # -- metrics.csv ------------------------------------------------------------------------
 
@@ -378,3 +374,11 @@ class RunDirectory:
         if rollouts is not None:
             name += f"-r{rollouts}"
         return self.path / f"{name}.json", self.path / f"{name}.npz"
+
+
+def step_directories(directory: pathlib.Path) -> list[int]:
+    """The steps of the checkpoint directories (named by their step) in ``directory``, sorted;
+    [] if it does not exist."""
+    if not directory.is_dir():
+        return []
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit() and p.is_dir())
