@@ -74,6 +74,12 @@ def bounded_int(name: str, value: int, low: int, high: int) -> int:
     return int(value)
 
 
+def eval_seed(name: str, value: int) -> int:
+    """An evaluation stream's seed: an integer in [0, 2**32 - 1] (it is folded into the run's
+    key as a uint32)."""
+    return bounded_int(name, value, 0, 2**32 - 1)
+
+
 def one_of(name: str, value: str, allowed: Iterable[str]) -> str:
     """Return ``value`` if it is one of ``allowed``, else raise naming ``name``."""
     allowed = tuple(allowed)

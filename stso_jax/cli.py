@@ -7,10 +7,12 @@
                        [--snap virtual|round|none] [--devices N] [--set FIELD=VALUE ...]
                        [--force] [--no-eval] [--no-plot] [--quiet]
     stso train --config FILE [--out DIR] [...]
-    stso train --resume DIR [--iterations N]
+    stso train --resume DIR [--iterations N] [--devices N]
     stso eval DIR [--rollouts R] [--seed S] [--checkpoint latest|best|STEP] [--overwrite]
+                  [--baseline lqr] [--quiet]
     stso plot DIR
     stso compare DIR DIR [...] [--rollouts R] [--seed S] [--json FILE] [--plot FILE.png]
+                 [--overwrite] [--quiet]
 
 PROBLEM is a registered name (``stso list``) or a reference to a factory of one's own,
 ``module:attr`` or ``path/to/file.py:attr``. ``--set FIELD=VALUE`` reaches every field of the
@@ -19,6 +21,7 @@ as JSON, else taken as a string).
 
 Exit status: 0 done; 1 a numerical failure (training stopped on non-finite updates, or a
 non-finite evaluation); 2 bad input (one line names the field or file and what is allowed);
+70 an unexpected error (its traceback follows: a bug, or a failure no other status names);
 74 an I/O failure (disk full, permission denied); 130 interrupted by SIGINT, SIGTERM or SIGHUP
 (a checkpoint is saved; continue with ``stso train --resume DIR``, which runs a run stopped
 before its first checkpoint from the start; a command stopped before it wrote its run
@@ -39,7 +42,13 @@ import warnings
 
 from stso_jax import _checks
 from stso_jax._files import write_json
-from stso_jax.config import ESTIMATORS, SNAP_MODES, describe_fields, parse_assignment
+from stso_jax.config import (
+    BASELINES,
+    ESTIMATORS,
+    SNAP_MODES,
+    describe_fields,
+    parse_assignment,
+)
 
 EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
 EXIT_INTERNAL = 70  # sysexits' EX_SOFTWARE: an error none of the others describes (a bug)
@@ -63,9 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="stso",
         description="Stochastic spatio-temporal optimisation: co-design a feedback policy and "
         "its actuators for a stochastic PDE.",
-        epilog="Exit status: 0 done, 1 numerical failure, 2 bad input, 74 I/O failure, 130 "
-        "interrupted (continue with: stso train --resume DIR; or, where it says nothing was "
-        "written, run the command again).",
+        epilog="Exit status: 0 done, 1 numerical failure, 2 bad input, 70 unexpected error "
+        "(with its traceback), 74 I/O failure, 130 interrupted (continue with: stso train "
+        "--resume DIR; or, where it says nothing was written, run the command again).",
     )
     commands = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=_Parser
@@ -140,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--overwrite", action="store_true", help="replace an earlier result")
     evaluate.add_argument(
         "--baseline",
-        choices=("lqr",),
+        choices=BASELINES,
         help="also the gaps to the exact LQ optima (a linear-quadratic problem: heat1d, heat2d, "
         "eb1d, or one of your own, docs/baselines.md)",
     )
@@ -339,9 +348,7 @@ def cmd_eval(args) -> int:
         rollouts = _inputs(
             lambda: _checks.positive_int("rollouts", parse_assignment(f"r={args.rollouts}")[1])
         )
-    seed = _inputs(
-        lambda: _checks.bounded_int("seed", parse_assignment(f"s={args.seed}")[1], 0, 2**32 - 1)
-    )
+    seed = _inputs(lambda: _checks.eval_seed("seed", parse_assignment(f"s={args.seed}")[1]))
     checkpoint = args.checkpoint
     if checkpoint not in ("latest", "best"):
         checkpoint = _inputs(

@@ -33,6 +33,7 @@ SNAP_MODES = ("virtual", "round", "none")
 MAX_SEED = 2**63 - 1
 MAX_STARTS = 64  # initial designs a run may screen
 MAX_ITERATIONS = 2**31 - 1
+BASELINES = ("lqr",)  # what stso eval --baseline compares a design with
 
 
 @dataclasses.dataclass(frozen=True)

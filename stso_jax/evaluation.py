@@ -231,7 +231,7 @@ def evaluate(
     """
     _checks.positive_int("rollouts", rollouts)
     _checks.bounded_int("seed", seed, 0, 2**63 - 1)
-    _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
+    _checks.eval_seed("eval_seed", eval_seed)
     _checks.positive_int("n_samples", n_samples, minimum=0)
     _checks.positive_int("max_frames", max_frames)
     _checks.positive_int("chunk_bytes", chunk_bytes)

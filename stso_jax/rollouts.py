@@ -255,12 +255,13 @@ _combine.defvjp(_combine_fwd, _combine_bwd)
 
 
 def state_coordinates(problem: Problem, spde: AbstractSPDE | None = None) -> _StateCoordinates:
-    """The coordinates a rollout of ``problem`` (with ``spde`` in place of its own, e.g. one
-    bound to traced coefficients) steps in: modal where the SPDE has a ``modal_solver`` (one
-    channel, by its contract) and the actuation is a
+    """The coordinates a rollout of ``problem`` steps in: modal where the SPDE has a
+    ``modal_solver`` (one channel, by its contract) and the actuation is a
     :class:`~stso_jax.actuation.FootprintActuation` with its linear force ``m^T u``, the state
     otherwise. Under coloured noise only a spectral modal solver qualifies (its basis is the
-    covariance's)."""
+    covariance's). With ``spde`` in place of the problem's own (one bound to traced
+    coefficients, ``design["physics"]``) always the state: the modal basis is built once, for
+    the problem's coefficients."""
     actuation = problem.actuation
     spde = problem.spde if spde is None else spde
     if spde is not problem.spde:

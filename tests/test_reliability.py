@@ -500,6 +500,24 @@ def test_a_resumed_run_changes_its_iterations_only_at_constant_learning_rates(tm
         resumed_config(constant, {"iterations": 3}, run_dir)
 
 
+def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
+    tmp_path, monkeypatch
+):
+    from stso_jax.problems import registry
+    from stso_jax.problems.heat1d import Heat1DConfig
+    from stso_jax.training import run as run_module
+
+    monkeypatch.setattr(run_module, "_available_memory", lambda: 2**30)  # 1 GiB free
+    small = dict(n_points=8, dt=0.1, horizon=0.5)
+    # per rollout 5 steps x (8 states + 8 noise values) x 4 bytes, 4 times that without remat
+    out = tmp_path / "big"
+    with pytest.raises(ValueError, match=r"rollouts=1048576 needs about 1\.2 GiB .* 1\.0 GiB"):
+        stso.train("heat1d", out=out, rollouts=2**20, remat=False, progress=False, **small)
+    assert not out.exists()
+    problem = registry.build("heat1d", Heat1DConfig(**small))
+    run_module.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
+
+
 def test_a_field_of_the_problem_named_as_a_resumable_one_does_not_change(tmp_path):
     from stso_jax.training.fingerprint import resumed_config
     from stso_jax.training.run_config import RunConfig

@@ -369,7 +369,7 @@ def _import_module(target: str):
     A module this call imports records the digest of its file (:func:`loaded_digest`)."""
     try:
         fresh = target not in sys.modules
-        digest = _digest(_module_file(target)) if fresh else None
+        digest = file_digest(_module_file(target)) if fresh else None
         module = importlib.import_module(target)
         if digest is not None and not hasattr(module, _DIGEST):
             setattr(module, _DIGEST, digest)
@@ -412,7 +412,8 @@ def _file_of(reference: str) -> pathlib.Path:
 _DIGEST = "__stso_sha256__"  # on a module: the SHA-256 of the file it was imported from
 
 
-def _digest(path: pathlib.Path | None) -> str | None:
+def file_digest(path: pathlib.Path | None) -> str | None:
+    """The SHA-256 (hex) of the file at ``path``; None if there is none or it cannot be read."""
     try:
         return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError:
@@ -440,7 +441,7 @@ def _import_file(path: pathlib.Path):
     """Import ``path`` as a module of its own: once per file and process, and again when the
     file has changed since (an edit in a notebook's session builds the edited problem)."""
     name = _file_module_name(path)
-    content = _digest(path)  # None: the import below says what is wrong with the file
+    content = file_digest(path)  # None: the import below says what is wrong with the file
     previous = sys.modules.get(name)
     if previous is not None and getattr(previous, _DIGEST, None) == content:
         return previous

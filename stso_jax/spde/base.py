@@ -92,7 +92,8 @@ class AbstractSPDE(abc.ABC):
     """Base of every SPDE: a static object holding the grid, ``dt`` and precomputed operators.
 
     Subclasses set their physical parameters, then call ``super().__init__(grid, dt, ...)``,
-    and implement :meth:`linear` and :meth:`initial_state`; :meth:`nonlinear` defaults to 0.
+    and implement :meth:`linear`; :meth:`nonlinear` defaults to 0 and :meth:`initial_state`
+    to :attr:`initial` (zero if None).
     All methods that take a state are pure and traceable; the constructor is not (it builds the
     implicit solver), so build SPDEs outside ``jit``.
 
@@ -145,8 +146,9 @@ class AbstractSPDE(abc.ABC):
             )
         self.noise_channels = noise_channels
         self.noise_gain = float(_checks.positive("noise_gain", noise_gain))
-        stable = self.max_stable_dt()
-        if scheme == "explicit" and stable == 0.0:
+        # the explicit scheme's limit only (it may cost an eigenvalue solve)
+        stable = self.max_stable_dt() if scheme == "explicit" else None
+        if stable == 0.0:
             raise ValueError(
                 f"scheme='explicit' is unstable at every dt for this {type(self).__name__}: "
                 "its linear part has oscillating modes that do not decay (Euler amplifies them "
@@ -154,7 +156,7 @@ class AbstractSPDE(abc.ABC):
                 "which keeps their amplitude ('semi_implicit' is stable but damps a mode of "
                 "frequency w by about (dt w)^2 / 2 per step)"
             )
-        if scheme == "explicit" and stable is not None and self.dt > stable:
+        if stable is not None and self.dt > stable:
             raise ValueError(
                 f"dt must be <= {stable:.6g} for the explicit scheme of {type(self).__name__} "
                 f"(its stability limit on this grid), got {self.dt}"
@@ -522,7 +524,7 @@ def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:
     """``grid`` if it is a :class:`~stso_jax.grid.Grid` (with ``ndim`` axes when given), else a
     ``ValueError`` naming ``owner``."""
     if not isinstance(grid, Grid):
-        raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        raise ValueError(f"{owner}'s grid must be a stso_jax.Grid, got {type(grid).__name__}")
     if ndim is not None and grid.ndim != ndim:
         raise ValueError(f"{owner} needs a {ndim}D grid, got shape {grid.shape}")
     return grid

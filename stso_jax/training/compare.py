@@ -73,7 +73,7 @@ def compare_runs(
         raise ValueError(f"compare needs two or more run directories, got {len(paths)}")
     if rollouts is not None:
         rollouts = _checks.positive_int("rollouts", rollouts, 2)  # a standard error needs 2
-    _checks.bounded_int("eval_seed", eval_seed, 0, 2**32 - 1)
+    _checks.eval_seed("eval_seed", eval_seed)
     configs = [_run_config(path) for path in paths]
     differ = config_differences(configs)
     if rollouts is None:

@@ -10,7 +10,6 @@ problem with it before anything is resumed, evaluated, plotted or loaded;
 
 from __future__ import annotations
 
-import hashlib
 import warnings
 
 import jax
@@ -102,13 +101,8 @@ def _source_digest(source: str | None) -> dict:
     """``{"source_file": path, "source_sha256": hex}`` of a problem's file; {} for the
     library's problems and where the file cannot be found or read."""
     path = None if source is None else registry.source_file(source)
-    if path is None:
-        return {}
-    try:
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return {}
-    return {"source_file": str(path), "source_sha256": digest}
+    digest = registry.file_digest(path)
+    return {} if digest is None else {"source_file": str(path), "source_sha256": digest}
 
 
 _PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}

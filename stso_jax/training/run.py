@@ -30,7 +30,7 @@ from stso_jax import _checks, keys
 from stso_jax import config as configs
 from stso_jax._files import write_json
 from stso_jax.baselines import lq_gaps, lq_model
-from stso_jax.config import TrainConfig, load_json_object
+from stso_jax.config import BASELINES, TrainConfig, load_json_object
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
@@ -50,8 +50,6 @@ from stso_jax.training.fingerprint import (
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.trainer import Trainer, TrainResult
-
-BASELINES = ("lqr",)
 
 
 class NonFiniteResult(_checks.NumericalError):
@@ -471,7 +469,7 @@ def evaluate_run(
         with _inputs():
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
-            _checks.bounded_int("seed", seed, 0, 2**32 - 1)
+            _checks.eval_seed("seed", seed)
             if baseline is not None:
                 _checks.one_of("baseline", baseline, BASELINES)
             stack.enter_context(run_dir.open("update"))
@@ -681,14 +679,14 @@ def _check_problem(problem, what: str) -> None:
         raise ValueError(f"{what} must return a stso_jax.Problem, got {type(problem).__name__}")
 
 
-def check_memory(problem: Problem, config: TrainConfig, *, rollouts: int | None = None) -> None:
+def check_memory(problem: Problem, config: TrainConfig) -> None:
     """``ValueError`` if the states a training step keeps for its backward pass (with remat:
     the state and the noise increment of every step of every rollout; without it several
     times more) clearly exceed the memory this machine has free."""
     available = _available_memory()
     if available is None:
         return
-    n = config.rollouts if rollouts is None else rollouts
+    n = config.rollouts
     per_step = math.prod(problem.spde.state_shape) + math.prod(problem.spde.noise_shape)
     factor = 1 if config.remat else 4
     needed = factor * n * problem.n_steps * per_step * 4  # float32 bytes

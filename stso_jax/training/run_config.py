@@ -34,7 +34,7 @@ class RunConfig:
         problem: the problem's name or reference (``heat1d``, ``my_ac.py:build``,
             :mod:`stso_jax.problems.registry`); None for a :class:`~stso_jax.problem.Problem`
             object passed to :func:`stso_jax.train`, which only Python can pass again.
-        problem_config: the problem's config dataclass instance (None with ``problem``).
+        problem_config: the problem's config dataclass instance (None without ``problem``).
         train: the training config.
         problem_source: where a fresh process imports the problem from (a factory's module
             or absolute file, :attr:`ProblemEntry.source`); None for the library's problems.

@@ -92,7 +92,7 @@ def metric_columns(scalar_metrics, actuator_columns, validation: bool) -> list[s
     """``metrics.csv`` columns: :data:`LEADING_COLUMNS`, the update's other scalar metrics in
     alphabetical order, ``validation_state_cost_mean`` / ``_std`` when periodic evaluation is
     on (empty on rows without one), then the actuator parameters ``actuator_columns``
-    (``position_0``, ``position_0_y``, ``width_0``, ...)."""
+    (``position_0``, ``width_0``, ... in 1D; ``position_0_x``, ``position_0_y``, ... in 2D)."""
     others = sorted(set(scalar_metrics) - set(LEADING_COLUMNS))
     columns = [*LEADING_COLUMNS, *others]
     if validation:
@@ -153,8 +153,8 @@ class RunLock:
             self._file = None
 
     def holder(self) -> str | None:
-        """Who holds the lock now (its pid, host and command), or None if nobody does; takes
-        nothing (a reader's question)."""
+        """Who holds the lock now (its pid, host and command), or None if nobody does or this
+        object holds it itself; takes nothing (a reader's question)."""
         if fcntl is None or self._file is not None or not self.path.is_file():
             return None
         try:

@@ -47,7 +47,6 @@ from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import rollout_device_count
 from stso_jax.training.run_dir import RunDirectory, metric_columns
 
-STATUSES = ("completed", "interrupted", "non_finite")
 METRICS_EVERY = 2.0  # seconds between rewrites of metrics.csv
 
 
