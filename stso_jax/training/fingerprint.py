@@ -148,6 +148,14 @@ def check_fingerprint(
         return _check_object(stored, problem, what)
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
         return stored
+    return _check_edited_file(run_config, stored, now, what, problem)
+
+
+def _check_edited_file(
+    run_config: RunConfig, stored: dict, now: dict, what: str, problem: Problem
+) -> dict:
+    """:func:`check_fingerprint` of a run whose problem file's digest is not the one stored:
+    the probe decides where it can, a warning says why where it cannot."""
     file = stored["source_file"]
     if "source_sha256" not in now:
         changed = f"the problem file {file} cannot be read now"
@@ -171,7 +179,7 @@ def check_fingerprint(
                     f"({PROBE_STEPS} steps from the initial state, one step at later times), so "
                     f"{kept}. An edit that acts only where the probe does not look is not seen: "
                     "if yours changes the problem, train it as a new run",
-                    stacklevel=4,
+                    stacklevel=5,
                 )
                 earlier = [*stored.get("source_sha256_earlier", []), stored["source_sha256"]]
                 return {
@@ -187,7 +195,7 @@ def check_fingerprint(
                         "new problem as a new run"
                     )
                 warnings.warn(
-                    f"{message}; the run is loaded with the problem built now", stacklevel=4
+                    f"{message}; the run is loaded with the problem built now", stacklevel=5
                 )
                 return stored
             if moved:
@@ -195,7 +203,7 @@ def check_fingerprint(
     warnings.warn(
         f"{changed}; the run is {_PAST[what]} with the problem the file builds now, which may not "
         "be the one it was trained on",
-        stacklevel=4,
+        stacklevel=5,
     )
     return stored
 
