@@ -567,8 +567,9 @@ def _print_comparison(comparison: dict) -> None:
         )
     else:
         print(
-            "each run's held-out evaluation from its summary (its own seed's noise: "
-            "independent estimates; --rollouts R compares on common noise)"
+            "each run's held-out evaluation from its summary, on its own seed's noise (runs "
+            "of one seed share it, but no paired errors are formed; --rollouts R compares on "
+            "common noise, paired)"
         )
     header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled", "effort P"]
     header += ["J + P/2"]

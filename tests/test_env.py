@@ -41,7 +41,7 @@ def test_reset_and_step_follow_gymnax_conventions():
     under load): four compilations of reset and step."""
     problem = problems.get("heat1d").build(SMALL["heat1d"])
     design = problem.init_design(jax.random.key(0))
-    env = ProblemEnv(problem, design, observe_time=True)
+    env = ProblemEnv(problem, design)  # the observation: state and t / T
     assert isinstance(env, gymnax.environments.environment.Environment)
     params = env.default_params
     assert params.max_steps_in_episode == problem.n_steps
@@ -85,7 +85,7 @@ def test_return_of_a_random_policy_equals_the_rollout_objective(name):
             "feedback": jnp.asarray(0.05 * rng.normal(size=feedback.shape)),
             "offset": jnp.asarray(rng.normal(size=design["policy"]["params"]["offset"].shape)),
         }
-        env = ProblemEnv(problem, design, action_bound=1e6)
+        env = ProblemEnv(problem, design, action_bound=1e6, observe_time=False)
         params = env.default_params
         key = jax.random.key(7)
         obs, state = env.reset(key, params)
@@ -93,7 +93,8 @@ def test_return_of_a_random_policy_equals_the_rollout_objective(name):
         for n in range(problem.n_steps):
             action = problem.policy.apply(design["policy"], obs, n / problem.n_steps)
             actions.append(action)
-            obs, state, reward, _, _ = _step(env, jax.random.key(100 + n), state, action, params)
+            obs, state, reward, _, info = _step(env, jax.random.key(100 + n), state, action, params)
+            assert not bool(info["clipped"])
             total += float(reward)
         traj = stso.rollout(problem, design, key)
         np.testing.assert_allclose(
@@ -103,7 +104,7 @@ def test_return_of_a_random_policy_equals_the_rollout_objective(name):
         np.testing.assert_allclose(-total, objective, rtol=1e-12)
 
         keys = jax.random.split(jax.random.key(8), 3)
-        timed = ProblemEnv(problem, design, action_bound=1e6, observe_time=True)
+        timed = ProblemEnv(problem, design, action_bound=1e6)
 
         def policy(obs):
             return problem.policy.apply(design["policy"], obs[:-1], obs[-1])
@@ -113,6 +114,12 @@ def test_return_of_a_random_policy_equals_the_rollout_objective(name):
         np.testing.assert_allclose(
             episodes, rollouts.state_cost + 0.5 * rollouts.energy_term, rtol=1e-12
         )
+        # an action beyond the bound is clipped, and the step says so
+        bounded = ProblemEnv(problem, design, action_bound=1.0)
+        _, state = bounded.reset(key, params)
+        for size, clipped in ((0.5, False), (1.5, True)):
+            action = jnp.full(problem.actuation.n_actuators, size)
+            assert bool(_step(bounded, key, state, action, params)[-1]["clipped"]) == clipped
 
 
 def test_bad_environment_options_are_value_errors():

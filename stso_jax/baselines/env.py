@@ -15,14 +15,20 @@ One episode is one rollout of :func:`stso_jax.rollouts.rollout` with the actuato
   with ``|Phi|_Q = |Phi|`` under white noise and ``|Q^{-1/2} Phi|`` under Q-Wiener noise (the
   control's energy as the rollout's ``P`` counts it);
 
-  so that an episode's return is ``-(J + P/2)`` of the same rollout, to rounding;
+  so that an episode's return is ``-(J + P/2)`` of the same rollout, to rounding, as long as
+  no action is clipped (the rollout's policies are not bounded; ``info["clipped"]`` says
+  whether a step's action was: a feedback that needs larger actions, e.g. eb1d's LQR, needs
+  a larger ``action_bound``);
 * the episode ends (``terminated``, and at ``max_steps_in_episode = K`` also truncated) after
   ``K = problem.n_steps`` steps; gymnax's ``step`` then resets with its own key.
 
 Observations are the state flattened to ``(C * prod(grid),)`` (what rejax's MLP actors take),
-with ``t_n / T`` appended when ``observe_time`` (the optimal feedback of a finite horizon is
-time-varying). Environment parameters hold the actuators, so ``vmap`` over params compares
-placements. gymnax is an optional dependency of this module only (``pip install
+with ``t_n / T`` appended unless ``observe_time=False`` (the optimal feedback of a finite
+horizon is time-varying: without the time the observation is not Markov). Environment
+parameters hold the actuators, so ``vmap`` over params compares placements: ``in_axes=
+ProblemEnvParams(actuators=0, max_steps_in_episode=None)`` (the episode length is one
+number for all). Actuators are taken where they are given, off the grid's nodes too (a
+trained design's sit on nodes). gymnax is an optional dependency of this module only (``pip install
 'stso_jax[rl]'``); both its step conventions work, ``(obs, state, reward, done, info)`` before
 1.0 and ``(obs, state, reward, terminated, truncated, info)`` from 1.0 on.
 """
@@ -74,8 +80,8 @@ class ProblemEnv(environment.Environment):
             positions ``(N, ndim)`` (widths then the actuation's initial width).
         action_scale: ``u = action_scale * action`` (> 0); default the actuation's gain.
         action_bound: actions are clipped to ``[-action_bound, action_bound]`` (> 0), the
-            action space's box.
-        observe_time: append ``t / T`` to the observation.
+            action space's box; ``info["clipped"]`` of a step says whether its action was.
+        observe_time: append ``t / T`` to the observation (default).
     """
 
     def __init__(
@@ -85,7 +91,7 @@ class ProblemEnv(environment.Environment):
         *,
         action_scale: float | None = None,
         action_bound: float = 5.0,
-        observe_time: bool = False,
+        observe_time: bool = True,
     ):
         if not isinstance(problem, Problem):
             raise ValueError(f"problem must be a stso_jax.Problem, got {type(problem).__name__}")
@@ -140,7 +146,9 @@ class ProblemEnv(environment.Environment):
         t = n * dt
         x = coords.decode(z)
         dtype = x.dtype
-        action = jnp.clip(jnp.asarray(action, dtype), -self.action_bound, self.action_bound)
+        action = jnp.asarray(action, dtype)
+        clipped = jnp.any(jnp.abs(action) > self.action_bound)
+        action = jnp.clip(action, -self.action_bound, self.action_bound)
         u = self.action_scale * jnp.reshape(action, (problem.actuation.n_actuators,))
         phi = coords.force(coords.prepare(params.actuators), u, x).astype(dtype)
         dw = self.noise_law.increment(state.key_noise, n, dt, dV, dtype)
@@ -153,7 +161,7 @@ class ProblemEnv(environment.Environment):
         cost = cost + jnp.where(last, problem.cost.terminal(x_next), 0.0)
         state = ProblemEnvState(time=n + 1, carry=z_next, key_noise=state.key_noise)
         obs = self._observation(x_next, n + 1)
-        return obs, state, -cost, last, {}
+        return obs, state, -cost, last, {"clipped": clipped}
 
     def get_obs(self, state, params=None, key=None):
         return self._observation(self.coords.decode(state.carry), state.time)
@@ -185,7 +193,8 @@ def episode_objectives(env: ProblemEnv, policy, keys: jax.Array, params=None) ->
     """``J + P/2`` (minus the return) of one episode per key under ``policy(obs) -> action``,
     ``(len(keys),)``. Episode ``r`` from ``reset(keys[r])`` sees the noise of
     ``rollout(problem, design, keys[r])``, so a policy trained on the environment and a
-    library design compare on the same held-out noise."""
+    library design compare on the same held-out noise (to rounding where no action is
+    clipped to ``env.action_bound``)."""
     params = env.default_params if params is None else params
 
     def episode(key):

@@ -5,12 +5,19 @@ An optional extra (``pip install 'stso_jax[rl]'``), not a dependency of the core
     from stso_jax.baselines.env import ProblemEnv, episode_objectives
     from stso_jax.baselines.ppo import make_ppo, mean_policy
 
-    env = ProblemEnv(problem, design, observe_time=True)
+    from stso_jax.keys import evaluation_key
+    from stso_jax.rollouts import rollout_keys
+
+    env = ProblemEnv(problem, design)
     algo = make_ppo(env, total_timesteps=2**20, num_envs=64, num_steps=problem.n_steps)
     train_state, evaluation = jax.jit(algo.train)(jax.random.key(0))
-    # J + P/2 of the deterministic policy on the library's held-out noise
-    keys = jax.vmap(lambda r: jax.random.fold_in(eval_key, r))(jnp.arange(1000))
+    # J + P/2 of the deterministic policy on the held-out noise of stso eval (seed 0, stream 0)
+    keys = rollout_keys(evaluation_key(0, 0), 1000)
     objective = episode_objectives(env, mean_policy(algo, train_state), keys)
+
+rejax's PPO defaults stay as they are unless passed: among them ``gamma=0.99`` and
+``gae_lambda=0.95``, so PPO maximises a discounted return while it is scored on the
+undiscounted ``J + P/2`` (``make_ppo(env, ..., gamma=1.0)`` for the undiscounted one).
 
 rejax's algorithms unpack ``(obs, state, reward, done, info)`` from ``env.step`` (gymnax's
 convention before 1.0); under gymnax >= 1.0, which returns ``terminated`` and ``truncated``

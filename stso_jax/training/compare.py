@@ -3,8 +3,9 @@
 Two ways to put runs side by side:
 
 * from their summaries (the default): each run's held-out evaluation from the end of its
-  training, on the evaluation noise of its own seed. The estimates are independent, so two
-  runs' difference is uncertain by both spreads over ``sqrt(R)``.
+  training, on the evaluation noise of its own seed. Runs of different seeds give
+  independent estimates, so two runs' difference is uncertain by both spreads over
+  ``sqrt(R)``; runs of one seed share their noise, but no paired error is formed here.
 * on common noise (``rollouts=R``): every run's latest design is evaluated again on one noise,
   evaluation stream ``eval_seed`` of seed 0 (disjoint from every run's training keys), rollout
   by rollout the same for every run. Differences to the first run are then paired, and their
