@@ -108,6 +108,9 @@ def test_train_writes_the_run_directory(run_dir):
     assert steps == [2, 4] and summary["checkpoint_latest"] == 4
     for name in FIGURES:
         assert (run_dir / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the figures the run wrote are listed: what --force deletes there
+    listed = json.loads((run_dir / "figures" / "figures.json").read_text())["figures"]
+    assert set(listed) == {p.name for p in (run_dir / "figures").glob("*.png")} >= set(FIGURES)
 
 
 @pytest.mark.slow

@@ -146,6 +146,23 @@ def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     RunDirectory(only_figures).delete_run_files()
     assert not (only_figures / "figures").exists()  # emptied, so removed
 
+    # a run that lists its figures: only those go, your own .png beside them stays
+    listed = RunDirectory(tmp_path / "listed")
+    listed.figures.mkdir(parents=True)
+    for name in ("convergence.png", "rollout.gif", "my_annotated.png", "elsewhere.png"):
+        (listed.figures / name).write_text("x")
+    listed.record_figures([listed.figures / "convergence.png", tmp_path / "elsewhere.png"])
+    listed.record_figures([listed.figures / "rollout.gif"])  # stso plot again: added
+    assert listed.read_figure_list() == ["convergence.png", "rollout.gif"]
+    listed.delete_run_files()
+    assert sorted(p.name for p in listed.figures.iterdir()) == ["elsewhere.png", "my_annotated.png"]
+    # a list with a path in it deletes nothing outside figures/
+    (listed.figures / "figures.json").write_text('{"figures": ["../notes.txt", 5, "a/b.png"]}')
+    (listed.path / "notes.txt").write_text("x")
+    assert listed.read_figure_list() == []
+    listed.delete_run_files()
+    assert (listed.path / "notes.txt").is_file()
+
 
 # -- exit codes and signals -----------------------------------------------------------------
 

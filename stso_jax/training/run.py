@@ -616,7 +616,7 @@ def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Pat
         warnings.warn(f"{error}; drawing no history figures", stacklevel=2)
         history = {}
     entry = None if run_config.problem is None else run_config.entry
-    return draw_run_figures(
+    written = draw_run_figures(
         problem,
         evaluation,
         history,
@@ -624,6 +624,8 @@ def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Pat
         run_dir.figures,
         extra=None if entry is None else entry.plot,
     )
+    run_dir.record_figures(written)  # what --force may delete in figures/
+    return written
 
 
 def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "evaluate"):

@@ -8,6 +8,7 @@
     DIR/starts.json        the screening of initial designs (runs with ``starts`` > 1)
     DIR/eval-*.json|npz    further evaluations (``stso eval``), one pair per seed/checkpoint
     DIR/figures/*.png      ``stso plot``
+    DIR/figures/figures.json  the names of the figures the library wrote there
     DIR/.lock              held by the one process writing the run (pid and host inside)
 
 Guarantees (``docs/reliability.md``):
@@ -61,7 +62,10 @@ LOCK = ".lock"
 EVAL_PREFIX = "eval-"
 #: the names :meth:`RunDirectory.evaluation_paths` gives: the eval- files --force deletes
 EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
-#: what the figures are written as (``--force`` leaves other files in ``figures/``)
+#: the list of the figures the library wrote into ``figures/``: what ``--force`` deletes there
+FIGURE_LIST = "figures.json"
+#: what a run's figures were written as before it kept :data:`FIGURE_LIST` (what --force
+#: deletes in such a run's ``figures/``)
 FIGURE_SUFFIXES = (".png", ".gif")
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
@@ -268,17 +272,15 @@ class RunDirectory:
 
     def delete_run_files(self) -> None:
         """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/``,
-        the evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/`` the
-        formats figures are written in (:data:`FIGURE_SUFFIXES`); ``figures/`` itself only
-        if nothing else is left in it."""
+        the evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/``
+        the figures :data:`FIGURE_LIST` names (and it; a run without one: the formats figures
+        are written in, :data:`FIGURE_SUFFIXES`); ``figures/`` itself only if nothing else is
+        left in it."""
         targets = [self.path / entry for entry in RUN_ENTRIES if entry != FIGURES]
         targets += sorted(
             p for p in self.path.glob(f"{EVAL_PREFIX}*") if EVAL_FILE.fullmatch(p.name)
         )
-        if self.figures.is_dir():
-            targets += sorted(
-                p for p in self.figures.iterdir() if p.is_file() and p.suffix in FIGURE_SUFFIXES
-            )
+        targets += self._own_figures()
         try:
             for target in targets:
                 if target.is_dir():
@@ -346,6 +348,38 @@ class RunDirectory:
         return {name: [row[j] for row in parsed] for j, name in enumerate(header)}
 
     # -- summaries and evaluations ---------------------------------------------------------
+
+    def _own_figures(self) -> list[pathlib.Path]:
+        listed = self.read_figure_list()
+        if listed is None:  # a run from before the list: its figures are its image files
+            if not self.figures.is_dir():
+                return []
+            return sorted(
+                p for p in self.figures.iterdir() if p.is_file() and p.suffix in FIGURE_SUFFIXES
+            )
+        return [self.figures / name for name in listed] + [self.figures / FIGURE_LIST]
+
+    def read_figure_list(self) -> list[str] | None:
+        """The names :data:`FIGURE_LIST` holds; None if there is none, [] if it is damaged
+        (nothing then is taken for the library's)."""
+        path = self.figures / FIGURE_LIST
+        if not path.is_file():
+            return None
+        try:
+            names = load_json_object(path, "figure list").get("figures")
+        except ValueError:
+            return []
+        if not isinstance(names, list):
+            return []
+        # plain names only: nothing outside figures/ is ever deleted
+        return [n for n in names if isinstance(n, str) and n and pathlib.Path(n).name == n]
+
+    def record_figures(self, paths) -> None:
+        """Add the figures among ``paths`` that lie in ``figures/`` to :data:`FIGURE_LIST`."""
+        figures = self.figures.resolve()
+        names = {pathlib.Path(p).name for p in paths if pathlib.Path(p).resolve().parent == figures}
+        names.update(self.read_figure_list() or [])
+        write_json(self.figures / FIGURE_LIST, {"figures": sorted(names)})
 
     def write_summary(self, summary: dict) -> None:
         write_json(self.summary, summary)
