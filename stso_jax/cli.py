@@ -267,15 +267,19 @@ def cmd_show(args) -> int:
 def cmd_train(args) -> int:
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
-    overrides = {}
+    overrides, given = {}, {}  # given: the flags set, as typed
     for flag in FLAGS:
         value = getattr(args, flag)
         if value is not None:
             overrides[flag] = parse_assignment(f"{flag}={value}")[1]
+            given[flag] = f"--{flag} {value}"
     for group in args.assignments:
         for item in group:
             field, value = _inputs(lambda item=item: parse_assignment(item))
-            overrides[field] = value
+            name = field.removeprefix("train.")
+            if name in given:  # --set would win over the flag wherever each stands
+                raise UsageError(f"{name} is given twice ({given[name]} and --set {item})")
+            overrides[field] = value  # of two --set of one field, the last
     if args.resume is not None:
         if args.force:
             raise UsageError("--resume and --force exclude each other")

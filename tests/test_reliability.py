@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 import warnings
 from pathlib import Path
 
@@ -49,8 +50,18 @@ def run_copy(finished, tmp_path):
     return Path(shutil.copytree(finished, tmp_path / "copy"))
 
 
+# what the held-out evaluation of the tiny runs here warns of (they train a few iterations)
+DESIGN_WARNINGS = ("is not below the uncontrolled one", "ended on the same grid node")
+
+
+def error_lines(capsys) -> list[str]:
+    """stderr's lines but the warnings about a poor design."""
+    lines = capsys.readouterr().err.strip().splitlines()
+    return [line for line in lines if not any(w in line for w in DESIGN_WARNINGS)]
+
+
 def one_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
+    err = error_lines(capsys)
     assert len(err) == 1, err
     assert "Traceback" not in err[0]
     return err[0]
@@ -535,6 +546,26 @@ def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
     run_module.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
 
 
+def test_a_design_worse_than_no_control_or_with_actuators_on_one_node_is_warned_about():
+    from stso_jax.problems import registry
+    from stso_jax.problems.heat1d import Heat1DConfig
+    from stso_jax.training.run import _warn_about_design
+
+    problem = registry.build("heat1d", Heat1DConfig(n_points=8, dt=0.1, horizon=0.5))
+    dx = problem.grid.dx  # nodes at 1/9, 2/9, ...
+
+    def held_out(ratio, positions):
+        return types.SimpleNamespace(ratio=ratio, position=np.asarray(positions)[:, None])
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _warn_about_design(problem, held_out(0.4, [2 * dx, 3 * dx]))  # a good design: silence
+    with pytest.warns(UserWarning, match=r"not below the uncontrolled one \(ratio 1\.33\)"):
+        _warn_about_design(problem, held_out(1.33, [2 * dx, 5 * dx]))
+    with pytest.warns(UserWarning, match="actuators 0 and 1 ended on the same grid node"):
+        _warn_about_design(problem, held_out(0.4, [3 * dx + 0.1 * dx, 3 * dx - 0.1 * dx]))
+
+
 def test_a_field_of_the_problem_named_as_a_resumable_one_does_not_change(tmp_path):
     from stso_jax.training.fingerprint import resumed_config
     from stso_jax.training.run_config import RunConfig
@@ -676,7 +707,7 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
 
     monkeypatch.setattr(run_module, "_summary", no_summary)
     assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "8"]) == 130
-    assert capsys.readouterr().err.strip() == (
+    assert "\n".join(error_lines(capsys)) == (
         f"stso train: interrupted at once; checkpoint 8 in {run_copy} is kept; continue with: "
         f"stso plot {run_copy}"
     )

@@ -25,6 +25,7 @@ import types
 import warnings
 
 import jax
+import numpy as np
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
@@ -337,7 +338,35 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluat
     if not evaluation.finite:
         result.status = "non_finite"
         result.message += _NOT_FINITE
+    else:
+        _warn_about_design(problem, evaluation)
     return evaluation
+
+
+def _warn_about_design(problem: Problem, evaluation: Evaluation) -> None:
+    """Warn of a held-out result that says the design is poor however it was trained: a
+    controlled state cost not below the uncontrolled one, or actuators on one grid node."""
+    ratio = evaluation.ratio
+    if ratio >= 1.0:
+        warnings.warn(
+            f"the controlled state cost is not below the uncontrolled one (ratio {ratio:.3g}): "
+            "this design does worse than no control on held-out noise; train longer or with "
+            "lower learning rates, or start from evenly spaced actuators (placement=even)",
+            stacklevel=4,
+        )
+    grid = problem.grid
+    snapped = np.asarray(grid.snap(np.asarray(evaluation.position, np.float32)), np.float64)
+    nodes = [tuple(np.rint((p - grid.lower) / grid.spacing).astype(int)) for p in snapped]
+    for j, node in enumerate(nodes):
+        if node in nodes[:j]:
+            i = nodes.index(node)
+            warnings.warn(
+                f"actuators {i} and {j} ended on the same grid node: together they act as "
+                "one, the sign of a poor local optimum; start from evenly spaced actuators "
+                "(placement=even) or screen several starts (starts=4)",
+                stacklevel=4,
+            )
+            break
 
 
 _NOT_FINITE = (
@@ -493,6 +522,7 @@ def evaluate_run(
                 f"{evaluation.summary()['state_cost_controlled_mean']}): the design diverges "
                 "on this noise"
             )
+        _warn_about_design(built, evaluation)
         summary = {
             "problem": built.name,
             "checkpoint": step,
