@@ -32,6 +32,7 @@ from stso_jax.plotting.style import (
     UNCONTROLLED,
     closed,
     closed_axes,
+    frame_domain,
     new_figure,
     save,
     state_label,
@@ -64,7 +65,7 @@ def heat2d_contours(problem, evaluation: Evaluation, path, *, sample: int = 0) -
         mean=False,
         label="temperature h",
         title=f"{problem.name}: one held-out rollout (targets 1.0 on the four outer regions, "
-        "0.5 in the centre, outlined in green)",
+        "0.5 in the centre, outlined in green; actuators in magenta)",
     )
 
 
@@ -114,7 +115,9 @@ def field_snapshots(
     levels = np.linspace(low, high, 25) if high > low else np.linspace(low - 1, low + 1, 3)
     mask = weighted_nodes(problem, channel)
     columns = len(panels[0])
-    figure = new_figure(4.0 * columns, 7.6)
+    # rows as high as the domain's shape wants (a 2:1 plate: half a square's)
+    aspect = min(grid.lengths[1] / grid.lengths[0], 2.0)
+    figure = new_figure(4.0 * columns, 2 * (3.2 * aspect + 0.8) + 0.8)
     axes = figure.subplots(2, columns, sharex=True, sharey=True, squeeze=False)
     for r, row in enumerate(panels):
         for c, (heading, field) in enumerate(row):
@@ -122,20 +125,26 @@ def field_snapshots(
             filled = ax.contourf(x, y, closed(grid, field).T, levels=levels, cmap=cmap)
             if mask is not None:
                 outline = closed(grid, mask.astype(float)).T
+                # green on white: seen on any colour map
+                ax.contour(x, y, outline, levels=[0.5], colors="white", linewidths=3.5)
                 ax.contour(x, y, outline, levels=[0.5], colors=TARGET, linewidths=1.5)
             if r == 1:
-                _mark_actuators(ax, evaluation.position, s=70, zorder=3, label="actuators")
+                _mark_actuators(ax, evaluation.position, s=70, zorder=3)
             ax.set_title(heading)
             ax.set_aspect("equal")
+            frame_domain(ax, grid)
     for ax in axes[1]:
         ax.set_xlabel("x")
     for ax in axes[:, 0]:
         ax.set_ylabel("y")
-    axes[1, 0].legend(loc="lower left", fontsize="small", framealpha=0.9)
     colorbar = figure.colorbar(filled, ax=axes, shrink=0.85)
     colorbar.set_label(label or state_label(channel, problem.spde.state_shape[0]))
     where = ", the cost's region outlined in green" if mask is not None else ""
-    figure.suptitle(title or f"{problem.name}: one held-out rollout, both systems{where}")
+    walls = ", walls drawn thick" if not all(grid.periodic) else ""
+    figure.suptitle(
+        title
+        or f"{problem.name}: one held-out rollout, both systems{where}, actuators in magenta{walls}"
+    )
     return save(figure, path)
 
 

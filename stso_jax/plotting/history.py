@@ -60,6 +60,12 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
     ax_ess.set_ylabel(f"effective sample size [rollouts{of}]")
     ax_ess.set_xlabel("iteration")
     ax_ess.set_ylim(0.0, max(2.0, 1.1 * float(np.max(ess))))
+    if (evaluation_summary or {}).get("estimator") == "direct":
+        ax_ess.set_title(
+            "the path-integral weights' effective sample size: a diagnostic only (the direct "
+            "estimator uses no weights)",
+            fontsize="small",
+        )
     figure.suptitle(f"{problem.name}: convergence")
     return style.save(figure, path)
 
@@ -91,10 +97,10 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
                 lw=1.2,
                 label=f"actuator {i}",
             )
-            ax.plot(xs[0], ys[0], "o", color=colors[i], mfc="none")
-            ax.plot(xs[-1], ys[-1], "s", color=colors[i])
-        ax.set_xlim(0.0, problem.grid.lengths[0])
-        ax.set_ylim(0.0, problem.grid.lengths[1])
+            ax.plot(xs[-1], ys[-1], "s", color=colors[i], zorder=3)
+            # the start over the end: an actuator that moved little shows both
+            ax.plot(xs[0], ys[0], "o", color=colors[i], mfc="none", ms=9, mew=1.5, zorder=4)
+        style.frame_domain(ax, problem.grid)
         ax.set_aspect("equal")
         ax.set_xlabel(style.X_LABEL)
         ax.set_ylabel("position y [length unit]")

@@ -20,6 +20,7 @@ from stso_jax.cost import TrackingCost
 X_LABEL = "position x [length unit]"
 T_LABEL = "time t [time unit]"
 CONTROLLED, UNCONTROLLED, TARGET, REGION = "tab:blue", "tab:gray", "tab:green", "#c7e9c0"
+WALL_WIDTH = 3.0  # points: the spines of a 2D field's walls (its periodic sides stay thin)
 
 
 def new_figure(width: float = 6.4, height: float = 4.0) -> Figure:
@@ -94,6 +95,17 @@ def closed_axes(grid) -> list[np.ndarray]:
         np.append(axis, length) if periodic else axis
         for axis, length, periodic in zip(grid.axes, grid.lengths, grid.periodic)
     ]
+
+
+def frame_domain(ax, grid) -> None:
+    """Limits ``[0, L]`` on both axes of a 2D domain (a wall axis's nodes stop short of it),
+    its walls drawn as thick spines, periodic sides thin."""
+    ax.set_xlim(0.0, grid.lengths[0])
+    ax.set_ylim(0.0, grid.lengths[1])
+    for periodic, sides in zip(grid.periodic, (("left", "right"), ("bottom", "top"))):
+        if not periodic:
+            for side in sides:
+                ax.spines[side].set_linewidth(WALL_WIDTH)
 
 
 def closed(grid, field: np.ndarray) -> np.ndarray:
