@@ -411,7 +411,7 @@ def cmd_compare(args) -> int:
         write_json(args.json, comparison)
         print(f"written to {args.json}")
     if args.plot is not None:
-        print(plot_comparison(comparison, args.plot))
+        print(f"written to {plot_comparison(comparison, args.plot)}")
     return EXIT_OK
 
 

@@ -341,7 +341,7 @@ DEFAULT_SIGINT = [
 
 
 @pytest.mark.slow
-def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
+def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
     process = subprocess.Popen(
@@ -370,11 +370,11 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path):
     done = len(RunDirectory(out).read_metrics()["iteration"])
     assert f"interrupted (SIGINT) after {done} iterations" in stdout
     assert done >= 3 and (out / "checkpoints" / str(done)).is_dir()
+    resume = ["train", "--resume", str(out), "--iterations", str(done + 2), "--no-eval"]
+    assert cli.main(resume) == 0
     assert (
-        cli.main(
-            ["train", "--resume", str(out), "--iterations", str(done + 2), "--quiet", "--no-eval"]
-        )
-        == 0
+        f"heat1d: resuming from checkpoint {done} of {done + 2} iterations"
+        in capsys.readouterr().err
     )
     assert RunDirectory(out).read_metrics()["iteration"] == list(range(done + 2))
 

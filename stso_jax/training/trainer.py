@@ -194,6 +194,13 @@ class Trainer:
                     f"iterations must be >= {done} to resume this run (it has done {done}), got "
                     f"{config.iterations}"
                 )
+            if self.progress and run_dir is not None and not signals.hung_up():
+                print(
+                    f"{self.problem.name}: resuming from checkpoint {done} of "
+                    f"{config.iterations} iterations",
+                    file=sys.stderr,
+                    flush=True,
+                )
         else:  # a new run, or one stopped before its first checkpoint: from the start
             state, history = self.init(), {c: [] for c in self.columns}
         ckpt = None
