@@ -265,58 +265,11 @@ def cmd_show(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
-
-    overrides, given = {}, {}  # given: the flags set, as typed
-    for flag in FLAGS:
-        value = getattr(args, flag)
-        if value is not None:
-            overrides[flag] = parse_assignment(f"{flag}={value}")[1]
-            given[flag] = f"--{flag} {value}"
-    for group in args.assignments:
-        for item in group:
-            field, value = _inputs(lambda item=item: parse_assignment(item))
-            name = field.removeprefix("train.")
-            if name in given:  # --set would win over the flag wherever each stands
-                raise UsageError(f"{name} is given twice ({given[name]} and --set {item})")
-            overrides[field] = value  # of two --set of one field, the last
+    overrides = _overrides(args)
     if args.resume is not None:
-        if args.force:
-            raise UsageError("--resume and --force exclude each other")
-        if args.out is not None and pathlib.Path(args.out) != pathlib.Path(args.resume):
-            raise UsageError("--out must be the --resume directory (or left out)")
-        if args.config is not None:
-            raise UsageError("--config cannot be combined with --resume (the run has its own)")
-        out = pathlib.Path(args.resume)
-        stored = out / "config.json"
-        if not stored.is_file():
-            raise UsageError(f"cannot resume: {stored} does not exist")
-        run_config = _inputs(lambda: RunConfig.load(stored))
-        if run_config.problem is None:
-            raise UsageError(_object_run(out))
-        # the run's own problem, imported from its config.json's source wherever this runs
-        options = dict(problem=args.problem, resume=True, **overrides)
+        out, options = _resume_options(args, overrides)
     else:
-        if args.config is not None:
-            run_config = _inputs(lambda: RunConfig.load(args.config))
-            if run_config.problem is None:
-                raise UsageError(_object_run(args.config))
-            if args.problem is not None and args.problem != run_config.problem:
-                raise UsageError(
-                    f"problem {args.problem!r} differs from {run_config.problem!r} in {args.config}"
-                )
-        elif args.problem is None:
-            raise UsageError("train needs a PROBLEM (see stso list) or --config FILE")
-        else:
-            run_config = _inputs(lambda: RunConfig.default(args.problem))
-        run_config = _inputs(lambda: run_config.with_overrides(overrides))
-        out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
-        options = dict(
-            problem=run_config.problem,
-            config=run_config.train,
-            problem_config=run_config.problem_config,
-            force=args.force,
-        )
+        out, options = _new_options(args, overrides)
     # the engine loads here, so that --help, list and show never start JAX
     from stso_jax.training.run import train
 
@@ -344,6 +297,73 @@ def cmd_train(args) -> int:
     if result.summary is not None and "state_cost_controlled_mean" in result.summary:
         _print_summary(result.summary)
     return EXIT_OK
+
+
+def _overrides(args) -> dict:
+    """The fields ``stso train``'s flags and ``--set`` give, by name."""
+    overrides, given = {}, {}  # given: the flags set, as typed
+    for flag in FLAGS:
+        value = getattr(args, flag)
+        if value is not None:
+            overrides[flag] = parse_assignment(f"{flag}={value}")[1]
+            given[flag] = f"--{flag} {value}"
+    for group in args.assignments:
+        for item in group:
+            field, value = _inputs(lambda item=item: parse_assignment(item))
+            name = field.removeprefix("train.")
+            if name in given:  # --set would win over the flag wherever each stands
+                raise UsageError(f"{name} is given twice ({given[name]} and --set {item})")
+            overrides[field] = value  # of two --set of one field, the last
+    return overrides
+
+
+def _resume_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
+    """``(run directory, train()'s options)`` of ``stso train --resume DIR``."""
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+
+    if args.force:
+        raise UsageError("--resume and --force exclude each other")
+    if args.out is not None and pathlib.Path(args.out) != pathlib.Path(args.resume):
+        raise UsageError("--out must be the --resume directory (or left out)")
+    if args.config is not None:
+        raise UsageError("--config cannot be combined with --resume (the run has its own)")
+    out = pathlib.Path(args.resume)
+    stored = out / "config.json"
+    if not stored.is_file():
+        raise UsageError(f"cannot resume: {stored} does not exist")
+    run_config = _inputs(lambda: RunConfig.load(stored))
+    if run_config.problem is None:
+        raise UsageError(_object_run(out))
+    # the run's own problem, imported from its config.json's source wherever this runs
+    return out, dict(problem=args.problem, resume=True, **overrides)
+
+
+def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
+    """``(run directory, train()'s options)`` of a new run: ``stso train PROBLEM`` or
+    ``--config FILE``."""
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+
+    if args.config is not None:
+        run_config = _inputs(lambda: RunConfig.load(args.config))
+        if run_config.problem is None:
+            raise UsageError(_object_run(args.config))
+        if args.problem is not None and args.problem != run_config.problem:
+            raise UsageError(
+                f"problem {args.problem!r} differs from {run_config.problem!r} in {args.config}"
+            )
+    elif args.problem is None:
+        raise UsageError("train needs a PROBLEM (see stso list) or --config FILE")
+    else:
+        run_config = _inputs(lambda: RunConfig.default(args.problem))
+    run_config = _inputs(lambda: run_config.with_overrides(overrides))
+    out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
+    options = dict(
+        problem=run_config.problem,
+        config=run_config.train,
+        problem_config=run_config.problem_config,
+        force=args.force,
+    )
+    return out, options
 
 
 def cmd_eval(args) -> int:
