@@ -46,8 +46,10 @@ from stso_jax.config import (
     BASELINES,
     ESTIMATORS,
     SNAP_MODES,
+    TrainConfig,
     describe_fields,
     parse_assignment,
+    resolve_path,
 )
 
 EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
@@ -301,18 +303,18 @@ def cmd_train(args) -> int:
 
 def _overrides(args) -> dict:
     """The fields ``stso train``'s flags and ``--set`` give, by name."""
-    overrides, given = {}, {}  # given: the flags set, as typed
+    overrides, given = {}, {}  # given: the training field of each flag set, as typed
     for flag in FLAGS:
         value = getattr(args, flag)
         if value is not None:
             overrides[flag] = parse_assignment(f"{flag}={value}")[1]
-            given[flag] = f"--{flag} {value}"
+            given[resolve_path(TrainConfig, flag)] = f"--{flag} {value}"
     for group in args.assignments:
         for item in group:
             field, value = _inputs(lambda item=item: parse_assignment(item))
-            name = field.removeprefix("train.")
-            if name in given:  # --set would win over the flag wherever each stands
-                raise UsageError(f"{name} is given twice ({given[name]} and --set {item})")
+            path = resolve_path(TrainConfig, field.removeprefix("train."))
+            if path in given:  # --set would win over the flag wherever each stands
+                raise UsageError(f"{path} is given twice ({given[path]} and --set {item})")
             overrides[field] = value  # of two --set of one field, the last
     return overrides
 

@@ -163,6 +163,7 @@ def test_force_deletes_only_the_run_files(tmp_path):
         # a flag and --set of one field: --set would win wherever each stands
         (["--iterations", "2", "--set", "iterations=3"], "iterations is given twice"),
         (["--set", "train.seed=3", "--seed", "2"], "seed is given twice"),
+        (["--snap", "round", "--set", "optimizer.snap=none"], "optimizer.snap is given twice"),
     ],
 )
 def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
@@ -228,6 +229,11 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     path.write_text(json.dumps(data))
     assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
     assert "(optimizer.b1: 0.9 then, 0.5 now)" in capsys.readouterr().err
+    data = json.loads(original)  # a dict-valued field gains an entry: compared whole
+    data["train_config"]["optimizer"]["learning_rates"] = {"gain": 0.1}
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
+    assert "(optimizer.learning_rates: {} then, {'gain': 0.1} now)" in capsys.readouterr().err
     data = json.loads(original)
     del data["fingerprint"]["trained_with"]["train_config"]["optimizer"]["b2"]
     del data["train_config"]["optimizer"]["b2"]  # as written before b2 existed
@@ -237,6 +243,7 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     data = json.loads(original)
     del data["fingerprint"]["noise_shape"]  # a run stored before it was recorded
     data["fingerprint"]["entry_of_a_later_version"] = 1
+    data["fingerprint"]["grid"]["a_later_grid_entry"] = 1
     path.write_text(json.dumps(data))
     assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--seed", "1", "--quiet"]) == 0
     data = json.loads(original)

@@ -51,7 +51,7 @@ def run_copy(finished, tmp_path):
 
 
 # what the held-out evaluation of the tiny runs here warns of (they train a few iterations)
-DESIGN_WARNINGS = ("is not below the uncontrolled one", "ended on the same grid node")
+DESIGN_WARNINGS = ("is not below the uncontrolled one", "ended at one place")
 
 
 def error_lines(capsys) -> list[str]:
@@ -138,13 +138,15 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
 
 
 def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
-    """Only what a run writes goes: the eval files by their exact names, the figures by their
-    formats; your notes beside them (eval-notes.md, figures/mine.svg, a folder) stay."""
+    """Only what a run writes goes: the eval files by their exact names, the figures the run
+    lists (a run from before the list: the library's figure names); your notes beside them
+    (eval-notes.md, figures/mine.svg, your own .png, a folder) stay."""
     run = tmp_path / "run"
     ours = ["config.json", "metrics.csv", "summary.json", "evaluation.npz", "starts.json"]
     ours += ["eval-seed1.json", "eval-seed2-best-r100.npz", "eval-seed0-step40.json"]
-    ours += ["checkpoints/5/state", "figures/convergence.png", "figures/rollout.gif"]
+    ours += ["checkpoints/5/state", "figures/convergence.png", "figures/softlimb_rollout.gif"]
     yours = ["eval-notes.md", "notes.txt", "figures/mine.svg", "figures/drafts/a.png"]
+    yours += ["figures/my_annotated.png"]
     for name in ours + yours:
         (run / name).parent.mkdir(parents=True, exist_ok=True)
         (run / name).write_text("x")
@@ -153,7 +155,7 @@ def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     assert left == sorted(yours)
     only_figures = tmp_path / "figures-only"
     (only_figures / "figures").mkdir(parents=True)
-    (only_figures / "figures" / "a.png").write_text("x")
+    (only_figures / "figures" / "spacetime.png").write_text("x")
     RunDirectory(only_figures).delete_run_files()
     assert not (only_figures / "figures").exists()  # emptied, so removed
 
@@ -167,12 +169,15 @@ def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     assert listed.read_figure_list() == ["convergence.png", "rollout.gif"]
     listed.delete_run_files()
     assert sorted(p.name for p in listed.figures.iterdir()) == ["elsewhere.png", "my_annotated.png"]
-    # a list with a path in it deletes nothing outside figures/
-    (listed.figures / "figures.json").write_text('{"figures": ["../notes.txt", 5, "a/b.png"]}')
+    # a list with a path in it deletes nothing outside figures/, nor a folder in it
+    names = '["../notes.txt", "..", ".", 5, "a/b.png", "drafts"]'
+    (listed.figures / "figures.json").write_text(f'{{"figures": {names}}}')
     (listed.path / "notes.txt").write_text("x")
-    assert listed.read_figure_list() == []
+    (listed.figures / "drafts").mkdir()
+    (listed.figures / "drafts" / "a.png").write_text("x")
+    assert listed.read_figure_list() == ["drafts"]
     listed.delete_run_files()
-    assert (listed.path / "notes.txt").is_file()
+    assert (listed.path / "notes.txt").is_file() and (listed.figures / "drafts" / "a.png").is_file()
 
 
 # -- exit codes and signals -----------------------------------------------------------------
@@ -526,6 +531,11 @@ def test_a_resumed_run_changes_its_iterations_only_at_constant_learning_rates(tm
         )
     with pytest.raises(ValueError, match="iterations must be >= 4"):
         resumed_config(constant, {"iterations": 3}, run_dir)
+    # a dict-valued field is compared whole: no entry may come or go
+    rates = constant.with_overrides({"learning_rates": {"gain": 0.1}})
+    for value in ({}, {"gain": 0.1, "other": 5.0}):
+        with pytest.raises(ValueError, match="optimizer.learning_rates cannot change"):
+            resumed_config(rates, {"learning_rates": value}, run_dir)
 
 
 def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
@@ -546,7 +556,8 @@ def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
     run_module.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
 
 
-def test_a_design_worse_than_no_control_or_with_actuators_on_one_node_is_warned_about():
+def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned_about():
+    from stso_jax.grid import Grid
     from stso_jax.problems import registry
     from stso_jax.problems.heat1d import Heat1DConfig
     from stso_jax.training.run import _warn_about_design
@@ -557,13 +568,25 @@ def test_a_design_worse_than_no_control_or_with_actuators_on_one_node_is_warned_
     def held_out(ratio, positions):
         return types.SimpleNamespace(ratio=ratio, position=np.asarray(positions)[:, None])
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        _warn_about_design(problem, held_out(0.4, [2 * dx, 3 * dx]))  # a good design: silence
-    with pytest.warns(UserWarning, match=r"not below the uncontrolled one \(ratio 1\.33\)"):
-        _warn_about_design(problem, held_out(1.33, [2 * dx, 5 * dx]))
-    with pytest.warns(UserWarning, match="actuators 0 and 1 ended on the same grid node"):
-        _warn_about_design(problem, held_out(0.4, [3 * dx + 0.1 * dx, 3 * dx - 0.1 * dx]))
+    def warned(problem, ratio, positions) -> list[str]:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _warn_about_design(problem, held_out(ratio, positions), stacklevel=2)
+        assert all(w.filename == __file__ for w in caught)  # named at the caller's line
+        return [str(w.message) for w in caught]
+
+    assert warned(problem, 0.4, [2 * dx, 3 * dx]) == []  # a good design: silence
+    (message,) = warned(problem, 1.33, [2 * dx, 5 * dx])
+    assert "not below the uncontrolled one (ratio 1.33)" in message
+    # within half a spacing, whichever nodes they would snap to; not at 0.6 of one
+    (message,) = warned(problem, 0.4, [2.55 * dx, 2.95 * dx])
+    assert message.startswith("actuators 0 and 1 ended at one place")
+    assert warned(problem, 0.4, [2.4 * dx, 3.0 * dx]) == []
+    # on a ring (spacing 1/16) the shorter way round: 0.01 and L - 0.005 are 0.015 apart
+    ring_grid = Grid((16,), (1.0,), "periodic")
+    ring = types.SimpleNamespace(actuation=types.SimpleNamespace(grid=ring_grid))
+    assert len(warned(ring, 0.4, [0.01, 0.995])) == 1
+    assert warned(ring, 0.4, [0.01, 0.5]) == []
 
 
 def test_a_field_of_the_problem_named_as_a_resumable_one_does_not_change(tmp_path):

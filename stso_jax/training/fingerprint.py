@@ -10,10 +10,12 @@ problem with it before anything is resumed, evaluated, plotted or loaded;
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import jax
 
+from stso_jax import config as configs
 from stso_jax._files import finite_json
 from stso_jax.problem import Problem
 from stso_jax.problems import registry
@@ -36,9 +38,11 @@ def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory) ->
     iterations (``lr_schedule``) and the run has trained."""
     updated = stored.with_overrides(overrides) if overrides else stored
     before, after = stored.to_dict(), updated.to_dict()
-    for section in ("problem_config", "train_config"):
+    of = {"problem_config": stored.problem_config, "train_config": stored.train}
+    for section, config in of.items():
         resumable = RESUMABLE_FIELDS if section == "train_config" else ()
-        for name, then, now in _differences(before[section] or {}, after[section] or {}):
+        nested = _nested_configs(config)
+        for name, then, now in _differences(before[section] or {}, after[section] or {}, nested):
             if name not in resumable:
                 raise ValueError(
                     f"{name} cannot change when resuming (the run has {then!r}, got {now!r}); "
@@ -139,7 +143,7 @@ def check_fingerprint(
         "trained_with",
     )
     both = (set(stored) & set(now)) - set(checked_apart)
-    if any(stored[k] != now[k] for k in both):
+    if not all(_agree(stored[k], now[k]) for k in both):
         raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
     if not trained and isinstance(stored.get("trained_with"), dict):
         stored = _with_iterations(stored, run_config.train.iterations)
@@ -149,6 +153,14 @@ def check_fingerprint(
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
         return stored
     return _check_edited_file(run_config, stored, now, what, problem)
+
+
+def _agree(then, now) -> bool:
+    """Equal; two dicts on the keys both have, at every depth (another version's entries, a
+    ``grid`` entry a later one adds, are left out)."""
+    if isinstance(then, dict) and isinstance(now, dict):
+        return all(_agree(then[k], now[k]) for k in then.keys() & now.keys())
+    return then == now
 
 
 def _check_edited_file(
@@ -237,10 +249,13 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
     if not isinstance(then, dict):
         return  # a run stored before this was recorded
     now = trained_with(run_config)
+    of = {"problem_config": run_config.problem_config, "train_config": run_config.train}
     changed = [
         f"{name}: {a!r} then, {b!r} now"
-        for section in ("problem_config", "train_config")
-        for name, a, b in _differences(then.get(section) or {}, now[section])
+        for section, config in of.items()
+        for name, a, b in _differences(
+            then.get(section) or {}, now[section], _nested_configs(config)
+        )
     ]
     if not changed:
         return
@@ -257,16 +272,27 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
     )
 
 
-def _differences(then: dict, now: dict, prefix: str = ""):
-    """``(dotted name, then, now)`` of the fields both dicts have that differ, nested dicts
-    (``optimizer``) field by field: one side's own fields (another version's) are left out."""
+def _differences(then: dict, now: dict, nested: set[str], prefix: str = ""):
+    """``(dotted name, then, now)`` of the fields both dicts have that differ: the nested
+    configs ``nested`` (dotted names, :func:`_nested_configs`) field by field, any other field
+    (a dict-valued one, ``learning_rates``, too) whole. One side's own fields (another
+    version's) are left out."""
     for name, value in now.items():
         if name not in then:
             continue
-        if isinstance(value, dict) and isinstance(then[name], dict):
-            yield from _differences(then[name], value, f"{prefix}{name}.")
+        path = f"{prefix}{name}"
+        if path in nested and isinstance(value, dict) and isinstance(then[name], dict):
+            yield from _differences(then[name], value, nested, f"{path}.")
         elif then[name] != value:
-            yield f"{prefix}{name}", then[name], value
+            yield path, then[name], value
+
+
+def _nested_configs(config) -> set[str]:
+    """The dotted names of the nested configs of config dataclass ``config`` (``optimizer``)."""
+    if not dataclasses.is_dataclass(config):
+        return set()
+    paths = configs.field_paths(type(config))
+    return {p.rsplit(".", 1)[0] for p in paths if "." in p}
 
 
 def _check_object(stored: dict, problem: Problem, what: str) -> dict:

@@ -339,34 +339,41 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluat
         result.status = "non_finite"
         result.message += _NOT_FINITE
     else:
-        _warn_about_design(problem, evaluation)
+        _warn_about_design(problem, evaluation, stacklevel=4)  # train's caller
     return evaluation
 
 
-def _warn_about_design(problem: Problem, evaluation: Evaluation) -> None:
+def _warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int) -> None:
     """Warn of a held-out result that says the design is poor however it was trained: a
-    controlled state cost not below the uncontrolled one, or actuators on one grid node."""
-    ratio = evaluation.ratio
-    if ratio >= 1.0:
+    controlled state cost not below the uncontrolled one, or two actuators at one place (within
+    half a node spacing on every axis of the actuation's grid, the shorter way round a
+    periodic one)."""
+    advice = (
+        "screen several starts (starts=4), or start from evenly spaced actuators where the "
+        "problem offers it (placement=even)"
+    )
+    if evaluation.ratio >= 1.0:
         warnings.warn(
-            f"the controlled state cost is not below the uncontrolled one (ratio {ratio:.3g}): "
-            "this design does worse than no control on held-out noise; train longer or with "
-            "lower learning rates, or start from evenly spaced actuators (placement=even)",
-            stacklevel=4,
+            f"the controlled state cost is not below the uncontrolled one (ratio "
+            f"{evaluation.ratio:.3g}): this design does worse than no control on held-out "
+            f"noise; train longer or with lower learning rates, or {advice}",
+            stacklevel=stacklevel,
         )
-    grid = problem.grid
-    snapped = np.asarray(grid.snap(np.asarray(evaluation.position, np.float32)), np.float64)
-    nodes = [tuple(np.rint((p - grid.lower) / grid.spacing).astype(int)) for p in snapped]
-    for j, node in enumerate(nodes):
-        if node in nodes[:j]:
-            i = nodes.index(node)
+    grid = problem.actuation.grid
+    lengths, spacing = np.asarray(grid.lengths), np.asarray(grid.spacing)
+    position = np.asarray(evaluation.position, np.float64)
+    for j in range(1, len(position)):
+        gap = position[:j] - position[j]
+        gap = np.where(grid.periodic, gap - lengths * np.round(gap / lengths), gap)
+        close = np.flatnonzero(np.all(np.abs(gap) < spacing / 2, axis=1))
+        if close.size:
             warnings.warn(
-                f"actuators {i} and {j} ended on the same grid node: together they act as "
-                "one, the sign of a poor local optimum; start from evenly spaced actuators "
-                "(placement=even) or screen several starts (starts=4)",
-                stacklevel=4,
+                f"actuators {close[0]} and {j} ended at one place (less than half a node "
+                f"spacing apart): together they act as one, the sign of a poor local optimum; "
+                f"{advice}",
+                stacklevel=stacklevel,
             )
-            break
+            return
 
 
 _NOT_FINITE = (
@@ -522,7 +529,7 @@ def evaluate_run(
                 f"{evaluation.summary()['state_cost_controlled_mean']}): the design diverges "
                 "on this noise"
             )
-        _warn_about_design(built, evaluation)
+        _warn_about_design(built, evaluation, stacklevel=3)  # evaluate_run's caller
         summary = {
             "problem": built.name,
             "checkpoint": step,

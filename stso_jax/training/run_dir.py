@@ -64,9 +64,20 @@ EVAL_PREFIX = "eval-"
 EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
 #: the list of the figures the library wrote into ``figures/``: what ``--force`` deletes there
 FIGURE_LIST = "figures.json"
-#: what a run's figures were written as before it kept :data:`FIGURE_LIST` (what --force
-#: deletes in such a run's ``figures/``)
-FIGURE_SUFFIXES = (".png", ".gif")
+#: the figures the library drew before runs kept :data:`FIGURE_LIST`: what --force deletes in
+#: the ``figures/`` of a run without one (a fixed set: every figure since is listed)
+FIGURES_BEFORE_LIST = (
+    "actuators.png",
+    "convergence.png",
+    "field_snapshots.png",
+    "final_slices.png",
+    "final_snapshot.png",
+    "heat2d_contours.png",
+    "softlimb_rollout.gif",
+    "softlimb_shapes.png",
+    "spacetime.png",
+    "spacetime_velocity.png",
+)
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
 
@@ -273,9 +284,8 @@ class RunDirectory:
     def delete_run_files(self) -> None:
         """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/``,
         the evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/``
-        the figures :data:`FIGURE_LIST` names (and it; a run without one: the formats figures
-        are written in, :data:`FIGURE_SUFFIXES`); ``figures/`` itself only if nothing else is
-        left in it."""
+        the files :data:`FIGURE_LIST` names (and it; a run without one: those of
+        :data:`FIGURES_BEFORE_LIST`); ``figures/`` itself only if nothing else is left in it."""
         targets = [self.path / entry for entry in RUN_ENTRIES if entry != FIGURES]
         targets += sorted(
             p for p in self.path.glob(f"{EVAL_PREFIX}*") if EVAL_FILE.fullmatch(p.name)
@@ -350,14 +360,10 @@ class RunDirectory:
     # -- summaries and evaluations ---------------------------------------------------------
 
     def _own_figures(self) -> list[pathlib.Path]:
+        """The files in ``figures/`` the library drew (never a folder)."""
         listed = self.read_figure_list()
-        if listed is None:  # a run from before the list: its figures are its image files
-            if not self.figures.is_dir():
-                return []
-            return sorted(
-                p for p in self.figures.iterdir() if p.is_file() and p.suffix in FIGURE_SUFFIXES
-            )
-        return [self.figures / name for name in listed] + [self.figures / FIGURE_LIST]
+        names = FIGURES_BEFORE_LIST if listed is None else [*listed, FIGURE_LIST]
+        return [p for p in (self.figures / name for name in names) if p.is_file()]
 
     def read_figure_list(self) -> list[str] | None:
         """The names :data:`FIGURE_LIST` holds; None if there is none, [] if it is damaged
@@ -371,8 +377,12 @@ class RunDirectory:
             return []
         if not isinstance(names, list):
             return []
-        # plain names only: nothing outside figures/ is ever deleted
-        return [n for n in names if isinstance(n, str) and n and pathlib.Path(n).name == n]
+        # plain file names only: nothing outside figures/ is ever deleted
+        return [
+            n
+            for n in names
+            if isinstance(n, str) and n not in ("", ".", "..") and pathlib.Path(n).name == n
+        ]
 
     def record_figures(self, paths) -> None:
         """Add the figures among ``paths`` that lie in ``figures/`` to :data:`FIGURE_LIST`."""
