@@ -12,6 +12,7 @@ import typing
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from stso_jax import _checks
 from stso_jax.actuation import AbstractActuation, FootprintActuation
@@ -183,10 +184,26 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
     of one channel (what ``region_tracking_cost`` makes by default), which broadcast would
     track every channel alike (e.g. a beam's velocity to the displacement's target). Weights
     without a channel axis (a scalar, a field) weight every channel on purpose and pass."""
-    channels = state_shape[0]
-    if not isinstance(cost, TrackingCost) or channels == 1:
+    if not isinstance(cost, TrackingCost):
         return
-    for label, weight in (("weight", cost.weight), ("terminal_weight", cost.terminal_weight)):
+    arrays = (
+        ("target", cost.target),
+        ("weight", cost.weight),
+        ("terminal_weight", cost.terminal_weight),
+    )
+    for label, values in arrays:
+        # a shape that broadcasts to another one (weights (16, 1) against states (1, 16) give
+        # a 16 x 16 sum) would be a wrong cost, not an error
+        if values is not None and _broadcast(values.shape, state_shape) != tuple(state_shape):
+            raise ValueError(
+                f"cost {label} has shape {values.shape}, which does not broadcast to the "
+                f"state's shape {tuple(state_shape)} (channels, *grid.shape): give it that shape "
+                "or one that broadcasts to it (a scalar, the grid's shape)"
+            )
+    channels = state_shape[0]
+    if channels == 1:
+        return
+    for label, weight in arrays[1:]:
         if weight is None:
             continue
         shape = weight.shape
@@ -197,3 +214,11 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
                 f"{channels} channels (region_tracking_cost(..., n_channels={channels}, "
                 "channel=the one to track))"
             )
+
+
+def _broadcast(shape: tuple[int, ...], to: tuple[int, ...]) -> tuple[int, ...] | None:
+    """The shape ``shape`` and ``to`` broadcast to; None if they do not."""
+    try:
+        return np.broadcast_shapes(shape, tuple(to))
+    except ValueError:
+        return None

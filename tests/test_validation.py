@@ -4,6 +4,7 @@ import logging
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from conftest import small_heat_problem
 
@@ -88,6 +89,20 @@ def test_bad_problem_inputs(pieces, no_compilation):
         horizon=1.0,
         rho=1.0,
     )
+    # weights or a target that broadcast to another shape than the state's (1, 8): a (8, 1)
+    # weight would sum an 8 x 8 square, eight times the cost
+    for label, target, weight in (("weight", 0.0, np.ones((8, 1))), ("target", np.ones(7), 1.0)):
+        with pytest.raises(ValueError, match=rf"cost {label} has shape .* state's shape \(1, 8\)"):
+            stso.Problem(
+                spde,
+                actuation,
+                stso.MLP(2),
+                stso.TrackingCost(grid, target, weight),
+                horizon=1.0,
+                rho=1.0,
+            )
+    field = stso.TrackingCost(grid, 0.0, np.ones(8))  # the grid's shape broadcasts: taken
+    stso.Problem(spde, actuation, stso.MLP(2), field, horizon=1.0, rho=1.0)
     plate = stso.Grid((6, 6), (1.0, 1.0))
     pair = r"one \(low, high\) pair per axis, \(\(x0, x1\), \(y0, y1\)\) on this 2D grid"
     for box in ((0.0, 1.0), (0.0, 1.0, 0.0, 1.0), ((0.0, 1.0),)):  # a 1D box, flat, one axis
