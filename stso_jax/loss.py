@@ -164,6 +164,11 @@ class LikelihoodRatio(AbstractEstimator):
     score_function = True
 
     def value(self, trajectories, weights):
+        if trajectories.surrogate is None:
+            raise ValueError(
+                "the likelihood_ratio estimator needs rollouts made with "
+                "RolloutOptions(score_function=True) (their surrogate; these have none)"
+            )
         return jnp.sum(jax.lax.stop_gradient(weights.weights) * trajectories.surrogate)
 
 

@@ -80,7 +80,7 @@ class Trajectory:
         state_cost: ``J``, scalar.
         noise_term: ``N = sum_n <Phi_n, dW_n> dV``, scalar.
         energy_term: ``P = sum_n |Phi_n|^2 dV dt``, scalar.
-        surrogate: the likelihood-ratio surrogate (0 unless ``score_function``), scalar.
+        surrogate: the likelihood-ratio surrogate, scalar (None unless ``score_function``).
         controls: ``u_n``, ``(K, N)``.
         states: ``X`` at times ``0, s dt, 2 s dt, ..., T`` for ``save_every = s``,
             ``(K / s + 1, C, *grid)``; None when states are not saved.
@@ -89,7 +89,7 @@ class Trajectory:
     state_cost: jax.Array
     noise_term: jax.Array
     energy_term: jax.Array
-    surrogate: jax.Array
+    surrogate: jax.Array | None
     controls: jax.Array
     states: jax.Array | None = None
 
@@ -419,7 +419,7 @@ def rollout(
         state_cost=j + cost.terminal(x_final),
         noise_term=noise,
         energy_term=energy,
-        surrogate=surrogate,
+        surrogate=surrogate if score_function else None,
         controls=controls,
         states=states,
     )

@@ -152,6 +152,11 @@ def test_all_stso_estimators_report_the_papers_loss_value():
         values[estimator] = float(value)
         assert 1.0 <= float(stats["ess"]) <= N_ROLLOUTS
     np.testing.assert_allclose(list(values.values()), values["pathwise"], rtol=1e-4)
+    # rollouts without the surrogate would give the likelihood ratio a zero gradient
+    plain = stso.batch_rollout(problem, design, key, N_ROLLOUTS)
+    assert plain.surrogate is None
+    with pytest.raises(ValueError, match=r"RolloutOptions\(score_function=True\)"):
+        stso.objective(plain, problem.rho, "likelihood_ratio")
 
 
 def test_effective_sample_size_limits():
