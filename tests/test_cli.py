@@ -221,6 +221,9 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
         assert f"config.json was edited since the run started ({field}: {before!r} then" in err
         assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
         assert "cannot evaluate this run: config.json was edited" in capsys.readouterr().err
+        both = [str(run_copy), str(run_copy)]
+        assert cli.main(["compare", *both, "--rollouts", "4", "--quiet"]) == 2
+        assert "cannot compare this run: config.json was edited" in capsys.readouterr().err
     with pytest.warns(UserWarning, match="loaded with the edited config"):
         load_run(run_copy)
     # a nested config is compared field by field; one a newer version added is left out

@@ -237,6 +237,13 @@ def test_a_problem_object_that_behaves_otherwise_is_not_resumed_or_evaluated(
     same = module.build(module.AllenCahnConfig())  # another object of the same problem
     resumed = stso.train(same, out=out, resume=True, iterations=3, **options)
     assert resumed.status == "completed" and resumed.iterations == 3
+    # common noise: each run's object is passed, and checked as eval checks it
+    with pytest.raises(ValueError, match=r"compare_runs\(dirs, rollouts=R, problems="):
+        stso.compare_runs([out, out], rollouts=4)
+    with pytest.raises(ValueError, match="cannot compare this run: the Problem given now"):
+        stso.compare_runs([out, out], rollouts=4, problems=[other, other])
+    comparison = stso.compare_runs([out, out], rollouts=4, problems=[same, same])
+    assert comparison["runs"][1]["relative_to_first"] == 0.0
 
 
 @pytest.mark.slow

@@ -28,7 +28,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.evaluation import evaluate
 from stso_jax.plotting.history import compare_convergence
-from stso_jax.training.run import load_run
+from stso_jax.training.run import read_run
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 
@@ -41,6 +41,7 @@ def compare_runs(
     *,
     rollouts: int | None = None,
     eval_seed: int = 0,
+    problems=None,
     progress: bool = False,
 ) -> dict:
     """Put the runs ``paths`` side by side, the first as the reference.
@@ -50,6 +51,9 @@ def compare_runs(
         rollouts: None: read each run's ``summary.json``; R: evaluate every run's latest
             design on R rollouts of one common noise (module docstring).
         eval_seed: the common noise's evaluation stream (with ``rollouts``).
+        problems: with ``rollouts``, one entry per run: the Problem object a run of one was
+            trained with, None for a run of a registered or referenced problem (default: all
+            None).
         progress: show each evaluation's progress.
     Returns:
         ``{"mode": "summaries" | "common_noise", "runs": [...]}``, one dict per run with its
@@ -64,8 +68,8 @@ def compare_runs(
         ``eval_seed`` at the top; and ``config_differences`` (:func:`config_differences`).
     Raises:
         ValueError: fewer than two runs, a directory that is not a run, a run without a
-            summary (summary mode) or without a checkpoint, or runs of different systems
-            (common noise).
+            summary (summary mode) or without a checkpoint, or runs of different systems or
+            whose problem is not the one they were trained on (common noise).
     """
     if isinstance(paths, (str, os.PathLike)):
         raise ValueError(f"paths must be a list of run directories, got one path: {paths!r}")
@@ -80,11 +84,16 @@ def compare_runs(
     if rollouts is None:
         rows = [_from_summary(*pc) for pc in zip(paths, configs)]
         return {"mode": "summaries", "runs": rows, "config_differences": differ}
+    problems = [None] * len(paths) if problems is None else list(problems)
+    if len(problems) != len(paths):
+        raise ValueError(
+            f"problems must have one entry per run ({len(paths)}), got {len(problems)}"
+        )
     _check_same_system(paths, configs)
     rows, costs, objectives, uncontrolled = [], [], [], None
-    for path in paths:
+    for path, problem in zip(paths, problems):
         holder = RunDirectory(path).in_use_by()
-        run = load_run(path)
+        run = read_run(path, problem=problem, what="compare")
         if holder is not None:
             warnings.warn(
                 f"{path} is in use by {holder}: its checkpoint {run.checkpoint} (of "

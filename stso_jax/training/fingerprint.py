@@ -109,7 +109,13 @@ def _source_digest(source: str | None) -> dict:
     return {} if digest is None else {"source_file": str(path), "source_sha256": digest}
 
 
-_PAST = {"resume": "resumed", "evaluate": "evaluated", "plot": "plotted", "load": "loaded"}
+_PAST = {
+    "resume": "resumed",
+    "evaluate": "evaluated",
+    "plot": "plotted",
+    "load": "loaded",
+    "compare": "compared",
+}
 
 
 def check_fingerprint(

@@ -463,9 +463,16 @@ def load_run(path, *, problem: Problem | None = None, checkpoint="latest") -> Ru
     """Read the run directory ``path``: config, built problem, the state of ``checkpoint``
     (``"latest"``, ``"best"`` or a step), history and summary. ``problem``: the Problem object
     a run of one was trained with."""
+    return read_run(path, problem=problem, checkpoint=checkpoint, what="load")
+
+
+def read_run(path, *, problem=None, checkpoint="latest", what: str = "load") -> Run:
+    """:func:`load_run` for a purpose ``what``: ``"load"`` warns of a problem that differs from
+    the one the run was trained on (an edited file or config.json), ``"compare"`` (scoring the
+    design again) refuses it as ``stso eval`` does."""
     run_dir = RunDirectory(path)
     with _inputs():
-        run_config, built = _open_problem(run_dir, problem, "load")
+        run_config, built = _open_problem(run_dir, problem, what)
     return _load(run_dir, run_config, built, checkpoint)
 
 

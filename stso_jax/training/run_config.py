@@ -65,7 +65,8 @@ class RunConfig:
             raise ValueError(
                 "this run was trained from a Problem object in Python, which only Python can "
                 "rebuild: pass the same object again (stso_jax.train(problem, out=..., "
-                "resume=True), evaluate_run(dir, problem=...), plot_run(dir, problem=...)), or "
+                "resume=True), evaluate_run(dir, problem=...), plot_run(dir, problem=...), "
+                "compare_runs(dirs, rollouts=R, problems=[...])), or "
                 "train from a factory reference instead (stso train my_file.py:build)"
             )
         return registry.resolve(self.problem, source=self.problem_source)
