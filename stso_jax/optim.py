@@ -22,7 +22,7 @@ import optax
 
 from stso_jax import _checks
 from stso_jax.actuation import ActuatorParameter
-from stso_jax.config import SNAP_MODES, OptimizerConfig
+from stso_jax.config import SNAP_MODES, OptimizerConfig, did_you_mean
 from stso_jax.grid import Grid
 
 
@@ -142,6 +142,7 @@ def make_optimizer(
         "grid": lambda: grid_snap(grid, config.snap),
         "min_width": lambda: keep_at_least(min_width),
     }
+    _check_learning_rates(config, parameters)
     transforms = {"policy": adam(config.policy_lr)}
     for name, spec in parameters.items():
         if isinstance(spec.learning_rate, str):
@@ -152,3 +153,23 @@ def make_optimizer(
         steps += [constraints[spec.constraint]()] if spec.constraint else []
         transforms[name] = optax.chain(*steps)
     return optax.partition(transforms, design_labels)
+
+
+def _check_learning_rates(config: OptimizerConfig, parameters: dict) -> None:
+    """``ValueError`` naming an entry of ``learning_rates`` that no actuator parameter takes
+    (a misspelt name would otherwise leave its parameter at the default rate)."""
+    takes = [n for n, spec in parameters.items() if not isinstance(spec.learning_rate, str)]
+    own = {n: spec.learning_rate for n, spec in parameters.items() if n not in takes}
+    for name in config.learning_rates:
+        if name in takes:
+            continue
+        if name in own:
+            raise ValueError(
+                f"learning_rates names {name!r}, whose rate is {own[name]} (set that field instead)"
+            )
+        near = did_you_mean(name, takes)
+        listed = ", ".join(takes) if takes else "none (position and width have fields of their own)"
+        raise ValueError(
+            f"learning_rates names {name!r}{near}, which is no parameter of this actuation that "
+            f"takes its rate from learning_rates; those are: {listed}"
+        )

@@ -61,3 +61,20 @@ def test_a_new_actuator_parameter_is_learned_recorded_evaluated_and_restored(tmp
     )
     np.testing.assert_array_equal(frozen.design["actuators"]["amplitude"], [1.0, 1.0])
     assert jax.tree.structure(frozen.design) == jax.tree.structure(result.design)
+
+
+def test_a_learning_rate_for_a_parameter_the_actuation_has_not_is_refused():
+    """A misspelt name would leave the parameter at its default rate without a word."""
+    grid = stso.Grid1D(12, 1.0, "dirichlet")
+    actuation = AmplitudeGaussian(grid, 2, gain=3.0, width=0.1)
+    for rates, message in (
+        ({"amplitud": 0.1}, r"'amplitud' \(did you mean 'amplitude'\?\).* those are: amplitude"),
+        ({"position": 0.1}, "whose rate is position_lr"),
+    ):
+        config = stso.OptimizerConfig(learning_rates=rates)
+        with pytest.raises(ValueError, match=message):
+            stso.make_optimizer(grid, config, actuation=actuation)
+    plain = stso.OptimizerConfig(learning_rates={"amplitude": 0.1})
+    with pytest.raises(ValueError, match="those are: none"):
+        stso.make_optimizer(grid, plain, actuation=stso.GaussianActuation(grid, 2, width=0.1))
+    stso.make_optimizer(grid, plain, actuation=actuation)
