@@ -78,3 +78,23 @@ def test_a_learning_rate_for_a_parameter_the_actuation_has_not_is_refused():
     with pytest.raises(ValueError, match="those are: none"):
         stso.make_optimizer(grid, plain, actuation=stso.GaussianActuation(grid, 2, width=0.1))
     stso.make_optimizer(grid, plain, actuation=actuation)
+
+
+def test_another_declared_rate_or_constraint_is_another_problem_for_a_resume():
+    """How a parameter is learned is part of the run: an edited default rate would make a
+    resumed run another one (the probe, which rolls the problem out, cannot see it)."""
+    from stso_jax.training.fingerprint import check_fingerprint, fingerprint
+    from stso_jax.training.run_config import RunConfig
+
+    class Faster(AmplitudeGaussian):
+        def parameters(self):
+            return {**super().parameters(), "amplitude": stso.ActuatorParameter(0.5)}
+
+    base = problem()
+    stored = RunConfig(None, None, stso.TrainConfig(), fingerprint=fingerprint(base))
+    assert stored.fingerprint["actuator_parameters"]["amplitude"] == [0.05, None]
+    assert check_fingerprint(stored, fingerprint(problem()), "resume", base) == stored.fingerprint
+    actuation = Faster(base.grid, 2, gain=3.0, width=0.1)
+    faster = stso.Problem(base.spde, actuation, base.policy, base.cost, horizon=0.5, rho=1.0)
+    with pytest.raises(ValueError, match=r"cannot resume this run: .*actuator_parameters"):
+        check_fingerprint(stored, fingerprint(faster), "resume", faster)

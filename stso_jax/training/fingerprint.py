@@ -73,7 +73,8 @@ def iterations_done(run_dir: RunDirectory) -> int | None:
 
 def fingerprint(problem: Problem, source: str | None = None) -> dict:
     """What must not change between the sessions of one run: the problem's name, grid, state
-    and noise shapes, actuators, steps, ``dt``, ``rho``, its policy's class and parameter
+    and noise shapes, actuators and how each actuator parameter is learned (its declared
+    default rate and constraint), steps, ``dt``, ``rho``, its policy's class and parameter
     shapes; and
     the SHA-256 of the file of a problem of one's own (``source``: ``file.py:attr`` or
     ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
@@ -89,6 +90,10 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
         "state_shape": list(problem.spde.state_shape),
         "noise_shape": list(problem.spde.noise_shape),
         "n_actuators": problem.actuation.n_actuators,
+        "actuator_parameters": {
+            name: [spec.learning_rate, spec.constraint]
+            for name, spec in problem.actuation.parameters().items()
+        },
         "n_steps": problem.n_steps,
         "dt": problem.dt,
         "rho": problem.rho,
