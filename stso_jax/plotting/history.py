@@ -28,9 +28,13 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
     ax_loss.legend(fontsize="small")
 
     mean, std = np.asarray(history["state_cost_mean"]), np.asarray(history["state_cost_std"])
+    # where the spread exceeds the mean the band's lower edge would be <= 0 on the log axis:
+    # it stops at a tenth of the least mean, so one such iteration does not flatten the rest
+    positive = mean[mean > 0]
+    floor = 0.1 * float(np.min(positive)) if positive.size else 1e-12
     ax_cost.fill_between(
         it,
-        np.maximum(mean - std, 1e-12),
+        np.maximum(mean - std, floor),
         mean + std,
         color=style.CONTROLLED,
         alpha=0.2,
