@@ -82,7 +82,7 @@ def drop_subcell_progress(opt_state, grid: Grid):
 
 def keep_at_least(minimum: float) -> optax.GradientTransformation:
     """Project ``params + update`` onto ``[minimum, inf)`` (keeps widths positive)."""
-    _checks.positive("min_width", minimum)
+    _checks.positive("minimum", minimum)
 
     def update_fn(updates, state, params=None):
         if params is None:

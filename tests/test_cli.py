@@ -186,6 +186,8 @@ def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert cli.main(["train", "--resume", str(tmp_path / "empty")]) == 2
     assert "config.json does not exist" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"checkpoint must be latest, best or one of \[2, 4\]"):
+        load_run(run_dir, checkpoint="first")
 
 
 def test_compare_of_a_run_with_no_design_says_there_is_nothing_to_compare(

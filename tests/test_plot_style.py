@@ -1,7 +1,9 @@
 """Figure helpers: actuators snapped onto one node are drawn once and counted; actuator paths
 break at a periodic seam."""
 
+import jax
 import numpy as np
+import pytest
 
 import stso_jax as stso
 from stso_jax.plotting import style
@@ -28,3 +30,21 @@ def test_an_actuator_path_across_a_periodic_seam_is_broken_not_drawn_across():
     strip = stso.Grid2D(8, 8, 1.0, 1.0, ("dirichlet", "periodic"))
     xs, ys = _seamless(strip, [0, 1], np.array([0.5, 0.9, 0.2]), np.array([0.9, 0.05, 0.1]))
     np.testing.assert_array_equal(ys, [0.9, np.nan, 0.05, 0.1])
+
+
+@pytest.mark.slow
+def test_a_figure_of_another_dimension_channel_or_rollout_says_which_it_draws(tmp_path):
+    from conftest import small_heat_problem
+
+    from stso_jax.plotting import field_snapshots, final_snapshot, space_time
+
+    problem = small_heat_problem()
+    evaluation = stso.evaluate(problem, problem.init_design(jax.random.key(0)), rollouts=4)
+    kept = evaluation.controlled.samples.shape[0]
+    with pytest.raises(ValueError, match=r"field_snapshots draws 2D problems; .* is 1D"):
+        field_snapshots(problem, evaluation, tmp_path / "f.png")
+    with pytest.raises(ValueError, match=rf"sample must be an integer in \[0, {kept - 1}\]"):
+        space_time(problem, evaluation, tmp_path / "s.png", sample=kept)
+    with pytest.raises(ValueError, match=r"channel must be an integer in \[0, 0\], got 3"):
+        final_snapshot(problem, evaluation, tmp_path / "m.png", channel=3)
+    assert space_time(problem, evaluation, tmp_path / "s.png", sample=kept - 1).is_file()

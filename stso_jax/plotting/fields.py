@@ -12,6 +12,7 @@ from stso_jax.plotting import style
 def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channel: int = 0):
     """Contours of one random rollout, uncontrolled and controlled on the same noise, with the
     actuator positions and the desired regions (1D problems)."""
+    style.check_drawable("space_time", problem, evaluation, 1, channel=channel, sample=sample)
     grid, t = problem.grid, evaluation.times
     (x,) = style.closed_axes(grid)  # a periodic axis drawn up to x = L, the node at 0 again
     fields = [
@@ -48,6 +49,7 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
 def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
     """Mean ±2σ of the state at the final time over the held-out rollouts, controlled and
     uncontrolled, with the desired regions shaded (1D problems)."""
+    style.check_drawable("final_snapshot", problem, evaluation, 1, channel=channel)
     grid = problem.grid
     (x,) = style.closed_axes(grid)
     figure = style.new_figure(7.5, 4.2)

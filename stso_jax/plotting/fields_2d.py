@@ -30,6 +30,7 @@ from stso_jax.plotting.style import (
     CONTROLLED,
     TARGET,
     UNCONTROLLED,
+    check_drawable,
     closed,
     closed_axes,
     frame_domain,
@@ -85,6 +86,7 @@ def field_snapshots(
     all held-out rollouts; the nodes the cost weights outlined in green, the actuators in
     magenta (2D problems whose state is a field on the grid; ``stso plot`` draws it as
     ``field_snapshots.png`` for those without a figure of their own)."""
+    check_drawable("field_snapshots", problem, evaluation, 2, channel=channel, sample=sample)
     grid = problem.grid
     x, y = closed_axes(grid)
     times = evaluation.times

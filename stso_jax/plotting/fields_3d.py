@@ -17,6 +17,7 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
     largest in magnitude among the nodes the cost weights (all nodes if it weights every one
     or none), those nodes outlined, the actuators projected onto each plane (3D problems).
     A periodic axis is drawn up to ``L``."""
+    style.check_drawable("final_slices", problem, evaluation, 3, channel=channel)
     grid = problem.grid
     coordinates = style.closed_axes(grid)
     controlled = evaluation.controlled.state_mean[-1, channel]

@@ -97,6 +97,28 @@ def closed_axes(grid) -> list[np.ndarray]:
     ]
 
 
+def check_drawable(figure: str, problem, evaluation, ndim: int, *, channel=0, sample=None):
+    """``ValueError`` naming what is wrong if ``figure`` (a function drawing ``ndim``-D
+    problems) cannot draw ``channel`` (and rollout ``sample`` of the kept ones) of this
+    problem's ``evaluation``."""
+    if problem.grid.ndim != ndim:
+        others = {1: "space_time, final_snapshot", 2: "field_snapshots", 3: "final_slices"}
+        raise ValueError(
+            f"{figure} draws {ndim}D problems; {problem.name} is {problem.grid.ndim}D "
+            f"(its figures: {others[problem.grid.ndim]})"
+        )
+    channels = evaluation.controlled.state_mean.shape[1]
+    if not (isinstance(channel, (int, np.integer)) and 0 <= channel < channels):
+        raise ValueError(f"channel must be an integer in [0, {channels - 1}], got {channel!r}")
+    if sample is not None:
+        kept = evaluation.controlled.samples.shape[0]
+        if not (isinstance(sample, (int, np.integer)) and 0 <= sample < kept):
+            raise ValueError(
+                f"sample must be an integer in [0, {kept - 1}] (the rollouts the evaluation "
+                f"kept, its n_samples), got {sample!r}"
+            )
+
+
 def frame_domain(ax, grid) -> None:
     """Limits ``[0, L]`` on both axes of a 2D domain (a wall axis's nodes stop short of it),
     its walls drawn as thick spines, periodic sides thin."""

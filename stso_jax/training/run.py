@@ -521,7 +521,8 @@ def evaluate_run(
             state, step, _ = _restore(run_dir, run_config, built, checkpoint)
             if json_path.exists() and not overwrite:
                 raise ValueError(
-                    f"{json_path} exists{_of_step(json_path, step)}; pass --overwrite to replace it"
+                    f"{json_path} exists{_of_step(json_path, step)}; pass --overwrite "
+                    "(overwrite=True) to replace it"
                 )
             # a problem that is not linear-quadratic is refused here, before any rollout
             model = _lq_model(built) if baseline == "lqr" else None
@@ -709,6 +710,10 @@ def _restore(run_dir, run_config, problem, checkpoint):
             step = None
         elif checkpoint == "best":
             step = "best"
+        elif isinstance(checkpoint, str) and not checkpoint.isdigit():
+            raise ValueError(
+                f"checkpoint must be latest, best or one of {steps}, got {checkpoint!r}"
+            )
         else:
             step = _checks.positive_int("checkpoint", checkpoint, minimum=0)
             if step not in steps:
