@@ -220,7 +220,8 @@ def evaluate(
             that seed's evaluation stream, disjoint from all of its training keys.
         eval_seed: which evaluation stream of that seed (``stso eval --seed``; 0 is the one
             ``stso train`` evaluates on).
-        key: an explicit evaluation key instead of ``(seed, eval_seed)``.
+        key: an explicit evaluation key instead of ``(seed, eval_seed)`` (which must then be
+            left at their defaults).
         devices: a device count or devices (:func:`~stso_jax.sharding.rollout_mesh`; None:
             all); each chunk of rollouts is split over them (the last one padded).
         n_samples: trajectories kept whole (>= 0; at most R).
@@ -235,6 +236,11 @@ def evaluate(
     _checks.positive_int("n_samples", n_samples, minimum=0)
     _checks.positive_int("max_frames", max_frames)
     _checks.positive_int("chunk_bytes", chunk_bytes)
+    if key is not None and (seed, eval_seed) != (0, 0):
+        raise ValueError(
+            f"key replaces seed and eval_seed, which would be ignored (seed={seed}, "
+            f"eval_seed={eval_seed}): pass one or the other"
+        )
     problem.check_design(jax.device_get(design))
     if key is None:
         key = key_streams.evaluation_key(seed, eval_seed)

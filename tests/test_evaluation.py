@@ -32,6 +32,8 @@ def test_chunked_statistics_equal_the_unchunked_ones():
     # one state is 12 floats x 6 saved times x 3 (budget factor) x 4 bytes = 864 bytes, so a
     # 3000-byte budget gives chunks of 3 rollouts: 4 chunks, the last one padded by 2
     ev = evaluate(problem, design, key=key, rollouts=n, chunk_bytes=3000, n_samples=2)
+    with pytest.raises(ValueError, match="key replaces seed and eval_seed"):
+        evaluate(problem, design, key=key, seed=5, rollouts=n)
     direct = jax.vmap(
         lambda k: stso.rollout(problem, design, k, options=stso.RolloutOptions(save_every=1))
     )(rollout_keys(key, n))
