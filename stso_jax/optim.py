@@ -14,6 +14,7 @@ accumulates sub-cell progress. ``mode="round"`` is the older rule the paper impr
 instead (:meth:`~stso_jax.grid.Grid.clip`), so an actuator can travel round the domain.
 """
 
+import dataclasses
 from typing import Any, NamedTuple
 
 import jax
@@ -158,6 +159,14 @@ def make_optimizer(
 def _check_learning_rates(config: OptimizerConfig, parameters: dict) -> None:
     """``ValueError`` naming an entry of ``learning_rates`` that no actuator parameter takes
     (a misspelt name would otherwise leave its parameter at the default rate)."""
+    fields = {f.name for f in dataclasses.fields(OptimizerConfig)}
+    for name, spec in parameters.items():
+        if isinstance(spec.learning_rate, str) and spec.learning_rate not in fields:
+            raise ValueError(
+                f"actuator parameter {name!r} takes its learning rate from "
+                f"{spec.learning_rate!r}, which is no OptimizerConfig field (those ending in "
+                "_lr are), or give it a default rate (a float)"
+            )
     takes = [n for n, spec in parameters.items() if not isinstance(spec.learning_rate, str)]
     own = {n: spec.learning_rate for n, spec in parameters.items() if n not in takes}
     for name in config.learning_rates:

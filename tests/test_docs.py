@@ -64,6 +64,28 @@ def test_the_tutorial_runs_as_written(tmp_path):
     assert (tmp_path / "runs" / "ac" / "eval-seed1.json").is_file()
 
 
+@pytest.mark.slow
+def test_the_extension_page_runs_as_written_but_for_its_trainings(tmp_path):
+    """Its Python blocks run in order and its problem file builds and registers; its commands
+    (train, resume, eval, plot, compare of that file) are the CLI's own, tested elsewhere, and
+    would add a minute of training."""
+    files, script = tutorial_script((ROOT / "docs" / "extending.md").read_text())
+    assert list(files) == ["ramp_heat.py"] and "stso train ramp_heat.py:build" in script
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    lines = [line for line in script.splitlines() if not line.startswith("subprocess.run(")]
+    lines += [
+        "from stso_jax.problems import registry",
+        "built = registry.build('ramp_heat.py:build')",
+        "assert built.actuation.n_actuators == 2 and registry.resolve('ramp_heat').plot",
+    ]
+    (tmp_path / "page.py").write_text("\n".join(lines) + "\n")
+    done = subprocess.run(
+        [sys.executable, "page.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+
+
 API_MODULES = ["stso_jax", "stso_jax.training", "stso_jax.problems", "stso_jax.spde"]
 API_MODULES += ["stso_jax.plotting"]
 

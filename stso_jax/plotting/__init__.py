@@ -25,7 +25,7 @@ from stso_jax.plotting.fields import final_snapshot, space_time
 from stso_jax.plotting.fields_2d import field_snapshots, heat2d_figures, softlimb_figures
 from stso_jax.plotting.fields_3d import final_slices
 from stso_jax.plotting.history import actuator_positions, convergence
-from stso_jax.plotting.style import cost_channels, new_figure
+from stso_jax.plotting.style import cost_channels, new_figure, save
 
 __all__ = [
     "actuator_positions",
@@ -37,6 +37,7 @@ __all__ = [
     "softlimb_figures",
     "draw_run_figures",
     "new_figure",
+    "save",
     "space_time",
 ]
 

@@ -154,7 +154,9 @@ def check_fingerprint(
         "trained_with",
     )
     both = (set(stored) & set(now)) - set(checked_apart)
-    if not all(_agree(stored[k], now[k]) for k in both):
+    # the parameters a design has: another set of them is another design, whatever the version
+    whole = {"actuator_parameters"}
+    if not all(stored[k] == now[k] if k in whole else _agree(stored[k], now[k]) for k in both):
         raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
     if not trained and isinstance(stored.get("trained_with"), dict):
         stored = _with_iterations(stored, run_config.train.iterations)
