@@ -29,6 +29,9 @@ from stso_jax.training.run_dir import RunDirectory
 # the devices split the same rollouts (float32 rounding apart); anything else would make it a
 # different run.
 RESUMABLE_FIELDS = ("iterations", "devices")
+# Fingerprint entries compared whole, not only on the keys both versions have: another set of
+# actuator parameters is another design, whatever the library version.
+COMPARED_WHOLE = ("actuator_parameters",)
 
 
 def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory) -> RunConfig:
@@ -75,9 +78,9 @@ def fingerprint(problem: Problem, source: str | None = None) -> dict:
     """What must not change between the sessions of one run: the problem's name, grid, state
     and noise shapes, actuators and how each actuator parameter is learned (its declared
     default rate and constraint), steps, ``dt``, ``rho``, its policy's class and parameter
-    shapes; and
-    the SHA-256 of the file of a problem of one's own (``source``: ``file.py:attr`` or
-    ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit of it is noticed."""
+    shapes; and the SHA-256 of the file of a problem of one's own (``source``:
+    ``file.py:attr`` or ``module:attr``, :attr:`RunConfig.problem_source`), so that an edit
+    of it is noticed."""
     params = jax.eval_shape(problem.init_design, jax.random.key(0))["policy"]
     grid = problem.grid
     stamp = {
@@ -126,7 +129,7 @@ _PAST = {
 def check_fingerprint(
     run_config: RunConfig, now: dict, what: str, problem: Problem, *, trained: bool = True
 ) -> dict:
-    """The fingerprint a session of ``what`` (resume, evaluate, plot, load) keeps.
+    """The fingerprint a session of ``what`` (resume, evaluate, plot, load, compare) keeps.
 
     Refuses a run whose problem is now built with other shapes or steps (entries only one of
     the two fingerprints has, another library version's, are left out), or whose
@@ -154,9 +157,9 @@ def check_fingerprint(
         "trained_with",
     )
     both = (set(stored) & set(now)) - set(checked_apart)
-    # the parameters a design has: another set of them is another design, whatever the version
-    whole = {"actuator_parameters"}
-    if not all(stored[k] == now[k] if k in whole else _agree(stored[k], now[k]) for k in both):
+    if not all(
+        stored[k] == now[k] if k in COMPARED_WHOLE else _agree(stored[k], now[k]) for k in both
+    ):
         raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
     if not trained and isinstance(stored.get("trained_with"), dict):
         stored = _with_iterations(stored, run_config.train.iterations)
