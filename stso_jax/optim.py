@@ -161,11 +161,12 @@ def _check_learning_rates(config: OptimizerConfig, parameters: dict) -> None:
     (a misspelt name would otherwise leave its parameter at the default rate)."""
     fields = {f.name for f in dataclasses.fields(OptimizerConfig)}
     for name, spec in parameters.items():
-        if isinstance(spec.learning_rate, str) and spec.learning_rate not in fields:
+        rate = spec.learning_rate
+        if isinstance(rate, str) and (rate not in fields or not rate.endswith("_lr")):
             raise ValueError(
                 f"actuator parameter {name!r} takes its learning rate from "
-                f"{spec.learning_rate!r}, which is no OptimizerConfig field (those ending in "
-                "_lr are), or give it a default rate (a float)"
+                f"{rate!r}, which is no learning-rate field of OptimizerConfig (those ending in "
+                "_lr are); name one, or give it a default rate (a float)"
             )
     takes = [n for n, spec in parameters.items() if not isinstance(spec.learning_rate, str)]
     own = {n: spec.learning_rate for n, spec in parameters.items() if n not in takes}

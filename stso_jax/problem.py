@@ -7,6 +7,7 @@ The design is one pytree, so one ``jax.grad`` and one optax update serve policy 
 
 from __future__ import annotations
 
+import math
 import typing
 
 import flax.linen as nn
@@ -187,14 +188,15 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
     if not isinstance(cost, TrackingCost):
         return
     arrays = (
-        ("target", cost.target),
-        ("weight", cost.weight),
-        ("terminal_weight", cost.terminal_weight),
+        ("target", getattr(cost, "target", None)),
+        ("weight", getattr(cost, "weight", None)),
+        ("terminal_weight", getattr(cost, "terminal_weight", None)),
     )
-    for label, values in arrays:
-        # a shape that broadcasts to another one (weights (16, 1) against states (1, 16) give
-        # a 16 x 16 sum) would be a wrong cost, not an error
-        if values is not None and _broadcast(values.shape, state_shape) != tuple(state_shape):
+    # TrackingCost's own sum (a subclass may read its arrays otherwise, e.g. a target per
+    # step): an array that broadcasts to more values than the state has (a (16, 1) weight on
+    # states (1, 16) sums a 16 x 16 square) is a wrong cost, not an error
+    for label, values in arrays if type(cost) is TrackingCost else ():
+        if values is not None and _broadcast(np.shape(values), state_shape) is None:
             raise ValueError(
                 f"cost {label} has shape {values.shape}, which does not broadcast to the "
                 f"state's shape {tuple(state_shape)} (channels, *grid.shape): give it that shape "
@@ -206,7 +208,7 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
     for label, weight in arrays[1:]:
         if weight is None:
             continue
-        shape = weight.shape
+        shape = np.shape(weight)
         if len(shape) == len(state_shape) and shape[0] == 1:
             raise ValueError(
                 f"cost {label} has shape {shape}: one channel's weights, which would track all "
@@ -217,8 +219,10 @@ def _check_cost_channels(cost: AbstractCost, state_shape: tuple[int, ...]) -> No
 
 
 def _broadcast(shape: tuple[int, ...], to: tuple[int, ...]) -> tuple[int, ...] | None:
-    """The shape ``shape`` and ``to`` broadcast to; None if they do not."""
+    """The shape ``shape`` and ``to`` broadcast to if it holds as many values as ``to`` (a
+    leading axis of 1 more is harmless); None if they do not broadcast or give more."""
     try:
-        return np.broadcast_shapes(shape, tuple(to))
+        both = np.broadcast_shapes(shape, tuple(to))
     except ValueError:
         return None
+    return both if math.prod(both) == math.prod(to) else None

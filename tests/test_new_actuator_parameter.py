@@ -79,8 +79,15 @@ def test_a_learning_rate_for_a_parameter_the_actuation_has_not_is_refused():
         def parameters(self):
             return {**super().parameters(), "amplitude": stso.ActuatorParameter("amp_lr")}
 
-    with pytest.raises(ValueError, match="'amp_lr', which is no OptimizerConfig field"):
+    with pytest.raises(ValueError, match="'amp_lr', which is no learning-rate field"):
         stso.make_optimizer(grid, actuation=Misnamed(grid, 2, width=0.1))
+
+    class NotARate(AmplitudeGaussian):
+        def parameters(self):
+            return {**super().parameters(), "amplitude": stso.ActuatorParameter("snap")}
+
+    with pytest.raises(ValueError, match="'snap', which is no learning-rate field"):
+        stso.make_optimizer(grid, actuation=NotARate(grid, 2, width=0.1))
     plain = stso.OptimizerConfig(learning_rates={"amplitude": 0.1})
     with pytest.raises(ValueError, match="those are: none"):
         stso.make_optimizer(grid, plain, actuation=stso.GaussianActuation(grid, 2, width=0.1))
@@ -105,6 +112,8 @@ def test_another_declared_rate_or_constraint_is_another_problem_for_a_resume():
     faster = stso.Problem(base.spde, actuation, base.policy, base.cost, horizon=0.5, rho=1.0)
     with pytest.raises(ValueError, match=r"cannot resume this run: .*actuator_parameters"):
         check_fingerprint(stored, fingerprint(faster), "resume", faster)
+    # a rate does not change how the trained design scores: it is evaluated as it is
+    assert check_fingerprint(stored, fingerprint(faster), "evaluate", faster) == stored.fingerprint
     # a parameter fewer is another design too (not one version's entries against another's)
     fewer = stso.Problem(
         base.spde,

@@ -240,6 +240,8 @@ def test_a_problem_object_that_behaves_otherwise_is_not_resumed_or_evaluated(
     # common noise: each run's object is passed, and checked as eval checks it
     with pytest.raises(ValueError, match=r"compare_runs\(dirs, rollouts=R, problems="):
         stso.compare_runs([out, out], rollouts=4)
+    with pytest.raises(ValueError, match="problems is used with rollouts=R"):
+        stso.compare_runs([out, out], problems=[same, same])
     with pytest.raises(ValueError, match="cannot compare this run: the Problem given now"):
         stso.compare_runs([out, out], rollouts=4, problems=[other, other])
     comparison = stso.compare_runs([out, out], rollouts=4, problems=[same, same])

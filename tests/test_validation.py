@@ -103,6 +103,16 @@ def test_bad_problem_inputs(pieces, no_compilation):
             )
     field = stso.TrackingCost(grid, 0.0, np.ones(8))  # the grid's shape broadcasts: taken
     stso.Problem(spde, actuation, stso.MLP(2), field, horizon=1.0, rho=1.0)
+    extra = stso.TrackingCost(grid, 0.0, np.ones((1, 1, 8)))  # a leading 1 more: the same sum
+    stso.Problem(spde, actuation, stso.MLP(2), extra, horizon=1.0, rho=1.0)
+
+    class PerStep(stso.TrackingCost):  # a subclass reads its arrays its own way: not checked
+        def running(self, t, x):
+            step = jnp.asarray(t / 0.1, jnp.int32)
+            return jnp.sum(self.weight * (x - self.target[step]) ** 2) * self.grid.dV
+
+    ramp = PerStep(grid, np.zeros((11, 1, 8)), 1.0)
+    stso.Problem(spde, actuation, stso.MLP(2), ramp, horizon=1.0, rho=1.0)
     plate = stso.Grid((6, 6), (1.0, 1.0))
     pair = r"one \(low, high\) pair per axis, \(\(x0, x1\), \(y0, y1\)\) on this 2D grid"
     for box in ((0.0, 1.0), (0.0, 1.0, 0.0, 1.0), ((0.0, 1.0),)):  # a 1D box, flat, one axis

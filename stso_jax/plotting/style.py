@@ -84,7 +84,10 @@ def weighted_nodes(problem, channel: int) -> np.ndarray | None:
     weight = getattr(problem.cost, "weight", None)
     if weight is None:
         return None
-    weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)[channel] > 0
+    try:
+        weight = np.broadcast_to(np.asarray(weight), problem.spde.state_shape)[channel] > 0
+    except ValueError:  # a cost of one's own whose weight is something else
+        return None
     return weight if weight.any() and not weight.all() else None
 
 
@@ -112,6 +115,10 @@ def check_drawable(figure: str, problem, evaluation, ndim: int, *, channel=0, sa
         raise ValueError(f"channel must be an integer in [0, {channels - 1}], got {channel!r}")
     if sample is not None:
         kept = evaluation.controlled.samples.shape[0]
+        if kept == 0:
+            raise ValueError(
+                f"{figure} draws a kept rollout, and the evaluation kept none (n_samples=0)"
+            )
         if not (isinstance(sample, (int, np.integer)) and 0 <= sample < kept):
             raise ValueError(
                 f"sample must be an integer in [0, {kept - 1}] (the rollouts the evaluation "

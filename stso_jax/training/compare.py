@@ -79,6 +79,8 @@ def compare_runs(
     if rollouts is not None:
         rollouts = _checks.positive_int("rollouts", rollouts, 2)  # a standard error needs 2
     _checks.eval_seed("eval_seed", eval_seed)
+    if problems is not None and rollouts is None:
+        raise ValueError("problems is used with rollouts=R (summaries need no problem)")
     configs = [_run_config(path) for path in paths]
     differ = config_differences(configs)
     if rollouts is None:

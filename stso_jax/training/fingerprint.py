@@ -29,9 +29,6 @@ from stso_jax.training.run_dir import RunDirectory
 # the devices split the same rollouts (float32 rounding apart); anything else would make it a
 # different run.
 RESUMABLE_FIELDS = ("iterations", "devices")
-# Fingerprint entries compared whole, not only on the keys both versions have: another set of
-# actuator parameters is another design, whatever the library version.
-COMPARED_WHOLE = ("actuator_parameters",)
 
 
 def resumed_config(stored: RunConfig, overrides: dict, run_dir: RunDirectory) -> RunConfig:
@@ -156,11 +153,10 @@ def check_fingerprint(
         "behaviour",
         "trained_with",
     )
-    both = (set(stored) & set(now)) - set(checked_apart)
-    if not all(
-        stored[k] == now[k] if k in COMPARED_WHOLE else _agree(stored[k], now[k]) for k in both
-    ):
+    both = (set(stored) & set(now)) - {*checked_apart, "actuator_parameters"}
+    if not all(_agree(stored[k], now[k]) for k in both):
         raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
+    _check_actuator_parameters(stored.get("actuator_parameters"), now, what)
     if not trained and isinstance(stored.get("trained_with"), dict):
         stored = _with_iterations(stored, run_config.train.iterations)
     _check_trained_with(run_config, stored.get("trained_with"), what)
@@ -169,6 +165,19 @@ def check_fingerprint(
     if "source_sha256" not in stored or stored["source_sha256"] == now.get("source_sha256"):
         return stored
     return _check_edited_file(run_config, stored, now, what, problem)
+
+
+def _check_actuator_parameters(then: dict | None, now: dict, what: str) -> None:
+    """Refuse a design of other actuator parameters (whatever the library version: another
+    set is another design), and a resume under other declared learning rates or constraints
+    (they do not change how a trained design scores, so evaluating it goes on)."""
+    if not isinstance(then, dict) or "actuator_parameters" not in now:
+        return  # a run stored before they were recorded
+    current = now["actuator_parameters"]
+    if set(then) != set(current) or (what == "resume" and then != current):
+        raise ValueError(
+            _mismatch({"actuator_parameters": then}, {"actuator_parameters": current}, what)
+        )
 
 
 def _agree(then, now) -> bool:
