@@ -589,6 +589,34 @@ def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned
     assert warned(ring, 0.4, [0.01, 0.5]) == []
 
 
+def test_a_run_the_guard_stopped_is_not_resumed_into_the_same_divergence(run_copy, capsys):
+    """A retry-on-failure wrapper would add an update per retry and rotate the last good
+    checkpoint away; a run trained to the end whose evaluation diverged may go on."""
+    path = run_copy / "summary.json"
+    summary = json.loads(path.read_text())
+    path.write_text(json.dumps({**summary, "status": "non_finite", "iterations": 2}))
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 2
+    assert "stopped non_finite after 2 iterations (summary.json)" in one_line(capsys)
+    assert json.loads(path.read_text())["iterations"] == 2  # nothing written
+
+
+@pytest.mark.slow
+def test_a_resume_that_dies_leaves_no_completed_summary_of_the_earlier_session(run_copy):
+    """A kill -9 while a resume extends a completed run: summary.json must not go on saying
+    completed (a sweep's 'is it done?' would skip the run)."""
+
+    def crash(iteration, row, state):
+        raise RuntimeError("the node went down")
+
+    with pytest.raises(RuntimeError, match="the node went down"):
+        stso.train(out=run_copy, resume=True, iterations=6, progress=False, callback=crash)
+    summary = json.loads((run_copy / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["iterations"] == 4
+    assert summary["message"].startswith("resumed toward 6 iterations, and stopped before")
+    result = stso.train(out=run_copy, resume=True, iterations=6, progress=False, plot=False)
+    assert result.summary["status"] == "completed" and result.summary["iterations"] == 6
+
+
 def test_a_field_of_the_problem_named_as_a_resumable_one_does_not_change(tmp_path):
     from stso_jax.training.fingerprint import resumed_config
     from stso_jax.training.run_config import RunConfig

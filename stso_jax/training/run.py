@@ -157,6 +157,8 @@ def train(
                 if not resume:
                     stack.enter_context(run_dir.open(mode))
                 run_config.save(run_dir.config)
+                if resume:
+                    _mark_resumed(run_dir, run_config.train.iterations)
         result = trainer.fit(resume=resume)
         if run_dir is None:
             return result
@@ -201,6 +203,7 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
     if resume:
+        _check_not_diverged(run_dir)
         _warn_other_devices(run_dir, run_config.train)
     else:
         stamp["trained_with"] = trained_with(run_config)
@@ -220,6 +223,42 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
     )
     return run_config, built, trainer
+
+
+def _check_not_diverged(run_dir: RunDirectory) -> None:
+    """``ValueError`` for a resume of a run whose training the guard stopped (``non_finite``
+    before the iterations its ``config.json`` still plans were done): its config diverges
+    there, and each retry would add an update and rotate its last good checkpoint away. A run
+    trained to the end whose held-out evaluation was not finite may go on."""
+    summary = _readable_summary(run_dir)
+    done = summary.get("iterations")
+    if summary.get("status") == "non_finite" and isinstance(done, int):
+        planned = RunConfig.load(run_dir.config).train.iterations  # not yet this session's
+        if done < planned:
+            raise ValueError(
+                f"{run_dir.path} stopped non_finite after {done} iterations (summary.json): "
+                "resuming it would diverge again; train its config as a new run with lower "
+                "learning rates (stso train --config DIR/config.json --set policy_lr=... --out "
+                "NEW), from its last good design if you load it in Python"
+            )
+
+
+def _mark_resumed(run_dir: RunDirectory, iterations: int) -> None:
+    """Say in ``summary.json`` that a session is on its way: should it be killed, the summary
+    does not go on calling an earlier session's design ``completed``."""
+    summary = _readable_summary(run_dir)
+    if not summary:
+        return
+    run_dir.write_summary(
+        {
+            **summary,
+            "status": "interrupted",
+            "message": (
+                f"resumed toward {iterations} iterations, and stopped before that session "
+                f"wrote its summary (killed?); continue with: stso train --resume {run_dir.path}"
+            ),
+        }
+    )
 
 
 def _warn_other_devices(run_dir: RunDirectory, train: TrainConfig) -> None:
