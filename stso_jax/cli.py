@@ -33,6 +33,7 @@ directory says "nothing was written": run it again as it was).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import pathlib
@@ -41,7 +42,7 @@ import traceback
 import warnings
 
 from stso_jax import _checks
-from stso_jax._files import write_json
+from stso_jax._files import finite_json, write_json
 from stso_jax.config import (
     BASELINES,
     ESTIMATORS,
@@ -180,7 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument(
         "--seed", metavar="S", default="0", help="the common noise's evaluation stream (default: 0)"
     )
-    compare.add_argument("--json", metavar="FILE", help="also write the comparison as JSON")
+    compare.add_argument(
+        "--json", metavar="FILE", help="also write the comparison as JSON (-: only it, to stdout)"
+    )
     compare.add_argument(
         "--plot", metavar="FILE", help="draw the runs' training curves into FILE (.png)"
     )
@@ -414,9 +417,16 @@ def cmd_compare(args) -> int:
     rollouts = None if args.rollouts is None else parse_assignment(f"r={args.rollouts}")[1]
     seed = parse_assignment(f"s={args.seed}")[1]
     for option, path in (("--json", args.json), ("--plot", args.plot)):
-        if path is None:
+        if path is None or (option == "--json" and path == "-"):
             continue
-        if pathlib.Path(path).exists() and not args.overwrite:
+        target = pathlib.Path(path)
+        if target.is_symlink() or (target.exists() and not target.is_file()):
+            # the file is written beside and renamed over: a device or a link would be replaced
+            raise UsageError(
+                f"{option} must name a regular file, got {path}"
+                + (" (--json - writes to stdout)" if option == "--json" else "")
+            )
+        if target.exists() and not args.overwrite:
             raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")
         if not pathlib.Path(path).absolute().parent.is_dir():  # before any evaluation
             raise UsageError(f"{option}: the directory of {path} does not exist")
@@ -428,8 +438,12 @@ def cmd_compare(args) -> int:
     comparison = _inputs(
         lambda: compare_runs(args.dirs, rollouts=rollouts, eval_seed=seed, progress=not args.quiet)
     )
-    _print_comparison(comparison)
-    if args.json is not None:
+    if args.json == "-":  # the JSON alone on stdout, for a script to read
+        json.dump(finite_json(comparison), sys.stdout, indent=1)
+        print()
+    else:
+        _print_comparison(comparison)
+    if args.json not in (None, "-"):
         write_json(args.json, comparison)
         print(f"written to {args.json}")
     if args.plot is not None:
@@ -539,8 +553,6 @@ def _quiet_unraisable(unraisable) -> None:
 
 
 def _show_value(value) -> str:
-    import json
-
     try:
         return json.dumps(value)
     except TypeError:

@@ -3,6 +3,7 @@ standard errors."""
 
 import dataclasses
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -121,6 +122,17 @@ def test_common_noise_evaluates_every_design_on_the_same_rollouts(runs, tmp_path
     assert out_png.read_bytes()[:4] == b"\x89PNG"
     assert cli.main([*argv, "--json", str(out_json)]) == 2  # never replaced silently
     assert "exists; pass --overwrite" in capsys.readouterr().err
+    # "-": the JSON alone on stdout; a link or a device is never renamed over
+    assert cli.main([*argv, "--json", "-"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][1]["relative_to_first"] == pytest.approx(
+        ratio - 1.0, rel=1e-6
+    )
+    link = tmp_path / "link.json"
+    link.symlink_to(out_json)
+    for target in (str(link), "/dev/null"):
+        assert cli.main([*argv, "--json", target, "--overwrite"]) == 2
+        assert "--json must name a regular file" in capsys.readouterr().err
+    assert link.is_symlink() and pathlib.Path("/dev/null").exists()
 
 
 @pytest.mark.slow
