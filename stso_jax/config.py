@@ -364,13 +364,22 @@ def field_paths(config_type: type, prefix: str = "") -> list[str]:
     return paths
 
 
+def nested_paths(config_type: type) -> set[str]:
+    """Dotted names of the nested configs of a config dataclass (``optimizer``), as
+    :func:`field_paths` names their fields."""
+    return {
+        ".".join(parts[:i])
+        for parts in (p.split(".") for p in field_paths(config_type))
+        for i in range(1, len(parts))
+    }
+
+
 def resolve_path(config_type: type, name: str) -> str | None:
     """The dotted field path ``name`` means in ``config_type``: itself if it is a field (a leaf
     or a nested config, ``optimizer``), else the one leaf whose last part is ``name``
     (``policy_lr`` -> ``optimizer.policy_lr``); None if there is none or more than one."""
     paths = field_paths(config_type)
-    nested = {p.rsplit(".", 1)[0] for p in paths if "." in p}
-    if name in paths or name in nested:
+    if name in paths or name in nested_paths(config_type):
         return name
     matches = [p for p in paths if p.rsplit(".", 1)[-1] == name]
     return matches[0] if len(matches) == 1 else None
@@ -402,7 +411,7 @@ def with_overrides(config, overrides: dict[str, Any]):
         target = values
         for part in parents:
             target = target[part]
-        nested = path not in field_paths(type(config))  # a nested config, not a dict field
+        nested = path in nested_paths(type(config))  # a nested config, not a dict field
         if nested and isinstance(target[leaf], dict) and isinstance(value, dict):
             target[leaf] = {**target[leaf], **value}  # the nested config's fields given
         else:

@@ -313,11 +313,8 @@ def _differences(then: dict, now: dict, nested: set[str], prefix: str = ""):
 
 
 def _nested_configs(config) -> set[str]:
-    """The dotted names of the nested configs of config dataclass ``config`` (``optimizer``)."""
-    if not dataclasses.is_dataclass(config):
-        return set()
-    paths = configs.field_paths(type(config))
-    return {p.rsplit(".", 1)[0] for p in paths if "." in p}
+    """:func:`~stso_jax.config.nested_paths` of a config instance; none for None."""
+    return configs.nested_paths(type(config)) if dataclasses.is_dataclass(config) else set()
 
 
 def _check_object(stored: dict, problem: Problem, what: str) -> dict:

@@ -203,8 +203,9 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         _check_problem(built, run_config.problem)
     stamp = fingerprint(built, run_config.problem_source)
     if resume:
-        _check_not_diverged(run_dir)
-        _warn_other_devices(run_dir, run_config.train)
+        summary = _readable_summary(run_dir)  # the run's last session's, read once
+        _check_not_diverged(run_dir, summary)
+        _warn_other_devices(summary, run_config.train)
     else:
         stamp["trained_with"] = trained_with(run_config)
     if resume and run_config.fingerprint is not None:
@@ -225,12 +226,11 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     return run_config, built, trainer
 
 
-def _check_not_diverged(run_dir: RunDirectory) -> None:
+def _check_not_diverged(run_dir: RunDirectory, summary: dict) -> None:
     """``ValueError`` for a resume of a run whose training the guard stopped (``non_finite``
     before the iterations its ``config.json`` still plans were done): its config diverges
     there, and each retry would add an update and rotate its last good checkpoint away. A run
     trained to the end whose held-out evaluation was not finite may go on."""
-    summary = _readable_summary(run_dir)
     done = summary.get("iterations")
     if summary.get("status") == "non_finite" and isinstance(done, int):
         planned = RunConfig.load(run_dir.config).train.iterations  # not yet this session's
@@ -261,13 +261,10 @@ def _mark_resumed(run_dir: RunDirectory, iterations: int) -> None:
     )
 
 
-def _warn_other_devices(run_dir: RunDirectory, train: TrainConfig) -> None:
+def _warn_other_devices(summary: dict, train: TrainConfig) -> None:
     """Warn if this session splits the rollouts over another device count than the run's
-    last one (``summary.json``): the noise is the same, the sums' rounding is not."""
-    try:
-        before = run_dir.read_summary().get("devices")
-    except ValueError:  # a damaged summary: nothing to compare with
-        return
+    last one (its ``summary``): the noise is the same, the sums' rounding is not."""
+    before = summary.get("devices")
     now = rollout_device_count(train.rollouts, train.devices)
     if isinstance(before, int) and before != now:
         warnings.warn(
