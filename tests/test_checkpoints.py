@@ -2,6 +2,7 @@
 
 import gc
 import logging
+import shutil
 import sys
 import time
 import types
@@ -50,6 +51,27 @@ def test_keeps_the_latest_few_and_the_best(tmp_path):
     with Checkpoints(tmp_path / "ckpt", keep=3) as ckpt:
         assert ckpt.all_steps() == [2, 6, 7, 8]
         assert ckpt.best_step() == 2
+
+
+def test_a_save_killed_mid_write_is_removed_by_the_next_writer_only(tmp_path):
+    """orbax writes step N as ``N.orbax-checkpoint-tmp[-TIMESTAMP]`` and renames it once whole;
+    a SIGKILL or a full disk in between leaves the folder, which the next writer removes."""
+    problem = small_heat_problem()
+    state = _state(problem)
+    directory = tmp_path / "ckpt"
+    with Checkpoints(directory, keep=3) as ckpt:
+        ckpt.save(1, state, {"loss": [1.0]}, 1.0)
+    unfinished = ["2.orbax-checkpoint-tmp", "3.orbax-checkpoint-tmp-1734950000"]
+    for name in unfinished:
+        shutil.copytree(directory / "1", directory / name)
+    (directory / "notes.orbax-checkpoint-tmp").mkdir()  # not a step's: kept
+    with Checkpoints(directory, read_only=True) as reader:
+        assert reader.all_steps() == [1]
+    assert all((directory / name).is_dir() for name in unfinished)  # a reader deletes nothing
+    with Checkpoints(directory, keep=3) as ckpt:
+        assert ckpt.all_steps() == [1]
+        ckpt.save(2, state, {"loss": [2.0]}, 2.0)
+    assert sorted(p.name for p in directory.iterdir()) == ["1", "2", "notes.orbax-checkpoint-tmp"]
 
 
 @pytest.mark.slow

@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import pathlib
+import shutil
 import sys
 import time
 import warnings
@@ -84,6 +85,8 @@ class Checkpoints:
                 ]
             ),
         )
+        if not read_only:
+            self._remove_unfinished_saves()
         attempt = 0
         while True:  # a writer sets one damaged checkpoint aside or more per turn
             attempt += 1
@@ -237,6 +240,18 @@ class Checkpoints:
     def _writable(self) -> None:
         if self.read_only:
             raise RuntimeError(f"{self.directory} was opened read-only")
+
+    def _remove_unfinished_saves(self) -> None:
+        """Delete ``STEP.orbax-checkpoint-tmp*``: a save killed mid-write (SIGKILL, a full
+        disk) leaves one, never a checkpoint (orbax renames it to ``STEP`` once it is whole).
+        Only a writer, which holds the run's lock, calls this."""
+        if not self.directory.is_dir():
+            return
+        for path in self.directory.iterdir():
+            step, suffix, rest = path.name.partition(ocp.utils.TMP_DIR_SUFFIX)
+            unfinished = suffix and step.isdigit() and not rest.strip("-0123456789")
+            if unfinished and path.is_dir():
+                shutil.rmtree(path)
 
     def _set_aside(self, step: int, error: BaseException) -> None:
         """Rename the damaged checkpoint ``step`` to ``STEP.damaged`` (kept for inspection,
