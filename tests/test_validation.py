@@ -142,6 +142,32 @@ def test_a_problem_field_given_with_a_problem_object_says_it_has_no_config(
     assert not (tmp_path / "run").exists()
 
 
+def test_a_first_design_its_own_actuation_refuses_is_refused_before_training(pieces, tmp_path):
+    """An ``init_params`` out of its ``check_params`` range (here a negative width, which the
+    Gaussian's square hides from the rollout) is refused when the run starts, as the held-out
+    evaluation would refuse the design after training."""
+    problem = pieces[4]
+
+    class Negative(stso.GaussianActuation):
+        def init_params(self, key):
+            params = super().init_params(key)
+            return {**params, "width": -params["width"]}
+
+    actuation = Negative(problem.grid, problem.actuation.n_actuators, width=problem.actuation.width)
+    bad = stso.Problem(
+        problem.spde,
+        actuation,
+        problem.policy,
+        problem.cost,
+        horizon=problem.horizon,
+        rho=problem.rho,
+        name="negative",
+    )
+    with pytest.raises(ValueError, match=r"actuators.width must be > 0"):
+        stso.train(bad, out=tmp_path / "run", iterations=2, rollouts=4, progress=False)
+    assert not (tmp_path / "run").exists()
+
+
 def test_bad_designs(pieces, no_compilation):
     *_, problem, _ = pieces
     good = {"position": jnp.array([[0.5], [0.6]]), "width": jnp.array([0.1, 0.1])}

@@ -208,6 +208,10 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         _warn_other_devices(summary, run_config.train)
     else:
         stamp["trained_with"] = trained_with(run_config)
+        # the held-out evaluation checks the trained design so: a first design its own
+        # actuation refuses (an init_params out of its check_params' range) fails now, not then
+        first = built.init_design(keys.init_key(run_config.train.seed))
+        built.check_design(jax.device_get(first))
     if resume and run_config.fingerprint is not None:
         trained = bool(iterations_done(run_dir))
         stamp = check_fingerprint(run_config, stamp, "resume", built, trained=trained)
