@@ -115,6 +115,7 @@ _EXPORTS = {
     "plot_run": "stso_jax.training.run",
     "train": "stso_jax.training.run",
     "compare_runs": "stso_jax.training.compare",
+    "run_status": "stso_jax.training.status",
     # exact baselines of linear-quadratic problems
     "CodesignResult": "stso_jax.baselines",
     "LQModel": "stso_jax.baselines",
@@ -256,5 +257,6 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.training.devices import configure_devices  # noqa: F401
     from stso_jax.training.run import Run, evaluate_run, load_run, plot_run, train  # noqa: F401
     from stso_jax.training.run_config import RunConfig  # noqa: F401
+    from stso_jax.training.status import run_status  # noqa: F401
     from stso_jax.training.trainer import Trainer, TrainResult  # noqa: F401
     from stso_jax.transforms import SpectralBasis  # noqa: F401

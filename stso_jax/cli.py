@@ -189,6 +189,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     compare.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
     compare.add_argument("--quiet", action="store_true", help="no progress output")
+
+    status = commands.add_parser(
+        "status",
+        help="where runs stand: done, in use, interrupted (and how to go on)",
+        description="One line per run: done (with its held-out ratio), in use by a process, "
+        "interrupted or stopped by the guard, its newest checkpoint of the planned iterations "
+        "and the command that goes on. Reads the runs' files only (no JAX, no lock).",
+    )
+    status.add_argument("dirs", nargs="+", metavar="DIR")
+    status.add_argument(
+        "--json", action="store_true", help="a JSON list, one object per run, on stdout"
+    )
     return parser
 
 
@@ -204,6 +216,7 @@ def main(argv=None) -> int:
         "eval": cmd_eval,
         "plot": cmd_plot,
         "compare": cmd_compare,
+        "status": cmd_status,
     }[args.command]
     default_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable
@@ -449,6 +462,25 @@ def cmd_compare(args) -> int:
     if args.plot is not None:
         print(f"written to {plot_comparison(comparison, args.plot)}")
     return EXIT_OK
+
+
+def cmd_status(args) -> int:
+    from stso_jax.training.status import describe, run_status  # on use; it imports no JAX
+
+    statuses, failed = [], False
+    for directory in args.dirs:
+        try:
+            statuses.append(run_status(directory))
+        except ValueError as error:  # the other runs are still reported
+            failed = True
+            _fail(args, error, EXIT_USAGE)
+            continue
+        if not args.json:
+            print(describe(statuses[-1]), flush=True)
+    if args.json:
+        json.dump(finite_json(statuses), sys.stdout, indent=1)
+        print()
+    return EXIT_USAGE if failed else EXIT_OK
 
 
 # -- helpers --------------------------------------------------------------------------------

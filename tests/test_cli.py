@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import pytest
 
+import stso_jax as stso
 from stso_jax import cli, keys, problems
 from stso_jax.config import DEFAULT_ESTIMATOR
 from stso_jax.evaluation import evaluate
@@ -205,6 +206,42 @@ def test_compare_names_the_runs_that_did_not_complete(run_dir, run_copy, capsys)
     (run_copy / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))
     assert cli.main(["compare", str(run_dir), str(run_copy)]) == 0
     assert f"not completed: {run_copy} (interrupted)" in capsys.readouterr().out
+
+
+def test_status_says_which_runs_are_done_and_which_are_in_use(run_dir, run_copy, capsys):
+    assert cli.main(["status", str(run_dir)]) == 0
+    line = capsys.readouterr().out.strip()
+    ratio = json.loads((run_dir / "summary.json").read_text())["state_cost_ratio"]
+    assert line == f"{run_dir}: done: 4 iterations, held-out state cost ratio {ratio:.4g}"
+    with RunDirectory(run_copy).open("update"):  # as stso eval holds it
+        assert cli.main(["status", str(run_copy), str(run_dir / "figures"), "--json"]) == 2
+    out, err = capsys.readouterr()
+    (copy,) = json.loads(out)  # the run that is one is still reported
+    assert copy["in_use_by"] is not None and str(os.getpid()) in copy["in_use_by"]
+    assert not copy["done"] and copy["resume"] is None
+    assert (copy["iterations"], copy["planned"], copy["status"]) == (4, 4, "completed")
+    assert (
+        err.strip() == f"stso status: error: {run_dir / 'figures'} is not a run directory "
+        "(no config.json)"
+    )
+
+
+@pytest.mark.slow
+def test_status_of_a_resume_stopped_on_the_way_names_the_checkpoint_and_the_command(
+    run_copy, capsys
+):
+    def stop(iteration, row, state):
+        raise KeyboardInterrupt
+
+    stso.train(out=run_copy, resume=True, iterations=7, progress=False, callback=stop)
+    assert cli.main(["status", str(run_copy), "--json"]) == 0
+    (status,) = json.loads(capsys.readouterr().out)
+    assert (status["status"], status["iterations"], status["planned"]) == ("interrupted", 5, 7)
+    assert not status["done"] and status["resume"] == f"stso train --resume {run_copy}"
+    assert cli.main(["status", str(run_copy)]) == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith(f"{run_copy}: interrupted: checkpoint 5 of 7 iterations; ")
+    assert line.endswith(f"; go on with: stso train --resume {run_copy}")
 
 
 @pytest.mark.slow

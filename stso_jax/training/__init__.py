@@ -12,6 +12,7 @@
 * :mod:`~stso_jax.training.run` — :func:`train`, :func:`evaluate_run`, :func:`plot_run`,
   :func:`load_run`: what ``stso`` calls;
 * :mod:`~stso_jax.training.compare` — :func:`compare_runs`, what ``stso compare`` prints;
+* :mod:`~stso_jax.training.status` — :func:`run_status`, what ``stso status`` prints (no JAX);
 * :mod:`~stso_jax.training.devices` — how many devices, decided before JAX starts.
 
 Names load on first use (the run directory and config modules import no JAX).
@@ -32,6 +33,7 @@ _EXPORTS = {
     "plot_run": "run",
     "train": "run",
     "compare_runs": "compare",
+    "run_status": "status",
 }
 
 __all__ = list(_EXPORTS)
