@@ -33,6 +33,7 @@ directory says "nothing was written": run it again as it was).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
@@ -52,6 +53,7 @@ from stso_jax.config import (
     parse_assignment,
     resolve_path,
 )
+from stso_jax.training import signals
 
 EXIT_OK, EXIT_NUMERICAL, EXIT_USAGE, EXIT_IO, EXIT_INTERRUPTED = 0, 1, 2, 74, 130
 EXIT_INTERNAL = 70  # sysexits' EX_SOFTWARE: an error none of the others describes (a bug)
@@ -224,7 +226,10 @@ def main(argv=None) -> int:
         warnings.showwarning = _warning_line
         _WARNED.clear()
         try:
-            return command(args)
+            with signals.handled():  # from the start, so that every signal exits 130
+                if args.command in ENGINE_COMMANDS:
+                    _import_engine()
+                return command(args)
         except BrokenPipeError:  # stdout closed early (``stso show x | head``): not an error
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115
             return EXIT_OK
@@ -232,8 +237,8 @@ def main(argv=None) -> int:
             return _fail(args, error, EXIT_USAGE)
         except OSError as error:
             return _fail(args, error, EXIT_IO, "I/O error: ")
-        except KeyboardInterrupt:  # a second signal: at once, no summary written
-            return _fail(args, _stopped_at_once(args), EXIT_INTERRUPTED)
+        except KeyboardInterrupt as error:  # a second signal, or one while starting
+            return _fail(args, _stopped_at_once(args, error), EXIT_INTERRUPTED)
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
         except Exception as error:  # not bad input, I/O or numbers: with its traceback
@@ -247,6 +252,25 @@ def main(argv=None) -> int:
             )
         finally:
             sys.unraisablehook = default_hook
+
+
+# the commands that load JAX and the training engine (list, show and status do not)
+ENGINE_COMMANDS = ("train", "eval", "plot", "compare")
+
+
+def _import_engine() -> None:
+    """Import the engine with signals held back: a signal raised inside the import would
+    land in one of JAX's garbage-collection callbacks, which swallow it (the command then ran
+    as if none had come); held back, it stops the command once the import is done."""
+    try:
+        with signals.critical():
+            importlib.import_module("stso_jax.training.run")
+    except KeyboardInterrupt:
+        raise _StoppedStarting from None
+
+
+class _StoppedStarting(KeyboardInterrupt):
+    """A signal while the command loaded the engine: nothing was written."""
 
 
 def cmd_list(args) -> int:
@@ -530,10 +554,12 @@ def _trained(out, iterations: int) -> bool:
         return False
 
 
-def _stopped_at_once(args) -> str:
-    """What a command stopped at once by a second signal leaves: for ``train``, the run's
-    newest checkpoint and the command that goes on from it."""
+def _stopped_at_once(args, error: KeyboardInterrupt) -> str:
+    """What a command stopped at once (by a second signal, or one while it loaded the engine)
+    leaves: for ``train``, the run's newest checkpoint and the command that goes on from it."""
     out = getattr(args, "run_directory", None)
+    if isinstance(error, _StoppedStarting):
+        return "interrupted while starting; nothing was written"
     if out is None:
         if args.command == "eval":
             return "interrupted; an evaluation is written only once complete (both files or none)"

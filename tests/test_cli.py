@@ -389,6 +389,30 @@ DEFAULT_SIGINT = [
 ]
 
 
+def test_a_signal_while_the_engine_loads_stops_the_command_once_it_is_loaded(
+    tmp_path, monkeypatch, capsys
+):
+    """Raised inside the import, the KeyboardInterrupt could land in one of JAX's garbage-
+    collection callbacks, which swallow it (the run then went on as if no SIGTERM had come):
+    it is held back until the import is done, then stops the command with exit 130."""
+    finished = []
+
+    def loading(name):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(1000):  # Python runs the handler at the first chance: here
+            time.sleep(0)
+        finished.append(name)
+
+    monkeypatch.setattr(cli.importlib, "import_module", loading)
+    out = tmp_path / "run"
+    assert cli.main(train_args(out, "--iterations", "2")) == 130
+    assert finished == ["stso_jax.training.run"]  # nothing was raised inside the import
+    assert capsys.readouterr().err.strip() == (
+        "stso train: interrupted while starting; nothing was written"
+    )
+    assert not out.exists()
+
+
 @pytest.mark.slow
 def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path, capsys):
     out = tmp_path / "run"
