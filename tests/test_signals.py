@@ -46,3 +46,18 @@ def test_outside_a_soft_section_a_signal_interrupts_at_once_and_handlers_are_res
             deliver()
     assert signal.getsignal(signal.SIGTERM) is before
     assert signals.signal_name() == "KeyboardInterrupt"  # no signal since the reset
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_an_interrupt_python_swallows_still_stops_the_next_soft_section():
+    """A KeyboardInterrupt raised inside a ``__del__`` or a garbage-collection callback is
+    printed and dropped by Python; the signal still counts as a request to stop."""
+
+    class Dropping:
+        def __del__(self):
+            deliver()  # the handler runs here, and Python drops what it raises
+
+    with signals.handled():
+        Dropping()  # noqa: B018 (deleted at once)
+        with signals.soft():
+            assert signals.stop_requested()

@@ -43,8 +43,10 @@ _STATE = _State()
 
 
 def _deliver() -> None:
+    # requested either way: a KeyboardInterrupt raised where Python swallows it (a garbage-
+    # collection callback, a __del__) still stops the next soft section
+    _STATE.requested = True
     if _STATE.soft_depth > 0 and _STATE.count == 1:
-        _STATE.requested = True
         return
     raise KeyboardInterrupt
 
