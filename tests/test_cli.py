@@ -245,6 +245,26 @@ def test_status_of_a_resume_stopped_on_the_way_names_the_checkpoint_and_the_comm
 
 
 @pytest.mark.slow
+def test_resuming_a_done_run_keeps_its_evaluation_and_figures(run_copy, capsys):
+    """A retrying wrapper resumes runs that are done: nothing is evaluated or drawn again."""
+    kept = [run_copy / "evaluation.npz", *(run_copy / "figures").glob("*.png")]
+    written = {path: path.stat().st_mtime_ns for path in kept}
+    summary = json.loads((run_copy / "summary.json").read_text())
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
+    assert "completed 4 iterations (trained, evaluated and drawn already: nothing to do)" in (
+        capsys.readouterr().out
+    )
+    assert {path: path.stat().st_mtime_ns for path in kept} == written
+    again = json.loads((run_copy / "summary.json").read_text())
+    assert again["status"] == "completed"
+    assert again["state_cost_ratio"] == summary["state_cost_ratio"]
+    (run_copy / "figures" / "actuators.png").unlink()  # a figure missing: all drawn again
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
+    assert "nothing to do" not in capsys.readouterr().out
+    assert (run_copy / "figures" / "actuators.png").is_file()
+
+
+@pytest.mark.slow
 def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys):
     """config.json keeps what the run started with: editing kappa or the seed by hand would
     make the resumed run another one that config.json then misdescribes."""

@@ -159,6 +159,7 @@ def train(
                 run_config.save(run_dir.config)
                 if resume:
                     _mark_resumed(run_dir, run_config.train.iterations)
+        done_before = iterations_done(run_dir) if resume else None
         result = trainer.fit(resume=resume)
         if run_dir is None:
             return result
@@ -171,13 +172,16 @@ def train(
                 f"stso plot {run_dir.path})"
             )
         try:
+            finished = _finished_before(run_dir, result, done_before)
             if result.status == "completed" and evaluate_after:
-                evaluation = _evaluate_trained(run_dir, built, run_config, result, progress)
+                evaluation = _evaluate_trained(
+                    run_dir, built, run_config, result, progress, stored=finished
+                )
             elif result.state is not None:  # e.g. stopped while compiling: nothing new trained
                 evaluation = _stored_evaluation(run_dir, result.iterations)
             result.summary = _summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
-            if plot and evaluation is not None and result.status == "completed":
+            if plot and evaluation is not None and result.status == "completed" and not finished:
                 if progress:
                     print(f"{built.name}: drawing the figures", file=sys.stderr, flush=True)
                 _draw(run_dir, built, run_config, evaluation, result.summary)
@@ -369,10 +373,10 @@ def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfi
     return resumed_config(stored, overrides, run_dir)
 
 
-def _evaluate_trained(run_dir, problem, run_config, result, progress) -> Evaluation:
-    """The final design on held-out noise, saved as ``evaluation.npz``; a non-finite result
-    turns the run's status to ``non_finite``."""
-    evaluation = _evaluate_design(
+def _evaluate_trained(run_dir, problem, run_config, result, progress, stored=None) -> Evaluation:
+    """The final design on held-out noise, saved as ``evaluation.npz`` (``stored``: that
+    evaluation, already there); a non-finite result turns the run's status to ``non_finite``."""
+    evaluation = stored or _evaluate_design(
         run_dir, problem, run_config.train, result.design, result.iterations, progress
     )
     if not evaluation.finite:
@@ -438,6 +442,21 @@ def _evaluate_design(run_dir, problem, train, design, iteration: int, progress=F
     )
     evaluation = dataclasses.replace(evaluation, iteration=iteration)
     evaluation.save(run_dir.evaluation)
+    return evaluation
+
+
+def _finished_before(run_dir: RunDirectory, result, done_before) -> Evaluation | None:
+    """The stored evaluation of a run a resume found trained, evaluated and drawn to its
+    planned end (a retrying wrapper's resume of a done run), else None. Its evaluation and
+    figures are those this session would make again (a resume changes neither the design nor
+    the evaluation's settings), so they are kept, and the message says so."""
+    if done_before is None or result.status != "completed" or result.iterations != done_before:
+        return None
+    evaluation = _stored_evaluation(run_dir, result.iterations)
+    names = run_dir.read_figure_list()
+    if evaluation is None or not names or not all((run_dir.figures / n).is_file() for n in names):
+        return None
+    result.message += " (trained, evaluated and drawn already: nothing to do)"
     return evaluation
 
 
