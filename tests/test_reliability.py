@@ -783,7 +783,11 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     # trained to the end, stopped during the held-out evaluation: stso plot completes it
     monkeypatch.setattr(run_module, "_evaluate_trained", no_summary)
     assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "10"]) == 130
-    assert summary()["status"] == "interrupted" and "stso plot" in summary()["message"]
+    assert summary()["status"] == "interrupted"
+    assert summary()["message"] == (
+        "trained all 10 iterations, then KeyboardInterrupt during the held-out evaluation or the "
+        f"figures; finish both with: stso plot {run_copy}"
+    )
     monkeypatch.undo()
     assert cli.main(["plot", str(run_copy)]) == 0
     done = summary()
@@ -801,8 +805,8 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     capsys.readouterr()
     assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "12"]) == 130
     assert capsys.readouterr().out.strip() == (
-        "stso train: completed 12 iterations (SIGINT at the end of training: not evaluated; "
-        f"finish with: stso plot {run_copy})"
+        "stso train: trained all 12 iterations, then SIGINT: not evaluated; "
+        f"finish with: stso plot {run_copy}"
     )
     assert summary()["status"] == "interrupted" and "state_cost_ratio" not in summary()
     # stso plot finishes it, as stso train would have: a design that diverges on held-out

@@ -167,9 +167,9 @@ def train(
         if result.status == "completed" and signals.stop_requested():
             # a signal in the last iteration or its checkpoint: asked to stop, not evaluated
             result.status = "interrupted"
-            result.message += (
-                f" ({signals.signal_name()} at the end of training: not evaluated; finish with: "
-                f"stso plot {run_dir.path})"
+            result.message = (
+                f"trained all {result.iterations} iterations, then {signals.signal_name()}: not "
+                f"evaluated; finish with: stso plot {run_dir.path}"
             )
         try:
             finished = _finished_before(run_dir, result, done_before)
@@ -187,9 +187,10 @@ def train(
                 _draw(run_dir, built, run_config, evaluation, result.summary)
         except KeyboardInterrupt:
             if result.status == "completed":
-                result.message += (
-                    f" ({signals.signal_name()} during the held-out evaluation or the figures; "
-                    f"finish both with: stso plot {run_dir.path})"
+                result.message = (
+                    f"trained all {result.iterations} iterations, then {signals.signal_name()} "
+                    "during the held-out evaluation or the figures; finish both with: stso plot "
+                    f"{run_dir.path}"
                 )
             result.status = "interrupted"
             result.summary = _summary(run_dir, built, run_config, result, evaluation)
