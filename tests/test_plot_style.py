@@ -1,6 +1,8 @@
 """Figure helpers: actuators snapped onto one node are drawn once and counted; actuator paths
 break at a periodic seam."""
 
+import types
+
 import jax
 import numpy as np
 import pytest
@@ -30,6 +32,24 @@ def test_an_actuator_path_across_a_periodic_seam_is_broken_not_drawn_across():
     strip = stso.Grid2D(8, 8, 1.0, 1.0, ("dirichlet", "periodic"))
     xs, ys = _seamless(strip, [0, 1], np.array([0.5, 0.9, 0.2]), np.array([0.9, 0.05, 0.1]))
     np.testing.assert_array_equal(ys, [0.9, np.nan, 0.05, 0.1])
+
+
+def test_a_desired_region_through_a_periodic_seam_is_drawn_to_its_ends_at_0_and_L():
+    def regions(grid, weight):
+        cost = stso.TrackingCost(grid, np.zeros((1, *grid.shape)), np.asarray(weight, float)[None])
+        problem = types.SimpleNamespace(
+            cost=cost, grid=grid, spde=types.SimpleNamespace(state_shape=(1, *grid.shape))
+        )
+        return [tuple(round(v, 9) for v in r) for r in style.desired_regions(problem, 0)]
+
+    ring = stso.Grid1D(10, 2.0, "periodic")  # nodes 0, 0.2, ..., 1.8; node 0 is also x = 2
+    through = [1, 1, 1, 0, 0, 0, 0, 0, 1, 1]
+    assert regions(ring, through) == [(0.0, 0.5, 0.0), (1.5, 2.0, 0.0)]
+    assert regions(ring, [1] + [0] * 9) == [(0.0, 0.1, 0.0), (1.9, 2.0, 0.0)]
+    assert regions(ring, [1] * 10) == [(0.0, 2.0, 0.0)]
+    assert regions(ring, [0] * 5 + [1] * 5) == [(0.9, 1.9, 0.0)]  # ends short of the seam
+    wall = stso.Grid1D(9, 2.0, "dirichlet")  # nodes 0.2 ... 1.8: cells end short of the walls
+    assert regions(wall, [1] + [0] * 8) == [(0.1, 0.3, 0.0)]
 
 
 @pytest.mark.slow

@@ -27,8 +27,13 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
             x, t, field, shading="nearest", cmap="RdBu_r", vmin=-limit, vmax=limit, rasterized=True
         )
         for low, high, _ in style.desired_regions(problem, channel):
+            # a band along the top says which side of the edges is desired
+            ax.axvspan(low, high, ymin=0.97, color=style.TARGET, lw=0)
             for edge in (low, high):
-                ax.axvline(edge, color=style.TARGET, lw=1.4, ls="-.")
+                if 0.0 < edge < grid.lengths[0]:  # not on the frame, nor a periodic seam
+                    ax.axvline(edge, color=style.TARGET, lw=1.4, ls="-.")
+        if grid.periodic[0]:  # the ring once: node 0's cell is half at 0, half at L
+            ax.set_xlim(0.0, grid.lengths[0])
         ax.set_xlabel(style.X_LABEL)
         ax.set_title(title)
     stacks = style.stacked(evaluation.position[:, 0])
@@ -37,8 +42,8 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
             position, color="black", lw=1.6, ls="--", label="actuators" if i == 0 else None
         )
     style.label_stacks(axes[1], stacks, t[-1], fontsize="small", fontweight="bold")
-    axes[1].plot([], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions")
-    axes[1].legend(loc="upper right", framealpha=0.9, fontsize="small")
+    axes[1].plot([], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions (top band)")
+    axes[1].legend(loc="upper right", bbox_to_anchor=(1.0, 0.96), framealpha=0.9, fontsize="small")
     axes[0].set_ylabel(style.T_LABEL)
     colorbar = figure.colorbar(mesh, ax=axes, shrink=0.9)
     colorbar.set_label(style.state_label(channel, problem.spde.state_shape[0]))

@@ -55,7 +55,9 @@ def cost_channels(problem) -> list[int]:
 
 def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
     """``(low, high, target)`` intervals of a 1D tracking cost on ``channel``: maximal runs of
-    weighted nodes with one target, each widened by half a spacing to its cells' extent."""
+    weighted nodes with one target, each widened by half a spacing to its cells' extent. On a
+    periodic axis, drawn over ``[0, L]``, node 0's cell is ``[0, dx/2]`` and ``[L - dx/2, L]``:
+    a region through the seam is two intervals, one ending at ``L``, one starting at 0."""
     cost, grid = problem.cost, problem.grid
     if not isinstance(cost, TrackingCost) or grid.ndim != 1:
         return []
@@ -74,6 +76,15 @@ def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
         elif not inside and start is not None:
             regions.append((x[start] - half, x[j - 1] + half, float(target[start])))
             start = None
+    if grid.periodic[0] and regions and weight[0] > 0:
+        length = grid.lengths[0]
+        low, high, value = regions[0]
+        regions[0] = (0.0, high, value)
+        low, high, last = regions[-1]
+        if weight[-1] > 0 and last == value:  # node 0's other half joins the last run
+            regions[-1] = (max(low, 0.0), length, value)
+        else:
+            regions.append((length - half, length, value))
     return regions
 
 
