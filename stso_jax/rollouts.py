@@ -454,9 +454,15 @@ def batch_rollout(
         options: :class:`RolloutOptions` of every rollout.
     Returns:
         a :class:`Trajectory` whose fields have a leading axis of length R.
+    Raises:
+        ValueError: a concrete (not traced) ``design`` that :meth:`Problem.check_design`
+            refuses (positions off the grid, a width <= 0, another policy's shapes), which
+            would otherwise simulate without a word or give NaN.
     """
     _checks.positive_int("n_rollouts", n_rollouts)
     check_divisible(n_rollouts, mesh)
+    if not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(design)):
+        problem.check_design(jax.device_get(design))
     keys = rollout_keys(key, n_rollouts)
     return keyed_rollouts(problem, design, keys, mesh=mesh, options=options)
 

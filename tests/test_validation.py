@@ -168,6 +168,20 @@ def test_a_first_design_its_own_actuation_refuses_is_refused_before_training(pie
     assert not (tmp_path / "run").exists()
 
 
+def test_batch_rollout_refuses_a_concrete_design_its_problem_refuses(pieces, no_compilation):
+    """A negative width gave NaN states and an off-grid position simulated without a word;
+    inside jit the design is traced and not checked (evaluate and training check it)."""
+    *_, problem, _ = pieces
+    design = problem.init_design(jax.random.key(0))
+    actuators = design["actuators"]
+    for bad, match in (
+        ({**actuators, "width": -actuators["width"]}, "width must be > 0"),
+        ({**actuators, "position": actuators["position"] + 5.0}, "position must lie"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            stso.batch_rollout(problem, {**design, "actuators": bad}, jax.random.key(1), 2)
+
+
 def test_bad_designs(pieces, no_compilation):
     *_, problem, _ = pieces
     good = {"position": jnp.array([[0.5], [0.6]]), "width": jnp.array([0.1, 0.1])}
