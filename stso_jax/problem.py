@@ -91,6 +91,15 @@ class Problem:
             jax.random.key(0),
         )
         _checks.shape("policy output", out.shape, (actuation.n_actuators,))
+        declared = set(actuation.parameters())
+        returned = set(jax.eval_shape(actuation.init_params, jax.random.key(0)))
+        if declared != returned:
+            kind = type(actuation).__name__
+            raise ValueError(
+                f"{kind}.init_params returns {sorted(returned)} but {kind}.parameters() "
+                f"declares {sorted(declared)}: a learnable parameter is declared in "
+                "parameters() (how it is learned) and returned by init_params (its start), both"
+            )
 
     @property
     def dt(self) -> float:

@@ -182,6 +182,17 @@ def test_batch_rollout_refuses_a_concrete_design_its_problem_refuses(pieces, no_
             stso.batch_rollout(problem, {**design, "actuators": bad}, jax.random.key(1), 2)
 
 
+def test_an_actuator_parameter_declared_or_returned_only_once_is_refused(pieces):
+    grid, spde, _, cost, problem, _ = pieces
+
+    class Undeclared(stso.GaussianActuation):
+        def init_params(self, key):
+            return {**super().init_params(key), "gain": jnp.ones(self.n_actuators)}
+
+    with pytest.raises(ValueError, match=r"Undeclared.init_params returns \['gain', 'position', "):
+        stso.Problem(spde, Undeclared(grid, 2), problem.policy, cost, horizon=0.1, rho=1.0)
+
+
 def test_bad_designs(pieces, no_compilation):
     *_, problem, _ = pieces
     good = {"position": jnp.array([[0.5], [0.6]]), "width": jnp.array([0.1, 0.1])}
