@@ -30,6 +30,7 @@ import functools
 import io
 import math
 import pathlib
+import warnings
 import zipfile
 
 import jax
@@ -224,7 +225,8 @@ def evaluate(
             left at their defaults).
         devices: a device count or devices (:func:`~stso_jax.sharding.rollout_mesh`; None:
             all); each chunk of rollouts is split over them (the last one padded).
-        n_samples: trajectories kept whole (>= 0; at most R).
+        n_samples: trajectories kept whole (>= 0; at most R, and at most one chunk's
+            rollouts, with a warning).
         max_frames: at most this many saved times after t = 0 (>= 1): states are saved every
             ``s`` steps, ``s`` the smallest divisor of the step count that keeps within it.
         chunk_bytes: budget for the saved states of one chunk (> 0).
@@ -255,6 +257,13 @@ def evaluate(
     mesh = rollout_mesh(devices)
     chunk = max(mesh.size, chunk // mesh.size * mesh.size)
     n_chunks = -(-rollouts // chunk)
+    if min(n_samples, rollouts) > chunk:
+        warnings.warn(
+            f"n_samples={n_samples}: {chunk} trajectories kept whole, what one chunk of "
+            f"rollouts holds under chunk_bytes={chunk_bytes} ({per_rollout} bytes of saved "
+            "states per rollout); raise chunk_bytes to keep more",
+            stacklevel=2,
+        )
     n_samples = min(n_samples, rollouts, chunk)
     run_chunk = _chunk_function(problem, save_every, n_samples, mesh)
     all_keys = rollout_keys(key, n_chunks * chunk)

@@ -2,6 +2,7 @@
 per-actuator effort matches its definition, and both systems see the same noise."""
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +46,11 @@ def test_chunked_statistics_equal_the_unchunked_ones():
     np.testing.assert_allclose(ev.controlled.samples, states[:2], rtol=1e-6, atol=1e-7)
     assert ev.controlled.state_cost.shape == (n,)
     np.testing.assert_allclose(ev.times, np.arange(6) * 0.1, rtol=1e-12)
+    # more samples than one chunk holds: as many as it holds, with a warning that says so
+    with pytest.warns(UserWarning, match=r"n_samples=5: (\d) trajectories kept whole") as caught:
+        few = evaluate(problem, design, key=key, rollouts=n, chunk_bytes=3000, n_samples=5)
+    kept = int(re.search(r"n_samples=5: (\d)", str(caught[0].message)).group(1))
+    assert kept < 5 and few.controlled.samples.shape[0] == kept
 
 
 @pytest.mark.slow
