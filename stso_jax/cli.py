@@ -400,7 +400,8 @@ def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     run_config = _inputs(lambda: run_config.with_overrides(overrides))
     out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
     options = dict(
-        problem=run_config.problem,
+        # a --config file's problem from where that run found it, not from here
+        problem=run_config.entry if args.config is not None else run_config.problem,
         config=run_config.train,
         problem_config=run_config.problem_config,
         force=args.force,

@@ -620,6 +620,27 @@ def test_a_moved_problem_file_says_how_to_point_the_run_at_it(tmp_path, monkeypa
     assert run_config.entry.build(run_config.problem_config).name == "allen_cahn"
 
 
+@pytest.mark.slow
+def test_a_config_json_trains_again_from_another_directory(tmp_path, monkeypatch):
+    """``stso train --config DIR/config.json`` reproduces a run of a problem file from
+    wherever it is typed, as --resume, eval and plot do (it looked for the file's relative
+    name in the working directory)."""
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_again.py").write_text(PROBLEM_FILE)
+    monkeypatch.chdir(lab)
+    tiny = ["--iterations", "1", "--rollouts", "2", "--devices", "1", "--no-eval", "--quiet"]
+    assert cli.main(["train", "lab_again.py:build", "--out", "first", *tiny]) == 0
+    monkeypatch.chdir(tmp_path)
+    stored = lab / "first" / "config.json"
+    assert cli.main(["train", "--config", str(stored), "--out", "again", *tiny]) == 0
+    again = json.loads((tmp_path / "again" / "config.json").read_text())
+    first = json.loads(stored.read_text())
+    assert again["problem"] == first["problem"] == "lab_again.py:build"
+    assert again["problem_source"] == first["problem_source"]
+    assert again["fingerprint"]["source_sha256"] == first["fingerprint"]["source_sha256"]
+
+
 def test_a_config_field_removed_from_the_problem_file_names_the_value_the_run_had(
     tmp_path, monkeypatch
 ):
