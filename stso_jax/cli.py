@@ -428,7 +428,7 @@ def cmd_eval(args) -> int:
     summary = evaluate_run(
         args.dir,
         rollouts=rollouts,
-        seed=seed,
+        eval_seed=seed,
         checkpoint=checkpoint,
         overwrite=args.overwrite,
         progress=not args.quiet,

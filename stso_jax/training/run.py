@@ -547,15 +547,19 @@ def evaluate_run(
     *,
     problem: Problem | None = None,
     rollouts: int | None = None,
-    seed: int = 0,
+    eval_seed: int | None = None,
     checkpoint="latest",
     overwrite: bool = False,
     progress: bool = False,
     baseline: str | None = None,
+    seed: int | None = None,
 ) -> dict:
-    """``stso eval``: evaluate a run's design on evaluation stream ``seed`` of its seed.
+    """``stso eval``: evaluate a run's design on evaluation stream ``eval_seed`` (default 0,
+    ``stso eval --seed``) of the run's seed, as :func:`stso_jax.evaluate` names the two.
+    ``seed=`` is the former name of ``eval_seed`` (deprecated: in ``evaluate`` ``seed`` is the
+    run's seed).
 
-    Writes ``eval-seed{seed}[-best|-stepK][-rR].json`` and ``.npz`` beside the training's
+    Writes ``eval-seed{eval_seed}[-best|-stepK][-rR].json`` and ``.npz`` beside the training's
     results (which stay as they are); refuses to replace such a file unless ``overwrite``.
     Returns the summary. Raises :class:`NonFiniteResult` if the evaluation is not finite
     (nothing is written then). Uses every device of this process: results do not depend on
@@ -572,7 +576,18 @@ def evaluate_run(
         with _inputs():
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
-            _checks.eval_seed("seed", seed)
+            if seed is not None:
+                if eval_seed is not None:
+                    raise ValueError("seed is the former name of eval_seed: pass eval_seed only")
+                warnings.warn(
+                    "evaluate_run(seed=...) is now eval_seed=...: the evaluation stream, as "
+                    "stso_jax.evaluate names it (where seed is the run's seed)",
+                    DeprecationWarning,
+                    stacklevel=3,
+                )
+                eval_seed = seed
+            seed = 0 if eval_seed is None else eval_seed
+            _checks.eval_seed("eval_seed", seed)
             if baseline is not None:
                 _checks.one_of("baseline", baseline, BASELINES)
             stack.enter_context(run_dir.open("update"))
