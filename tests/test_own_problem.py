@@ -407,6 +407,24 @@ def test_a_config_of_another_import_of_the_problem_file_is_taken(problem_file, m
         _run_config(reference, None, other.AllenCahnConfig(), None, False, {})
 
 
+def test_a_problem_file_imports_a_module_beside_it_from_anywhere(tmp_path, monkeypatch, capsys):
+    """As when Python runs a script: the file's folder is on the path while it is imported."""
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_constants_x.py").write_text("EPS = 0.0123\n")
+    problem_file = PROBLEM_FILE.replace(
+        "import stso_jax as stso", "import stso_jax as stso\nfrom lab_constants_x import EPS"
+    )
+    assert "from lab_constants_x import EPS" in problem_file
+    (lab / "lab_with_sibling.py").write_text(problem_file)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    monkeypatch.delitem(sys.modules, "lab_constants_x", raising=False)
+    assert cli.main(["show", "lab/lab_with_sibling.py:build"]) == 0
+    assert sys.modules["lab_constants_x"].EPS == 0.0123
+    assert str(lab) in sys.path
+
+
 def test_a_module_in_the_working_directory_is_found_by_its_name(tmp_path, monkeypatch, capsys):
     (tmp_path / "lab_problem.py").write_text(PROBLEM_FILE)
     monkeypatch.chdir(tmp_path)

@@ -439,7 +439,9 @@ def _file_module_name(path: pathlib.Path) -> str:
 
 def _import_file(path: pathlib.Path):
     """Import ``path`` as a module of its own: once per file and process, and again when the
-    file has changed since (an edit in a notebook's session builds the edited problem)."""
+    file has changed since (an edit in a notebook's session builds the edited problem). Its
+    folder goes to the front of ``sys.path``, as Python does for a script, so that it can
+    import modules beside it."""
     name = _file_module_name(path)
     content = file_digest(path)  # None: the import below says what is wrong with the file
     previous = sys.modules.get(name)
@@ -448,6 +450,9 @@ def _import_file(path: pathlib.Path):
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
         raise ValueError(f"problem file {path} cannot be imported")
+    folder = str(path.resolve().parent)
+    if folder not in sys.path:  # as for a script: the file imports modules beside it
+        sys.path.insert(0, folder)
     module = importlib.util.module_from_spec(spec)
     setattr(module, _DIGEST, content)
     sys.modules[name] = module  # before running it: dataclasses look their module up
