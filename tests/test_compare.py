@@ -67,6 +67,9 @@ def test_a_comparison_names_the_config_fields_its_runs_differ_in():
     assert config_differences([lab, lin]) == {"problem": ["/w/lab.py", "/w/lab_lin.py"]}
     then, now = (dataclasses.replace(lab, fingerprint={"source_sha256": digest}) for digest in "ab")
     assert config_differences([then, now]) == {"problem_sha256": ["a", "b"]}
+    # a run of a Problem object has no problem fields to set beside heat1d's (kappa, ...)
+    python = dataclasses.replace(codesign, problem=None, problem_config=None)
+    assert config_differences([codesign, python]) == {"problem": ["heat1d", "a Problem object"]}
 
 
 @pytest.mark.slow

@@ -156,14 +156,18 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     name or file (``file.py:build``, resolved), ``problem_sha256`` the digest of that file
     the run was last checked against (its first 12 hex digits; the earlier ones of a run
     resumed after a harmless edit are in its config.json), so that two files, or one file
-    edited between the runs, show too."""
+    edited between the runs, show too; with a run of a Problem object (which has no problem
+    config), ``problem`` says so and no problem field is listed."""
     stored = [config.to_dict() for config in configs]
+    # a run of a Problem object has no problem config: the problems' fields cannot be set side
+    # by side then (each would differ), only that the problems are not the same
+    every_config = all(s.get("problem_config") is not None for s in stored)
     flat = [
         {
-            "problem": s.get("problem_source") or s.get("problem"),
+            "problem": s.get("problem_source") or s.get("problem") or "a Problem object",
             "problem_sha256": ((s.get("fingerprint") or {}).get("source_sha256") or "")[:12]
             or None,
-            **_flat(s.get("problem_config") or {}),
+            **(_flat(s["problem_config"]) if every_config else {}),
             **_flat(s.get("train_config") or {}),
         }
         for s in stored
