@@ -255,6 +255,28 @@ def test_a_problem_object_that_behaves_otherwise_is_not_resumed_or_evaluated(
     assert comparison["runs"][1]["relative_to_first"] == 0.0
 
 
+def test_a_registered_file_imported_by_name_and_by_path_is_one_problem(problem_file, tmp_path):
+    """``import lab`` in a script, then ``build("lab.py:build")``: two module objects of one
+    file register one factory (it raised 'already registered'); another file's is refused."""
+    source = problem_file.read_text().replace(
+        "def build(", '@stso.register_problem("twice_imported_test")\ndef build('
+    )
+    path = tmp_path / "twice_lab.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("twice_lab", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    assert stso.problems.build(f"{path}:build").name == "allen_cahn"
+    other = tmp_path / "other_lab.py"
+    other.write_text(source)
+    with pytest.raises(
+        ValueError,
+        match=r"'twice_imported_test' is already registered \(by .*twice_lab\.py:build\)",
+    ):
+        stso.problems.build(f"{other}:build")
+
+
 @pytest.mark.slow
 def test_a_registered_factory_runs_by_name(problem_file, tmp_path):
     source = problem_file.read_text().replace(

@@ -102,7 +102,7 @@ def register_problem(
     ``build``'s docstring, else of its module's; ``train_defaults``, ``plot`` and ``metrics``
     are as in :class:`ProblemEntry`. Returns ``build`` (so the decorated function stays
     callable), with its entry attached; registering another factory under a taken name raises
-    ``ValueError``.
+    ``ValueError`` (the same factory of the same file, imported again, replaces its entry).
     """
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"problem name must be a non-empty string without ':', got {name!r}")
@@ -118,8 +118,13 @@ def register_problem(
             source=_source_of(factory),
         )
         existing = _REGISTRY.get(name)
-        if existing is not None and _qualified(existing.build) != _qualified(factory):
-            raise ValueError(f"a problem named {name!r} is already registered")
+        # the same factory again (a module imported again, or by name and then by its file's
+        # path: two module objects of one file) replaces its entry; another one is refused
+        same = _qualified(existing.build) == _qualified(factory) if existing else True
+        same = same or (entry.source is not None and existing.source == entry.source)
+        if not same:
+            by = existing.source or _qualified(existing.build)
+            raise ValueError(f"a problem named {name!r} is already registered (by {by})")
         _REGISTRY[name] = entry
         setattr(factory, _ENTRY_ATTRIBUTE, entry)
         return factory
