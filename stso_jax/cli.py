@@ -635,7 +635,8 @@ def _print_gaps(gaps: dict) -> None:
         f"± {gaps['objective_trained_se']:.2g} (standard errors); LQ optimum at these actuators "
         f"{gaps['lq_optimum']:.4g} (policy gap {policy}); LQ co-design optimum "
         f"{gaps['lq_codesign_optimum']:.4g} (design gap {design}), "
-        f"{gaps['lq_codesign_snapped_optimum']:.4g} on grid nodes, actuators at {positions}"
+        f"{gaps['lq_codesign_snapped_optimum']:.4g} moved to its nearest nodes {positions} (not "
+        "the best layout on nodes)"
     )
 
 

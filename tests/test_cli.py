@@ -480,10 +480,10 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert "policy gap" in out and "design gap" in out
     assert "LQ optima" not in err  # --quiet: no progress lines
     gaps = json.loads((run_copy / "eval-seed0-r32.json").read_text())["lqr"]
-    # the optimum on grid nodes is printed beside the grid positions it is of, in order
+    # the optimum moved to its nearest nodes is printed beside those nodes, in order
     nodes = sorted(gaps["lq_codesign_snapped_position"])
     where = ", ".join(f"{p[0]:.3f}" for p in nodes)
-    assert f"{gaps['lq_codesign_snapped_optimum']:.4g} on grid nodes, actuators at {where}" in out
+    assert f"{gaps['lq_codesign_snapped_optimum']:.4g} moved to its nearest nodes {where}" in out
     # the LQ optimum is the least objective any policy reaches with these actuators, and the
     # co-design's the least over positions too (up to the Monte Carlo error of the trained one)
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]
