@@ -52,6 +52,34 @@ def test_a_desired_region_through_a_periodic_seam_is_drawn_to_its_ends_at_0_and_
     assert regions(wall, [1] + [0] * 8) == [(0.1, 0.3, 0.0)]
 
 
+def test_a_region_is_outlined_by_its_cells_closed_at_walls_and_open_across_a_seam():
+    def outline(grid, mask):
+        segments = style.cell_outline(grid, np.asarray(mask, bool))
+        return sorted(tuple(tuple(round(v, 9) for v in point) for point in s) for s in segments)
+
+    # cell-centred Neumann nodes 0.125 ... 0.875: the box of nodes x 0-1, y 1-2 is the
+    # rectangle [0, 0.5] x [0.25, 0.75], closed on the wall x = 0 (a contour stopped at 0.125)
+    walls = stso.Grid2D(4, 4, 1.0, 1.0, ("neumann", "neumann"))
+    box = np.zeros((4, 4))
+    box[0:2, 1:3] = 1
+    lines = {(0.0, 0.25, 0.0, 0.5), (0.0, 0.5, 0.0, 0.75), (0.5, 0.25, 0.5, 0.5)}
+    lines |= {(0.5, 0.5, 0.5, 0.75), (0.0, 0.25, 0.25, 0.25), (0.25, 0.25, 0.5, 0.25)}
+    lines |= {(0.0, 0.75, 0.25, 0.75), (0.25, 0.75, 0.5, 0.75)}
+    assert {a + b for a, b in outline(walls, box)} == lines
+    # periodic x (nodes 0, 0.25, 0.5, 0.75): nodes 3 and 0 are one region through the seam,
+    # no line between them (at 0.875); node 0's cell is drawn at both ends of [0, 1]
+    ring = stso.Grid2D(4, 3, 1.0, 1.0, ("periodic", "neumann"))
+    seam = np.zeros((4, 3))
+    seam[[0, 3], 1] = 1
+    got = {a + b for a, b in outline(ring, seam)}
+    vertical = {(x, 1 / 3, x, 2 / 3) for x in (0.125, 0.625)}
+    bottom_top = {
+        (x0, y, x1, y) for y in (1 / 3, 2 / 3) for x0, x1 in ((-0.125, 0.125), (0.875, 1.125))
+    }
+    bottom_top |= {(0.625, y, 0.875, y) for y in (1 / 3, 2 / 3)}
+    assert got == {tuple(round(v, 9) for v in line) for line in vertical | bottom_top}
+
+
 @pytest.mark.slow
 def test_a_figure_of_another_dimension_channel_or_rollout_says_which_it_draws(tmp_path):
     from conftest import small_heat_problem

@@ -30,13 +30,16 @@ from stso_jax.plotting.style import (
     CONTROLLED,
     TARGET,
     UNCONTROLLED,
+    cell_outline,
     check_drawable,
     closed,
     closed_axes,
+    draw_outline,
     frame_domain,
     new_figure,
     save,
     state_label,
+    target_values,
     weighted_nodes,
 )
 
@@ -108,6 +111,8 @@ def field_snapshots(
             )
         panels.append(row)
     values = np.stack([field for row in panels for _, field in row])
+    # the colour bar spans the target too, so that it can be read off
+    values = np.append(values.ravel(), target_values(problem, channel))
     low, high = float(np.min(values)), float(np.max(values))
     if low < 0.0 < high:  # a diverging map centred on 0
         limit = max(-low, high)
@@ -116,6 +121,7 @@ def field_snapshots(
         cmap = "viridis"
     levels = np.linspace(low, high, 25) if high > low else np.linspace(low - 1, low + 1, 3)
     mask = weighted_nodes(problem, channel)
+    outline = None if mask is None else cell_outline(grid, mask)
     columns = len(panels[0])
     # rows as high as the domain's shape wants (a 2:1 plate: half a square's)
     aspect = min(grid.lengths[1] / grid.lengths[0], 2.0)
@@ -126,10 +132,7 @@ def field_snapshots(
             ax = axes[r, c]
             filled = ax.contourf(x, y, closed(grid, field).T, levels=levels, cmap=cmap)
             if mask is not None:
-                outline = closed(grid, mask.astype(float)).T
-                # green on white: seen on any colour map
-                ax.contour(x, y, outline, levels=[0.5], colors="white", linewidths=3.5)
-                ax.contour(x, y, outline, levels=[0.5], colors=TARGET, linewidths=1.5)
+                draw_outline(ax, outline)
             if r == 1:
                 _mark_actuators(ax, evaluation.position, s=70, zorder=3)
             ax.set_title(heading)

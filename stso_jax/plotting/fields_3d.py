@@ -27,8 +27,8 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
     mask = style.weighted_nodes(problem, channel)
     magnitude = np.abs(controlled) if mask is None else np.where(mask, np.abs(controlled), -1.0)
     centre = np.unravel_index(np.argmax(magnitude), controlled.shape)
-    outline = None if mask is None else style.closed(grid, mask.astype(float))
-    limit = max(float(np.max(np.abs(f))) for f in fields) or 1.0
+    targets = np.abs(style.target_values(problem, channel))
+    limit = max([float(np.max(np.abs(f))) for f in fields] + targets.tolist()) or 1.0
     figure = style.new_figure(12.0, 7.5)
     axes = figure.subplots(2, 3)
     for row, (field, label) in enumerate(zip(fields, ("uncontrolled", "controlled"))):
@@ -46,23 +46,16 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
                 vmax=limit,
                 rasterized=True,
             )
-            if outline is not None:
-                cut = np.take(outline, centre[normal], axis=normal).T
-                if 0 < cut.max():  # the plane passes through weighted nodes
-                    ax.contour(
-                        coordinates[a],
-                        coordinates[b],
-                        cut,
-                        levels=[0.5],
-                        colors=style.TARGET,
-                        linewidths=1.5,
-                    )
+            if mask is not None:  # the weighted nodes on this plane, if it has any
+                cut = np.take(mask, centre[normal], axis=normal)
+                style.draw_outline(ax, style.cell_outline(grid, cut, (a, b)), halo=False)
             ax.plot(
                 evaluation.position[:, a],
                 evaluation.position[:, b],
                 "^",
                 color="black",
                 ms=7,
+                clip_on=False,  # an actuator on the frame (x = 0) drawn whole
                 label="actuators (projected)" if row == column == 0 else None,
             )
             ax.set_xlim(0.0, grid.lengths[a])

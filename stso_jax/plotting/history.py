@@ -101,16 +101,30 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
                 lw=1.2,
                 label=f"actuator {i}",
             )
-            ax.plot(xs[-1], ys[-1], "s", color=colors[i], zorder=3)
+            ax.plot(xs[-1], ys[-1], "s", color=colors[i], zorder=3, clip_on=False)
             # the start over the end: an actuator that moved little shows both
-            ax.plot(xs[0], ys[0], "o", color=colors[i], mfc="none", ms=9, mew=1.5, zorder=4)
+            ax.plot(
+                xs[0],
+                ys[0],
+                "o",
+                color=colors[i],
+                mfc="none",
+                ms=9,
+                mew=1.5,
+                zorder=4,
+                clip_on=False,
+            )
         style.frame_domain(ax, problem.grid)
         ax.set_aspect("equal")
         ax.set_xlabel(style.X_LABEL)
         ax.set_ylabel("position y [length unit]")
     ax.legend(fontsize="small", loc="best", ncols=2)
     title = f"{problem.name}: actuator positions during training"
-    ax.set_title(title if problem.grid.ndim == 1 else f"{title} (○ start, ■ end)")
+    if problem.grid.ndim > 1:
+        title += " (○ start, ■ end)"
+    if problem.grid.ndim == 3:  # z is not drawn: say so
+        title += "\nprojected on the x-y plane; z in metrics.csv (position_i_z)"
+    ax.set_title(title)
     return style.save(figure, path)
 
 

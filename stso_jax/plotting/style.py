@@ -88,6 +88,18 @@ def desired_regions(problem, channel: int) -> list[tuple[float, float, float]]:
     return regions
 
 
+def target_values(problem, channel: int) -> np.ndarray:
+    """The values a :class:`TrackingCost` asks for on ``channel`` at the nodes it weights
+    (empty for another cost): a field figure's colour range takes them in, so that the target
+    can be read off its colour bar."""
+    cost = problem.cost
+    if not isinstance(cost, TrackingCost):
+        return np.zeros(0)
+    shape = problem.spde.state_shape
+    weight = np.broadcast_to(np.asarray(cost.weight), shape)[channel]
+    return np.broadcast_to(np.asarray(cost.target), shape)[channel][weight > 0]
+
+
 def weighted_nodes(problem, channel: int) -> np.ndarray | None:
     """The nodes the cost weights on ``channel`` (a tracking cost's ``weight > 0``, shape
     ``grid.shape``), or None if it has no weights or weights every node or none: what a
@@ -100,6 +112,56 @@ def weighted_nodes(problem, channel: int) -> np.ndarray | None:
     except ValueError:  # a cost of one's own whose weight is something else
         return None
     return weight if weight.any() and not weight.all() else None
+
+
+def cell_outline(grid, mask: np.ndarray, axes=(0, 1)) -> list[tuple[tuple, tuple]]:
+    """Segments ``((x0, y0), (x1, y1))`` of the boundary of the cells of the nodes in ``mask``
+    (boolean, the shape of the grid's ``axes``), each node's cell ``[x - h/2, x + h/2]`` per
+    axis: a box of nodes is outlined as a box, closed along a wall (where a contour of the mask
+    stopped at its last node and cut its corners). On a periodic axis a cell through the seam
+    is drawn at both ends of ``[0, L]``, and no boundary is drawn where a region goes on
+    across the seam."""
+    mask = np.asarray(mask, bool)
+    coordinates = [np.asarray(grid.axes[k], float) for k in axes]
+    spacing = [grid.spacing[k] for k in axes]
+    periodic = [grid.periodic[k] for k in axes]
+    lengths = [grid.lengths[k] for k in axes]
+    segments = []
+    for normal in (0, 1):  # boundaries across axis `normal`, segments along the other one
+        other = 1 - normal
+        m = np.moveaxis(mask, normal, 0)
+        h = spacing[normal]
+        if periodic[normal]:  # between node k - 1 and k, node n - 1 next to node 0
+            before, after = np.roll(m, 1, axis=0), m
+            places = coordinates[normal] - h / 2
+            places[0] = lengths[normal] - h / 2
+        else:  # outside the first and the last node: no cell
+            outside = np.zeros((1, m.shape[1]), bool)
+            before, after = np.concatenate([outside, m]), np.concatenate([m, outside])
+            places = np.append(coordinates[normal] - h / 2, coordinates[normal][-1] + h / 2)
+        half = spacing[other] / 2
+        for k, j in zip(*np.nonzero(before != after)):
+            centre = coordinates[other][j]
+            ends = [
+                (float(places[k]), float(centre - half)),
+                (float(places[k]), float(centre + half)),
+            ]
+            pieces = [ends]
+            if periodic[other] and centre - half < 0.0:  # the cell's other half, at L
+                pieces.append([(p, q + lengths[other]) for p, q in ends])
+            for piece in pieces:
+                segments.append(tuple(tuple(point[::-1]) if normal else point for point in piece))
+    return segments
+
+
+def draw_outline(ax, segments, *, halo: bool = True) -> None:
+    """:func:`cell_outline`'s segments in the target's green (on a white halo: seen on any
+    colour map)."""
+    from matplotlib.collections import LineCollection  # only where a figure outlines
+
+    if halo:
+        ax.add_collection(LineCollection(segments, colors="white", linewidths=3.5))
+    ax.add_collection(LineCollection(segments, colors=TARGET, linewidths=1.5))
 
 
 def closed_axes(grid) -> list[np.ndarray]:
