@@ -336,8 +336,14 @@ def test_problems_that_are_not_linear_quadratic_are_refused():
     with pytest.raises(ValueError, match="moments"):
         lq_model(random_start)
     # linear-quadratic but too large for dense matrices: refused before anything is built
+    large = problems.build("heat3d", problems.get("heat3d").config_type(n=13))
     with pytest.raises(ValueError, match=r"'heat3d' has 2197 state values, over the 2048"):
-        lq_model(problems.build("heat3d", problems.get("heat3d").config_type(n=13)))
+        lq_model(large)
+    # what stso eval --baseline lqr says: too large, not 'needs a linear-quadratic problem'
+    from stso_jax.training.run import _lq_model
+
+    with pytest.raises(ValueError, match=r"^baseline 'lqr': problem 'heat3d' has 2197 state"):
+        _lq_model(large)
 
 
 def test_time_varying_affine_uses_the_gain_of_each_step():

@@ -207,6 +207,10 @@ def _noise_sqrt(spde: AbstractSPDE) -> np.ndarray:
     return np.kron(np.eye(size // spde.grid.size), covariance.matrix(0.5))
 
 
+class TooLarge(ValueError):
+    """A linear-quadratic problem with more than :data:`LQ_MAX_STATES` state values."""
+
+
 def check_structure(problem: Problem) -> None:
     """``ValueError`` unless the cost is a quadratic tracking cost, the actuation a footprint
     with the linear force ``m^T u`` (what :func:`lq_model` can write as matrices) and the
@@ -214,11 +218,12 @@ def check_structure(problem: Problem) -> None:
     cost, actuation = problem.cost, problem.actuation
     n = math.prod(problem.spde.state_shape)
     if n > LQ_MAX_STATES:
-        raise ValueError(
+        raise TooLarge(
             f"problem {problem.name!r} has {n} state values, over the {LQ_MAX_STATES} the exact "
             "LQ baselines are built for: their matrices are dense (n, n) and the co-design "
             "search evaluates a Riccati recursion over them hundreds of times (hours at this "
-            "size); compare on a coarser grid of the same problem (e.g. --set n=12 for heat3d)"
+            "size); compare on a coarser grid of the same problem (its config's grid size: "
+            "--set n=12 for heat3d)"
         )
     if not (
         isinstance(cost, TrackingCost)

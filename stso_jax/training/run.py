@@ -31,6 +31,7 @@ from stso_jax import _checks, keys
 from stso_jax import config as configs
 from stso_jax._files import write_json
 from stso_jax.baselines import lq_gaps, lq_model
+from stso_jax.baselines.linear_model import TooLarge
 from stso_jax.config import BASELINES, TrainConfig, load_json_object
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
@@ -635,6 +636,8 @@ def evaluate_run(
 def _lq_model(problem):
     try:
         return lq_model(problem)
+    except TooLarge as error:  # linear-quadratic, but too large: its own message
+        raise ValueError(f"baseline 'lqr': {error}") from None
     except ValueError as error:
         raise ValueError(
             "baseline 'lqr' needs a linear-quadratic problem (an affine, time-invariant step, "
