@@ -54,7 +54,7 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
             ax_cost.axhline(evaluation_summary[key], color=color, ls="--", lw=1.2, label=label)
     ax_cost.set_yscale("log")
     style.plain_log_ticks(ax_cost)
-    ax_cost.set_ylabel("state cost J [-]")
+    ax_cost.set_ylabel("state cost J [-], log scale")
     ax_cost.legend(fontsize="small", ncols=2)
 
     ess = np.asarray(history["ess"])
@@ -160,6 +160,6 @@ def compare_convergence(histories: list[tuple[str, dict]], path, *, held_out=Non
     ax.set_yscale("log")
     style.plain_log_ticks(ax)
     ax.set_xlabel("iteration")
-    ax.set_ylabel("training state cost J, moving average [-]")
+    ax.set_ylabel("training state cost J, moving average [-], log scale")
     ax.legend(fontsize="small", title="dashed: held-out, final design")
     return style.save(figure, path)

@@ -245,8 +245,12 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plain_log_ticks(ax) -> None:
-    """Label a log y-axis at 1, 2, 5 x 10^k with plain numbers (``200`` rather than
-    ``2 x 10^2``)."""
-    ax.yaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    """Label a log y-axis (call it once the data is drawn) at 1, 2, 5 x 10^k, or at every
+    digit where it spans a decade or less (where 1-2-5 leaves two labels), with plain
+    numbers (``200`` rather than ``2 x 10^2``)."""
+    low, high = ax.get_ylim()
+    narrow = not (0 < low < high) or high / low <= 10.0
+    subs = tuple(float(d) for d in range(1, 10)) if narrow else (1.0, 2.0, 5.0)
+    ax.yaxis.set_major_locator(ticker.LogLocator(subs=subs))
     ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
     ax.yaxis.set_minor_formatter(ticker.NullFormatter())
