@@ -197,7 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="where runs stand: done, in use, interrupted (and how to go on)",
         description="One line per run: done (with its held-out ratio), in use by a process, "
         "interrupted or stopped by the guard, its newest checkpoint of the planned iterations "
-        "and the command that goes on. Reads the runs' files only (no JAX, no lock).",
+        "and the command that goes on. Reads the runs' files only: no JAX, no problem file "
+        "imported, nothing written.",
     )
     status.add_argument("dirs", nargs="+", metavar="DIR")
     status.add_argument(
@@ -227,8 +228,6 @@ def main(argv=None) -> int:
         _WARNED.clear()
         try:
             with signals.handled():  # from the start, so that every signal exits 130
-                if args.command in ENGINE_COMMANDS:
-                    _import_engine()
                 return command(args)
         except BrokenPipeError:  # stdout closed early (``stso show x | head``): not an error
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115
@@ -254,17 +253,15 @@ def main(argv=None) -> int:
             sys.unraisablehook = default_hook
 
 
-# the commands that load JAX and the training engine (list, show and status do not)
-ENGINE_COMMANDS = ("train", "eval", "plot", "compare")
-
-
-def _import_engine() -> None:
-    """Import the engine with signals held back: a signal raised inside the import would
-    land in one of JAX's garbage-collection callbacks, which swallow it (the command then ran
-    as if none had come); held back, it stops the command once the import is done."""
+def _engine(module: str):
+    """Import the engine module ``module`` (JAX with it), with signals held back: a signal
+    raised inside the import would land in one of JAX's garbage-collection callbacks, which
+    swallow it (the command then ran as if none had come); held back, it stops the command
+    once the import is done. Commands import it only after their own checks of the input, so
+    that --help, list, show and bad input never start JAX."""
     try:
         with signals.critical():
-            importlib.import_module("stso_jax.training.run")
+            return importlib.import_module(module)
     except KeyboardInterrupt:
         raise _StoppedStarting from None
 
@@ -312,8 +309,7 @@ def cmd_train(args) -> int:
         out, options = _resume_options(args, overrides)
     else:
         out, options = _new_options(args, overrides)
-    # the engine loads here, so that --help, list and show never start JAX
-    from stso_jax.training.run import train
+    train = _engine("stso_jax.training.run").train
 
     args.run_directory = out  # what a second signal's message names (main)
     result = train(
@@ -422,8 +418,7 @@ def cmd_eval(args) -> int:
             lambda: _checks.positive_int("checkpoint", parse_assignment(f"c={checkpoint}")[1], 0)
         )
     _check_run_dir(args.dir)
-    # the engine loads here, so that --help, list and show never start JAX
-    from stso_jax.training.run import evaluate_run
+    evaluate_run = _engine("stso_jax.training.run").evaluate_run
 
     summary = evaluate_run(
         args.dir,
@@ -443,8 +438,7 @@ def cmd_eval(args) -> int:
 
 def cmd_plot(args) -> int:
     _check_run_dir(args.dir)
-    # the engine loads here, so that --help, list and show never start JAX
-    from stso_jax.training.run import plot_run
+    plot_run = _engine("stso_jax.training.run").plot_run
 
     for path in plot_run(args.dir):
         print(path)
@@ -470,8 +464,8 @@ def cmd_compare(args) -> int:
             raise UsageError(f"{option}: the directory of {path} does not exist")
     if args.plot is not None and not args.plot.endswith(".png"):
         raise UsageError(f"--plot must name a .png file, got {args.plot!r}")
-    # the engine loads here, so that --help, list and show never start JAX
-    from stso_jax.training.compare import compare_runs, plot_comparison
+    engine = _engine("stso_jax.training.compare")
+    compare_runs, plot_comparison = engine.compare_runs, engine.plot_comparison
 
     comparison = _inputs(
         lambda: compare_runs(args.dirs, rollouts=rollouts, eval_seed=seed, progress=not args.quiet)

@@ -201,7 +201,7 @@ def evaluate(
     eval_seed: int = 0,
     key: jax.Array | None = None,
     devices=None,
-    n_samples: int = 4,
+    n_samples: int | None = None,
     max_frames: int = 200,
     chunk_bytes: int = 64 * 2**20,
     progress: bool = False,
@@ -225,8 +225,8 @@ def evaluate(
             left at their defaults).
         devices: a device count or devices (:func:`~stso_jax.sharding.rollout_mesh`; None:
             all); each chunk of rollouts is split over them (the last one padded).
-        n_samples: trajectories kept whole (>= 0; at most R, and at most one chunk's
-            rollouts, with a warning).
+        n_samples: trajectories kept whole (>= 0; default 4; at most R, and at most one
+            chunk's rollouts: fewer than asked for, if given, with a warning).
         max_frames: at most this many saved times after t = 0 (>= 1): states are saved every
             ``s`` steps, ``s`` the smallest divisor of the step count that keeps within it.
         chunk_bytes: budget for the saved states of one chunk (> 0).
@@ -235,7 +235,8 @@ def evaluate(
     _checks.positive_int("rollouts", rollouts)
     _checks.bounded_int("seed", seed, 0, 2**63 - 1)
     _checks.eval_seed("eval_seed", eval_seed)
-    _checks.positive_int("n_samples", n_samples, minimum=0)
+    asked = n_samples is not None
+    n_samples = _checks.positive_int("n_samples", 4 if n_samples is None else n_samples, minimum=0)
     _checks.positive_int("max_frames", max_frames)
     _checks.positive_int("chunk_bytes", chunk_bytes)
     if key is not None and (seed, eval_seed) != (0, 0):
@@ -257,7 +258,7 @@ def evaluate(
     mesh = rollout_mesh(devices)
     chunk = max(mesh.size, chunk // mesh.size * mesh.size)
     n_chunks = -(-rollouts // chunk)
-    if min(n_samples, rollouts) > chunk:
+    if asked and min(n_samples, rollouts) > chunk:
         warnings.warn(
             f"n_samples={n_samples}: {chunk} trajectories kept whole, what one chunk of "
             f"rollouts holds under chunk_bytes={chunk_bytes} ({per_rollout} bytes of saved "

@@ -224,6 +224,13 @@ def test_status_says_which_runs_are_done_and_which_are_in_use(run_dir, run_copy,
         err.strip() == f"stso status: error: {run_dir / 'figures'} is not a run directory "
         "(no config.json)"
     )
+    (run_copy / "figures" / "actuators.png").unlink()  # done, but not all its figures
+    assert cli.main(["status", str(run_copy)]) == 0
+    assert (
+        capsys.readouterr()
+        .out.strip()
+        .endswith(f"figures not drawn of this design; go on with: stso plot {run_copy}")
+    )
 
 
 @pytest.mark.slow
@@ -262,6 +269,14 @@ def test_resuming_a_done_run_keeps_its_evaluation_and_figures(run_copy, capsys):
     assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
     assert "nothing to do" not in capsys.readouterr().out
     assert (run_copy / "figures" / "actuators.png").is_file()
+    # trained on without figures: the figures there are of the earlier design, drawn again
+    argv = ["train", "--resume", str(run_copy), "--quiet", "--iterations", "5", "--no-plot"]
+    assert cli.main(argv) == 0
+    before = (run_copy / "figures" / "actuators.png").stat().st_mtime_ns
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
+    assert "nothing to do" not in capsys.readouterr().out
+    assert (run_copy / "figures" / "actuators.png").stat().st_mtime_ns > before
+    assert json.loads((run_copy / "figures" / "figures.json").read_text())["iteration"] == 5
 
 
 @pytest.mark.slow
@@ -415,9 +430,11 @@ def test_a_signal_while_the_engine_loads_stops_the_command_once_it_is_loaded(
     """Raised inside the import, the KeyboardInterrupt could land in one of JAX's garbage-
     collection callbacks, which swallow it (the run then went on as if no SIGTERM had come):
     it is held back until the import is done, then stops the command with exit 130."""
-    finished = []
+    finished, real = [], cli.importlib.import_module
 
-    def loading(name):
+    def loading(name, *args):
+        if name != "stso_jax.training.run":  # the registry's imports, before the engine's
+            return real(name, *args)
         os.kill(os.getpid(), signal.SIGTERM)
         for _ in range(1000):  # Python runs the handler at the first chance: here
             time.sleep(0)

@@ -70,6 +70,11 @@ def test_a_comparison_names_the_config_fields_its_runs_differ_in():
     # a run of a Problem object has no problem fields to set beside heat1d's (kappa, ...)
     python = dataclasses.replace(codesign, problem=None, problem_config=None)
     assert config_differences([codesign, python]) == {"problem": ["heat1d", "a Problem object"]}
+    other_kappa = codesign.with_overrides({"kappa": 500.0})  # still told beside the object run
+    assert config_differences([codesign, other_kappa, python]) == {
+        "kappa": [1000.0, 500.0, None],
+        "problem": ["heat1d", "heat1d", "a Problem object"],
+    }
 
 
 @pytest.mark.slow

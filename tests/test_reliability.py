@@ -137,6 +137,30 @@ def test_force_against_a_live_run_is_refused_and_a_hangup_checkpoints_it(tmp_pat
     assert cli.main(train_args(out, "--force", "--iterations", "2", "--set", *TINY)) == 0
 
 
+def test_a_writer_is_not_refused_for_a_readers_look_at_the_lock(tmp_path):
+    """stso status, compare and load_run ask who holds a run by taking a shared lock for an
+    instant; a writer that starts in that instant waits for it instead of being refused."""
+    import fcntl
+    import threading
+
+    run = RunDirectory(tmp_path / "run")
+    with run.open("new"):
+        pass  # the lock file exists now
+    with open(tmp_path / "run" / ".lock") as looking:
+        fcntl.flock(looking.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)  # a reader, mid-look
+        threading.Timer(0.1, fcntl.flock, (looking.fileno(), fcntl.LOCK_UN)).start()
+        with run.open("resume" if run.holds_run() else "force"):
+            assert run.held
+    # a writer's lock is not an instant: refused, naming it
+    other = RunDirectory(tmp_path / "run")
+    with (
+        run.open("force"),
+        pytest.raises(stso.training.run_dir.RunBusyError, match="in use by pid"),
+    ):
+        with other.open("force"):
+            pass
+
+
 def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     """Only what a run writes goes: the eval files by their exact names, the figures the run
     lists (a run from before the list: the library's figure names); your notes beside them
@@ -164,9 +188,13 @@ def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     listed.figures.mkdir(parents=True)
     for name in ("convergence.png", "rollout.gif", "my_annotated.png", "elsewhere.png"):
         (listed.figures / name).write_text("x")
-    listed.record_figures([listed.figures / "convergence.png", tmp_path / "elsewhere.png"])
-    listed.record_figures([listed.figures / "rollout.gif"])  # stso plot again: added
+    listed.record_figures([listed.figures / "convergence.png", tmp_path / "elsewhere.png"], 4)
+    listed.record_figures([listed.figures / "rollout.gif"], 6)  # stso plot again: added
     assert listed.read_figure_list() == ["convergence.png", "rollout.gif"]
+    assert listed.figures_iteration() == 6  # of the design the figures were last drawn of
+    (listed.figures / "rollout.gif").rename(listed.figures / "rollout.gif.bak")
+    assert listed.figures_iteration() is None  # one is missing
+    (listed.figures / "rollout.gif.bak").rename(listed.figures / "rollout.gif")
     listed.delete_run_files()
     assert sorted(p.name for p in listed.figures.iterdir()) == ["elsewhere.png", "my_annotated.png"]
     # a list with a path in it deletes nothing outside figures/, nor a folder in it
@@ -369,6 +397,15 @@ def test_a_reader_of_a_run_changes_none_of_its_checkpoints(run_copy, monkeypatch
     ):
         assert stso.load_run(run_copy).checkpoint == 2
     assert sorted(p.name for p in checkpoints.iterdir()) == ["2", "4"]
+    # nor does a Trainer's restore in a process that does not hold the run (a notebook
+    # beside the training): another process's save under way stays
+    (checkpoints / "6.orbax-checkpoint-tmp").mkdir()
+    run = stso.load_run(run_copy, checkpoint=2)
+    trainer = stso.Trainer(run.problem, run.config.train, run_dir=run_copy)
+    with pytest.warns(checkpoints_module.CheckpointWarning, match="left as it is"):
+        assert int(trainer.restore()[0].iteration) == 2
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["2", "4", "6.orbax-checkpoint-tmp"]
+    (checkpoints / "6.orbax-checkpoint-tmp").rmdir()
 
     # a checkpoint the writer deletes (its rotation) while a reader reads it: the next older
     restore = checkpoints_module.Checkpoints._restore

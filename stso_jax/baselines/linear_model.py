@@ -208,7 +208,8 @@ def _noise_sqrt(spde: AbstractSPDE) -> np.ndarray:
 
 
 class TooLarge(ValueError):
-    """A linear-quadratic problem with more than :data:`LQ_MAX_STATES` state values."""
+    """A problem with a tracking cost and linear footprints but more than
+    :data:`LQ_MAX_STATES` state values (its step is not checked for being affine then)."""
 
 
 def check_structure(problem: Problem) -> None:
@@ -216,15 +217,6 @@ def check_structure(problem: Problem) -> None:
     with the linear force ``m^T u`` (what :func:`lq_model` can write as matrices) and the
     state has at most :data:`LQ_MAX_STATES` values."""
     cost, actuation = problem.cost, problem.actuation
-    n = math.prod(problem.spde.state_shape)
-    if n > LQ_MAX_STATES:
-        raise TooLarge(
-            f"problem {problem.name!r} has {n} state values, over the {LQ_MAX_STATES} the exact "
-            "LQ baselines are built for: their matrices are dense (n, n) and the co-design "
-            "search evaluates a Riccati recursion over them hundreds of times (hours at this "
-            "size); compare on a coarser grid of the same problem (its config's grid size: "
-            "--set n=12 for heat3d)"
-        )
     if not (
         isinstance(cost, TrackingCost)
         and type(cost).running is TrackingCost.running
@@ -238,6 +230,16 @@ def check_structure(problem: Problem) -> None:
         raise ValueError(
             f"problem {problem.name!r} is not linear-quadratic: its actuation must be a "
             f"FootprintActuation with the linear force m^T u, got {type(actuation).__name__}"
+        )
+    n = math.prod(problem.spde.state_shape)
+    if n > LQ_MAX_STATES:
+        raise TooLarge(
+            f"problem {problem.name!r} has {n} state values, over the {LQ_MAX_STATES} the exact "
+            "LQ baselines are built for (its step is checked for being affine only below that "
+            "size): their matrices are dense (n, n) and the co-design "
+            "search evaluates a Riccati recursion over them hundreds of times (hours at this "
+            "size); compare on a coarser grid of the same problem (its config's grid size: "
+            "--set n=12 for heat3d)"
         )
 
 

@@ -251,7 +251,10 @@ class Checkpoints:
             step, suffix, rest = path.name.partition(ocp.utils.TMP_DIR_SUFFIX)
             unfinished = suffix and step.isdigit() and not rest.strip("-0123456789")
             if unfinished and path.is_dir():
-                shutil.rmtree(path)
+                try:
+                    shutil.rmtree(path)
+                except OSError as error:  # harmless where it stays: never read as a step
+                    warnings.warn(f"could not delete {path} ({error})", stacklevel=3)
 
     def _set_aside(self, step: int, error: BaseException) -> None:
         """Rename the damaged checkpoint ``step`` to ``STEP.damaged`` (kept for inspection,

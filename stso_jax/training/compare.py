@@ -156,26 +156,29 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
     name or file (``file.py:build``, resolved), ``problem_sha256`` the digest of that file
     the run was last checked against (its first 12 hex digits; the earlier ones of a run
     resumed after a harmless edit are in its config.json), so that two files, or one file
-    edited between the runs, show too; with a run of a Problem object (which has no problem
-    config), ``problem`` says so and no problem field is listed."""
+    edited between the runs, show too; a run of a Problem object (which has no problem config)
+    is ``"a Problem object"`` under ``problem``, None under the problem fields, which are
+    compared among the other runs."""
     stored = [config.to_dict() for config in configs]
-    # a run of a Problem object has no problem config: the problems' fields cannot be set side
-    # by side then (each would differ), only that the problems are not the same
-    every_config = all(s.get("problem_config") is not None for s in stored)
     flat = [
         {
             "problem": s.get("problem_source") or s.get("problem") or "a Problem object",
             "problem_sha256": ((s.get("fingerprint") or {}).get("source_sha256") or "")[:12]
             or None,
-            **(_flat(s["problem_config"]) if every_config else {}),
+            **_flat(s.get("problem_config") or {}),
             **_flat(s.get("train_config") or {}),
         }
         for s in stored
     ]
+    # a run of a Problem object has no problem config: a problem field is compared among the
+    # runs that have one (else every field of theirs would differ from its missing value)
+    problem_fields = set().union(*(_flat(s.get("problem_config") or {}) for s in stored))
+    has_config = [s.get("problem_config") is not None for s in stored]
     differ = {}
     for name in sorted(set().union(*flat)):
         values = [fields.get(name) for fields in flat]
-        if name != "seed" and any(v != values[0] for v in values[1:]):
+        compared = [v for v, c in zip(values, has_config) if c or name not in problem_fields]
+        if name != "seed" and any(v != compared[0] for v in compared[1:]):
             differ[name] = values
     return differ
 

@@ -455,8 +455,7 @@ def _finished_before(run_dir: RunDirectory, result, done_before) -> Evaluation |
     if done_before is None or result.status != "completed" or result.iterations != done_before:
         return None
     evaluation = _stored_evaluation(run_dir, result.iterations)
-    names = run_dir.read_figure_list()
-    if evaluation is None or not names or not all((run_dir.figures / n).is_file() for n in names):
+    if evaluation is None or run_dir.figures_iteration() != result.iterations:
         return None
     result.message += " (trained, evaluated and drawn already: nothing to do)"
     return evaluation
@@ -584,7 +583,7 @@ def evaluate_run(
                     "evaluate_run(seed=...) is now eval_seed=...: the evaluation stream, as "
                     "stso_jax.evaluate names it (where seed is the run's seed)",
                     DeprecationWarning,
-                    stacklevel=3,
+                    stacklevel=2,
                 )
                 eval_seed = seed
             seed = 0 if eval_seed is None else eval_seed
@@ -636,7 +635,7 @@ def evaluate_run(
 def _lq_model(problem):
     try:
         return lq_model(problem)
-    except TooLarge as error:  # linear-quadratic, but too large: its own message
+    except TooLarge as error:  # too large to build (or check): its own message
         raise ValueError(f"baseline 'lqr': {error}") from None
     except ValueError as error:
         raise ValueError(
@@ -747,7 +746,7 @@ def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Pat
         run_dir.figures,
         extra=None if entry is None else entry.plot,
     )
-    run_dir.record_figures(written)  # what --force may delete in figures/
+    run_dir.record_figures(written, evaluation.iteration)  # what --force may delete
     return written
 
 

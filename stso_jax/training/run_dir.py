@@ -124,6 +124,9 @@ def _cell(value) -> str:
 # -- the lock -------------------------------------------------------------------------------
 
 
+LOCK_ATTEMPTS, LOCK_WAIT = 25, 0.02  # a busy run is refused after half a second
+
+
 class RunLock:
     """An exclusive, non-blocking lock on ``DIR/.lock`` for one process.
 
@@ -144,9 +147,16 @@ class RunLock:
             self._file = open(self.path, "a+")
         except OSError as error:
             raise io_error(error, self.path) from None
-        try:
-            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        for attempt in range(LOCK_ATTEMPTS):
+            try:
+                fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                # a reader's holder() holds a shared lock for an instant: try again; a
+                # writer holds its lock for the whole command
+                if attempt + 1 < LOCK_ATTEMPTS:
+                    time.sleep(LOCK_WAIT)
+                    continue
             self._file.seek(0)
             holder = self._file.read().strip() or "another process"
             self._file.close()
@@ -384,12 +394,30 @@ class RunDirectory:
             if isinstance(n, str) and n not in ("", ".", "..") and pathlib.Path(n).name == n
         ]
 
-    def record_figures(self, paths) -> None:
-        """Add the figures among ``paths`` that lie in ``figures/`` to :data:`FIGURE_LIST`."""
+    def record_figures(self, paths, iteration: int) -> None:
+        """Add the figures among ``paths`` that lie in ``figures/`` to :data:`FIGURE_LIST`,
+        with the training iteration of the design they were all drawn of."""
         figures = self.figures.resolve()
         names = {pathlib.Path(p).name for p in paths if pathlib.Path(p).resolve().parent == figures}
         names.update(self.read_figure_list() or [])
-        write_json(self.figures / FIGURE_LIST, {"figures": sorted(names)})
+        write_json(self.figures / FIGURE_LIST, {"figures": sorted(names), "iteration": iteration})
+
+    def figures_whole(self) -> bool:
+        """Whether the run has a list of its figures and every figure in it is there."""
+        names = self.read_figure_list()
+        return bool(names) and all((self.figures / n).is_file() for n in names)
+
+    def figures_iteration(self) -> int | None:
+        """The iteration of the design the figures were last drawn of, if all of them are
+        there (None: never drawn, drawn by a version that did not record it, or a figure is
+        missing)."""
+        if not self.figures_whole():
+            return None
+        try:
+            iteration = load_json_object(self.figures / FIGURE_LIST, "figure list").get("iteration")
+        except ValueError:
+            return None
+        return iteration if isinstance(iteration, int) and not isinstance(iteration, bool) else None
 
     def write_summary(self, summary: dict) -> None:
         write_json(self.summary, summary)

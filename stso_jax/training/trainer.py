@@ -162,7 +162,10 @@ class Trainer:
         latest intact one)."""
         if self.run_dir is None:
             raise ValueError("restore needs a run_dir")
-        with Checkpoints(self.run_dir.checkpoints, keep=self.config.keep_checkpoints) as ckpt:
+        # a writer only while this process holds the run (fit): from a notebook beside a
+        # training process, a reader, which deletes nothing (not that process's save under way)
+        keep, read_only = self.config.keep_checkpoints, not self.run_dir.held
+        with Checkpoints(self.run_dir.checkpoints, keep=keep, read_only=read_only) as ckpt:
             state, history = ckpt.restore(self.init(), step)
         missing = [c for c in self.columns if c not in history]
         if missing:
