@@ -258,7 +258,9 @@ def test_a_problem_object_that_behaves_otherwise_is_not_resumed_or_evaluated(
     assert comparison["runs"][1]["relative_to_first"] == 0.0
 
 
-def test_a_registered_file_imported_by_name_and_by_path_is_one_problem(problem_file, tmp_path):
+def test_a_registered_file_imported_by_name_and_by_path_is_one_problem(
+    problem_file, tmp_path, monkeypatch
+):
     """``import lab`` in a script, then ``build("lab.py:build")``: two module objects of one
     file register one factory (it raised 'already registered'); another file's is refused."""
     source = problem_file.read_text().replace(
@@ -266,10 +268,7 @@ def test_a_registered_file_imported_by_name_and_by_path_is_one_problem(problem_f
     )
     path = tmp_path / "twice_lab.py"
     path.write_text(source)
-    spec = importlib.util.spec_from_file_location("twice_lab", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    _imported("twice_lab", path, monkeypatch)
     assert stso.problems.build(f"{path}:build").name == "allen_cahn"
     other = tmp_path / "other_lab.py"
     other.write_text(source)
