@@ -499,6 +499,12 @@ def integrate(
     """Free evolution of ``spde`` from ``x0``: noise-free if ``key`` is None, else noise
     ``rho^{-1/2} dW``. Returns the states at steps ``0, s, 2s, ..., n_steps`` for
     ``save_every = s``, shape ``(n_steps / s + 1, *state_shape)``.
+
+    The same law as :func:`rollout` with ``controlled=False``, not the same draws for one
+    key: ``key`` here is the noise's, where :func:`rollout` splits its key into the initial
+    state's and the noise's. ``rollout(problem, design, k, ...)`` uncontrolled is this with
+    ``x0 = spde.initial_state(k1)`` and ``key=k2`` for ``k1, k2 = jax.random.split(k)``, equal
+    to float32 rounding (a rollout may step in modal coordinates).
     """
     _checks.positive_int("n_steps", n_steps)
     _checks.positive_int("save_every", save_every)

@@ -105,3 +105,19 @@ def test_compiled_update_ops_carry_the_step_scopes_the_profiler_groups_by(small_
         assert any(f"/{scope}/" in line for line in lines), scope
     for scope in ("policy", "dynamics"):  # and the backward pass keeps them
         assert any(f"/{scope}/" in line and "transpose(" in line for line in lines), scope
+
+
+@pytest.mark.slow
+def test_integrate_is_the_uncontrolled_rollout_of_the_rollouts_split_key(small_problem):
+    problem = small_problem
+    design = problem.init_design(jax.random.key(0))
+    key = jax.random.key(7)
+    options = stso.RolloutOptions(controlled=False, save_every=1)
+    free = stso.rollout(problem, design, key, options=options)
+    key_initial, key_noise = jax.random.split(key)
+    x0 = problem.spde.initial_state(key_initial)
+    path = stso.integrate(problem.spde, x0, problem.n_steps, key=key_noise, rho=problem.rho)
+    # float32 rounding of states of order 1 over the steps (the rollout may step in modes)
+    np.testing.assert_allclose(np.asarray(free.states), np.asarray(path), atol=1e-6)
+    other = stso.integrate(problem.spde, x0, problem.n_steps, key=key, rho=problem.rho)
+    assert np.max(np.abs(np.asarray(other) - np.asarray(path))) > 1e-2  # another key: other noise
