@@ -233,6 +233,34 @@ def test_status_says_which_runs_are_done_and_which_are_in_use(run_dir, run_copy,
     )
 
 
+def test_status_of_damaged_moved_or_oddly_named_runs_says_what_goes_on(run_dir, tmp_path, capsys):
+    def status(path):
+        assert cli.main(["status", "--json", str(path)]) == 0
+        (one,) = json.loads(capsys.readouterr().out)
+        return one
+
+    cut = Path(shutil.copytree(run_dir, tmp_path / "cut run"))  # a space in its name
+    text = (cut / "summary.json").read_text()
+    (cut / "summary.json").write_text(text[:100])  # cut by a crash: still a run
+    one = status(cut)
+    assert one["status"] is None and "cannot be read as JSON" in one["message"]
+    assert one["resume"] == f"stso train --resume '{cut}'"  # quoted for a shell
+    edited = Path(shutil.copytree(run_dir, tmp_path / "edited"))
+    summary = json.loads(text)
+    (edited / "summary.json").write_text(json.dumps({**summary, "state_cost_ratio": "0.8"}))
+    assert cli.main(["status", str(edited)]) == 0  # a line, not a traceback
+    assert capsys.readouterr().out.strip().endswith("done: 4 iterations, no ratio")
+    # stopped after its last iteration (in the evaluation): what finishes it is stso plot
+    (edited / "summary.json").write_text(json.dumps({**summary, "status": "interrupted"}))
+    assert status(edited)["resume"] == f"stso plot {edited}"
+    # a problem file that moved: no command can go on until it is back
+    config = json.loads((edited / "config.json").read_text())
+    config["problem_source"] = f"{tmp_path / 'gone' / 'lab.py'}:build"
+    (edited / "config.json").write_text(json.dumps(config))
+    one = status(edited)
+    assert one["resume"] is None and one["missing_problem_file"] == str(tmp_path / "gone/lab.py")
+
+
 @pytest.mark.slow
 def test_status_of_a_resume_stopped_on_the_way_names_the_checkpoint_and_the_command(
     run_copy, capsys
