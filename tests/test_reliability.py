@@ -161,6 +161,25 @@ def test_a_writer_is_not_refused_for_a_readers_look_at_the_lock(tmp_path):
             pass
 
 
+def test_the_temporary_files_of_a_killed_write_are_removed_by_the_next_writer(tmp_path):
+    """kill -9 while summary.json or a figure is written leaves its temporary file beside it
+    (atomic_path's .NAME.HEX.tmp.EXT); the next command that writes the run removes it."""
+    run = RunDirectory(tmp_path / "run")
+    run.figures.mkdir(parents=True)
+    run.config.write_text('{"problem": "heat1d", "train_config": {"iterations": 4}}')
+    left = [run.path / ".summary.json.0123456789ab.tmp.json"]
+    left += [run.figures / ".spacetime.png.ba9876543210.tmp.png"]
+    yours = [run.path / ".notes.tmp", run.figures / "draft.0123456789ab.tmp.png"]
+    for path in left + yours:
+        path.write_text("x")
+    assert stso.run_status(run.path)["path"]  # a reader removes nothing
+    assert all(path.is_file() for path in left)
+    with run.open("update"):
+        pass
+    assert not any(path.exists() for path in left)
+    assert all(path.is_file() for path in yours)
+
+
 def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     """Only what a run writes goes: the eval files by their exact names, the figures the run
     lists (a run from before the list: the library's figure names); your notes beside them

@@ -64,6 +64,8 @@ EVAL_PREFIX = "eval-"
 EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
 #: the list of the figures the library wrote into ``figures/``: what ``--force`` deletes there
 FIGURE_LIST = "figures.json"
+# the temporary file of a write in progress (stso_jax._files.atomic_path)
+UNFINISHED_WRITE = re.compile(r"\..+\.[0-9a-f]{12}\.tmp(\.\w+)?")
 #: the figures the library drew before runs kept :data:`FIGURE_LIST`: what --force deletes in
 #: the ``figures/`` of a run without one (a fixed set: every figure since is listed)
 FIGURES_BEFORE_LIST = (
@@ -268,6 +270,7 @@ class RunDirectory:
         self._lock.acquire(self.path, elsewhere=", or choose another --out" if new else "")
         self.held = True
         try:
+            self._remove_unfinished_writes()
             if mode == "new":
                 self.check_new()
             if mode == "force":
@@ -276,6 +279,16 @@ class RunDirectory:
         finally:
             self.held = False
             self._lock.release()
+
+    def _remove_unfinished_writes(self) -> None:
+        """Delete the temporary files of writes a killed command left (``.NAME.HEX.tmp.EXT``
+        beside ``NAME``, :func:`~stso_jax._files.atomic_path`) in the run directory and
+        ``figures/``: never a run's file, and no other writer can be using them now."""
+        for folder in (self.path, self.figures):
+            if folder.is_dir():
+                for path in folder.iterdir():
+                    if UNFINISHED_WRITE.fullmatch(path.name) and path.is_file():
+                        path.unlink(missing_ok=True)
 
     def check_new(self) -> None:
         """:class:`RunExistsError` if the directory holds a run (a new one may not start there)."""
