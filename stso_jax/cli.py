@@ -553,8 +553,8 @@ def _stopped_at_once(args, error: KeyboardInterrupt) -> str:
     """What a command stopped at once (by a second signal, or one while it loaded the engine)
     leaves: for ``train``, the run's newest checkpoint and the command that goes on from it."""
     out = getattr(args, "run_directory", None)
-    if isinstance(error, _StoppedStarting):
-        return "interrupted while starting; nothing was written"
+    if isinstance(error, _StoppedStarting) or (args.command == "train" and out is None):
+        return "interrupted while starting; nothing was written"  # before train() ran
     if out is None:
         if args.command == "eval":
             return "interrupted; an evaluation is written only once complete (both files or none)"

@@ -476,6 +476,17 @@ def test_a_signal_while_the_engine_loads_stops_the_command_once_it_is_loaded(
         "stso train: interrupted while starting; nothing was written"
     )
     assert not out.exists()
+    # a signal while the problem (a file of one's own, JAX with it) is imported, before that
+    monkeypatch.undo()
+
+    def importing(args, overrides):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_new_options", importing)
+    assert cli.main(train_args(out, "--iterations", "2")) == 130
+    assert capsys.readouterr().err.strip() == (
+        "stso train: interrupted while starting; nothing was written"
+    )
 
 
 @pytest.mark.slow
