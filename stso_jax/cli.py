@@ -253,17 +253,28 @@ def main(argv=None) -> int:
             sys.unraisablehook = default_hook
 
 
-def _engine(module: str):
-    """Import the engine module ``module`` (JAX with it), with signals held back: a signal
-    raised inside the import would land in one of JAX's garbage-collection callbacks, which
-    swallow it (the command then ran as if none had come); held back, it stops the command
-    once the import is done. Commands import it only after their own checks of the input, so
-    that --help, list, show and bad input never start JAX."""
+def _held_back(thunk):
+    """``thunk()`` with signals held back until it returns, for the imports that load JAX (the
+    engine, the library's problems, a problem file of one's own): a signal raised inside an
+    import would land in one of JAX's garbage-collection callbacks, which swallow it (the
+    command then ran as if none had come); held back, it stops the command once the import is
+    done, with nothing written."""
     try:
         with signals.critical():
-            return importlib.import_module(module)
+            return thunk()
     except KeyboardInterrupt:
         raise _StoppedStarting from None
+
+
+def _engine(module: str):
+    """The engine module ``module``, imported (:func:`_held_back`) only after the command's own
+    checks of the input, so that --help, list, show and bad input never start JAX."""
+    return _held_back(lambda: importlib.import_module(module))
+
+
+def _problem_inputs(thunk):
+    """:func:`_inputs` of a ``thunk`` that imports the run's problem, held back."""
+    return _held_back(lambda: _inputs(thunk))
 
 
 class _StoppedStarting(KeyboardInterrupt):
@@ -283,7 +294,7 @@ def cmd_list(args) -> int:
 def cmd_show(args) -> int:
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
-    run_config = _inputs(lambda: RunConfig.default(args.problem))
+    run_config = _problem_inputs(lambda: RunConfig.default(args.problem))
     entry = run_config.entry
     print(f"{entry.name}: {entry.description}")
     for title, config in (
@@ -369,7 +380,7 @@ def _resume_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     stored = out / "config.json"
     if not stored.is_file():
         raise UsageError(f"cannot resume: {stored} does not exist")
-    run_config = _inputs(lambda: RunConfig.load(stored))
+    run_config = _problem_inputs(lambda: RunConfig.load(stored))
     if run_config.problem is None:
         raise UsageError(_object_run(out))
     # the run's own problem, imported from its config.json's source wherever this runs
@@ -382,7 +393,7 @@ def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
 
     if args.config is not None:
-        run_config = _inputs(lambda: RunConfig.load(args.config))
+        run_config = _problem_inputs(lambda: RunConfig.load(args.config))
         if run_config.problem is None:
             raise UsageError(_object_run(args.config))
         if args.problem is not None and args.problem != run_config.problem:
@@ -392,7 +403,7 @@ def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     elif args.problem is None:
         raise UsageError("train needs a PROBLEM (see stso list) or --config FILE")
     else:
-        run_config = _inputs(lambda: RunConfig.default(args.problem))
+        run_config = _problem_inputs(lambda: RunConfig.default(args.problem))
     run_config = _inputs(lambda: run_config.with_overrides(overrides))
     out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
     options = dict(
@@ -513,7 +524,7 @@ def _check_run_dir(directory) -> None:
     path = run_dir.config
     if not path.is_file():
         raise UsageError(run_dir.not_a_run())
-    if _inputs(lambda: RunConfig.load(path)).problem is None:
+    if _problem_inputs(lambda: RunConfig.load(path)).problem is None:
         raise UsageError(_object_run(directory))
 
 

@@ -476,14 +476,22 @@ def test_a_signal_while_the_engine_loads_stops_the_command_once_it_is_loaded(
         "stso train: interrupted while starting; nothing was written"
     )
     assert not out.exists()
-    # a signal while the problem (a file of one's own, JAX with it) is imported, before that
+    # the same while the problem (a file of one's own, JAX with it) is imported, before that
     monkeypatch.undo()
+    from stso_jax.training.run_config import RunConfig
 
-    def importing(args, overrides):
-        raise KeyboardInterrupt
+    default = RunConfig.default.__func__
 
-    monkeypatch.setattr(cli, "_new_options", importing)
+    def importing(cls, problem):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(1000):
+            time.sleep(0)
+        finished.append(problem)
+        return default(cls, problem)
+
+    monkeypatch.setattr(RunConfig, "default", classmethod(importing))
     assert cli.main(train_args(out, "--iterations", "2")) == 130
+    assert finished[-1] == "heat1d"  # held back: nothing was raised inside the import
     assert capsys.readouterr().err.strip() == (
         "stso train: interrupted while starting; nothing was written"
     )
