@@ -13,6 +13,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import secrets
 
 
@@ -40,6 +41,11 @@ def atomic_path(path):
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+#: the name of a temporary file :func:`atomic_path` writes beside ``NAME``
+#: (``.NAME.HEX.tmp.EXT``): what a killed write leaves, which the run's next writer deletes
+TEMPORARY_FILE = re.compile(r"\..+\.[0-9a-f]{12}\.tmp(\.\w+)?")
 
 
 def _new_file(path: pathlib.Path) -> pathlib.Path:

@@ -210,9 +210,10 @@ def test_force_deletes_the_runs_files_and_none_of_yours(tmp_path):
     listed.record_figures([listed.figures / "convergence.png", tmp_path / "elsewhere.png"], 4)
     listed.record_figures([listed.figures / "rollout.gif"], 6)  # stso plot again: added
     assert listed.read_figure_list() == ["convergence.png", "rollout.gif"]
-    assert listed.figures_iteration() == 6  # of the design the figures were last drawn of
+    # of the design the figures were last drawn of
+    assert listed.figures_of(6) and not listed.figures_of(4)
     (listed.figures / "rollout.gif").rename(listed.figures / "rollout.gif.bak")
-    assert listed.figures_iteration() is None  # one is missing
+    assert not listed.figures_of(6)  # one is missing
     (listed.figures / "rollout.gif.bak").rename(listed.figures / "rollout.gif")
     listed.delete_run_files()
     assert sorted(p.name for p in listed.figures.iterdir()) == ["elsewhere.png", "my_annotated.png"]

@@ -174,6 +174,8 @@ def train(
             )
         try:
             finished = _finished_before(run_dir, result, done_before)
+            if finished is not None:
+                result.message += " (trained, evaluated and drawn already: nothing to do)"
             if result.status == "completed" and evaluate_after:
                 evaluation = _evaluate_trained(
                     run_dir, built, run_config, result, progress, stored=finished
@@ -451,13 +453,12 @@ def _finished_before(run_dir: RunDirectory, result, done_before) -> Evaluation |
     """The stored evaluation of a run a resume found trained, evaluated and drawn to its
     planned end (a retrying wrapper's resume of a done run), else None. Its evaluation and
     figures are those this session would make again (a resume changes neither the design nor
-    the evaluation's settings), so they are kept, and the message says so."""
+    the evaluation's settings), so they are kept."""
     if done_before is None or result.status != "completed" or result.iterations != done_before:
         return None
     evaluation = _stored_evaluation(run_dir, result.iterations)
-    if evaluation is None or run_dir.figures_iteration() != result.iterations:
+    if evaluation is None or not run_dir.figures_of(result.iterations):
         return None
-    result.message += " (trained, evaluated and drawn already: nothing to do)"
     return evaluation
 
 

@@ -43,7 +43,7 @@ import socket
 import sys
 import time
 
-from stso_jax._files import io_error, write_json, write_text
+from stso_jax._files import TEMPORARY_FILE, io_error, write_json, write_text
 from stso_jax.config import load_json_object
 
 try:
@@ -64,8 +64,6 @@ EVAL_PREFIX = "eval-"
 EVAL_FILE = re.compile(r"eval-seed\d+(-best|-step\d+)?(-r\d+)?\.(json|npz)")
 #: the list of the figures the library wrote into ``figures/``: what ``--force`` deletes there
 FIGURE_LIST = "figures.json"
-# the temporary file of a write in progress (stso_jax._files.atomic_path)
-UNFINISHED_WRITE = re.compile(r"\..+\.[0-9a-f]{12}\.tmp(\.\w+)?")
 #: the figures the library drew before runs kept :data:`FIGURE_LIST`: what --force deletes in
 #: the ``figures/`` of a run without one (a fixed set: every figure since is listed)
 FIGURES_BEFORE_LIST = (
@@ -287,7 +285,7 @@ class RunDirectory:
         for folder in (self.path, self.figures):
             if folder.is_dir():
                 for path in folder.iterdir():
-                    if UNFINISHED_WRITE.fullmatch(path.name) and path.is_file():
+                    if TEMPORARY_FILE.fullmatch(path.name) and path.is_file():
                         path.unlink(missing_ok=True)
 
     def check_new(self) -> None:
@@ -388,16 +386,23 @@ class RunDirectory:
         names = FIGURES_BEFORE_LIST if listed is None else [*listed, FIGURE_LIST]
         return [p for p in (self.figures / name for name in names) if p.is_file()]
 
-    def read_figure_list(self) -> list[str] | None:
-        """The names :data:`FIGURE_LIST` holds; None if there is none, [] if it is damaged
-        (nothing then is taken for the library's)."""
+    def _figure_record(self) -> dict | None:
+        """:data:`FIGURE_LIST` as a dict; None if there is none, {} if it is damaged."""
         path = self.figures / FIGURE_LIST
         if not path.is_file():
             return None
         try:
-            names = load_json_object(path, "figure list").get("figures")
+            return load_json_object(path, "figure list")
         except ValueError:
-            return []
+            return {}
+
+    def read_figure_list(self, record: dict | None = None) -> list[str] | None:
+        """The names :data:`FIGURE_LIST` holds (or ``record``, read already); None if there is
+        none, [] if it is damaged (nothing then is taken for the library's)."""
+        record = self._figure_record() if record is None else record
+        if record is None:
+            return None
+        names = record.get("figures")
         if not isinstance(names, list):
             return []
         # plain file names only: nothing outside figures/ is ever deleted
@@ -415,22 +420,16 @@ class RunDirectory:
         names.update(self.read_figure_list() or [])
         write_json(self.figures / FIGURE_LIST, {"figures": sorted(names), "iteration": iteration})
 
-    def figures_whole(self) -> bool:
-        """Whether the run has a list of its figures and every figure in it is there."""
-        names = self.read_figure_list()
-        return bool(names) and all((self.figures / n).is_file() for n in names)
-
-    def figures_iteration(self) -> int | None:
-        """The iteration of the design the figures were last drawn of, if all of them are
-        there (None: never drawn, drawn by a version that did not record it, or a figure is
-        missing)."""
-        if not self.figures_whole():
-            return None
-        try:
-            iteration = load_json_object(self.figures / FIGURE_LIST, "figure list").get("iteration")
-        except ValueError:
-            return None
-        return iteration if isinstance(iteration, int) and not isinstance(iteration, bool) else None
+    def figures_of(self, iteration: int, *, or_unrecorded: bool = False) -> bool:
+        """Whether every figure :data:`FIGURE_LIST` names is there and they were last drawn of
+        the design after ``iteration`` iterations (``or_unrecorded``: also where the list, of
+        a version that did not record it, names no iteration)."""
+        record = self._figure_record()
+        names = self.read_figure_list(record)
+        if not names or not all((self.figures / n).is_file() for n in names):
+            return False
+        drawn = record.get("iteration")
+        return drawn == iteration or (or_unrecorded and drawn is None)
 
     def write_summary(self, summary: dict) -> None:
         write_json(self.summary, summary)

@@ -64,8 +64,7 @@ def run_status(path) -> dict:
     holder = run_dir.in_use_by()
     done = holder is None and status == "completed" and summary.get("iterations") == planned
     # figures of a version that did not record their design's iteration count as the run's
-    drawn_of = run_dir.figures_iteration()
-    drawn = done and run_dir.figures_whole() and drawn_of in (None, planned)
+    drawn = done and run_dir.figures_of(planned, or_unrecorded=True)
     missing = _missing_problem_file(stored.get("problem_source"))
     where = shlex.quote(str(run_dir.path))
     quoted = repr(str(run_dir.path))
