@@ -632,16 +632,17 @@ def _positions(positions) -> str:
 
 
 def _print_gaps(gaps: dict) -> None:
-    positions = _positions(sorted(gaps["lq_codesign_snapped_position"]))
+    positions = _positions(sorted(gaps["lq_codesign_node_position"]))
     policy = _percent(gaps["policy_gap_paired"], gaps["policy_gap_paired_se"])
     design = _percent(gaps["design_gap_paired"], gaps["design_gap_paired_se"])
+    nodes = _percent(gaps["design_gap_nodes_paired"], gaps["design_gap_nodes_paired_se"])
     print(
         f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
         f"± {gaps['objective_trained_se']:.2g} (standard errors); LQ optimum at these actuators "
         f"{gaps['lq_optimum']:.4g} (policy gap {policy}); LQ co-design optimum "
-        f"{gaps['lq_codesign_optimum']:.4g} (design gap {design}), "
-        f"{gaps['lq_codesign_snapped_optimum']:.4g} moved to its nearest nodes {positions} (not "
-        "the best layout on nodes)"
+        f"{gaps['lq_codesign_optimum']:.4g} with actuators anywhere (design gap {design}), "
+        f"{gaps['lq_codesign_node_optimum']:.4g} with actuators on nodes, best found at "
+        f"{positions} (design gap on nodes {nodes})"
     )
 
 

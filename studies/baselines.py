@@ -8,7 +8,9 @@ exact LQ optimum at its own actuators (policy gap, paired with the LQR on the sa
 over the LQ co-design optimum (design gap), and the LQ-optimal positions beside the learned
 ones. The LQ co-design (4 starts, the first at seed 0's trained actuators, 200 Adam steps each)
 does not depend on the trained design, so it is computed once per problem and shared by the
-three seeds; ``stso eval`` runs it per call.
+three seeds; ``stso eval`` runs it per call. So is the best layout on grid nodes found (the
+node search from the co-design's nearest nodes and from each seed's trained layout), from
+which the design gap on nodes is measured.
 
     .venv/bin/python studies/baselines.py [--problems heat1d eb1d heat2d] [--report]
     .venv/bin/python studies/baselines.py --problems eb1d --set use_time=true
@@ -23,6 +25,7 @@ Results: ``studies/results/baselines/<problem>.json``; the table is printed as M
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -33,7 +36,7 @@ import numpy as np
 from study_runs import study_run
 
 import stso_jax as stso
-from stso_jax.baselines import lq_codesign, lq_gaps, lq_model
+from stso_jax.baselines import lq_codesign, lq_gaps, lq_model, node_search
 from stso_jax.baselines.codesign import CodesignResult
 from stso_jax.keys import evaluation_key
 
@@ -65,6 +68,13 @@ def study(name: str, overrides: dict, tag: str) -> dict:
         # only the policy or its training changed: the LQ problem, hence its co-design optimum,
         # is the defaults' (a heat2d co-design takes minutes)
         previous = json.loads(defaults.read_text())["codesign"]
+        if "node_value" not in previous:  # stored before the search on nodes existed
+            found = node_search(
+                problem,
+                {"position": np.asarray(previous["snapped_position"]), "width": previous["width"]},
+                model=model,
+            )
+            previous["node_position"], previous["node_value"] = found[0].tolist(), found[1]
         codesign = CodesignResult(
             **{k: np.asarray(v) if isinstance(v, list) else v for k, v in previous.items()},
             history=np.empty((len(previous["start_values"]), 0)),
@@ -78,6 +88,11 @@ def study(name: str, overrides: dict, tag: str) -> dict:
             iterations=200,
             model=model,
         )
+    # one best layout on nodes for the three seeds: searched from each trained layout too
+    found = [(codesign.node_position, codesign.node_value)]
+    found += [node_search(problem, run.state.design["actuators"], model=model) for run in runs]
+    node_position, node_value = min(found, key=lambda pair: pair[1])
+    codesign = dataclasses.replace(codesign, node_position=node_position, node_value=node_value)
     codesign_seconds = time.perf_counter() - start
     seeds = []
     for seed, run in zip(SEEDS, runs):
@@ -123,8 +138,9 @@ def _gap(value: float, se: float) -> str:
 
 def report(records: list[dict]) -> str:
     lines = [
-        "| problem | seed | held-out ratio | policy gap | design gap | learned positions |",
-        "|---|---|---|---|---|---|",
+        "| problem | seed | held-out ratio | policy gap | design gap | design gap on nodes "
+        "| learned positions |",
+        "|---|---|---|---|---|---|---|",
     ]
     for record in records:
         label = record["problem"] + "".join(
@@ -133,16 +149,23 @@ def report(records: list[dict]) -> str:
         for row in record["seeds"]:
             policy = _gap(row["policy_gap_paired"], row["policy_gap_paired_se"])
             design = _gap(row["design_gap_paired"], row["design_gap_paired_se"])
+            nodes = _gap(row["design_gap_nodes_paired"], row["design_gap_nodes_paired_se"])
             lines.append(
                 f"| {label} | {row['seed']} | {row['held_out_ratio']:.3f} | {policy} | {design} | "
-                f"{_positions(row['actuator_positions'])} |"
+                f"{nodes} | {_positions(row['actuator_positions'])} |"
             )
-    lines += ["", "| problem | LQ co-design optimum | its positions (snapped) |", "|---|---|---|"]
+    lines += [
+        "",
+        "| problem | LQ co-design optimum | its positions (snapped) | best on nodes found "
+        "| its positions |",
+        "|---|---|---|---|---|",
+    ]
     for record in records:
         codesign = record["codesign"]
         lines.append(
             f"| {record['problem']} | {codesign['value']:.4g} | "
-            f"{_positions(codesign['snapped_position'])} |"
+            f"{_positions(codesign['snapped_position'])} | {codesign['node_value']:.4g} | "
+            f"{_positions(codesign['node_position'])} |"
         )
     return "\n".join(lines)
 

@@ -544,10 +544,15 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert "policy gap" in out and "design gap" in out
     assert "LQ optima" not in err  # --quiet: no progress lines
     gaps = json.loads((run_copy / "eval-seed0-r32.json").read_text())["lqr"]
-    # the optimum moved to its nearest nodes is printed beside those nodes, in order
-    nodes = sorted(gaps["lq_codesign_snapped_position"])
+    # the best layout on nodes found is printed beside its nodes, in order, with its gap
+    nodes = sorted(gaps["lq_codesign_node_position"])
     where = ", ".join(f"{p[0]:.3f}" for p in nodes)
-    assert f"{gaps['lq_codesign_snapped_optimum']:.4g} moved to its nearest nodes {where}" in out
+    node_gap = cli._percent(gaps["design_gap_nodes_paired"], gaps["design_gap_nodes_paired_se"])
+    assert (
+        f"{gaps['lq_codesign_node_optimum']:.4g} with actuators on nodes, best found at {where} "
+        f"(design gap on nodes {node_gap})" in out
+    )
+    assert gaps["lq_codesign_node_optimum"] <= gaps["lq_optimum"] * (1 + 1e-9)
     # the LQ optimum is the least objective any policy reaches with these actuators, and the
     # co-design's the least over positions too (up to the Monte Carlo error of the trained one)
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]

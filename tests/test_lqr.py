@@ -3,6 +3,7 @@ Carlo, against a brute-force minimisation, and the Riccati value's gradient agai
 differences."""
 
 import dataclasses
+import itertools
 import json
 
 import jax
@@ -21,6 +22,7 @@ from stso_jax.baselines import (
     lq_model,
     lq_value,
     lqr,
+    node_search,
     objective_samples,
     riccati,
 )
@@ -390,6 +392,36 @@ def test_lq_codesign_finds_the_best_position_of_a_scan():
 
 
 @pytest.mark.slow
+def test_node_search_ends_where_no_move_to_a_neighbouring_node_helps():
+    """Two actuators on 12 nodes: from three starts the search ends on nodes, no worse than its
+    start, where no move of one actuator by one node lowers the value (every layout valued),
+    and here at the least value of all 66 layouts. Slow (8 s on the 2-core CPU, most of it
+    building the model and compiling)."""
+    problem = problems.get("heat1d").build(
+        dataclasses.replace(SHRUNK["heat1d"], n_points=12, n_actuators=2)
+    )
+    model = lq_model(problem)
+    x, width = problem.grid.x, np.full(2, problem.actuation.width)
+    with jax.enable_x64(True):
+        value = jax.jit(lambda p: lq_value(model, {"position": p, "width": jnp.asarray(width)}))
+        values = np.full((12, 12), np.inf)
+        for i, j in itertools.combinations(range(12), 2):
+            values[i, j] = values[j, i] = float(value(jnp.array([[x[i]], [x[j]]])))
+    for start, off in [((0, 1), 0.3), ((10, 11), -0.3), ((5, 6), 0.3)]:  # off nodes, dx units
+        position, found = node_search(
+            problem, {"position": x[list(start)][:, None] + off * problem.grid.dx, "width": width}
+        )
+        i, j = np.rint(position[:, 0] / problem.grid.dx - 1).astype(int)
+        np.testing.assert_allclose(position[:, 0], x[[i, j]], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(found, values[i, j], rtol=1e-9)
+        assert found <= values[start] * (1 + 1e-12)
+        neighbours = [values[a, j] for a in (i - 1, i + 1) if 0 <= a < 12]
+        neighbours += [values[i, b] for b in (j - 1, j + 1) if 0 <= b < 12]
+        assert found <= min(neighbours)
+        np.testing.assert_allclose(found, values.min(), rtol=1e-9)
+
+
+@pytest.mark.slow
 def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
     """Fed its own LQR, the paired policy gap is exactly 0 (same policy, same noise) and the
     unpaired one within 4 standard errors of 0; a fresh design has a positive gap beyond its
@@ -430,6 +462,14 @@ def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
         rtol=1e-12,
     )
     assert fresh["design_gap_paired"] >= fresh["policy_gap_paired"]
+    # the best layout on nodes is searched from the trained layout too: no worse than it
+    assert fresh["lq_codesign_node_optimum"] <= fresh["lq_optimum"] * (1 + 1e-9)
+    assert fresh["design_gap_nodes_paired"] >= fresh["policy_gap_paired"] - 1e-12
+    np.testing.assert_allclose(
+        fresh["lq_optimum"] * (1 + fresh["policy_gap_paired"]),
+        fresh["lq_codesign_node_optimum"] * (1 + fresh["design_gap_nodes_paired"]),
+        rtol=1e-12,
+    )
 
 
 def test_heat2d_initial_field_states_its_law():
@@ -512,3 +552,10 @@ def test_lq_codesign_wraps_positions_round_a_periodic_axis():
         edge = {"position": jnp.array([[1.0 - grid.dx]]), "width": jnp.array([0.1])}
         assert result.value < float(lq_value(model, edge)) * (1 - 1e-3)
     np.testing.assert_allclose(result.snapped_position, [[0.0]])
+    np.testing.assert_allclose(result.node_position, [[0.0]])
+    assert result.node_value <= result.snapped_value * (1 + 1e-9)
+    # the search on nodes crosses the seam too: from L - 3 dx it steps up to the node at 0
+    position, _ = node_search(
+        problem, {"position": np.array([[1.0 - 3 * grid.dx]]), "width": np.array([0.1])}
+    )
+    np.testing.assert_allclose(position, [[0.0]])

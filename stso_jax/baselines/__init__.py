@@ -10,7 +10,7 @@
   imported here).
 """
 
-from stso_jax.baselines.codesign import CodesignResult, lq_codesign
+from stso_jax.baselines.codesign import CodesignResult, lq_codesign, node_search
 from stso_jax.baselines.gaps import lq_gaps, objective_samples
 from stso_jax.baselines.linear_model import LQModel, initial_moments, lq_model
 from stso_jax.baselines.lqr import (
@@ -35,6 +35,7 @@ __all__ = [
     "lq_value",
     "lqr",
     "lqr_problem",
+    "node_search",
     "objective_samples",
     "optimal_value",
     "riccati",

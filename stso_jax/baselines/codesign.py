@@ -42,6 +42,9 @@ class CodesignResult:
         value: the LQ optimum ``E[J + P/2]`` there.
         snapped_position: ``position`` moved to the nearest grid nodes.
         snapped_value: the LQ optimum at the snapped positions (same widths).
+        node_position: the best layout on nodes found (:func:`node_search` from the snapped
+            positions and from the snapped ``initial`` ones, same widths), ``(N, ndim)``.
+        node_value: the LQ optimum there (``<= snapped_value``).
         start_values: the best value reached from each start, ``(starts,)``.
         history: the value at every iteration of every start, ``(starts, iterations)``.
     """
@@ -51,6 +54,8 @@ class CodesignResult:
     value: float
     snapped_position: np.ndarray
     snapped_value: float
+    node_position: np.ndarray
+    node_value: float
     start_values: np.ndarray
     history: np.ndarray
 
@@ -61,6 +66,8 @@ class CodesignResult:
             "value": self.value,
             "snapped_position": self.snapped_position.tolist(),
             "snapped_value": self.snapped_value,
+            "node_position": self.node_position.tolist(),
+            "node_value": self.node_value,
             "start_values": self.start_values.tolist(),
         }
 
@@ -153,15 +160,91 @@ def lq_codesign(
             "width": best_params["width"],
         }
     snapped_value = lqr(problem, snapped, model=model).value
+    searches = [node_search(problem, snapped, model=model)]
+    if initial is not None:
+        searches.append(
+            node_search(
+                problem,
+                {"position": np.asarray(initial["position"]), "width": best_params["width"]},
+                model=model,
+            )
+        )
+    node_position, node_value = min(searches, key=lambda found: found[1])
     return CodesignResult(
         position=best_params["position"],
         width=best_params["width"],
         value=float(best_values[best]),
         snapped_position=snapped["position"],
         snapped_value=snapped_value,
+        node_position=node_position,
+        node_value=node_value,
         start_values=best_values,
         history=history,
     )
+
+
+def node_search(
+    problem: Problem, actuators: Params, *, model: LQModel | None = None
+) -> tuple[np.ndarray, float]:
+    """The best layout on grid nodes near ``actuators``, by steepest descent over moves of
+    one actuator to a neighbouring node.
+
+    From ``actuators`` moved to their nearest nodes, every move of one actuator by one node
+    along any of its axes (the ``3^ndim - 1`` neighbours; across the seam of a periodic axis,
+    not past the last node of a wall axis, not onto a node another actuator holds) is valued
+    with :func:`~stso_jax.baselines.lq_value`, the one that lowers it most is made, and so on
+    until none lowers it. Widths stay as given. The result is a local optimum of such moves:
+    no single-actuator step to a neighbouring node improves it.
+
+    Args:
+        problem: a linear-quadratic problem.
+        actuators: ``{"position" (N, ndim), "width" (N,)}``, on nodes or not.
+        model: the problem's :func:`~stso_jax.baselines.lq_model`, if already built.
+
+    Returns:
+        ``(positions (N, ndim) float64 on nodes, their LQ value)``.
+    """
+    actuators = jax.device_get(actuators)
+    problem.actuation.check_params(actuators)
+    model = model if model is not None else lq_model(problem)
+    grid = problem.grid
+    lower, spacing = np.asarray(grid.lower), np.asarray(grid.spacing)
+    shape, periodic = np.asarray(grid.shape), np.asarray(grid.periodic)
+    width = np.asarray(actuators["width"], np.float64)
+    with jax.enable_x64(True):
+        snapped = np.asarray(grid.snap(jnp.asarray(actuators["position"], jnp.float64)))
+    index = np.rint((snapped - lower) / spacing).astype(int)  # (N, ndim)
+
+    def value(index):
+        position = lower + index * spacing
+        layout = {"position": position, "width": width}
+        if footprints_coincide(problem, layout):  # H singular: lqr's pseudo-inverse
+            return lqr(problem, layout, model=model).value
+        with jax.enable_x64(True):
+            return float(_lq_value(model, jax.tree.map(jnp.asarray, layout)))
+
+    moves = [np.array(m) for m in np.ndindex(*(3,) * grid.ndim) if any(v != 1 for v in m)]
+    best = value(index)
+    while True:
+        found = None
+        for i in range(len(index)):
+            others = {tuple(j) for k, j in enumerate(index) if k != i}
+            for move in moves:
+                node = index[i] + move - 1
+                node = np.where(periodic, np.mod(node, shape), node)
+                if np.any((node < 0) | (node >= shape)) or tuple(node) in others:
+                    continue
+                candidate = index.copy()
+                candidate[i] = node
+                v = value(candidate)
+                if v < best * (1 - 1e-12) and (found is None or v < found[1]):
+                    found = (candidate, v)
+        if found is None:
+            return lower + index * spacing, best
+        index, best = found
+
+
+_lq_value = jax.jit(lq_value)
 
 
 #: Adam steps per compiled call: a signal (Ctrl-C) is handled between calls, so a search on a

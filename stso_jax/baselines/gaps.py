@@ -8,7 +8,11 @@ For a linear-quadratic problem (heat1d, heat2d, eb1d) and a trained design with 
 with ``V(a)`` the exact LQ optimum at the trained actuators (:func:`~stso_jax.baselines.lqr`)
 and ``V* = min_a V(a)`` the LQ co-design optimum (:func:`~stso_jax.baselines.lq_codesign`).
 ``V(a)`` is the least expected cost any policy can reach with those actuators, so the policy
-gap is >= 0 up to Monte Carlo error, and the design gap >= the policy gap.
+gap is >= 0 up to Monte Carlo error, and the design gap >= the policy gap. ``V*`` is a minimum
+over positions anywhere, which a layout on grid nodes may not reach; the *design gap on nodes*
+``(O - V_nodes) / V_nodes`` is measured from the best layout on nodes found instead
+(:func:`~stso_jax.baselines.codesign.node_search`, started from the trained layout too, so
+``V_nodes <= V(a)`` and that gap is >= the policy gap as well).
 
 The *paired* estimates replace ``O - V(a)`` by the mean per-rollout difference between the
 trained design and the LQR on the same noise (whose expectation is the same, since the LQR's
@@ -35,7 +39,7 @@ import jax
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.baselines.codesign import CodesignResult, lq_codesign
+from stso_jax.baselines.codesign import CodesignResult, lq_codesign, node_search
 from stso_jax.baselines.linear_model import LQModel, lq_model
 from stso_jax.baselines.lqr import lqr
 from stso_jax.problem import Design, Problem
@@ -105,8 +109,12 @@ def lq_gaps(
         ``_se`` (from the per-rollout differences), ``lq_codesign_optimum``,
         ``lq_codesign_position``, ``lq_codesign_width``, ``lq_codesign_snapped_optimum``,
         ``lq_codesign_snapped_position``, ``lq_codesign_start_values``, ``design_gap`` and
-        ``_se``, ``design_gap_paired`` and ``_se``, ``design_gap_snapped``, the trained
-        ``actuator_positions`` and
+        ``_se``, ``design_gap_paired`` and ``_se``, ``design_gap_snapped``,
+        ``lq_codesign_node_optimum`` and ``lq_codesign_node_position`` (the best layout on
+        nodes found: :func:`~stso_jax.baselines.codesign.node_search` from the snapped
+        optimum and from the trained layout, so never worse than the trained layout's
+        ``lq_optimum``), ``design_gap_nodes``, ``design_gap_nodes_paired`` and ``_se`` (the
+        gap to it, which a design on nodes can close), the trained ``actuator_positions`` and
         ``actuator_widths``, ``rollouts``, and the seconds the LQ computations took.
     """
     _checks.positive_int("rollouts", rollouts, minimum=2)
@@ -131,8 +139,18 @@ def lq_gaps(
             model=model,
         )
         codesign_seconds = time.perf_counter() - start
+        node_position, node_value = codesign.node_position, codesign.node_value
     else:
         codesign_seconds = 0.0
+        # a codesign of another start: the trained layout's own neighbourhood is searched too,
+        # so the best layout on nodes is never worse than the trained one
+        node_position, node_value = min(
+            [
+                (codesign.node_position, codesign.node_value),
+                node_search(problem, design["actuators"], model=model),
+            ],
+            key=lambda found: found[1],
+        )
 
     if trained is None:
         trained = objective_samples(problem, design, key, rollouts)
@@ -167,6 +185,11 @@ def lq_gaps(
         "design_gap_paired": (float(np.mean(difference)) + value - best) / best,
         "design_gap_paired_se": se(difference) / best,
         "design_gap_snapped": (mean - codesign.snapped_value) / codesign.snapped_value,
+        "lq_codesign_node_optimum": node_value,
+        "lq_codesign_node_position": np.asarray(node_position).tolist(),
+        "design_gap_nodes": (mean - node_value) / node_value,
+        "design_gap_nodes_paired": (float(np.mean(difference)) + value - node_value) / node_value,
+        "design_gap_nodes_paired_se": se(difference) / node_value,
         "actuator_positions": np.asarray(design["actuators"]["position"]).tolist(),
         "actuator_widths": np.asarray(design["actuators"]["width"]).tolist(),
         "lqr_seconds": lqr_seconds,
