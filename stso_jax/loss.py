@@ -22,8 +22,11 @@ Each is a small object (:class:`Direct`, :class:`Pathwise`, :class:`LikelihoodRa
   **Diverges**: the sample estimate is unbounded below (the normaliser cancels the
   ``exp(-rho P / 2)`` penalty, so a larger ``P`` lowers the loss). On heat1d the state cost
   blows up within a few hundred iterations. Kept only to reproduce that failure.
-* ``direct`` — baseline: ``mean_r (J_r + P_r / 2)`` by backpropagation through time. Same
-  minimiser (the optimal control), no importance weights.
+* ``direct`` — baseline: ``mean_r (J_r + P_r / 2)`` by backpropagation through time, an
+  unbiased gradient of ``E[J + P/2]``; no importance weights. The weighted estimators follow
+  the cross-entropy gradient instead, which has the same minimiser only where the policy and
+  actuators can represent the optimal control (``docs/concepts.md`` §6); their self-normalised
+  weights also bias each batch's gradient by ``O(1 / ESS)``.
 
 The library's default is ``direct`` (:data:`stso_jax.config.DEFAULT_ESTIMATOR`), chosen by
 measurement (``studies/estimators.py``, ``docs/results.md``): on heat1d, burgers1d, nagumo1d and
@@ -134,8 +137,8 @@ class AbstractEstimator(abc.ABC):
 
 
 class Direct(AbstractEstimator):
-    """``mean_r (J_r + P_r / 2)`` by backpropagation through time: the same minimiser as the
-    free-energy objective (the optimal control), no importance weights. The default."""
+    """``mean_r (J_r + P_r / 2)`` by backpropagation through time: an unbiased gradient of
+    ``E[J + P/2]``, no importance weights. The default."""
 
     name = "direct"
 

@@ -94,7 +94,16 @@ def keep_at_least(minimum: float) -> optax.GradientTransformation:
 
 
 def design_labels(design) -> dict:
-    """Group label per leaf: ``"policy"``, ``"position"`` or ``"width"``."""
+    """Group label per leaf: ``"policy"``, or the actuator parameter's name (``"position"``,
+    ``"width"``, ...). ``ValueError`` for a design with more than policy and actuators."""
+    others = sorted(set(design) - {"policy", "actuators"})
+    if others:
+        raise ValueError(
+            f"the design optimiser takes a design of policy and actuators; this one also has "
+            f"{', '.join(map(repr, others))}: physical coefficients (design['physics']) are "
+            "not optimised by it; step them with an optax transform of your own, or leave them "
+            "out of the design"
+        )
     return {
         "policy": jax.tree.map(lambda _: "policy", design["policy"]),
         "actuators": {name: name for name in design["actuators"]},

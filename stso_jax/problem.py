@@ -28,7 +28,10 @@ Design.__doc__ = """The design pytree that training optimises: a plain dict (a J
      "actuators": {"position": (N, ndim) array, "width": (N,) array, ...},
      "physics": {"diffusivity": scalar, ...}}     # optional, AbstractSPDE.bind
 
-with positions in the grid's length units. :meth:`Problem.init_design` makes a fresh one,
+with positions in the grid's length units. ``"physics"`` is for studies of the coefficients
+(``jax.vmap`` or ``jax.grad`` of a rollout or of the ``direct`` estimator's loss over them):
+the design optimiser and training take policy and actuators only. :meth:`Problem.init_design`
+makes a fresh one,
 :meth:`Problem.check_design` checks one; ``Design(d)`` is ``d`` itself."""
 
 

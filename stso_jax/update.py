@@ -34,6 +34,12 @@ def make_loss(
 ) -> Callable[[Design, jax.Array], tuple[jax.Array, dict]]:
     """``(design, key) -> (objective, stats)`` for ``estimator`` over ``n_rollouts`` rollouts.
 
+    ``objective`` is the scalar whose ``jax.grad`` is the estimator's gradient. For ``direct``
+    it is ``mean(J + P/2)``; for the weighted estimators its value is the paper's loss, but
+    ``pathwise`` and ``likelihood_ratio`` hold parts of it constant, so finite differences of
+    the value give ``naive``'s gradient, not theirs (``docs/concepts.md`` §6). A design with
+    ``"physics"`` coefficients takes the ``direct`` estimator only (``ValueError`` otherwise).
+
     ``devices``: as :func:`~stso_jax.sharding.rollout_mesh` (None: all devices); the rollouts
     are split over them and the weights normalised over all rollouts.
     """
@@ -46,6 +52,13 @@ def make_loss(
     options = RolloutOptions(score_function=estimator.score_function, remat=remat, unroll=unroll)
 
     def loss_fn(design, key):
+        if "physics" in design and estimator.name != "direct":
+            # their weights' normaliser depends on the physics, and the likelihood-ratio
+            # surrogate does not see it: no consistent gradient in the coefficients
+            raise ValueError(
+                f"a design with physical coefficients (design['physics']) is differentiated by "
+                f"the direct estimator only, got estimator {estimator.name!r}"
+            )
         trajectories = batch_rollout(
             problem,
             design,

@@ -56,3 +56,21 @@ def test_unknown_coefficients_are_refused():
     with pytest.raises(ValueError, match="names no coefficient"):
         problem.check_design({**design, "physics": {"viscosity": 1.0}})
     problem.check_design({**design, "physics": {"diffusivity": 0.3}})
+
+
+def test_physics_takes_the_direct_estimator_and_no_design_optimiser():
+    """The weighted estimators have no consistent gradient in the coefficients (the
+    likelihood-ratio one returned exactly 0 for them), and the design optimiser steps policy
+    and actuators only: both refuse a design with physics, naming it, before compiling. The
+    direct estimator's loss traces with the coefficient traced (its eigen-solve was built
+    with NumPy inside the trace and failed under jit unless an eager call had cached it)."""
+    problem = small_heat_problem()
+    design = {**problem.init_design(jax.random.key(0)), "physics": {"diffusivity": 0.3}}
+    for estimator in ("pathwise", "likelihood_ratio", "naive"):
+        loss = stso.make_loss(problem, n_rollouts=2, estimator=estimator, devices=1)
+        with pytest.raises(ValueError, match=f"direct estimator only, got estimator '{estimator}'"):
+            jax.eval_shape(loss, design, jax.random.key(1))
+    jax.eval_shape(stso.make_loss(problem, n_rollouts=2, devices=1), design, jax.random.key(1))
+    optimizer = stso.make_optimizer(problem.grid, actuation=problem.actuation)
+    with pytest.raises(ValueError, match=r"also has 'physics'"):
+        optimizer.init(design)

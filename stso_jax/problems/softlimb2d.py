@@ -42,7 +42,7 @@ Parameter choices the paper leaves open, in SI-like units (length ``l``, time s)
   length and the rollout went to NaN (training seeds 1 and 2 at iterations 51 and 177).
 
 Training defaults (docs/results_2d.md): the ``direct`` estimator (backpropagation of
-``mean(J + P / 2)``, the same minimiser), policy learning rate ``5e-4``, 400 iterations after
+``mean(J + P / 2)``), policy learning rate ``5e-4``, 400 iterations after
 screening 6 starts of 100 iterations (``starts``, docs/concepts.md §7). The learned feedback
 sits near a stability boundary of the lattice's fast modes: one update can turn a working
 feedback into one that shakes the limb until its rollouts go to NaN, and near that boundary
