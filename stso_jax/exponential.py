@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from stso_jax.solvers import state_matrix
+from stso_jax.solvers import channel_symbol, state_matrix
 from stso_jax.transforms import SpectralBasis
 
 FUNCTIONS = ("exp", "phi1", "phi2")
@@ -62,20 +62,19 @@ class SpectralPropagator:
 
     Args:
         basis: the grid's transform basis ``Q``.
-        symbol: ``lambda``, float of ``basis.shape`` (real).
+        symbol: ``lambda``, float of ``basis.shape`` (real), or ``(C, *basis.shape)`` for
+            ``C`` channels each on its own.
         dt: the step ``h`` (> 0).
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
-        symbol = np.asarray(symbol, dtype=np.float64)
-        if symbol.shape != basis.shape:
-            raise ValueError(f"symbol must have shape {basis.shape}, got {symbol.shape}")
+        symbol = channel_symbol(symbol, basis)
         self.basis = basis
-        self.symbol = symbol
-        self.coefficients = {k: v[None] for k, v in phi_functions(dt * symbol).items()}
+        self.symbol = symbol if symbol.shape[0] > 1 else symbol[0]
+        self.coefficients = phi_functions(dt * symbol)
 
     def to_basis(self, x: jax.Array) -> jax.Array:
-        """``Q^T x`` of one state ``(1, *grid.shape)``."""
+        """``Q^T x`` of one state ``(C, *grid.shape)``."""
         return self.basis.forward(x)
 
     def from_basis(self, c: jax.Array) -> jax.Array:

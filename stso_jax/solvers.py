@@ -231,20 +231,23 @@ def diagonal_symbol(
 ) -> np.ndarray | None:
     """The eigenvalues of ``linear_fn`` if it is diagonal in ``basis``, else None.
 
-    ``linear_fn`` maps one state ``(1, *grid.shape)`` to one state (a linear map). With a random
-    coefficient field ``c_1`` (entries of modulus in [1, 2], so none is near 0) the symbol is
-    read off as ``lambda = Q^T A Q c_1 / c_1``; it is accepted if a second, independent probe
-    ``c_2`` satisfies ``|Q^T A Q c_2 - lambda c_2| <= rtol max|lambda| max|c_2|``. An operator
-    that is not diagonal fails that almost surely; a diagonal one passes up to the float64
-    round-off of the transforms (~1e-15 relative). Evaluated eagerly in float64 (call it
-    outside ``jit``). Multi-channel states return None: the bases here act on one field.
+    ``linear_fn`` maps one state ``(C, *grid.shape)`` to one state (a linear map). With a
+    random coefficient field ``c_1`` (entries of modulus in [1, 2], so none is near 0) the
+    symbol is read off as ``lambda = Q^T A Q c_1 / c_1``; it is accepted if a second,
+    independent probe ``c_2`` satisfies ``|Q^T A Q c_2 - lambda c_2| <= rtol max|lambda|
+    max|c_2|``. An operator that is not diagonal fails that almost surely; a diagonal one passes
+    up to the float64 round-off of the transforms (~1e-15 relative). Several channels are
+    diagonal when each channel's part acts on that channel alone (two species that diffuse at
+    their own rates); a coupling between channels (a beam's displacement and velocity) fails.
+    Evaluated eagerly in float64 (call it outside ``jit``).
 
     Returns:
-        ``lambda``, float64 of ``basis.shape`` (the coefficients' layout), or None.
+        ``lambda``, float64 of ``basis.shape`` (the coefficients' layout) for one channel,
+        ``(C, *basis.shape)`` for ``C > 1``; or None.
     """
-    if tuple(state_shape) != (1, *basis.grid.shape):
+    if tuple(state_shape[1:]) != basis.grid.shape:
         return None
-    shape = (1, *basis.shape)  # coefficients of one state
+    shape = (state_shape[0], *basis.shape)  # coefficients of one state
     rng = np.random.default_rng(0)
     with jax.enable_x64(True):
 
@@ -261,7 +264,21 @@ def diagonal_symbol(
     scale = max(np.abs(symbol).max() * np.abs(check).max(), np.finfo(np.float64).tiny)
     if not np.all(np.isfinite(symbol)) or residual > rtol * scale:
         return None
-    return symbol[0]
+    return symbol[0] if shape[0] == 1 else symbol
+
+
+def channel_symbol(symbol: np.ndarray, basis: SpectralBasis) -> np.ndarray:
+    """``symbol`` of ``basis.shape`` (one channel) or ``(C, *basis.shape)`` as float64
+    ``(C, *basis.shape)``; ``ValueError`` for any other shape."""
+    symbol = np.asarray(symbol, dtype=np.float64)
+    if symbol.shape == basis.shape:
+        return symbol[None]
+    if symbol.ndim != len(basis.shape) + 1 or symbol.shape[1:] != basis.shape:
+        raise ValueError(
+            f"symbol must have shape {basis.shape} or (channels, *{basis.shape}), got "
+            f"{symbol.shape}"
+        )
+    return symbol
 
 
 class SpectralImplicitSolver:
@@ -277,7 +294,8 @@ class SpectralImplicitSolver:
     Args:
         basis: the grid's transform basis.
         symbol: ``lambda``, float of ``basis.shape`` (:func:`diagonal_symbol`, or e.g.
-            ``eps * basis.laplacian_symbol()``); real, so the solve is symmetric.
+            ``eps * basis.laplacian_symbol()``), or ``(C, *basis.shape)`` for ``C`` channels
+            each on its own; real, so the solve is symmetric.
         dt: time step (> 0).
 
     Differentiable in forward and reverse mode (the transforms are FFTs, which JAX
@@ -285,9 +303,7 @@ class SpectralImplicitSolver:
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
-        symbol = np.asarray(symbol, dtype=np.float64)
-        if symbol.shape != basis.shape:
-            raise ValueError(f"symbol must have shape {basis.shape}, got {symbol.shape}")
+        symbol = channel_symbol(symbol, basis)
         denominator = 1.0 - dt * symbol
         if np.any(np.abs(denominator) < 1e-12):
             raise ValueError(
@@ -295,12 +311,12 @@ class SpectralImplicitSolver:
                 f"(I - dt A is singular); got dt {dt}, largest lambda {symbol.max():.6g}"
             )
         self.basis = basis
-        self.symbol = symbol
-        self.modal_symbol = (1.0 / denominator)[None]
+        self.symbol = symbol if symbol.shape[0] > 1 else symbol[0]
+        self.modal_symbol = 1.0 / denominator
 
     @property
     def modal_shape(self) -> tuple[int, ...]:
-        """``(1, *basis.shape)``: modal coefficients of one state."""
+        """``(C, *basis.shape)``: modal coefficients of one state."""
         return self.modal_symbol.shape
 
     def to_modal(self, x: jax.Array) -> jax.Array:

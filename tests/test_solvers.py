@@ -13,6 +13,7 @@ import pytest
 
 import stso_jax as stso
 from stso_jax import problems
+from stso_jax.exponential import DensePropagator, SpectralPropagator
 from stso_jax.grid import Grid3D
 from stso_jax.operators import biharmonic, derivative, fourth_derivative
 from stso_jax.solvers import (
@@ -111,8 +112,54 @@ def test_operators_that_are_not_diagonal_in_the_basis_are_detected():
             lambda x, g=wall: fourth_derivative(x[0], g)[None], SpectralBasis(wall), (1, 12)
         )
         assert d4 is not None and np.all(d4 >= -1e-12 * d4.max())  # >= 0 up to round-off
-    # two channels: not for these bases
-    assert diagonal_symbol(lambda x: x, basis, (2, 16)) is None
+    # two channels: diagonal channel by channel, unless the linear part couples them
+    rates = np.array([1.0, 0.3])[:, None]
+    own = diagonal_symbol(lambda x: rates * x, basis, (2, 16))
+    np.testing.assert_allclose(own, np.broadcast_to([[1.0], [0.3]], (2, 16)), rtol=1e-12)
+    assert diagonal_symbol(lambda x: rates * x + 0.1 * x[::-1], basis, (2, 16)) is None
+
+
+def test_two_species_diffusing_at_their_own_rates_take_the_spectral_solves():
+    """A two-field state (Gray–Scott's u, v on a periodic square, diffusivities 0.2 and 0.1,
+    a walled axis too): the spectral solve and the exponential propagator equal the dense
+    matrices of the same linear part to float64 round-off; a coupling of the fields in the
+    linear part gets the dense ones."""
+    with jax.enable_x64(True):
+        grid = stso.Grid2D(6, 5, 6.0, 5.0, ("periodic", "neumann"))
+        shape = (2, *grid.shape)
+        rates = jnp.array([0.2, 0.1])[:, None, None]
+
+        def linear(x):
+            return rates * jax.vmap(lambda f: stso.laplacian(f, grid))(x) - 0.05 * x
+
+        def spde(scheme, linear=linear):
+            return stso.SemilinearSPDE(
+                grid,
+                0.5,
+                linear=linear,
+                initial_state=lambda key: jnp.zeros(shape),
+                n_channels=2,
+                noise_channels=(0, 1),
+                scheme=scheme,
+            )
+
+        matrix = stso.dense_matrix(linear, shape)
+        rng = np.random.default_rng(0)
+        rhs = jnp.asarray(rng.normal(size=shape))
+        solve = spde("semi_implicit").implicit_solve
+        assert isinstance(solve, SpectralImplicitSolver)
+        assert solve.modal_shape == (2, *SpectralBasis(grid).shape)
+        inverse = np.linalg.inv(np.eye(matrix.shape[0]) - 0.5 * matrix)
+        np.testing.assert_allclose(np.ravel(solve(rhs)), inverse @ np.ravel(rhs), atol=1e-12)
+        fast = spde("etdrk2").exponential_propagator
+        assert isinstance(fast, SpectralPropagator)
+        dense = DensePropagator(matrix, 0.5, shape)
+        for name in ("exp", "phi1", "phi2"):
+            got = fast.from_basis(fast.apply(name, fast.to_basis(rhs)))
+            want = dense.from_basis(dense.apply(name, dense.to_basis(rhs)))
+            np.testing.assert_allclose(got, want, atol=1e-12)
+        coupled = spde("etdrk2", lambda x: linear(x) + 0.1 * x[::-1])
+        assert isinstance(coupled.exponential_propagator, DensePropagator)
 
 
 @pytest.mark.slow

@@ -45,7 +45,8 @@ against the exact ``dt phi_1(2 h lambda)``: equal to first order for ``|h lambda
 smaller for stiff modes (``1 / (h lambda^2)`` against ``1 / (2 |lambda|)``), as for the
 semi-implicit step (``dt / (1 - h lambda)^2``). Use them where the linear part is stiff and
 diagonal in the grid's transform basis (:func:`~stso_jax.solvers.diagonal_symbol`; e.g.
-Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid): the propagator is then pointwise
+Kuramoto–Sivashinsky or Cahn–Hilliard on a periodic grid, or species that each diffuse at
+their own rate, channel by channel, as in Gray–Scott): the propagator is then pointwise
 in that basis, a transform pair per vector; otherwise it is dense (:mod:`stso_jax.exponential`).
 Explicit nonlinear terms still bound ``dt``: Kuramoto–Sivashinsky on ``L = 22`` with 64 nodes
 (explicit limit ``~2e-3``) runs with ETDRK2 at ``dt = 0.05 .. 0.25`` on its attractor
@@ -302,7 +303,9 @@ class AbstractSPDE(abc.ABC):
             raise ValueError(
                 f"scheme {self.scheme!r} needs a linear part diagonal in the grid's transform "
                 f"basis on a state of more than {DENSE_MAX_SIZE} values (got {size}): "
-                f"{type(self).__name__}.linear is not (stso_jax.solvers.diagonal_symbol)"
+                f"{type(self).__name__}.linear is not (stso_jax.solvers.diagonal_symbol: "
+                "it couples channels, or varies in space, or has odd-order differences on a "
+                "wall axis)"
             )
         matrix = dense_matrix(self.linear, self.state_shape)
         return DensePropagator(matrix, self.dt, self.state_shape)
@@ -498,7 +501,7 @@ class SemilinearSPDE(AbstractSPDE):
         if symbol is None:
             raise ValueError(
                 "solver='spectral' needs linear to be diagonal in the grid's transform basis "
-                "(constant-coefficient even-order differences on one channel; "
+                "(constant-coefficient even-order differences, each channel on its own; "
                 "stso_jax.solvers.diagonal_symbol); use solver='auto' or 'dense'"
             )
         return SpectralImplicitSolver(SpectralBasis(self.grid), symbol, self.dt)
