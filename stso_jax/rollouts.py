@@ -78,8 +78,11 @@ class Trajectory:
 
     Attributes:
         state_cost: ``J``, scalar.
-        noise_term: ``N = sum_n <Phi_n, dW_n> dV``, scalar.
-        energy_term: ``P = sum_n |Phi_n|^2 dV dt``, scalar.
+        noise_term: ``N = sum_n <Phi_n, dW_n> dV``, scalar; under Q-Wiener noise
+            ``sum_n <Q^{-1/2} Phi_n, dW_n> dV`` with ``dW_n`` the white increments that
+            ``Q^{1/2}`` colours (the pairing of the Cameron–Martin norm, docs/concepts.md §2).
+        energy_term: ``P = sum_n |Phi_n|^2 dV dt``, scalar; under Q-Wiener noise
+            ``sum_n |Q^{-1/2} Phi_n|^2 dV dt``.
         surrogate: the likelihood-ratio surrogate, scalar (None unless ``score_function``).
         controls: ``u_n``, ``(K, N)``.
         states: ``X`` at times ``0, s dt, 2 s dt, ..., T`` for ``save_every = s``,

@@ -17,7 +17,7 @@ import pytest
 import stso_jax as stso
 from stso_jax import cli, keys, problems
 from stso_jax.config import DEFAULT_ESTIMATOR
-from stso_jax.evaluation import evaluate
+from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.problems import registry
 from stso_jax.training.run import load_run
 from stso_jax.training.run_dir import RunDirectory
@@ -377,9 +377,10 @@ def test_eval_uses_fresh_noise_from_its_own_stream_and_keeps_the_training_result
     assert cli.main(["eval", str(run_copy), "--rollouts", "32", "--seed", "1", "--quiet"]) == 0
     assert "ratio" in capsys.readouterr().out
     summary = json.loads((run_copy / "eval-seed1-r32.json").read_text())
-    assert (run_copy / "eval-seed1-r32.npz").is_file()
     assert summary["eval_rollouts"] == 32 and summary["eval_seed"] == 1
     assert summary["checkpoint"] == 4
+    # the arrays say which design they are of, as evaluation.npz does
+    assert Evaluation.load(run_copy / "eval-seed1-r32.npz").iteration == summary["iterations"]
     for name, data in before.items():
         assert (run_copy / name).read_bytes() == data, name
     run = load_run(run_copy)

@@ -96,3 +96,45 @@ def test_a_figure_of_another_dimension_channel_or_rollout_says_which_it_draws(tm
     with pytest.raises(ValueError, match=r"channel must be an integer in \[0, 0\], got 3"):
         final_snapshot(problem, evaluation, tmp_path / "m.png", channel=3)
     assert space_time(problem, evaluation, tmp_path / "s.png", sample=kept - 1).is_file()
+
+
+def test_the_2d_actuator_paths_are_drawn_over_the_cost_region_of_its_channel(tmp_path, monkeypatch):
+    """actuators.png of a two-field problem whose cost weights the second field: the box of
+    nodes that cost weights is outlined (its cells' edges), that of the first field's zero
+    weights is not, and a path along the frame at x = 0 is not clipped by it."""
+    from matplotlib.collections import LineCollection
+
+    from stso_jax.plotting.history import actuator_positions
+
+    grid = stso.Grid2D(6, 6, 1.0, 1.0, "periodic")
+    weight = np.zeros((2, 6, 6))
+    weight[1, 1:3, 2:4] = 1.0
+    problem = types.SimpleNamespace(
+        name="two fields",
+        grid=grid,
+        cost=stso.TrackingCost(grid, np.zeros((2, 6, 6)), weight),
+        spde=types.SimpleNamespace(state_shape=(2, 6, 6)),
+        actuation=types.SimpleNamespace(n_actuators=1),
+    )
+    history = {
+        "iteration": np.arange(3),
+        "position_0_x": np.zeros(3),
+        "position_0_y": np.array([0.2, 0.4, 0.6]),
+    }
+    drawn = {}
+
+    def keep(figure, path):
+        drawn["axes"] = figure.axes[0]
+        return path
+
+    monkeypatch.setattr(style, "save", keep)
+    actuator_positions(problem, history, tmp_path / "a.png", channel=1)
+    ax = drawn["axes"]
+    lines = [c for c in ax.collections if isinstance(c, LineCollection)]
+    segments = [s for c in lines for s in c.get_segments()]
+    expected = style.cell_outline(grid, weight[1] > 0)
+    assert len(expected) == 8 and len(segments) == 2 * len(expected)  # halo and green line
+    path = next(line for line in ax.lines if line.get_label() == "actuator 0")
+    assert not path.get_clip_on()
+    actuator_positions(problem, history, tmp_path / "b.png", channel=0)
+    assert not any(isinstance(c, LineCollection) for c in drawn["axes"].collections)

@@ -76,7 +76,11 @@ def draw_run_figures(
         )
     if len(history.get("iteration", [])):
         written.append(convergence(problem, history, figures / "convergence.png", summary))
-        written.append(actuator_positions(problem, history, figures / "actuators.png"))
+        written.append(
+            actuator_positions(
+                problem, history, figures / "actuators.png", channel=cost_channels(problem)[0]
+            )
+        )
     if extra is not None:
         written.extend(pathlib.Path(p) for p in extra(problem, evaluation, figures))
     return written

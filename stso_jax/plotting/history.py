@@ -76,8 +76,9 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
 
 def actuator_positions(problem, history: dict, path, *, channel: int = 0):
     """Actuator positions over the iterations: lines against iteration in 1D (desired regions
-    shaded), paths in the domain in 2D (in 3D their projection on the x-y plane). A move
-    across the seam of a periodic axis breaks the line instead of crossing the domain."""
+    shaded), paths in the domain in 2D (in 3D their projection on the x-y plane) over the
+    outline of the nodes the cost weights on ``channel`` (projected too). A move across the
+    seam of a periodic axis breaks the line instead of crossing the domain."""
     it = np.asarray(history["iteration"])
     n = problem.actuation.n_actuators
     figure = style.new_figure(7.5, 4.2 if problem.grid.ndim == 1 else 6.0)
@@ -93,6 +94,11 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
         ax.set_ylabel(style.X_LABEL)
         ax.set_ylim(0.0, problem.grid.lengths[0])
     else:
+        mask = style.weighted_nodes(problem, channel)
+        if mask is not None:
+            projected = mask if mask.ndim == 2 else mask.any(axis=2)
+            style.draw_outline(ax, style.cell_outline(problem.grid, projected))
+            ax.plot([], [], color=style.TARGET, lw=1.5, label="cost's region")
         for i in range(n):
             xs, ys = history[f"position_{i}_x"], history[f"position_{i}_y"]
             ax.plot(
@@ -100,6 +106,7 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
                 color=colors[i],
                 lw=1.2,
                 label=f"actuator {i}",
+                clip_on=False,  # a path along the frame (x = 0) drawn whole
             )
             ax.plot(xs[-1], ys[-1], "s", color=colors[i], zorder=3, clip_on=False)
             # the start over the end: an actuator that moved little shows both

@@ -607,6 +607,7 @@ def evaluate_run(
         evaluation = evaluate(
             built, state.design, rollouts=n, seed=train.seed, eval_seed=seed, progress=progress
         )
+        evaluation = dataclasses.replace(evaluation, iteration=int(state.iteration))
         if not evaluation.finite:
             raise NonFiniteResult(
                 f"the held-out evaluation of checkpoint {step} is not finite (state cost "

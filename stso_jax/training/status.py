@@ -21,8 +21,11 @@ def run_status(path) -> dict:
     Returns:
         ``{"path", "problem", "status", "in_use_by", "iterations", "planned", "done",
         "figures", "state_cost_ratio", "message", "resume", "missing_problem_file"}``:
-        ``status`` is the summary's (``completed``, ``interrupted``, ``non_finite``) or None
-        before the run wrote one (or where it cannot be read: ``message`` says so);
+        ``problem`` is ``config.json``'s (a registered name, or the problem file the run was
+        trained from, ``lab.py:build``; ``summary.json`` holds the problem's own name), None
+        for a run of a Problem object; ``status`` is the summary's (``completed``,
+        ``interrupted``, ``non_finite``) or None before the run wrote one (or where it
+        cannot be read: ``message`` says so);
         ``in_use_by`` the process that holds the run now (training, evaluating) or None;
         ``iterations`` the step of its newest checkpoint (0 without one: what a resume
         starts from, current while it trains); ``planned`` ``config.json``'s iterations;
