@@ -473,6 +473,11 @@ def cmd_compare(args) -> int:
             raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")
         if not pathlib.Path(path).absolute().parent.is_dir():  # before any evaluation
             raise UsageError(f"{option}: the directory of {path} does not exist")
+        inside = [d for d in args.dirs if _within(target, pathlib.Path(d))]
+        if inside:  # compare writes nothing into a run: not even by its own --json
+            raise UsageError(
+                f"{option} {path} lies inside the compared run {inside[0]}; write it elsewhere"
+            )
     if args.plot is not None and not args.plot.endswith(".png"):
         raise UsageError(f"--plot must name a .png file, got {args.plot!r}")
     engine = _engine("stso_jax.training.compare")
@@ -492,6 +497,12 @@ def cmd_compare(args) -> int:
     if args.plot is not None:
         print(f"written to {plot_comparison(comparison, args.plot)}")
     return EXIT_OK
+
+
+def _within(path: pathlib.Path, folder: pathlib.Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies below it (links resolved)."""
+    path, folder = path.resolve(), folder.resolve()
+    return path == folder or folder in path.parents
 
 
 def cmd_status(args) -> int:

@@ -161,6 +161,8 @@ class TrainConfig:
             raise ValueError(
                 f"max_cost_jump must be a number > 1 or null, got {self.max_cost_jump!r}"
             )
+        if not (_checks.is_real(self.lr_recovery) and 1.0 <= self.lr_recovery < math.inf):
+            raise ValueError(f"lr_recovery must be a number >= 1, got {self.lr_recovery!r}")
         if not isinstance(self.remat, bool):
             raise ValueError(f"remat must be true or false, got {self.remat!r}")
         if self.devices is not None:

@@ -143,9 +143,34 @@ def test_force_deletes_only_the_run_files(tmp_path):
     for name in ("config.json", "metrics.csv", "summary.json", "eval-seed2.json", "notes.txt"):
         (run.path / name).write_text("x")
     (run.path / "checkpoints" / "3").mkdir(parents=True)
+    (run.path / "checkpoints" / "4.orbax-checkpoint-tmp-1").mkdir()
     with run.open("force"):
         pass
     assert sorted(p.name for p in run.path.iterdir()) == [".lock", "notes.txt"]
+    # your files in checkpoints/ stay (the whole folder went), and so does it
+    (run.path / "checkpoints" / "3").mkdir(parents=True)
+    (run.path / "checkpoints" / "notes.txt").write_text("x")
+    (run.path / "checkpoints" / "mine").mkdir()
+    with run.open("force"):
+        pass
+    assert sorted(p.name for p in (run.path / "checkpoints").iterdir()) == ["mine", "notes.txt"]
+
+
+def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
+    """A directory whose config.json is someone else's is not overwritten by --force: it
+    deleted that config.json and the other files of the run names there."""
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "config.json").write_text('{"my": "settings"}')
+    (other / "metrics.csv").write_text("mine")
+    argv = ["train", "heat1d", "--out", str(other), "--force", "--iterations", "1"]
+    assert cli.main(argv) == 2
+    assert "is not a stso run's (it has no train_config)" in capsys.readouterr().err
+    assert sorted(p.name for p in other.iterdir() if p.name != ".lock") == [
+        "config.json",
+        "metrics.csv",
+    ]
+    assert (other / "config.json").read_text() == '{"my": "settings"}'
 
 
 @pytest.mark.parametrize(

@@ -173,3 +173,14 @@ def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):
         stso.compare_runs(str(tmp_path))
     assert cli.main(["compare", "a", "b", "--rollouts", "1"]) == 2
     assert "rollouts must be an integer >= 2" in capsys.readouterr().err
+    # compare writes nothing into a run, not even its own output (a run's config.json was
+    # replaced by the table with --overwrite)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    for name in ("config.json", "cmp.json"):
+        out = str(run / name)
+        argv = ["compare", str(tmp_path / "x"), str(run), "--json", out, "--overwrite"]
+        assert cli.main(argv) == 2
+        assert f"--json {out} lies inside the compared run {run}" in capsys.readouterr().err
+    assert (run / "config.json").read_text() == "{}" and not (run / "cmp.json").exists()

@@ -175,6 +175,11 @@ def test_bad_optimizer_and_guard_values_name_the_field():
         OptimizerConfig(b2=1.0)
     with pytest.raises(ValueError, match="max_cost_jump must be a number > 1"):
         TrainConfig(max_cost_jump=0.5)
+    # a factor below 1 shrank the rates after every accepted update; -1 flipped their sign
+    for bad in (-1.0, 0.5, float("nan"), "a", True):
+        with pytest.raises(ValueError, match="lr_recovery must be a number >= 1"):
+            TrainConfig(lr_recovery=bad)
+    assert TrainConfig(lr_recovery=1).lr_recovery == 1
     with pytest.raises(ValueError, match="seed must be an integer in"):
         TrainConfig(seed=2**63)
     with pytest.raises(ValueError, match="optimizer.policy_lr must be"):

@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import math
 import os
 import pathlib
@@ -272,6 +273,7 @@ class RunDirectory:
             if mode == "new":
                 self.check_new()
             if mode == "force":
+                self._check_config_is_a_runs()
                 self.delete_run_files()
             yield self
         finally:
@@ -302,24 +304,44 @@ class RunDirectory:
                 "or choose another --out"
             )
 
+    def _check_config_is_a_runs(self) -> None:
+        """``RunExistsError`` where ``config.json`` is a JSON object that no run wrote (it has
+        no ``train_config``): --force deletes a run's files, and that directory holds
+        someone else's. A damaged one (not JSON) is a run's to overwrite."""
+        try:
+            stored = json.loads(self.config.read_text())
+        except (OSError, ValueError):
+            return
+        if isinstance(stored, dict) and "train_config" not in stored:
+            raise RunExistsError(
+                f"{self.config} is not a stso run's (it has no train_config): --force "
+                "overwrites a run, and this directory holds other files of that name; choose "
+                "another --out"
+            )
+
     def delete_run_files(self) -> None:
-        """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/``,
-        the evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/``
+        """Delete the run's own files, nothing else: :data:`RUN_ENTRIES` but ``figures/`` and
+        ``checkpoints/``, the checkpoints in ``checkpoints/`` (named by their step), the
+        evaluations ``stso eval`` names (:meth:`evaluation_paths`), and in ``figures/``
         the files :data:`FIGURE_LIST` names (and it; a run without one: those of
-        :data:`FIGURES_BEFORE_LIST`); ``figures/`` itself only if nothing else is left in it."""
-        targets = [self.path / entry for entry in RUN_ENTRIES if entry != FIGURES]
+        :data:`FIGURES_BEFORE_LIST`); ``figures/`` and ``checkpoints/`` themselves only if
+        nothing else is left in them."""
+        targets = [self.path / e for e in RUN_ENTRIES if e not in (FIGURES, CHECKPOINTS)]
         targets += sorted(
             p for p in self.path.glob(f"{EVAL_PREFIX}*") if EVAL_FILE.fullmatch(p.name)
         )
         targets += self._own_figures()
+        if self.checkpoints.is_dir():  # the checkpoints (STEP, STEP.orbax-checkpoint-tmp...)
+            targets += [p for p in self.checkpoints.iterdir() if p.name.partition(".")[0].isdigit()]
         try:
             for target in targets:
                 if target.is_dir():
                     shutil.rmtree(target)
                 elif target.exists():
                     target.unlink()
-            if self.figures.is_dir() and not any(self.figures.iterdir()):
-                self.figures.rmdir()
+            for folder in (self.figures, self.checkpoints):
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
         except OSError as error:
             raise io_error(error, self.path) from None
 
