@@ -150,10 +150,12 @@ def test_force_deletes_only_the_run_files(tmp_path):
     # your files in checkpoints/ stay (the whole folder went), and so does it
     (run.path / "checkpoints" / "3").mkdir(parents=True)
     (run.path / "checkpoints" / "notes.txt").write_text("x")
+    (run.path / "checkpoints" / "2024.txt").write_text("x")
     (run.path / "checkpoints" / "mine").mkdir()
     with run.open("force"):
         pass
-    assert sorted(p.name for p in (run.path / "checkpoints").iterdir()) == ["mine", "notes.txt"]
+    kept = sorted(p.name for p in (run.path / "checkpoints").iterdir())
+    assert kept == ["2024.txt", "mine", "notes.txt"]
 
 
 def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):

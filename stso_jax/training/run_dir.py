@@ -81,6 +81,8 @@ FIGURES_BEFORE_LIST = (
 )
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
+#: a checkpoint's folder in ``checkpoints/``, or one a killed save left: what --force deletes
+CHECKPOINT_FOLDER = re.compile(r"\d+(\.orbax-checkpoint-tmp.*)?")
 
 LEADING_COLUMNS = (
     "iteration",
@@ -332,7 +334,11 @@ class RunDirectory:
         )
         targets += self._own_figures()
         if self.checkpoints.is_dir():  # the checkpoints (STEP, STEP.orbax-checkpoint-tmp...)
-            targets += [p for p in self.checkpoints.iterdir() if p.name.partition(".")[0].isdigit()]
+            targets += [
+                p
+                for p in self.checkpoints.iterdir()
+                if CHECKPOINT_FOLDER.fullmatch(p.name) and p.is_dir()
+            ]
         try:
             for target in targets:
                 if target.is_dir():
