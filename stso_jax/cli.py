@@ -391,6 +391,7 @@ def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     """``(run directory, train()'s options)`` of a new run: ``stso train PROBLEM`` or
     ``--config FILE``."""
     from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+    from stso_jax.training.run_dir import RunDirectory
 
     if args.config is not None:
         run_config = _problem_inputs(lambda: RunConfig.load(args.config))
@@ -405,7 +406,10 @@ def _new_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:
     else:
         run_config = _problem_inputs(lambda: RunConfig.default(args.problem))
     run_config = _inputs(lambda: run_config.with_overrides(overrides))
+    if args.out == "":
+        raise UsageError("--out must name a directory, got ''")
     out = pathlib.Path(args.out or f"runs/{_default_dir(run_config.problem)}")
+    _inputs(RunDirectory(out).check_path)  # a file there: said before the engine starts
     options = dict(
         # a --config file's problem from where that run found it, not from here
         problem=run_config.entry if args.config is not None else run_config.problem,
@@ -425,9 +429,11 @@ def cmd_eval(args) -> int:
     seed = _inputs(lambda: _checks.eval_seed("seed", parse_assignment(f"s={args.seed}")[1]))
     checkpoint = args.checkpoint
     if checkpoint not in ("latest", "best"):
-        checkpoint = _inputs(
-            lambda: _checks.positive_int("checkpoint", parse_assignment(f"c={checkpoint}")[1], 0)
-        )
+        if not (checkpoint.isascii() and checkpoint.isdigit()):
+            raise UsageError(
+                f"--checkpoint must be latest, best or a step (an integer >= 0), got {checkpoint!r}"
+            )
+        checkpoint = int(checkpoint)
     _check_run_dir(args.dir)
     evaluate_run = _engine("stso_jax.training.run").evaluate_run
 
@@ -458,7 +464,7 @@ def cmd_plot(args) -> int:
 
 def cmd_compare(args) -> int:
     rollouts = None if args.rollouts is None else parse_assignment(f"r={args.rollouts}")[1]
-    seed = parse_assignment(f"s={args.seed}")[1]
+    seed = _inputs(lambda: _checks.eval_seed("seed", parse_assignment(f"s={args.seed}")[1]))
     for option, path in (("--json", args.json), ("--plot", args.plot)):
         if path is None or (option == "--json" and path == "-"):
             continue

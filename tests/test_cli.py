@@ -188,6 +188,8 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--snap", "nearest"], "snap"),
         (["--seed", "-1"], "seed"),
         (["--set", "eval_every=-2"], "eval_every"),
+        (["--set", "lr_recovery=0.5"], "lr_recovery must be a number >= 1"),
+        (["--rollouts", "3", "--devices", "2"], "multiple of the number of devices (2), got 3"),
         # a flag and --set of one field: --set would win wherever each stands
         (["--iterations", "2", "--set", "iterations=3"], "iterations is given twice"),
         (["--set", "train.seed=3", "--seed", "2"], "seed is given twice"),
@@ -201,6 +203,27 @@ def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
     assert len(err) == 1, err
     assert field in err[0] and "Traceback" not in err[0]
     assert not out.exists()
+
+
+def test_an_out_that_is_a_file_or_empty_and_a_bad_checkpoint_are_refused_before_the_engine(
+    tmp_path, capsys, monkeypatch
+):
+    """Said before the engine (JAX, the problem's build, compilation) starts: they took 15-23 s
+    for --out, and --out '' trained into runs/heat1d."""
+
+    def engine(name):
+        raise AssertionError(f"the engine was imported ({name})")
+
+    monkeypatch.setattr(cli, "_engine", engine)
+    (tmp_path / "afile").write_text("mine")
+    assert cli.main(["train", "heat1d", "--out", str(tmp_path / "afile")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert (tmp_path / "afile").read_text() == "mine"
+    assert cli.main(["train", "heat1d", "--out", ""]) == 2
+    assert "--out must name a directory, got ''" in capsys.readouterr().err
+    for bad in ("foo", "BEST", "", "²", "-1"):
+        assert cli.main(["eval", str(tmp_path), "--checkpoint", bad]) == 2
+        assert "--checkpoint must be latest, best or a step" in capsys.readouterr().err
 
 
 def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):

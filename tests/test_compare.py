@@ -173,6 +173,8 @@ def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):
         stso.compare_runs(str(tmp_path))
     assert cli.main(["compare", "a", "b", "--rollouts", "1"]) == 2
     assert "rollouts must be an integer >= 2" in capsys.readouterr().err
+    assert cli.main(["compare", "a", "b", "--seed", "-1"]) == 2
+    assert "stso compare: error: seed must be" in capsys.readouterr().err  # the flag's name
     # compare writes nothing into a run, not even its own output (a run's config.json was
     # replaced by the table with --overwrite)
     run = tmp_path / "run"

@@ -822,7 +822,7 @@ def check_memory(problem: Problem, config: TrainConfig) -> None:
     needed = factor * n * problem.n_steps * per_step * 4  # float32 bytes
     if needed > 0.9 * available:
         raise ValueError(
-            f"rollouts={n} needs about {needed / 2**30:.1f} GiB for the states a training step "
+            f"rollouts={n} needs about {needed / 2**30:.3g} GiB for the states a training step "
             f"keeps ({problem.n_steps} steps x {per_step} numbers per rollout), more than the "
             f"{available / 2**30:.1f} GiB this machine has free: lower rollouts or the horizon"
         )
