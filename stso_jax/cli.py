@@ -241,6 +241,13 @@ def main(argv=None) -> int:
         except _checks.NumericalError as error:
             return _fail(args, error, EXIT_NUMERICAL)
         except Exception as error:  # not bad input, I/O or numbers: with its traceback
+            if _out_of_memory(error):  # the sizes asked for, not a bug: one line
+                return _fail(
+                    args,
+                    f"out of memory ({type(error).__name__}): lower the sizes (grid, "
+                    "rollouts, eval_rollouts, policy) or free memory",
+                    EXIT_INTERNAL,
+                )
             traceback.print_exc()
             return _fail(
                 args,
@@ -251,6 +258,12 @@ def main(argv=None) -> int:
             )
         finally:
             sys.unraisablehook = default_hook
+
+
+def _out_of_memory(error: BaseException) -> bool:
+    """Whether ``error`` says memory ran out: NumPy's ``MemoryError`` or XLA's
+    ``RESOURCE_EXHAUSTED``."""
+    return isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in str(error)[:200]
 
 
 def _held_back(thunk):

@@ -226,6 +226,20 @@ def test_an_out_that_is_a_file_or_empty_and_a_bad_checkpoint_are_refused_before_
         assert "--checkpoint must be latest, best or a step" in capsys.readouterr().err
 
 
+def test_running_out_of_memory_is_one_line(tmp_path, capsys, monkeypatch):
+    """A MemoryError (NumPy) or XLA's RESOURCE_EXHAUSTED is the sizes asked for, not a bug of
+    the library: exit 70 with one line, no traceback."""
+    for error in (MemoryError(), RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating")):
+
+        def engine(name, error=error):
+            raise error
+
+        monkeypatch.setattr(cli, "_engine", engine)
+        assert cli.main(train_args(tmp_path / "run")) == 70
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "out of memory" in err[0] and "Traceback" not in err[0], err
+
+
 def test_unknown_problem_and_bad_resume_exit_2(run_dir, tmp_path, capsys):
     assert cli.main(["train", "no_such_problem", "--out", str(tmp_path / "x")]) == 2
     assert "problem must be one of" in capsys.readouterr().err

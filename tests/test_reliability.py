@@ -606,11 +606,17 @@ def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
     small = dict(n_points=8, dt=0.1, horizon=0.5)
     # per rollout 5 steps x (8 states + 8 noise values) x 4 bytes, 4 times that without remat
     out = tmp_path / "big"
-    with pytest.raises(ValueError, match=r"rollouts=1048576 needs about 1\.2 GiB .* 1\.0 GiB"):
+    with pytest.raises(ValueError, match=r"rollouts=1048576 needs about 1\.25 GiB .* 1\.0 GiB"):
         stso.train("heat1d", out=out, rollouts=2**20, remat=False, progress=False, **small)
     assert not out.exists()
     problem = registry.build("heat1d", Heat1DConfig(**small))
     run_module.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
+    # a policy too large to hold with its gradient and Adam's moments: refused before a
+    # parameter is allocated (its first design's initialisation aborted the process in XLA):
+    # 8 inputs x 1e8 + 1e8 biases + 1e8 x 4 outputs, 16 bytes each
+    huge = registry.build("heat1d", Heat1DConfig(**small, hidden=(10**8,)))
+    with pytest.raises(ValueError, match=r"the design has 1\.3e\+09 parameters .* 19\.4 GiB"):
+        run_module.check_memory(huge, stso.TrainConfig(rollouts=2))
 
 
 def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned_about():

@@ -209,6 +209,7 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     if built is None:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
         _check_problem(built, run_config.problem)
+    check_memory(built, run_config.train)  # before anything of that size is allocated
     stamp = fingerprint(built, run_config.problem_source)
     if resume:
         summary = _readable_summary(run_dir)  # the run's last session's, read once
@@ -231,7 +232,6 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
         # it is: what a later session compares the problem it is given or builds with
         stamp["behaviour"] = probe(built)
     run_config = dataclasses.replace(run_config, fingerprint=stamp)
-    check_memory(built, run_config.train)
     trainer = Trainer(
         built, run_config.train, run_dir=run_dir, progress=progress, callback=callback
     )
@@ -812,10 +812,20 @@ def _check_problem(problem, what: str) -> None:
 def check_memory(problem: Problem, config: TrainConfig) -> None:
     """``ValueError`` if the states a training step keeps for its backward pass (with remat:
     the state and the noise increment of every step of every rollout; without it several
-    times more) clearly exceed the memory this machine has free."""
+    times more), or the design with its gradient and Adam's two moments, clearly exceed the
+    memory this machine has free."""
     available = _available_memory()
     if available is None:
         return
+    shapes = jax.eval_shape(problem.init_design, jax.random.key(0))  # nothing allocated
+    numbers = sum(math.prod(leaf.shape) for leaf in jax.tree.leaves(shapes))
+    if 4 * numbers * 4 > 0.9 * available:  # float32: design, gradient, two moments
+        raise ValueError(
+            f"the design has {numbers:.3g} parameters (policy and actuators), about "
+            f"{16 * numbers / 2**30:.3g} GiB with its gradient and optimiser state, more than "
+            f"the {available / 2**30:.1f} GiB this machine has free: a smaller policy (hidden, "
+            "features) or fewer actuators"
+        )
     n = config.rollouts
     per_step = math.prod(problem.spde.state_shape) + math.prod(problem.spde.noise_shape)
     factor = 1 if config.remat else 4
