@@ -87,6 +87,10 @@ def test_kuramoto_sivashinsky_attractor_states_are_chaotic_and_mean_free():
     np.testing.assert_array_equal(again, bank)  # deterministic
     other = stso.spde.attractor_states(grid, 0.1, count=4, burn_in=100.0, seed=1)
     assert not np.allclose(other, bank)
+    # a burn-in of hours of steps (or one that overflows the step count) is refused at once
+    for burn_in in (1e9, 1e30):
+        with pytest.raises(ValueError, match=r"burn_in must be at most 100000 \(1000000 steps"):
+            stso.spde.attractor_states(grid, 0.1, count=4, burn_in=burn_in)
 
 
 def test_bistable_and_logistic_fixed_points_are_kept_by_the_step():

@@ -35,6 +35,9 @@ from stso_jax.operators import derivative, fourth_derivative, laplacian
 from stso_jax.spde.base import AbstractSPDE
 from stso_jax.spde.initial import check_initial, initial_field_state
 
+#: the longest burn-in of the attractor starts, in steps (the default: 100 / 0.05 = 2000)
+MAX_BURN_IN_STEPS = 10**6
+
 
 class KuramotoSivashinsky(AbstractSPDE):
     """Stochastic Kuramoto–Sivashinsky equation ``u_t = -u_xx - nu u_xxxx - u u_x + Phi +
@@ -114,6 +117,11 @@ def attractor_states(
     """
     _checks.positive_int("count", count)
     _checks.positive("burn_in", burn_in)
+    if burn_in / dt > MAX_BURN_IN_STEPS:  # an overflow, or hours of integration to start
+        raise ValueError(
+            f"burn_in must be at most {MAX_BURN_IN_STEPS * dt:g} ({MAX_BURN_IN_STEPS} steps of "
+            f"dt = {dt:g}), got {burn_in:g}"
+        )
     _checks.positive_int("seed", seed, minimum=0)
     from stso_jax.rollouts import integrate  # the rollouts import the SPDE base
 
