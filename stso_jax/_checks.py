@@ -80,6 +80,15 @@ def eval_seed(name: str, value: int) -> int:
     return bounded_int(name, value, 0, 2**32 - 1)
 
 
+def whole_steps(horizon: float, dt: float) -> int:
+    """The number of steps ``dt`` in ``horizon``; ``ValueError`` unless it is a whole number
+    (>= 1) to 1e-9 relative."""
+    n_steps = round(horizon / dt)
+    if n_steps < 1 or abs(n_steps * dt - horizon) > 1e-9 * horizon:
+        raise ValueError(f"horizon must be a whole number (>= 1) of steps dt={dt}, got {horizon}")
+    return n_steps
+
+
 def one_of(name: str, value: str, allowed: Iterable[str]) -> str:
     """Return ``value`` if it is one of ``allowed``, else raise naming ``name``."""
     allowed = tuple(allowed)

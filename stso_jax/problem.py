@@ -76,12 +76,7 @@ class Problem:
         _check_same_grid(spde.grid, actuation, cost)
         self.horizon = float(_checks.positive("horizon", horizon))
         self.rho = float(_checks.positive("rho", rho))
-        n_steps = round(self.horizon / spde.dt)
-        if n_steps < 1 or abs(n_steps * spde.dt - self.horizon) > 1e-9 * self.horizon:
-            raise ValueError(
-                f"horizon must be a whole number (>= 1) of steps dt={spde.dt}, got {horizon}"
-            )
-        self.n_steps = n_steps
+        self.n_steps = _checks.whole_steps(self.horizon, spde.dt)
         self.spde, self.actuation, self.policy, self.cost = spde, actuation, policy, cost
         self.name = name
         check_grid = getattr(policy, "check_grid", None)  # a policy that is the grid's own

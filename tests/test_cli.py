@@ -189,6 +189,7 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--seed", "-1"], "seed"),
         (["--set", "eval_every=-2"], "eval_every"),
         (["--set", "lr_recovery=0.5"], "lr_recovery must be a number >= 1"),
+        (["--set", "dt=0.03"], "horizon must be a whole number (>= 1) of steps dt=0.03"),
         (["--rollouts", "3", "--devices", "2"], "multiple of the number of devices (2), got 3"),
         # a flag and --set of one field: --set would win wherever each stands
         (["--iterations", "2", "--set", "iterations=3"], "iterations is given twice"),

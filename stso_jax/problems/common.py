@@ -46,6 +46,7 @@ class TaskFields(_Validated):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_fields(self, "horizon", "dt", "rho", "kappa")
+        _checks.whole_steps(self.horizon, self.dt)  # said before the problem is built
 
     def problem(self, spde, actuation, policy, cost, *, name: str):
         """The :class:`~stso_jax.problem.Problem` of these pieces over this horizon and
