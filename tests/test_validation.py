@@ -131,6 +131,19 @@ def test_bad_run_inputs(pieces, no_compilation):
         stso.make_update(problem, optimizer, n_rollouts=4, devices=len(jax.devices()) + 1)
 
 
+def test_bad_train_arguments_name_themselves(no_compilation):
+    """stso.train's own arguments: a bare TypeError, dataclasses' 'asdict() should be called
+    on dataclass instances', and a callback that failed 4 s later, before."""
+    cases = [
+        ({"out": 5}, "out must be a path"),
+        ({"config": "x"}, "config must be a stso_jax.TrainConfig or None, got str"),
+        ({"callback": 5}, "callback must be callable or None"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message):
+            stso.train("heat1d", progress=False, **kwargs)
+
+
 def test_a_problem_field_given_with_a_problem_object_says_it_has_no_config(
     pieces, tmp_path, no_compilation
 ):

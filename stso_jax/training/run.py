@@ -18,6 +18,7 @@ import contextlib
 import dataclasses
 import inspect
 import math
+import os
 import pathlib
 import platform
 import sys
@@ -134,6 +135,15 @@ def train(
     """
     if resume and force:
         raise _checks.InputError("resume and force exclude each other")
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise _checks.InputError(f"out must be a path (str or pathlib.Path) or None, got {out!r}")
+    if config is not None and not isinstance(config, TrainConfig):
+        raise _checks.InputError(
+            f"config must be a stso_jax.TrainConfig or None, got {type(config).__name__} "
+            "(a problem's config goes to problem_config)"
+        )
+    if callback is not None and not callable(callback):
+        raise _checks.InputError(f"callback must be callable or None, got {callback!r}")
     run_dir = None if out is None else RunDirectory(out)
     with _inputs():
         if resume and run_dir is None:
