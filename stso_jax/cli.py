@@ -476,6 +476,8 @@ def cmd_plot(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    from stso_jax.training.run_dir import RunDirectory  # on use: it imports no JAX
+
     rollouts = None if args.rollouts is None else parse_assignment(f"r={args.rollouts}")[1]
     seed = _inputs(lambda: _checks.eval_seed("seed", parse_assignment(f"s={args.seed}")[1]))
     for option, path in (("--json", args.json), ("--plot", args.plot)):
@@ -492,10 +494,10 @@ def cmd_compare(args) -> int:
             raise UsageError(f"{path} exists; pass --overwrite to replace it ({option})")
         if not pathlib.Path(path).absolute().parent.is_dir():  # before any evaluation
             raise UsageError(f"{option}: the directory of {path} does not exist")
-        inside = [d for d in args.dirs if _within(target, pathlib.Path(d))]
-        if inside:  # compare writes nothing into a run: not even by its own --json
+        owners = [d for d in args.dirs if RunDirectory(d).owns(target)]
+        if owners:  # compare writes nothing of a run's: not even by its own --json
             raise UsageError(
-                f"{option} {path} lies inside the compared run {inside[0]}; write it elsewhere"
+                f"{option} {path} is a file of the compared run {owners[0]}; write it elsewhere"
             )
     if args.plot is not None and not args.plot.endswith(".png"):
         raise UsageError(f"--plot must name a .png file, got {args.plot!r}")
@@ -516,12 +518,6 @@ def cmd_compare(args) -> int:
     if args.plot is not None:
         print(f"written to {plot_comparison(comparison, args.plot)}")
     return EXIT_OK
-
-
-def _within(path: pathlib.Path, folder: pathlib.Path) -> bool:
-    """Whether ``path`` is ``folder`` or lies below it (links resolved)."""
-    path, folder = path.resolve(), folder.resolve()
-    return path == folder or folder in path.parents
 
 
 def cmd_status(args) -> int:

@@ -151,6 +151,7 @@ def test_force_deletes_only_the_run_files(tmp_path):
     (run.path / "checkpoints" / "3").mkdir(parents=True)
     (run.path / "checkpoints" / "notes.txt").write_text("x")
     (run.path / "checkpoints" / "2024.txt").write_text("x")
+    (run.path / "checkpoints" / "3.damaged2").mkdir()  # set aside by a reader: the run's
     (run.path / "checkpoints" / "mine").mkdir()
     with run.open("force"):
         pass
@@ -173,6 +174,15 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         "metrics.csv",
     ]
     assert (other / "config.json").read_text() == '{"my": "settings"}'
+    (other / "config.json").write_text('["not", "a", "run"]')
+    assert cli.main(argv) == 2
+    assert "is not a stso run's" in capsys.readouterr().err
+    # a folder of yours named as a run's file stays (--force deleted it whole)
+    (other / "config.json").unlink()
+    (other / "summary.json").mkdir()
+    (other / "summary.json" / "mine.txt").write_text("x")
+    RunDirectory(other).delete_run_files()
+    assert (other / "summary.json" / "mine.txt").read_text() == "x"
 
 
 @pytest.mark.parametrize(

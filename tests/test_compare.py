@@ -180,9 +180,15 @@ def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.json").write_text("{}")
-    for name in ("config.json", "cmp.json"):
+    (run / "checkpoints").mkdir()
+    (run / "figures").mkdir()
+    for name in ("config.json", "eval-seed0.json", "checkpoints/x.json", "figures/figures.json"):
         out = str(run / name)
         argv = ["compare", str(tmp_path / "x"), str(run), "--json", out, "--overwrite"]
         assert cli.main(argv) == 2
-        assert f"--json {out} lies inside the compared run {run}" in capsys.readouterr().err
-    assert (run / "config.json").read_text() == "{}" and not (run / "cmp.json").exists()
+        assert f"--json {out} is a file of the compared run {run}" in capsys.readouterr().err
+    assert (run / "config.json").read_text() == "{}"
+    # a file of one's own inside a run directory is not the run's
+    argv = ["compare", str(tmp_path / "x"), str(run), "--json", str(run / "vs_other.json")]
+    assert cli.main(argv) == 2
+    assert "is a file of the compared run" not in capsys.readouterr().err

@@ -419,6 +419,13 @@ def test_node_search_ends_where_no_move_to_a_neighbouring_node_helps():
         neighbours += [values[i, b] for b in (j - 1, j + 1) if 0 <= b < 12]
         assert found <= min(neighbours)
         np.testing.assert_allclose(found, values.min(), rtol=1e-9)
+    # a cap on the moves: none keeps the start on its nodes, one makes the best first move
+    start = {"position": x[[0, 1]][:, None], "width": width}
+    assert node_search(problem, start, model=model, max_moves=0)[1] == pytest.approx(values[0, 1])
+    # the only moves: the actuator on node 1 to node 2 (node 0 has no node below, 1 is held)
+    assert values[0, 2] < values[0, 1]
+    position, found = node_search(problem, start, model=model, max_moves=1)
+    assert found == pytest.approx(values[0, 2]) and position[1, 0] == pytest.approx(x[2])
 
 
 @pytest.mark.slow

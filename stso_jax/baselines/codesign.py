@@ -183,8 +183,17 @@ def lq_codesign(
     )
 
 
+#: moves of :func:`node_search` at most (each values ``N (3^d - 1)`` layouts): a start far
+#: from a local optimum (an untrained design) stops there with the best layout reached
+MAX_NODE_MOVES = 32
+
+
 def node_search(
-    problem: Problem, actuators: Params, *, model: LQModel | None = None
+    problem: Problem,
+    actuators: Params,
+    *,
+    model: LQModel | None = None,
+    max_moves: int = MAX_NODE_MOVES,
 ) -> tuple[np.ndarray, float]:
     """The best layout on grid nodes near ``actuators``, by steepest descent over moves of
     one actuator to a neighbouring node.
@@ -193,19 +202,23 @@ def node_search(
     along any of its axes (the ``3^ndim - 1`` neighbours; across the seam of a periodic axis,
     not past the last node of a wall axis, not onto a node another actuator holds) is valued
     with :func:`~stso_jax.baselines.lq_value`, the one that lowers it most is made, and so on
-    until none lowers it. Widths stay as given. The result is a local optimum of such moves:
-    no single-actuator step to a neighbouring node improves it.
+    until none lowers it, or ``max_moves`` were made. Widths stay as given. The result is no
+    worse than the start on nodes, and (unless the moves ran out) a local optimum of such
+    moves: no single-actuator step to a neighbouring node improves it.
 
     Args:
         problem: a linear-quadratic problem.
-        actuators: ``{"position" (N, ndim), "width" (N,)}``, on nodes or not.
+        actuators: ``{"position" (N, ndim), "width" (N,)}``; positions off nodes start from
+            their nearest nodes (so the result may be worse than an off-node layout's value).
         model: the problem's :func:`~stso_jax.baselines.lq_model`, if already built.
+        max_moves: moves at most (>= 0).
 
     Returns:
         ``(positions (N, ndim) float64 on nodes, their LQ value)``.
     """
     actuators = jax.device_get(actuators)
     problem.actuation.check_params(actuators)
+    _checks.positive_int("max_moves", max_moves, minimum=0)
     model = model if model is not None else lq_model(problem)
     grid = problem.grid
     lower, spacing = np.asarray(grid.lower), np.asarray(grid.spacing)
@@ -225,7 +238,7 @@ def node_search(
 
     moves = [np.array(m) for m in np.ndindex(*(3,) * grid.ndim) if any(v != 1 for v in m)]
     best = value(index)
-    while True:
+    for _ in range(max_moves):
         found = None
         for i in range(len(index)):
             others = {tuple(j) for k, j in enumerate(index) if k != i}
@@ -240,8 +253,9 @@ def node_search(
                 if v < best * (1 - 1e-12) and (found is None or v < found[1]):
                     found = (candidate, v)
         if found is None:
-            return lower + index * spacing, best
+            break
         index, best = found
+    return lower + index * spacing, best
 
 
 _lq_value = jax.jit(lq_value)

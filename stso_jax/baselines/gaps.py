@@ -12,7 +12,8 @@ gap is >= 0 up to Monte Carlo error, and the design gap >= the policy gap. ``V*`
 over positions anywhere, which a layout on grid nodes may not reach; the *design gap on nodes*
 ``(O - V_nodes) / V_nodes`` is measured from the best layout on nodes found instead
 (:func:`~stso_jax.baselines.codesign.node_search`, started from the trained layout too, so
-``V_nodes <= V(a)`` and that gap is >= the policy gap as well).
+for a trained layout on nodes, as training keeps them, ``V_nodes <= V(a)`` and that gap is >=
+the policy gap as well).
 
 The *paired* estimates replace ``O - V(a)`` by the mean per-rollout difference between the
 trained design and the LQR on the same noise (whose expectation is the same, since the LQR's
@@ -112,8 +113,8 @@ def lq_gaps(
         ``_se``, ``design_gap_paired`` and ``_se``, ``design_gap_snapped``,
         ``lq_codesign_node_optimum`` and ``lq_codesign_node_position`` (the best layout on
         nodes found: :func:`~stso_jax.baselines.codesign.node_search` from the snapped
-        optimum and from the trained layout, so never worse than the trained layout's
-        ``lq_optimum``), ``design_gap_nodes``, ``design_gap_nodes_paired`` and ``_se`` (the
+        optimum and from the trained layout, so never worse than the ``lq_optimum`` of a
+        trained layout on nodes), ``design_gap_nodes``, ``design_gap_nodes_paired`` and ``_se`` (the
         gap to it, which a design on nodes can close), the trained ``actuator_positions`` and
         ``actuator_widths``, ``rollouts``, and the seconds the LQ computations took.
     """
@@ -160,7 +161,8 @@ def lq_gaps(
     def se(samples):
         return float(np.std(samples, ddof=1) / root)
 
-    value, best = at_actuators.value, codesign.value
+    # V* is the least value found anywhere: a layout on nodes found lower is that
+    value, best = at_actuators.value, min(codesign.value, node_value)
     mean = float(np.mean(trained))
     difference = trained - optimal
     return {

@@ -304,8 +304,8 @@ class AbstractSPDE(abc.ABC):
                 f"scheme {self.scheme!r} needs a linear part diagonal in the grid's transform "
                 f"basis on a state of more than {DENSE_MAX_SIZE} values (got {size}): "
                 f"{type(self).__name__}.linear is not (stso_jax.solvers.diagonal_symbol: "
-                "it couples channels, or varies in space, or has odd-order differences on a "
-                "wall axis)"
+                "it couples channels, varies in space, or has odd-order differences such as "
+                "advection)"
             )
         matrix = dense_matrix(self.linear, self.state_shape)
         return DensePropagator(matrix, self.dt, self.state_shape)

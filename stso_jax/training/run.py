@@ -827,7 +827,10 @@ def check_memory(problem: Problem, config: TrainConfig) -> None:
     available = _available_memory()
     if available is None:
         return
-    shapes = jax.eval_shape(problem.init_design, jax.random.key(0))  # nothing allocated
+    try:
+        shapes = jax.eval_shape(problem.init_design, jax.random.key(0))  # nothing allocated
+    except Exception:  # an actuation of one's own that initialises on the host: not traced
+        shapes = {}
     numbers = sum(math.prod(leaf.shape) for leaf in jax.tree.leaves(shapes))
     if 4 * numbers * 4 > 0.9 * available:  # float32: design, gradient, two moments
         raise ValueError(

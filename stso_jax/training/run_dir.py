@@ -82,7 +82,7 @@ FIGURES_BEFORE_LIST = (
 RUN_ENTRIES = (CONFIG, METRICS, CHECKPOINTS, EVALUATION, SUMMARY, STARTS, FIGURES)
 MODES = ("new", "force", "resume", "update")
 #: a checkpoint's folder in ``checkpoints/``, or one a killed save left: what --force deletes
-CHECKPOINT_FOLDER = re.compile(r"\d+(\.orbax-checkpoint-tmp.*)?")
+CHECKPOINT_FOLDER = re.compile(r"[0-9]+(\.orbax-checkpoint-tmp.*|\.damaged[0-9]*)?")
 
 LEADING_COLUMNS = (
     "iteration",
@@ -306,15 +306,29 @@ class RunDirectory:
                 "or choose another --out"
             )
 
+    def owns(self, path) -> bool:
+        """Whether ``path`` is one of the run's own files or folders (what :data:`RUN_ENTRIES`,
+        the ``eval-`` files, ``figures/figures.json`` and the lock name, or lies in
+        ``checkpoints/``): what another command must not write over."""
+        try:
+            parts = pathlib.Path(path).resolve().relative_to(self.path.resolve()).parts
+        except ValueError:  # not inside the run directory
+            return False
+        if not parts:
+            return True
+        if parts[0] in (CHECKPOINTS, LOCK) or parts[:2] == (FIGURES, FIGURE_LIST):
+            return True
+        return len(parts) == 1 and (parts[0] in RUN_ENTRIES or bool(EVAL_FILE.fullmatch(parts[0])))
+
     def _check_config_is_a_runs(self) -> None:
-        """``RunExistsError`` where ``config.json`` is a JSON object that no run wrote (it has
-        no ``train_config``): --force deletes a run's files, and that directory holds
+        """``RunExistsError`` where ``config.json`` is JSON that no run wrote (not an object
+        with ``train_config``): --force deletes a run's files, and that directory holds
         someone else's. A damaged one (not JSON) is a run's to overwrite."""
         try:
             stored = json.loads(self.config.read_text())
         except (OSError, ValueError):
             return
-        if isinstance(stored, dict) and "train_config" not in stored:
+        if not (isinstance(stored, dict) and "train_config" in stored):
             raise RunExistsError(
                 f"{self.config} is not a stso run's (it has no train_config): --force "
                 "overwrites a run, and this directory holds other files of that name; choose "
@@ -328,7 +342,11 @@ class RunDirectory:
         the files :data:`FIGURE_LIST` names (and it; a run without one: those of
         :data:`FIGURES_BEFORE_LIST`); ``figures/`` and ``checkpoints/`` themselves only if
         nothing else is left in them."""
-        targets = [self.path / e for e in RUN_ENTRIES if e not in (FIGURES, CHECKPOINTS)]
+        targets = [
+            self.path / e
+            for e in RUN_ENTRIES
+            if e not in (FIGURES, CHECKPOINTS) and (self.path / e).is_file()  # not a folder
+        ]
         targets += sorted(
             p for p in self.path.glob(f"{EVAL_PREFIX}*") if EVAL_FILE.fullmatch(p.name)
         )
