@@ -19,18 +19,24 @@ from stso_jax.grid import Grid
 PLACEMENTS = ("random", "even")
 
 
+def even_count(ndim: int, n_actuators: int) -> int:
+    """``m`` with ``n_actuators = m^ndim`` (the even lattice's actuators per axis);
+    ``ValueError`` naming ``n_actuators`` if it is not such a power."""
+    m = round(n_actuators ** (1.0 / ndim))
+    if m < 1 or m**ndim != n_actuators:
+        raise ValueError(
+            f"n_actuators must be a {'square' if ndim == 2 else 'cube'} number "
+            f"(m^{ndim} actuators on an even lattice of m per axis) for placement='even' on a "
+            f"{ndim}-axis grid, got {n_actuators}"
+        )
+    return m
+
+
 def even_positions(grid: Grid, n_actuators: int) -> np.ndarray:
     """``(n_actuators, grid.ndim)`` float64 positions at the centres of ``m`` equal segments
     per axis (module docstring), ``n_actuators = m^ndim``; ``ValueError`` naming
     ``n_actuators`` if it is not such a power."""
-    m = round(n_actuators ** (1.0 / grid.ndim))
-    if m < 1 or m**grid.ndim != n_actuators:
-        raise ValueError(
-            f"n_actuators must be a {'square' if grid.ndim == 2 else 'cube'} number "
-            f"(m^{grid.ndim} actuators on an even "
-            f"lattice of m per axis) for placement='even' on a {grid.ndim}-axis grid, got "
-            f"{n_actuators}"
-        )
+    m = even_count(grid.ndim, n_actuators)
     centres = [(np.arange(m) + 0.5) * length / m for length in grid.lengths]
     lattice = np.meshgrid(*centres, indexing="ij")
     return np.stack([axis.reshape(-1) for axis in lattice], axis=-1)

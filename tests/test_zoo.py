@@ -64,6 +64,12 @@ def test_zoo_configs_refuse_bad_values_naming_the_field():
         problems.get("cdr1d").config_type(placement="grid")
     with pytest.raises(ValueError, match="n_actuators must be a cube number"):
         _small("heat3d", n_actuators=6, placement="even")
+    # by the config itself, before a problem is built (it took 9-12 s to say so)
+    for name, count, kind in (("heat2d", 5, "square"), ("heat3d", 6, "cube")):
+        with pytest.raises(ValueError, match=f"n_actuators must be a {kind} number"):
+            problems.get(name).config_type(n_actuators=count, placement="even")
+    problems.get("heat2d").config_type(n_actuators=9, placement="even")
+    problems.get("ks1d").config_type(n_actuators=3, placement="even")  # 1D: any count
 
 
 def test_kuramoto_sivashinsky_attractor_states_are_chaotic_and_mean_free():

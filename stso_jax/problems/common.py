@@ -16,10 +16,11 @@ from the ``Attributes:`` sections of the class and its bases.
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.placement import PLACEMENTS
+from stso_jax.placement import PLACEMENTS, even_count
 
 
 class _Validated:
@@ -78,6 +79,9 @@ class ActuatorFields(_Validated):
     init_low: float = 0.4
     init_high: float = 0.6
     placement: str = "random"
+    #: the axes of the problem's grid (not a field): the even placement's lattice is checked
+    #: with the config, before the problem is built
+    grid_axes: typing.ClassVar[int] = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -85,6 +89,8 @@ class ActuatorFields(_Validated):
         _checks.positive_fields(self, "actuator_width", "actuator_gain")
         _checks.init_box(self.init_low, self.init_high)
         _checks.one_of("placement", self.placement, PLACEMENTS)
+        if self.placement == "even" and self.grid_axes > 1:
+            even_count(self.grid_axes, self.n_actuators)
 
     def gaussian_actuation(self, grid, length: float, **options):
         """The :class:`~stso_jax.actuation.GaussianActuation` these fields describe on

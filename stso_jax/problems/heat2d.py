@@ -58,6 +58,7 @@ Parameter choices the paper leaves open:
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import numpy as np
 
@@ -104,6 +105,7 @@ class Heat2DConfig(ActuatorFields, TaskFields):
             True)``); False uses ``flax.linen.Conv`` (same network, for benchmarks).
     """
 
+    grid_axes: typing.ClassVar[int] = 2
     n: int = 25
     length: float = 1.0
     diffusivity: float = 0.1

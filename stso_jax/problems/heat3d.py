@@ -41,6 +41,7 @@ Target: held-out ratio ``<= 0.15`` for the default ``stso train heat3d``
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import stso_jax as stso
 from stso_jax import _checks
@@ -61,6 +62,7 @@ class Heat3DConfig(ZooFields):
         regions: ``(x0, x1, y0, y1, z0, z1, target)`` boxes, fractions of ``a``.
     """
 
+    grid_axes: typing.ClassVar[int] = 3
     n: int = 16
     length: float = 1.0
     diffusivity: float = 0.05
