@@ -167,11 +167,7 @@ class TrainConfig:
             raise ValueError(f"remat must be true or false, got {self.remat!r}")
         if self.devices is not None:
             _checks.positive_int("devices", self.devices)
-            if self.rollouts % self.devices:  # said here, before any problem is built
-                raise ValueError(
-                    f"rollouts must be a multiple of the number of devices ({self.devices}), "
-                    f"got {self.rollouts}"
-                )
+            _checks.split_over_devices(self.rollouts, self.devices)  # before any build
         _checks.positive_int("eval_every", self.eval_every, minimum=0)
         _checks.positive_int("eval_rollouts", self.eval_rollouts)
         _checks.positive_int("checkpoint_every", self.checkpoint_every)

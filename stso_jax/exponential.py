@@ -68,9 +68,9 @@ class SpectralPropagator:
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
+        self.symbol = np.asarray(symbol, dtype=np.float64)  # as given
         symbol = channel_symbol(symbol, basis)
         self.basis = basis
-        self.symbol = symbol if symbol.shape[0] > 1 else symbol[0]
         self.coefficients = phi_functions(dt * symbol)
 
     def to_basis(self, x: jax.Array) -> jax.Array:

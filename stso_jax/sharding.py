@@ -101,11 +101,7 @@ def _first_devices_per_process(n: int, available: list[jax.Device]) -> list[jax.
 
 def check_divisible(n_rollouts: int, mesh: Mesh | None) -> None:
     """``ValueError`` unless ``n_rollouts`` divides evenly over the mesh."""
-    size = 1 if mesh is None else mesh.size
-    if n_rollouts % size:
-        raise ValueError(
-            f"rollouts must be a multiple of the number of devices ({size}), got {n_rollouts}"
-        )
+    _checks.split_over_devices(n_rollouts, 1 if mesh is None else mesh.size)
 
 
 def replicated(mesh: Mesh) -> NamedSharding:

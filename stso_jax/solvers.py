@@ -303,6 +303,7 @@ class SpectralImplicitSolver:
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
+        self.symbol = np.asarray(symbol, dtype=np.float64)  # as given
         symbol = channel_symbol(symbol, basis)
         denominator = 1.0 - dt * symbol
         if np.any(np.abs(denominator) < 1e-12):
@@ -311,7 +312,6 @@ class SpectralImplicitSolver:
                 f"(I - dt A is singular); got dt {dt}, largest lambda {symbol.max():.6g}"
             )
         self.basis = basis
-        self.symbol = symbol if symbol.shape[0] > 1 else symbol[0]
         self.modal_symbol = 1.0 / denominator
 
     @property

@@ -183,6 +183,8 @@ def lq_codesign(
     )
 
 
+_lq_value = jax.jit(lq_value)
+
 #: moves of :func:`node_search` at most (each values ``N (3^d - 1)`` layouts): a start far
 #: from a local optimum (an untrained design) stops there with the best layout reached
 MAX_NODE_MOVES = 32
@@ -231,7 +233,8 @@ def node_search(
     def value(index):
         position = lower + index * spacing
         layout = {"position": position, "width": width}
-        if footprints_coincide(problem, layout):  # H singular: lqr's pseudo-inverse
+        shared = len({tuple(j) for j in index}) < len(index)  # only then can they coincide
+        if shared and footprints_coincide(problem, layout):  # H singular: lqr's pseudo-inverse
             return lqr(problem, layout, model=model).value
         with jax.enable_x64(True):
             return float(_lq_value(model, jax.tree.map(jnp.asarray, layout)))
@@ -256,9 +259,6 @@ def node_search(
             break
         index, best = found
     return lower + index * spacing, best
-
-
-_lq_value = jax.jit(lq_value)
 
 
 #: Adam steps per compiled call: a signal (Ctrl-C) is handled between calls, so a search on a
