@@ -372,10 +372,11 @@ def _overrides(args) -> dict:
     for group in args.assignments:
         for item in group:
             field, value = _inputs(lambda item=item: parse_assignment(item))
-            path = resolve_path(TrainConfig, field.removeprefix("train."))
-            if path in given:  # --set would win over the flag wherever each stands
+            path = resolve_path(TrainConfig, field.removeprefix("train.")) or field
+            if path in given:  # either would win over the other, silently
                 raise UsageError(f"{path} is given twice ({given[path]} and --set {item})")
-            overrides[field] = value  # of two --set of one field, the last
+            given[path] = f"--set {item}"
+            overrides[field] = value
     return overrides
 
 
