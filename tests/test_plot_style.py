@@ -138,3 +138,27 @@ def test_the_2d_actuator_paths_are_drawn_over_the_cost_region_of_its_channel(tmp
     assert not path.get_clip_on()
     actuator_positions(problem, history, tmp_path / "b.png", channel=0)
     assert not any(isinstance(c, LineCollection) for c in drawn["axes"].collections)
+
+
+def test_figures_label_channels_by_the_names_an_spde_gives():
+    grid = stso.Grid1D(8, 1.0, "neumann")
+
+    def spde(**names):
+        return stso.SemilinearSPDE(
+            grid,
+            0.01,
+            linear=lambda x: -x,
+            initial_state=lambda key: np.zeros((2, 8)),
+            n_channels=2,
+            noise_channels=(0,),
+            **names,
+        )
+
+    assert style.state_label(spde(channel_names=("u", "v")), 1) == "v"
+    assert style.state_label(spde(), 1) == "state channel 1"
+    with pytest.raises(ValueError, match="channel_names must name each of the 2 channel"):
+        spde(channel_names=("u",))
+    with pytest.raises(ValueError, match="channel_names must be a tuple of non-empty strings"):
+        spde(channel_names="uv")
+    beam = stso.problems.build("eb1d")
+    assert style.state_label(beam.spde, 0) == "deflection y"

@@ -46,7 +46,7 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
     axes[1].legend(loc="upper right", bbox_to_anchor=(1.0, 0.96), framealpha=0.9, fontsize="small")
     axes[0].set_ylabel(style.T_LABEL)
     colorbar = figure.colorbar(mesh, ax=axes, shrink=0.9)
-    colorbar.set_label(style.state_label(channel, problem.spde.state_shape[0]))
+    colorbar.set_label(style.state_label(problem.spde, channel))
     figure.suptitle(f"{problem.name}: one held-out rollout (sample {sample})")
     return style.save(figure, path)
 
@@ -83,7 +83,7 @@ def final_snapshot(problem, evaluation: Evaluation, path, *, channel: int = 0):
     )
     style.label_stacks(ax, stacks, bottom, fontsize="small", fontweight="bold")
     ax.set_xlabel(style.X_LABEL)
-    ax.set_ylabel(f"{style.state_label(channel, problem.spde.state_shape[0])} at t = T")
+    ax.set_ylabel(f"{style.state_label(problem.spde, channel)} at t = T")
     ax.set_xlim(0.0, problem.grid.lengths[0])
     ax.set_title(
         f"{problem.name}: final time T = {evaluation.times[-1]:g}, "

@@ -143,7 +143,7 @@ def field_snapshots(
     for ax in axes[:, 0]:
         ax.set_ylabel("y")
     colorbar = figure.colorbar(filled, ax=axes, shrink=0.85)
-    colorbar.set_label(label or state_label(channel, problem.spde.state_shape[0]))
+    colorbar.set_label(label or state_label(problem.spde, channel))
     where = ", the cost's region outlined in green" if mask is not None else ""
     walls = ", walls drawn thick" if not all(grid.periodic) else ""
     figure.suptitle(

@@ -67,7 +67,7 @@ def final_slices(problem, evaluation: Evaluation, path, *, channel: int = 0):
             ax.set_title(f"{label}, {NAMES[normal]} = {value:.3g}")
     axes[0, 0].legend(loc="upper right", fontsize="small", framealpha=0.9)
     colorbar = figure.colorbar(mesh, ax=axes, shrink=0.9)
-    colorbar.set_label(f"mean {style.state_label(channel, problem.spde.state_shape[0])} at t = T")
+    colorbar.set_label(f"mean {style.state_label(problem.spde, channel)} at t = T")
     figure.suptitle(
         f"{problem.name}: final time T = {evaluation.times[-1]:g}, mean of "
         f"{evaluation.n_rollouts} held-out rollouts"

@@ -38,8 +38,12 @@ def save(figure: Figure, path, **options) -> pathlib.Path:
     return path
 
 
-def state_label(channel: int, n_channels: int) -> str:
-    return "state X(t, x)" if n_channels == 1 else f"state channel {channel}"
+def state_label(spde, channel: int) -> str:
+    """A figure's label for ``channel`` of ``spde``'s state: its ``channel_names`` entry, else
+    ``state X(t, x)`` (one channel) or ``state channel c``."""
+    if spde.channel_names is not None:
+        return spde.channel_names[channel]
+    return "state X(t, x)" if spde.n_channels == 1 else f"state channel {channel}"
 
 
 def cost_channels(problem) -> list[int]:

@@ -106,6 +106,8 @@ class AbstractSPDE(abc.ABC):
         n_channels: number of state channels (1 for a field, 2 for displacement + velocity).
         noise_channels: indices of the channels where control and noise enter (G).
         noise_gain: the constant in G (e.g. ``1 / rho_m`` for a force on a mass density).
+        channel_names: a name per channel for figures' labels (``("u", "v")``); default None:
+            ``state X(t, x)`` for one channel, ``state channel c`` for several.
 
     Capabilities are declared as class attributes, which the engine reads instead of guessing
     from the methods: :attr:`constant_drift`.
@@ -130,6 +132,7 @@ class AbstractSPDE(abc.ABC):
         n_channels: int = 1,
         noise_channels: tuple[int, ...] = (0,),
         noise_gain: float = 1.0,
+        channel_names: tuple[str, ...] | None = None,
     ):
         self.grid = check_grid(grid, type(self).__name__)
         self.dt = float(_checks.positive("dt", dt))
@@ -147,6 +150,7 @@ class AbstractSPDE(abc.ABC):
             )
         self.noise_channels = noise_channels
         self.noise_gain = float(_checks.positive("noise_gain", noise_gain))
+        self.channel_names = check_channel_names(channel_names, self.n_channels)
         # the explicit scheme's limit only (it may cost an eigenvalue solve)
         stable = self.max_stable_dt() if scheme == "explicit" else None
         if stable == 0.0:
@@ -380,7 +384,8 @@ class SemilinearSPDE(AbstractSPDE):
     """An SPDE given by plain functions, for equations defined in a user's own script.
 
     Args:
-        grid, dt, scheme, n_channels, noise_channels, noise_gain: as :class:`AbstractSPDE`.
+        grid, dt, scheme, n_channels, noise_channels, noise_gain, channel_names: as
+            :class:`AbstractSPDE`.
         linear: ``x -> A x``, state shape in and out; must be linear in ``x`` (checked at
             construction on random states in float64: a cubic or a constant term belongs in
             ``nonlinear``).
@@ -417,6 +422,7 @@ class SemilinearSPDE(AbstractSPDE):
         n_channels: int = 1,
         noise_channels: tuple[int, ...] = (0,),
         noise_gain: float = 1.0,
+        channel_names: tuple[str, ...] | None = None,
         solver: str = "auto",
     ):
         self.solver = _checks.one_of("solver", solver, SOLVERS)
@@ -446,6 +452,7 @@ class SemilinearSPDE(AbstractSPDE):
             n_channels=n_channels,
             noise_channels=noise_channels,
             noise_gain=noise_gain,
+            channel_names=channel_names,
         )
 
     def linear(self, x):
@@ -531,6 +538,22 @@ def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:
     if ndim is not None and grid.ndim != ndim:
         raise ValueError(f"{owner} needs a {ndim}D grid, got shape {grid.shape}")
     return grid
+
+
+def check_channel_names(names, n_channels: int) -> tuple[str, ...] | None:
+    """``names`` as a tuple of ``n_channels`` non-empty strings (or None), else a
+    ``ValueError`` naming ``channel_names``."""
+    if names is None:
+        return None
+    if isinstance(names, str) or not all(isinstance(n, str) and n for n in names):
+        raise ValueError(f"channel_names must be a tuple of non-empty strings, got {names!r}")
+    names = tuple(names)
+    if len(names) != n_channels:
+        raise ValueError(
+            f"channel_names must name each of the {n_channels} channel(s), got {len(names)}: "
+            f"{names!r}"
+        )
+    return names
 
 
 def parse_initial(initial, shape: tuple[int, ...]):

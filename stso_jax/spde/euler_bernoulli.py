@@ -105,7 +105,14 @@ class EulerBernoulliBeam(AbstractSPDE):
             second = second_difference_matrix(grid)
         self.stiffness_eigenvalues, self.modes = np.linalg.eigh(second @ second)
         self.initial = parse_initial(initial, (2, *grid.shape))
-        super().__init__(grid, dt, scheme=scheme, n_channels=2, noise_channels=(1,))
+        super().__init__(
+            grid,
+            dt,
+            scheme=scheme,
+            n_channels=2,
+            noise_channels=(1,),
+            channel_names=("deflection y", "velocity y_t"),
+        )
 
     def stiffness(self, y: jax.Array) -> jax.Array:
         """``A_0 y = y_xxxx`` with simply supported (or periodic) ends; ``y`` of grid shape."""

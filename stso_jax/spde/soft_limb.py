@@ -264,6 +264,7 @@ class SoftLimb(AbstractSPDE):
             n_channels=4,
             noise_channels=(2, 3),
             noise_gain=1.0 / self.density,
+            channel_names=("displacement x", "displacement y", "velocity x", "velocity y"),
         )
 
     # -- lattice helpers ---------------------------------------------------------------------
