@@ -162,3 +162,32 @@ def test_figures_label_channels_by_the_names_an_spde_gives():
         spde(channel_names="uv")
     beam = stso.problems.build("eb1d")
     assert style.state_label(beam.spde, 0) == "deflection y"
+
+
+@pytest.mark.parametrize(
+    "iterations, labels", [(10, ["per iteration"]), (200, ["per iteration", "moving average (4)"])]
+)
+def test_a_short_run_s_loss_is_drawn_per_iteration_without_an_average_of_one(
+    tmp_path, monkeypatch, iterations, labels
+):
+    from stso_jax.plotting import history
+
+    figures = []
+    save = style.save
+
+    def keep(figure, path):
+        figures.append(figure)
+        return save(figure, path)
+
+    monkeypatch.setattr(style, "save", keep)
+    it = np.arange(iterations)
+    flat = np.ones(iterations)
+    record = {
+        "iteration": it,
+        "loss": np.cos(it),
+        "state_cost_mean": 1.0 + it,
+        "state_cost_std": 0.1 * flat,
+        "ess": 2.0 * flat,
+    }
+    history.convergence(types.SimpleNamespace(name="p"), record, tmp_path / "c.png")
+    assert [line.get_label() for line in figures[0].axes[0].get_lines()] == labels

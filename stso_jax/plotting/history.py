@@ -15,15 +15,7 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
     figure = style.new_figure(7.5, 8.0)
     ax_loss, ax_cost, ax_ess = figure.subplots(3, 1, sharex=True)
 
-    loss = np.asarray(history["loss"])
-    ax_loss.plot(it, loss, color="tab:purple", lw=0.6, alpha=0.4, label="per iteration")
-    ax_loss.plot(
-        it,
-        style.moving_average(loss, window),
-        color="tab:purple",
-        lw=1.8,
-        label=f"moving average ({window})",
-    )
+    _per_iteration(ax_loss, it, np.asarray(history["loss"]), "tab:purple", window)
     ax_loss.set_ylabel("loss (estimator objective) [-]")
     ax_loss.legend(fontsize="small")
 
@@ -58,8 +50,7 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
     ax_cost.legend(fontsize="small", ncols=2)
 
     ess = np.asarray(history["ess"])
-    ax_ess.plot(it, ess, color="tab:red", lw=0.6, alpha=0.4)
-    ax_ess.plot(it, style.moving_average(ess, window), color="tab:red", lw=1.8)
+    _per_iteration(ax_ess, it, ess, "tab:red", window, legend=False)
     of = f" of {evaluation_summary['rollouts']}" if "rollouts" in (evaluation_summary or {}) else ""
     ax_ess.set_ylabel(f"effective sample size [rollouts{of}]")
     ax_ess.set_xlabel("iteration")
@@ -72,6 +63,17 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
         )
     figure.suptitle(f"{problem.name}: convergence")
     return style.save(figure, path)
+
+
+def _per_iteration(ax, it, values, color, window: int, *, legend: bool = True) -> None:
+    """``values`` per iteration, faint, under their moving average over ``window``; alone where
+    ``window`` is 1 (under 100 iterations), which the average would hide."""
+    raw, averaged = ("per iteration", f"moving average ({window})") if legend else (None, None)
+    if window == 1:
+        ax.plot(it, values, color=color, lw=1.2, label=raw)
+        return
+    ax.plot(it, values, color=color, lw=0.6, alpha=0.4, label=raw)
+    ax.plot(it, style.moving_average(values, window), color=color, lw=1.8, label=averaged)
 
 
 def actuator_positions(problem, history: dict, path, *, channel: int = 0):
