@@ -9,6 +9,7 @@ and the command line's ``--help``, ``stso list`` and ``stso show`` do not start 
 from __future__ import annotations
 
 import importlib
+import pkgutil
 import typing
 
 __version__ = "0.2.0"
@@ -126,30 +127,8 @@ _EXPORTS = {
     "lq_value": "stso_jax.baselines",
     "lqr": "stso_jax.baselines",
 }
-_SUBMODULES = (
-    "actuation",
-    "exponential",
-    "baselines",
-    "config",
-    "cost",
-    "evaluation",
-    "grid",
-    "loss",
-    "noise",
-    "operators",
-    "optim",
-    "plotting",
-    "policies",
-    "problem",
-    "problems",
-    "rollouts",
-    "sharding",
-    "solvers",
-    "spde",
-    "training",
-    "transforms",
-    "update",
-)
+# the public modules, reached as attributes (``stso_jax.coloured_noise``) and loaded on use
+_SUBMODULES = tuple(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
 
 __all__ = list(_EXPORTS)
 
@@ -174,7 +153,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         ActuatorParameter,
         FootprintActuation,
         GaussianActuation,
-        HydrostatActuation,  # noqa: F401
+        HydrostatActuation,
         IndicatorActuation,
         footprint_offsets,
         gram_matrix,
@@ -190,6 +169,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         lq_value,
         lqr,
     )
+    from stso_jax.coloured_noise import SpectralCovariance, power_law_eigenvalues  # noqa: F401
     from stso_jax.config import (  # noqa: F401
         ESTIMATORS,
         SNAP_MODES,
@@ -226,6 +206,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         second_derivative,
     )
     from stso_jax.optim import GridSnapState, grid_snap, keep_at_least, make_optimizer  # noqa: F401
+    from stso_jax.placement import even_nodes, even_positions  # noqa: F401
     from stso_jax.policies import CNN, MLP, ModalMLP, TimeVaryingAffine  # noqa: F401
     from stso_jax.problem import Design, Problem  # noqa: F401
     from stso_jax.problems.registry import ProblemEntry, register_problem  # noqa: F401
@@ -244,10 +225,16 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     )
     from stso_jax.spde import (  # noqa: F401
         AbstractSPDE,
+        AllenCahnEquation,
         BurgersEquation,
+        CahnHilliardEquation,
+        ConvectionDiffusionReaction,
         EulerBernoulliBeam,
+        FisherKPPEquation,
         HeatEquation,
+        KuramotoSivashinsky,
         NagumoEquation,
+        RandomSineField,
         SemilinearSPDE,
         SoftLimb,
         limb_grid,
@@ -260,3 +247,4 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.training.status import run_status  # noqa: F401
     from stso_jax.training.trainer import Trainer, TrainResult  # noqa: F401
     from stso_jax.transforms import SpectralBasis  # noqa: F401
+    from stso_jax.update import make_loss, make_update  # noqa: F401

@@ -61,3 +61,33 @@ def test_every_import_inside_a_function_says_why():
                 if not any("#" in line for line in nearby):
                     silent.append(f"{path.relative_to(PACKAGE)}:{inner.lineno} {module}")
     assert not silent, silent
+
+
+def test_the_type_checkers_imports_are_the_exports_and_every_public_module_is_an_attribute():
+    """``__init__``'s TYPE_CHECKING block mirrors ``_EXPORTS`` name for name and module for
+    module (editors see what ``stso.NAME`` loads), and a fresh process reaches each public
+    module as ``stso_jax.MODULE`` without importing it first."""
+    init = PACKAGE / "__init__.py"
+    tree = ast.parse(init.read_text())
+    block = next(
+        n for n in tree.body if isinstance(n, ast.If) and "TYPE_CHECKING" in ast.unparse(n.test)
+    )
+    mirrored = {
+        a.name: n.module for n in block.body if isinstance(n, ast.ImportFrom) for a in n.names
+    }
+    exports = ast.literal_eval(
+        next(
+            n.value
+            for n in tree.body
+            if isinstance(n, ast.Assign) and n.targets[0].id == "_EXPORTS"
+        )
+    )
+    assert mirrored == exports
+    public = sorted(
+        p.stem if p.is_file() else p.name
+        for p in PACKAGE.iterdir()
+        if not p.name.startswith("_") and (p.suffix == ".py" or (p / "__init__.py").exists())
+    )
+    script = f"import stso_jax\nfor name in {public!r}:\n    getattr(stso_jax, name)\n"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
