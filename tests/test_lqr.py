@@ -468,6 +468,15 @@ def test_lq_gaps_of_the_lqr_itself_and_of_an_untrained_design():
         fresh["lq_codesign_optimum"] * (1 + fresh["design_gap_paired"]),
         rtol=1e-12,
     )
+    # V* is reported with the layout that has it, the co-design's or, where lower, one on nodes
+    stopped = dataclasses.replace(codesign, value=10 * codesign.value)  # as if stopped early
+    on_nodes = lq_gaps(problem, design, **{**options, "codesign": stopped})
+    assert on_nodes["lq_codesign_optimum"] == on_nodes["lq_codesign_node_optimum"]
+    for gaps in (fresh, on_nodes):
+        layout = {k: np.array(gaps[f"lq_codesign_{k}"]) for k in ("position", "width")}
+        assert float(lq_value(model, layout)) == pytest.approx(
+            gaps["lq_codesign_optimum"], rel=1e-9
+        )
     assert fresh["design_gap_paired"] >= fresh["policy_gap_paired"]
     # the best layout on nodes is searched from the trained layout too: no worse than it
     assert fresh["lq_codesign_node_optimum"] <= fresh["lq_optimum"] * (1 + 1e-9)

@@ -81,10 +81,6 @@ def lq_gaps(
     rollouts: int = 1000,
     trained: np.ndarray | None = None,
     codesign: CodesignResult | None = None,
-    codesign_key: jax.Array | None = None,
-    starts: int = 4,
-    iterations: int = 200,
-    widths: bool = False,
     model: LQModel | None = None,
 ) -> dict:
     """The policy and design gaps of a trained ``design`` (module docstring), JSON-ready.
@@ -98,25 +94,28 @@ def lq_gaps(
             (an :class:`~stso_jax.evaluation.Evaluation`'s
             ``controlled.state_cost + controlled.control_effort / 2`` with the same key); None
             rolls them out.
-        codesign: a precomputed :func:`~stso_jax.baselines.lq_codesign` result; None runs it
-            with ``starts``, ``iterations``, ``widths``, its first start at the trained
-            actuators and the others drawn with ``codesign_key`` (default ``key(0)``).
+        codesign: a precomputed :func:`~stso_jax.baselines.lq_codesign` result (its own
+            starts, iterations, widths); None runs it with its defaults, its first start at
+            the trained actuators and the others drawn with ``key(0)``.
         model: the problem's :func:`~stso_jax.baselines.lq_model`, if already built.
 
     Returns:
         ``objective_trained`` and ``_se`` (mean and standard error of ``J + P/2``),
-        ``lq_optimum`` (exact, at the trained actuators), ``lq_optimum_monte_carlo`` and ``_se``
-        (the LQR on the same noise), ``policy_gap`` and ``_se``, ``policy_gap_paired`` and
-        ``_se`` (from the per-rollout differences), ``lq_codesign_optimum``,
-        ``lq_codesign_position``, ``lq_codesign_width``, ``lq_codesign_snapped_optimum``,
+        ``lq_optimum`` (exact, at the trained actuators), ``lq_optimum_monte_carlo`` and
+        ``_se`` (the LQR on the same noise), ``policy_gap`` and ``_se``,
+        ``policy_gap_paired`` and ``_se`` (from the per-rollout differences),
+        ``lq_codesign_optimum`` (``V*``, the least value found: the co-design's, or the best
+        layout on nodes' where that is lower) and its layout, ``lq_codesign_position`` and
+        ``lq_codesign_width``, ``lq_codesign_snapped_optimum``,
         ``lq_codesign_snapped_position``, ``lq_codesign_start_values``, ``design_gap`` and
         ``_se``, ``design_gap_paired`` and ``_se``, ``design_gap_snapped``,
-        ``lq_codesign_node_optimum`` and ``lq_codesign_node_position`` (the best layout on
-        nodes found: :func:`~stso_jax.baselines.codesign.node_search` from the snapped
-        optimum and from the trained layout, so never worse than the ``lq_optimum`` of a
-        trained layout on nodes), ``design_gap_nodes``, ``design_gap_nodes_paired`` and ``_se`` (the
-        gap to it, which a design on nodes can close), the trained ``actuator_positions`` and
-        ``actuator_widths``, ``rollouts``, and the seconds the LQ computations took.
+        ``lq_codesign_node_optimum``, ``lq_codesign_node_position`` and ``_width`` (the best
+        layout on nodes found: :func:`~stso_jax.baselines.codesign.node_search` from the
+        snapped optimum and from the trained layout, so never worse than the ``lq_optimum``
+        of a trained layout on nodes), ``design_gap_nodes``, ``design_gap_nodes_paired`` and
+        ``_se`` (the gap to it, which a design on nodes can close), the trained
+        ``actuator_positions`` and ``actuator_widths``, ``rollouts``, and the seconds the LQ
+        computations took.
     """
     _checks.positive_int("rollouts", rollouts, minimum=2)
     design = jax.device_get(design)
@@ -128,30 +127,29 @@ def lq_gaps(
     model = model if model is not None else lq_model(problem)
     at_actuators = lqr(problem, design["actuators"], model=model)
     lqr_seconds = time.perf_counter() - start
-    if codesign is None:
-        start = time.perf_counter()
+    given = codesign is not None
+    start = time.perf_counter()
+    if not given:
         codesign = lq_codesign(
-            problem,
-            key=codesign_key if codesign_key is not None else jax.random.key(0),
-            initial=design["actuators"],
-            starts=starts,
-            iterations=iterations,
-            widths=widths,
-            model=model,
+            problem, key=jax.random.key(0), initial=design["actuators"], model=model
         )
-        codesign_seconds = time.perf_counter() - start
-        node_position, node_value = codesign.node_position, codesign.node_value
-    else:
-        codesign_seconds = 0.0
+    codesign_seconds = 0.0 if given else time.perf_counter() - start
+    # layouts as (position, width, value); the codesign's node searches keep its widths
+    on_nodes = [(codesign.node_position, codesign.width, codesign.node_value)]
+    if given:
         # a codesign of another start: the trained layout's own neighbourhood is searched too,
         # so the best layout on nodes is never worse than the trained one
-        node_position, node_value = min(
-            [
-                (codesign.node_position, codesign.node_value),
-                node_search(problem, design["actuators"], model=model),
-            ],
-            key=lambda found: found[1],
-        )
+        position, found = node_search(problem, design["actuators"], model=model)
+        on_nodes.append((position, np.asarray(design["actuators"]["width"]), found))
+    node_position, node_width, node_value = min(on_nodes, key=lambda layout: layout[2])
+    # V* is the least value found anywhere: a layout on nodes found lower is that
+    best_position, best_width, best = min(
+        [
+            (codesign.position, codesign.width, codesign.value),
+            (node_position, node_width, node_value),
+        ],
+        key=lambda layout: layout[2],
+    )
 
     if trained is None:
         trained = objective_samples(problem, design, key, rollouts)
@@ -161,8 +159,7 @@ def lq_gaps(
     def se(samples):
         return float(np.std(samples, ddof=1) / root)
 
-    # V* is the least value found anywhere: a layout on nodes found lower is that
-    value, best = at_actuators.value, min(codesign.value, node_value)
+    value = at_actuators.value
     mean = float(np.mean(trained))
     difference = trained - optimal
     return {
@@ -177,8 +174,8 @@ def lq_gaps(
         "policy_gap_paired": float(np.mean(difference)) / value,
         "policy_gap_paired_se": se(difference) / value,
         "lq_codesign_optimum": best,
-        "lq_codesign_position": codesign.position.tolist(),
-        "lq_codesign_width": codesign.width.tolist(),
+        "lq_codesign_position": np.asarray(best_position).tolist(),
+        "lq_codesign_width": np.asarray(best_width).tolist(),
         "lq_codesign_snapped_optimum": codesign.snapped_value,
         "lq_codesign_snapped_position": codesign.snapped_position.tolist(),
         "lq_codesign_start_values": codesign.start_values.tolist(),
@@ -189,6 +186,7 @@ def lq_gaps(
         "design_gap_snapped": (mean - codesign.snapped_value) / codesign.snapped_value,
         "lq_codesign_node_optimum": node_value,
         "lq_codesign_node_position": np.asarray(node_position).tolist(),
+        "lq_codesign_node_width": np.asarray(node_width).tolist(),
         "design_gap_nodes": (mean - node_value) / node_value,
         "design_gap_nodes_paired": (float(np.mean(difference)) + value - node_value) / node_value,
         "design_gap_nodes_paired_se": se(difference) / node_value,
