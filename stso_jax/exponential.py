@@ -68,7 +68,6 @@ class SpectralPropagator:
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
-        self.symbol = np.asarray(symbol, dtype=np.float64)  # as given
         symbol = channel_symbol(symbol, basis)
         self.basis = basis
         self.coefficients = phi_functions(dt * symbol)

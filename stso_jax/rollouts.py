@@ -428,13 +428,12 @@ def rollout(
     )
 
 
-def rollout_keys(key: jax.Array, count: int, start: int = 0) -> jax.Array:
-    """The keys of rollouts ``start .. start + count - 1`` of a batch with key ``key``, shape
-    ``(count,)``: the same keys whatever the batch size (needs ``jax_threefry_partitionable``,
-    JAX's default)."""
+def rollout_keys(key: jax.Array, count: int) -> jax.Array:
+    """The keys of rollouts ``0 .. count - 1`` of a batch with key ``key``, shape ``(count,)``:
+    rollout ``r``'s key is the same whatever the batch size (needs
+    ``jax_threefry_partitionable``, JAX's default)."""
     _checks.positive_int("count", count)
-    _checks.positive_int("start", start, minimum=0)
-    return jax.random.split(key, start + count)[start:]
+    return jax.random.split(key, count)
 
 
 def batch_rollout(

@@ -25,7 +25,6 @@ uses all cores.
 from __future__ import annotations
 
 import numbers
-import os
 from collections.abc import Sequence
 
 import jax
@@ -37,12 +36,12 @@ from stso_jax import _checks
 AXIS = "rollouts"
 
 
-def configure_cpu_devices(n: int | None = None) -> int:
-    """Expose ``n`` CPU devices (default: one per core) to JAX; call before any JAX operation.
+def configure_cpu_devices(n: int) -> int:
+    """Expose ``n`` CPU devices to JAX; call before any JAX operation.
 
-    Returns the number requested. Raises ``RuntimeError`` (from JAX) once a backend is running.
+    Returns ``n``. Raises ``RuntimeError`` (from JAX) once a backend is running.
     """
-    n = os.cpu_count() or 1 if n is None else _checks.positive_int("n_devices", n)
+    n = _checks.positive_int("n_devices", n)
     jax.config.update("jax_num_cpu_devices", n)
     return n
 

@@ -123,13 +123,13 @@ class SeparableImplicitSolver:
             eigenvalue_sum = eigenvalue_sum + eigenvalues.reshape(shape)
         self.field_shape = tuple(b.shape[0] for b in self.bases)
         self.n_channels = n_channels
-        self.inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
+        inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
         # the order of the solve (see _solve): every change of basis on the minor axis
         self._plan, order = minor_axis_plan(len(self.bases))
         self.axis_order = order  # the field axis at each position of the modal coefficients
         # 1 / (1 - dt sum_k l_k) per mode, in the axis order the change of basis leaves
         # (modal_shape[1:]): the solve in modal coordinates is c -> modal_symbol * c
-        self.modal_symbol = np.transpose(self.inverse_symbol, order)
+        self.modal_symbol = np.transpose(inverse_symbol, order)
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
         return _symmetric_solve(self, rhs)
@@ -303,7 +303,6 @@ class SpectralImplicitSolver:
     """
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
-        self.symbol = np.asarray(symbol, dtype=np.float64)  # as given
         symbol = channel_symbol(symbol, basis)
         denominator = 1.0 - dt * symbol
         if np.any(np.abs(denominator) < 1e-12):

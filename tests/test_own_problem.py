@@ -205,15 +205,6 @@ def test_a_problem_object_gives_a_complete_run_python_can_resume(problem_file, t
     summary = stso.evaluate_run(out, problem=problem, rollouts=16, eval_seed=1)
     assert np.isfinite(summary["state_cost_ratio"]) and summary["eval_seed"] == 1
     assert summary["path"].endswith("eval-seed1-r16.json")
-    # seed= is eval_seed's former name: the same evaluation, with a deprecation warning
-    with pytest.warns(
-        DeprecationWarning, match=r"evaluate_run\(seed=\.\.\.\) is now eval_seed"
-    ) as w:
-        again = stso.evaluate_run(out, problem=problem, rollouts=16, seed=1, overwrite=True)
-    assert w[0].filename == __file__  # the caller's line: what Python's filters show
-    assert again["state_cost_ratio"] == summary["state_cost_ratio"]
-    with pytest.raises(ValueError, match="pass eval_seed only"):
-        stso.evaluate_run(out, problem=problem, rollouts=16, seed=1, eval_seed=1)
     figures = stso.plot_run(out, problem=problem)
     assert {p.name for p in figures} >= {"spacetime.png", "convergence.png"}
     # the command line cannot rebuild an object: one line naming the fix

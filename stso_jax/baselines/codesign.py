@@ -135,9 +135,7 @@ def lq_codesign(
             if footprints_coincide(problem, {"position": first, "width": width0}):
                 # coinciding footprints make H singular and the gradient undefined there
                 nudge = jax.random.normal(jax.random.fold_in(key, 1), first.shape, jnp.float64)
-                first = _keep_in(
-                    first + 0.01 * jnp.asarray(grid.spacing) * nudge, lower, upper, periodic
-                )
+                first = grid.clip(first + 0.01 * jnp.asarray(grid.spacing) * nudge)
             positions = positions.at[0].set(first)
         options = {
             "iterations": iterations,
@@ -146,8 +144,7 @@ def lq_codesign(
             "min_width": float(min_width),
         }
         results = [
-            _optimise(model, {"position": p, "width": width0}, lower, upper, periodic, **options)
-            for p in positions
+            _optimise(model, {"position": p, "width": width0}, grid, **options) for p in positions
         ]
         best_values = np.array([float(r[1]) for r in results])
         history = np.stack([np.asarray(r[2]) for r in results])
@@ -266,16 +263,15 @@ def node_search(
 CHUNK = 20
 
 
-def _optimise(model, params, lower, upper, periodic, **options):
+def _optimise(model, params, grid, **options):
     """Adam from one start: ``(best params, best value, values)``, ``values`` those of the
     iterates before each step (so ``best`` is one of them or the final iterate). Runs in
     compiled chunks of :data:`CHUNK` steps (the same steps as one scan)."""
-    bounds = (lower, upper, periodic)
-    carry = _begin(params, *bounds, **options)
+    carry = _begin(params, grid, **options)
     values, done = [], 0
     while done < options["iterations"]:
         length = min(CHUNK, options["iterations"] - done)
-        carry, chunk = _steps(model, carry, *bounds, length=length, **options)
+        carry, chunk = _steps(model, carry, grid, length=length, **options)
         values.append(chunk)
         done += length
     best_params, best_value = _end(model, carry)
@@ -286,9 +282,11 @@ def _adam(iterations, learning_rate):
     return optax.adam(optax.cosine_decay_schedule(learning_rate, iterations, alpha=0.01))
 
 
-def _project(params, lower, upper, periodic, min_width):
+def _project(params, grid, min_width):
+    """Positions kept in the domain as training keeps them (:meth:`Grid.clip`), widths at
+    least ``min_width``."""
     return {
-        "position": _keep_in(params["position"], lower, upper, periodic),
+        "position": grid.clip(params["position"]),
         "width": jnp.maximum(params["width"], min_width),
     }
 
@@ -300,20 +298,18 @@ def _keep_better(best, candidate):
     return best_params, jnp.where(better, value, best_value)
 
 
-_STATIC = ("iterations", "learning_rate", "widths", "min_width")
+_STATIC = ("grid", "iterations", "learning_rate", "widths", "min_width")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _begin(params, lower, upper, periodic, *, iterations, learning_rate, widths, min_width):
-    params = _project(params, lower, upper, periodic, min_width)
+def _begin(params, grid, *, iterations, learning_rate, widths, min_width):
+    params = _project(params, grid, min_width)
     state = _adam(iterations, learning_rate).init(params)
     return params, state, (params, jnp.asarray(math.inf, params["position"].dtype))
 
 
 @functools.partial(jax.jit, static_argnames=("length", *_STATIC))
-def _steps(
-    model, carry, lower, upper, periodic, *, length, iterations, learning_rate, widths, min_width
-):
+def _steps(model, carry, grid, *, length, iterations, learning_rate, widths, min_width):
     optimizer = _adam(iterations, learning_rate)
 
     def step(carry, _):
@@ -323,7 +319,7 @@ def _steps(
             grad = {**grad, "width": jnp.zeros_like(grad["width"])}
         best = _keep_better(best, (params, value))
         updates, state = optimizer.update(grad, state, params)
-        params = _project(optax.apply_updates(params, updates), lower, upper, periodic, min_width)
+        params = _project(optax.apply_updates(params, updates), grid, min_width)
         return (params, state, best), value
 
     return jax.lax.scan(step, carry, None, length=length)
@@ -333,12 +329,3 @@ def _steps(
 def _end(model, carry):
     params, _, best = carry
     return _keep_better(best, (params, lq_value(model, params)))
-
-
-def _keep_in(position, lower, upper, periodic):
-    """Positions ``(..., ndim)`` clipped to ``[lower, upper]`` on a wall axis and wrapped into
-    ``[0, upper = L)`` on a periodic one (``lower`` is 0 there), as training keeps them."""
-    wrapped = jnp.mod(position, upper)
-    return jnp.where(
-        periodic, jnp.where(wrapped >= upper, 0.0, wrapped), jnp.clip(position, lower, upper)
-    )

@@ -563,12 +563,9 @@ def evaluate_run(
     overwrite: bool = False,
     progress: bool = False,
     baseline: str | None = None,
-    seed: int | None = None,
 ) -> dict:
     """``stso eval``: evaluate a run's design on evaluation stream ``eval_seed`` (default 0,
     ``stso eval --seed``) of the run's seed, as :func:`stso_jax.evaluate` names the two.
-    ``seed=`` is the former name of ``eval_seed`` (deprecated: in ``evaluate`` ``seed`` is the
-    run's seed).
 
     Writes ``eval-seed{eval_seed}[-best|-stepK][-rR].json`` and ``.npz`` beside the training's
     results (which stay as they are); refuses to replace such a file unless ``overwrite``.
@@ -587,16 +584,6 @@ def evaluate_run(
         with _inputs():
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
-            if seed is not None:
-                if eval_seed is not None:
-                    raise ValueError("seed is the former name of eval_seed: pass eval_seed only")
-                warnings.warn(
-                    "evaluate_run(seed=...) is now eval_seed=...: the evaluation stream, as "
-                    "stso_jax.evaluate names it (where seed is the run's seed)",
-                    DeprecationWarning,
-                    stacklevel=2,
-                )
-                eval_seed = seed
             seed = 0 if eval_seed is None else eval_seed
             _checks.eval_seed("eval_seed", seed)
             if baseline is not None:
