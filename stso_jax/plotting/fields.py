@@ -3,10 +3,14 @@ drawn up to ``x = L``, where the node at 0 is repeated)."""
 
 from __future__ import annotations
 
+import typing
+
 import numpy as np
 
-from stso_jax.evaluation import Evaluation
 from stso_jax.plotting import style
+
+if typing.TYPE_CHECKING:  # for annotations only: the figures draw from arrays
+    from stso_jax.evaluation import Evaluation
 
 
 def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channel: int = 0):

@@ -20,12 +20,12 @@ Everything is drawn on Agg figures from :func:`stso_jax.plotting.new_figure` (no
 from __future__ import annotations
 
 import pathlib
+import typing
 
 import numpy as np
 from matplotlib.animation import FuncAnimation, PillowWriter
 
 from stso_jax._files import atomic_path
-from stso_jax.evaluation import Evaluation
 from stso_jax.plotting.style import (
     CONTROLLED,
     TARGET,
@@ -42,6 +42,9 @@ from stso_jax.plotting.style import (
     target_values,
     weighted_nodes,
 )
+
+if typing.TYPE_CHECKING:  # for annotations only: the figures draw from arrays
+    from stso_jax.evaluation import Evaluation
 
 ACTUATOR = "magenta"
 

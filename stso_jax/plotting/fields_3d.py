@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import typing
+
 import numpy as np
 
-from stso_jax.evaluation import Evaluation
 from stso_jax.plotting import style
+
+if typing.TYPE_CHECKING:  # for annotations only: the figures draw from arrays
+    from stso_jax.evaluation import Evaluation
 
 PLANES = ((0, 1), (0, 2), (1, 2))  # the axes each slice shows: x-y, x-z, y-z
 NAMES = "xyz"

@@ -3,11 +3,14 @@
 * :mod:`~stso_jax.training.core` — ``make_train -> (init_fn, step_fn)``, the pure core;
 * :mod:`~stso_jax.training.trainer` — :class:`Trainer`, the outer loop (progress, history,
   validation, checkpoints, the guard against non-finite updates, interrupts);
+* :mod:`~stso_jax.training.starts` — the screening of initial designs (``starts``);
 * :mod:`~stso_jax.training.checkpoints` — orbax checkpoints, the latest few and the best;
 * :mod:`~stso_jax.training.run_config` — :class:`RunConfig`, what a run's ``config.json`` holds;
 * :mod:`~stso_jax.training.run_dir` — the run directory: its files, its lock, atomic writes;
 * :mod:`~stso_jax.training.fingerprint` — what tells a later session it has the run's problem
-  and configs (and which fields a resume may change);
+  and configs (and which fields a resume may change); :mod:`~stso_jax.training.behaviour`,
+  the probe that tells an edit of a problem file that changes the problem from one that does
+  not;
 * :mod:`~stso_jax.training.signals` — SIGINT, SIGTERM and SIGHUP as requests to stop;
 * :mod:`~stso_jax.training.run` — :func:`train`, :func:`evaluate_run`, :func:`plot_run`,
   :func:`load_run`: what ``stso`` calls;

@@ -2,9 +2,9 @@
 
 A checkpoint at step ``k`` (``k`` iterations done) holds two items:
 
-* ``state`` — the :class:`~stso_jax.training.core.TrainState` (design, optimizer state,
-  iteration, learning-rate scale), saved with ``StandardSave`` and restored into the
-  structure of a fresh state;
+* ``state`` — the :class:`~stso_jax.training.core.TrainState` (every field of it: design,
+  optimizer state, iteration, and what the guard against non-finite updates keeps), saved
+  with ``StandardSave`` and restored into the structure of a fresh state;
 * ``history`` — the metrics history (column name -> list, one entry per iteration
   ``0..k-1``; a missing or non-finite value is ``null``) as JSON, so a resumed run continues
   its ``metrics.csv`` exactly.

@@ -72,10 +72,11 @@ def make_train(
     a given design instead, with a fresh optimizer state); ``step_fn(state)`` runs iteration
     ``state.iteration`` with key ``train_key(seed, state.iteration)`` and returns the new state
     and the metrics of :func:`~stso_jax.update.make_update` (measured on the design *before*
-    the step) plus ``skipped`` (the update was not applied), ``lr_scale`` (after the step) and
-    the actuator parameters of that design (``position``, ``width``, ...). Both place their
-    outputs replicated on the rollout devices, so a fresh and a restored state run the same
-    compiled program.
+    the step) plus ``skipped`` (the update was not applied), ``undone`` (the rollouts were not
+    finite: design and optimizer state went back to ``state.fallback_*``), ``lr_scale``
+    (after the step) and the actuator parameters of that design (``actuator_position``,
+    ``actuator_width``, ...). Both place their outputs replicated on the rollout devices, so a
+    fresh and a restored state run the same compiled program.
     """
     n_devices = rollout_device_count(config.rollouts, config.devices)
     mesh = rollout_mesh(n_devices)
