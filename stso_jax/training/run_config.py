@@ -15,9 +15,9 @@ from typing import Any
 
 from stso_jax import __version__
 from stso_jax import config as configs
+from stso_jax._files import write_json
 from stso_jax.config import TrainConfig
 from stso_jax.problems import registry
-from stso_jax.training.run_dir import write_json
 
 TRAIN_PREFIX, PROBLEM_PREFIX = "train.", "problem."
 
