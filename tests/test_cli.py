@@ -34,6 +34,15 @@ TINY = [
     "checkpoint_every=2",
     "policy_lr=0.01",
 ]
+
+
+def tiny_with(*items):
+    """TINY with ``items`` (``FIELD=VALUE``) in place of its own of those fields (``--set`` of
+    one field twice is refused)."""
+    fields = {item.split("=")[0] for item in items}
+    return [t for t in TINY if t.split("=")[0] not in fields] + list(items)
+
+
 REQUIRED_COLUMNS = [
     "iteration",
     "loss",
@@ -581,7 +590,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
     process = subprocess.Popen(
-        [*DEFAULT_SIGINT, *argv, "--set", *TINY, "checkpoint_every=100000"],
+        [*DEFAULT_SIGINT, *argv, "--set", *tiny_with("checkpoint_every=100000")],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
