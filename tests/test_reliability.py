@@ -34,6 +34,13 @@ TINY = [
 ]
 
 
+def tiny_with(*items):
+    """TINY with ``items`` (``FIELD=VALUE``) in place of its own of those fields (``--set`` of
+    one field twice is refused)."""
+    fields = {item.split("=")[0] for item in items}
+    return [t for t in TINY if t.split("=")[0] not in fields] + list(items)
+
+
 def train_args(out, *extra):
     return ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", *extra]
 
@@ -75,7 +82,7 @@ def _stso():
 def _start(out, *extra):
     argv = [*_stso(), *train_args(out, "--iterations", "100000", "--rollouts", "8")]
     return subprocess.Popen(
-        [*argv, "--set", *TINY, "checkpoint_every=20", *extra],
+        [*argv, "--set", *tiny_with("checkpoint_every=20"), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -600,9 +607,9 @@ def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
 ):
     from stso_jax.problems import registry
     from stso_jax.problems.heat1d import Heat1DConfig
-    from stso_jax.training import run as run_module
+    from stso_jax.training import preflight
 
-    monkeypatch.setattr(run_module, "_available_memory", lambda: 2**30)  # 1 GiB free
+    monkeypatch.setattr(preflight, "available_memory", lambda: 2**30)  # 1 GiB free
     small = dict(n_points=8, dt=0.1, horizon=0.5)
     # per rollout 5 steps x (8 states + 8 noise values) x 4 bytes, 4 times that without remat
     out = tmp_path / "big"
@@ -610,20 +617,20 @@ def test_a_run_that_needs_more_memory_than_is_free_is_refused_before_it_starts(
         stso.train("heat1d", out=out, rollouts=2**20, remat=False, progress=False, **small)
     assert not out.exists()
     problem = registry.build("heat1d", Heat1DConfig(**small))
-    run_module.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
+    preflight.check_memory(problem, stso.TrainConfig(rollouts=2**20, remat=True))  # 0.3 GiB
     # a policy too large to hold with its gradient and Adam's moments: refused before a
     # parameter is allocated (its first design's initialisation aborted the process in XLA):
     # 8 inputs x 1e8 + 1e8 biases + 1e8 x 4 outputs, 16 bytes each
     huge = registry.build("heat1d", Heat1DConfig(**small, hidden=(10**8,)))
     with pytest.raises(ValueError, match=r"the design has 1\.3e\+09 parameters .* 19\.4 GiB"):
-        run_module.check_memory(huge, stso.TrainConfig(rollouts=2))
+        preflight.check_memory(huge, stso.TrainConfig(rollouts=2))
 
 
 def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned_about():
     from stso_jax.grid import Grid
     from stso_jax.problems import registry
     from stso_jax.problems.heat1d import Heat1DConfig
-    from stso_jax.training.run import _warn_about_design
+    from stso_jax.training.summary import warn_about_design
 
     problem = registry.build("heat1d", Heat1DConfig(n_points=8, dt=0.1, horizon=0.5))
     dx = problem.grid.dx  # nodes at 1/9, 2/9, ...
@@ -634,7 +641,7 @@ def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned
     def warned(problem, ratio, positions) -> list[str]:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            _warn_about_design(problem, held_out(ratio, positions), stacklevel=2)
+            warn_about_design(problem, held_out(ratio, positions), stacklevel=2)
         assert all(w.filename == __file__ for w in caught)  # named at the caller's line
         return [str(w.message) for w in caught]
 
@@ -819,7 +826,7 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     def no_summary(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(run_module, "_summary", no_summary)
+    monkeypatch.setattr(run_module, "run_summary", no_summary)
     assert cli.main(["train", "--resume", str(run_copy), "--quiet", "--iterations", "8"]) == 130
     assert "\n".join(error_lines(capsys)) == (
         f"stso train: interrupted at once; checkpoint 8 in {run_copy} is kept; continue with: "

@@ -13,7 +13,8 @@
   not;
 * :mod:`~stso_jax.training.signals` — SIGINT, SIGTERM and SIGHUP as requests to stop;
 * :mod:`~stso_jax.training.run` — :func:`train`, :func:`evaluate_run`, :func:`plot_run`,
-  :func:`load_run`: what ``stso`` calls;
+  :func:`load_run`: what ``stso`` calls; :mod:`~stso_jax.training.preflight`, what can refuse
+  a run before it compiles, and :mod:`~stso_jax.training.summary`, its ``summary.json``;
 * :mod:`~stso_jax.training.compare` — :func:`compare_runs`, what ``stso compare`` prints;
 * :mod:`~stso_jax.training.status` — :func:`run_status`, what ``stso status`` prints (no JAX);
 * :mod:`~stso_jax.training.devices` — how many devices, decided before JAX starts.

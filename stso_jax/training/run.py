@@ -16,17 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
-import math
 import os
 import pathlib
-import platform
 import sys
-import types
 import warnings
 
 import jax
-import numpy as np
 
 from stso_jax import _checks, keys
 from stso_jax import config as configs
@@ -50,8 +45,18 @@ from stso_jax.training.fingerprint import (
     resumed_config,
     trained_with,
 )
+from stso_jax.training.preflight import as_config, check_memory, check_problem, inputs
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
+from stso_jax.training.summary import (
+    NOT_FINITE,
+    evaluation_summary,
+    readable_summary,
+    run_summary,
+    session_of,
+    warn_about_design,
+    warn_other_devices,
+)
 from stso_jax.training.trainer import Trainer, TrainResult
 
 
@@ -145,7 +150,7 @@ def train(
     if callback is not None and not callable(callback):
         raise _checks.InputError(f"callback must be callable or None, got {callback!r}")
     run_dir = None if out is None else RunDirectory(out)
-    with _inputs():
+    with inputs():
         if resume and run_dir is None:
             raise ValueError("resume needs out (the run directory)")
         run_config, built = _run_config(problem, config, problem_config, run_dir, resume, overrides)
@@ -153,7 +158,7 @@ def train(
     mode = "resume" if resume else ("force" if force else "new")
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with _inputs():
+        with inputs():
             if resume:
                 stack.enter_context(run_dir.open(mode))
                 # the lock is ours: read the stored config again
@@ -192,7 +197,7 @@ def train(
                 )
             elif result.state is not None:  # e.g. stopped while compiling: nothing new trained
                 evaluation = _stored_evaluation(run_dir, result.iterations)
-            result.summary = _summary(run_dir, built, run_config, result, evaluation)
+            result.summary = run_summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
             if plot and evaluation is not None and result.status == "completed" and not finished:
                 if progress:
@@ -206,7 +211,7 @@ def train(
                     f"{run_dir.path}"
                 )
             result.status = "interrupted"
-            result.summary = _summary(run_dir, built, run_config, result, evaluation)
+            result.summary = run_summary(run_dir, built, run_config, result, evaluation)
             run_dir.write_summary(result.summary)
         return result
 
@@ -218,13 +223,13 @@ def _prepare(run_config: RunConfig, built, run_dir, resume: bool, progress, call
     fingerprint of the problem built now (a ``--config`` file's stored one is another run's)."""
     if built is None:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
-        _check_problem(built, run_config.problem)
+        check_problem(built, run_config.problem)
     check_memory(built, run_config.train)  # before anything of that size is allocated
     stamp = fingerprint(built, run_config.problem_source)
     if resume:
-        summary = _readable_summary(run_dir)  # the run's last session's, read once
+        summary = readable_summary(run_dir)  # the run's last session's, read once
         _check_not_diverged(run_dir, summary)
-        _warn_other_devices(summary, run_config.train)
+        warn_other_devices(summary, run_config.train)
     else:
         stamp["trained_with"] = trained_with(run_config)
         # the held-out evaluation checks the trained design so: a first design its own
@@ -268,7 +273,7 @@ def _check_not_diverged(run_dir: RunDirectory, summary: dict) -> None:
 def _mark_resumed(run_dir: RunDirectory, iterations: int) -> None:
     """Say in ``summary.json`` that a session is on its way: should it be killed, the summary
     does not go on calling an earlier session's design ``completed``."""
-    summary = _readable_summary(run_dir)
+    summary = readable_summary(run_dir)
     if not summary:
         return
     run_dir.write_summary(
@@ -283,26 +288,12 @@ def _mark_resumed(run_dir: RunDirectory, iterations: int) -> None:
     )
 
 
-def _warn_other_devices(summary: dict, train: TrainConfig) -> None:
-    """Warn if this session splits the rollouts over another device count than the run's
-    last one (its ``summary``): the noise is the same, the sums' rounding is not."""
-    before = summary.get("devices")
-    now = rollout_device_count(train.rollouts, train.devices)
-    if isinstance(before, int) and before != now:
-        warnings.warn(
-            f"the run's last session split its rollouts over {before} device(s), this one "
-            f"over {now}: the same noise, but from here on the run equals one on {before} "
-            "device(s) only to float32 rounding, not bit for bit",
-            stacklevel=4,
-        )
-
-
 def _run_config(problem, config, problem_config, run_dir, resume, overrides):
     """``(run_config, built problem or None)`` before the run directory is opened."""
     if resume and (config is not None or problem_config is not None):
         raise ValueError("a resumed run uses its own config.json; pass overrides only")
     if isinstance(problem, Problem):
-        _check_problem(problem, "problem")
+        check_problem(problem, "problem")
         if problem_config is not None:
             raise ValueError("problem_config needs a problem name, reference or factory")
         unknown = [k for k in overrides if configs.resolve_path(TrainConfig, k) is None]
@@ -322,46 +313,11 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         return _resumed_config(run_dir, problem, overrides), None
     run_config = RunConfig.default("heat1d" if problem is None else problem)
     if problem_config is not None:
-        problem_config = _as_config(problem_config, run_config.entry.config_type)
+        problem_config = as_config(problem_config, run_config.entry.config_type)
         run_config = dataclasses.replace(run_config, problem_config=problem_config)
     if config is not None:
         run_config = dataclasses.replace(run_config, train=config)
     return run_config.with_overrides(overrides), None
-
-
-def _as_config(value, config_type: type):
-    """``value`` as a ``config_type``. The class of one's own problem file may come from
-    another import of that file (``import lab`` in a script, ``"lab.py:build"`` through the
-    library, an edited file imported again): a dataclass of the same name and fields, defined
-    in the same file, is taken field by field."""
-    if isinstance(value, config_type):
-        return value
-    kind = type(value)
-    same = (
-        dataclasses.is_dataclass(value)
-        and not isinstance(value, type)
-        and kind.__qualname__ == config_type.__qualname__
-        and _defined_in(kind) is not None
-        and _defined_in(kind) == _defined_in(config_type)
-        and [f.name for f in dataclasses.fields(value)]
-        == [f.name for f in dataclasses.fields(config_type)]
-    )
-    if same:
-        return config_type(**{f.name: getattr(value, f.name) for f in dataclasses.fields(value)})
-    wanted = f"{config_type.__name__} (of {_defined_in(config_type) or config_type.__module__})"
-    got = f"{kind.__name__} (of {_defined_in(kind) or kind.__module__})"
-    if kind.__qualname__ == config_type.__qualname__ and dataclasses.is_dataclass(value):
-        got += ", with other fields" if _defined_in(kind) == _defined_in(config_type) else ""
-    raise ValueError(f"problem_config must be a {wanted}, got a {got}")
-
-
-def _defined_in(kind: type) -> str | None:
-    """The resolved file a class was defined in, or None."""
-    try:
-        file = inspect.getsourcefile(kind)
-    except TypeError:
-        return None
-    return None if file is None else str(pathlib.Path(file).resolve())
 
 
 def _resumed_config(run_dir: RunDirectory, problem, overrides: dict) -> RunConfig:
@@ -395,49 +351,10 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress, stored=Non
     )
     if not evaluation.finite:
         result.status = "non_finite"
-        result.message += _NOT_FINITE
+        result.message += NOT_FINITE
     else:
-        _warn_about_design(problem, evaluation, stacklevel=4)  # train's caller
+        warn_about_design(problem, evaluation, stacklevel=4)  # train's caller
     return evaluation
-
-
-def _warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int) -> None:
-    """Warn of a held-out result that says the design is poor however it was trained: a
-    controlled state cost not below the uncontrolled one, or two actuators at one place (within
-    half a node spacing on every axis of the actuation's grid, the shorter way round a
-    periodic one)."""
-    advice = (
-        "screen several starts (starts=4), or start from evenly spaced actuators where the "
-        "problem offers it (placement=even)"
-    )
-    if evaluation.ratio >= 1.0:
-        warnings.warn(
-            f"the controlled state cost is not below the uncontrolled one (ratio "
-            f"{evaluation.ratio:.3g}): this design does worse than no control on held-out "
-            f"noise; train longer or with lower learning rates, or {advice}",
-            stacklevel=stacklevel,
-        )
-    grid = problem.actuation.grid
-    lengths, spacing = np.asarray(grid.lengths), np.asarray(grid.spacing)
-    position = np.asarray(evaluation.position, np.float64)
-    for j in range(1, len(position)):
-        gap = position[:j] - position[j]
-        gap = np.where(grid.periodic, gap - lengths * np.round(gap / lengths), gap)
-        close = np.flatnonzero(np.all(np.abs(gap) < spacing / 2, axis=1))
-        if close.size:
-            warnings.warn(
-                f"actuators {close[0]} and {j} ended at one place (less than half a node "
-                f"spacing apart): together they act as one, the sign of a poor local optimum; "
-                f"{advice}",
-                stacklevel=stacklevel,
-            )
-            return
-
-
-_NOT_FINITE = (
-    "; the held-out evaluation of the final design is not finite (the design diverges on noise "
-    "it was not trained on)"
-)
 
 
 def _evaluate_design(run_dir, problem, train, design, iteration: int, progress=False):
@@ -486,47 +403,6 @@ def _stored_evaluation(run_dir: RunDirectory, iteration: int) -> Evaluation | No
     return evaluation if evaluation.iteration == iteration else None
 
 
-def _summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
-    """``summary.json``: how the run ended, run facts, and the trained design's evaluation."""
-    train = run_config.train
-    summary = {
-        "status": result.status,
-        "message": result.message,
-        "problem": problem.name,
-        "iterations": result.iterations,
-        "estimator": train.estimator,
-        "seed": train.seed,
-        "rollouts": train.rollouts,
-        "devices": rollout_device_count(train.rollouts, train.devices),
-        "platform": jax.devices()[0].platform,
-        "host": platform.node(),
-    }
-    history = result.history
-    if len(history.get("seconds", [])):
-        summary["train_seconds"] = float(history["seconds"][-1])
-        summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
-        summary["skipped_updates"] = int(sum(history.get("skipped", [])))
-        summary["undone_updates"] = int(sum(history.get("undone", [])))
-    starts = run_dir.read_starts()
-    if starts:
-        summary["start_chosen"] = starts["chosen"]
-        summary["start_scores"] = starts["scores"]
-    with Checkpoints(run_dir.checkpoints, keep=train.keep_checkpoints) as ckpt:
-        summary["checkpoint_latest"] = ckpt.latest_step()
-        summary["checkpoint_best"] = ckpt.best_step()
-    if evaluation is not None:
-        summary.update(_evaluation_summary(problem, run_config, evaluation, 0))
-    return summary
-
-
-def _evaluation_summary(problem, run_config, evaluation: Evaluation, eval_seed: int) -> dict:
-    out = {"eval_seed": eval_seed, **evaluation.summary()}
-    entry = None if run_config.problem is None else run_config.entry
-    if entry is not None and entry.metrics is not None:
-        out.update(entry.metrics(problem, evaluation))
-    return out
-
-
 # -- evaluate, plot, load --------------------------------------------------------------------
 
 
@@ -542,7 +418,7 @@ def read_run(path, *, problem=None, checkpoint="latest", what: str = "load") -> 
     the one the run was trained on (an edited file or config.json), ``"compare"`` (scoring the
     design again) refuses it as ``stso eval`` does."""
     run_dir = RunDirectory(path)
-    with _inputs():
+    with inputs():
         run_config, built = _open_problem(run_dir, problem, what)
     return _load(run_dir, run_config, built, checkpoint)
 
@@ -550,7 +426,7 @@ def read_run(path, *, problem=None, checkpoint="latest", what: str = "load") -> 
 def _load(run_dir, run_config, problem, checkpoint) -> Run:
     state, step, _ = _restore(run_dir, run_config, problem, checkpoint)
     history = run_dir.read_metrics() if run_dir.metrics.exists() else {}
-    return Run(run_dir.path, run_config, problem, state, step, history, _readable_summary(run_dir))
+    return Run(run_dir.path, run_config, problem, state, step, history, readable_summary(run_dir))
 
 
 def evaluate_run(
@@ -581,7 +457,7 @@ def evaluate_run(
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with _inputs():
+        with inputs():
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
             seed = 0 if eval_seed is None else eval_seed
@@ -611,14 +487,14 @@ def evaluate_run(
                 f"{evaluation.summary()['state_cost_controlled_mean']}): the design diverges "
                 "on this noise"
             )
-        _warn_about_design(built, evaluation, stacklevel=3)  # evaluate_run's caller
+        warn_about_design(built, evaluation, stacklevel=3)  # evaluate_run's caller
         summary = {
             "problem": built.name,
             "checkpoint": step,
             "iterations": int(state.iteration),
             "estimator": train.estimator,
             "seed": train.seed,
-            **_evaluation_summary(built, run_config, evaluation, seed),
+            **evaluation_summary(built, run_config, evaluation, seed),
         }
         if model is not None:
             if progress:
@@ -678,56 +554,29 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with _inputs():
+        with inputs():
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem, "plot")
             state, step, history = _restore(run_dir, run_config, built, "latest")
         evaluation = _stored_evaluation(run_dir, step)
         if evaluation is None:
             evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
-        summary = _readable_summary(run_dir)
-        session = _session(run_dir, run_config, step, history)
+        summary = readable_summary(run_dir)
+        session = session_of(run_dir, run_config, step, history)
         if summary.get("iterations") == step:  # a summary of this design gets its evaluation
-            updated = {**summary, **_evaluation_summary(built, run_config, evaluation, 0)}
+            updated = {**summary, **evaluation_summary(built, run_config, evaluation, 0)}
             if summary.get("status") == "interrupted" and session.status == "completed":
                 # trained to the end, stopped during its evaluation: finished now
                 updated.update(status=session.status, message=session.message)
         else:
             # none (a run stopped at once by a second signal, or killed) or one of an earlier
             # session: the summary of the latest checkpoint, as its session would have written
-            updated = _summary(run_dir, built, run_config, session, evaluation)
+            updated = run_summary(run_dir, built, run_config, session, evaluation)
         if updated.get("status") == "completed" and not evaluation.finite:
-            updated.update(status="non_finite", message=updated["message"] + _NOT_FINITE)
+            updated.update(status="non_finite", message=updated["message"] + NOT_FINITE)
         if updated != summary:
             run_dir.write_summary(updated)
         return _draw(run_dir, built, run_config, evaluation, updated)
-
-
-def _readable_summary(run_dir: RunDirectory) -> dict:
-    """``summary.json``, or {} with a warning if it cannot be read (cut by a crash or an
-    edit): ``stso plot`` then writes a fresh one from the checkpoint, as after a kill."""
-    try:
-        return run_dir.read_summary()
-    except ValueError as error:
-        warnings.warn(f"{error}; taken as missing", stacklevel=3)
-        return {}
-
-
-def _session(run_dir, run_config, step: int, history: dict):
-    """What :func:`_summary` reads of a session that wrote no summary, from its checkpoint
-    ``step`` and history."""
-    completed = step >= run_config.train.iterations
-    message = (
-        f"completed {step} iterations"
-        if completed
-        else f"stopped after {step} iterations; continue with: stso train --resume {run_dir.path}"
-    )
-    return types.SimpleNamespace(
-        status="completed" if completed else "interrupted",
-        message=message,
-        iterations=step,
-        history=history,
-    )
 
 
 def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Path]:
@@ -754,7 +603,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
         raise ValueError(run_dir.not_a_run())
     run_config = RunConfig.load(run_dir.config)
     if problem is not None:
-        _check_problem(problem, "problem")
+        check_problem(problem, "problem")
         if run_config.problem is not None:
             raise ValueError(
                 f"{run_dir.path} is a run of {run_config.problem!r}; it is rebuilt from that, "
@@ -763,7 +612,7 @@ def _open_problem(run_dir: RunDirectory, problem: Problem | None, what: str = "e
         built = problem
     else:
         built = registry.build_entry(run_config.entry, run_config.problem_config)
-        _check_problem(built, run_config.problem)
+        check_problem(built, run_config.problem)
     check_fingerprint(run_config, fingerprint(built, run_config.problem_source), what, built)
     return run_config, built
 
@@ -796,66 +645,3 @@ def _restore(run_dir, run_config, problem, checkpoint):
                 raise ValueError(f"checkpoint must be latest, best or one of {steps}, got {step}")
         state, history = ckpt.restore(init_fn(), step)
     return state, int(state.iteration), history
-
-
-# -- checks ---------------------------------------------------------------------------------
-
-
-def _check_problem(problem, what: str) -> None:
-    if not isinstance(problem, Problem):
-        raise ValueError(f"{what} must return a stso_jax.Problem, got {type(problem).__name__}")
-
-
-def check_memory(problem: Problem, config: TrainConfig) -> None:
-    """``ValueError`` if the states a training step keeps for its backward pass (with remat:
-    the state and the noise increment of every step of every rollout; without it several
-    times more), or the design with its gradient and Adam's two moments, clearly exceed the
-    memory this machine has free."""
-    available = _available_memory()
-    if available is None:
-        return
-    try:
-        shapes = jax.eval_shape(problem.init_design, jax.random.key(0))  # nothing allocated
-    except Exception:  # an actuation of one's own that initialises on the host: not traced
-        shapes = {}
-    numbers = sum(math.prod(leaf.shape) for leaf in jax.tree.leaves(shapes))
-    if 4 * numbers * 4 > 0.9 * available:  # float32: design, gradient, two moments
-        raise ValueError(
-            f"the design has {numbers:.3g} parameters (policy and actuators), about "
-            f"{16 * numbers / 2**30:.3g} GiB with its gradient and optimiser state, more than "
-            f"the {available / 2**30:.1f} GiB this machine has free: a smaller policy (hidden, "
-            "features) or fewer actuators"
-        )
-    n = config.rollouts
-    per_step = math.prod(problem.spde.state_shape) + math.prod(problem.spde.noise_shape)
-    factor = 1 if config.remat else 4
-    needed = factor * n * problem.n_steps * per_step * 4  # float32 bytes
-    if needed > 0.9 * available:
-        raise ValueError(
-            f"rollouts={n} needs about {needed / 2**30:.3g} GiB for the states a training step "
-            f"keeps ({problem.n_steps} steps x {per_step} numbers per rollout), more than the "
-            f"{available / 2**30:.1f} GiB this machine has free: lower rollouts or the horizon"
-        )
-
-
-def _available_memory() -> int | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-@contextlib.contextmanager
-def _inputs():
-    """Errors of this block are bad input: ``ValueError`` becomes
-    :class:`~stso_jax._checks.InputError` (the command line's exit status 2)."""
-    try:
-        yield
-    except _checks.InputError:
-        raise
-    except ValueError as error:
-        raise _checks.InputError(str(error)) from error

@@ -1,0 +1,139 @@
+"""``summary.json``: how a run ended, its facts and its held-out evaluation; and the warnings a
+held-out result or a resume on other devices calls for."""
+
+from __future__ import annotations
+
+import platform
+import types
+import warnings
+
+import jax
+import numpy as np
+
+from stso_jax.config import TrainConfig
+from stso_jax.evaluation import Evaluation
+from stso_jax.problem import Problem
+from stso_jax.training.checkpoints import Checkpoints
+from stso_jax.training.devices import rollout_device_count
+from stso_jax.training.run_dir import RunDirectory
+
+
+def run_summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
+    """``summary.json``: how the run ended, run facts, and the trained design's evaluation."""
+    train = run_config.train
+    summary = {
+        "status": result.status,
+        "message": result.message,
+        "problem": problem.name,
+        "iterations": result.iterations,
+        "estimator": train.estimator,
+        "seed": train.seed,
+        "rollouts": train.rollouts,
+        "devices": rollout_device_count(train.rollouts, train.devices),
+        "platform": jax.devices()[0].platform,
+        "host": platform.node(),
+    }
+    history = result.history
+    if len(history.get("seconds", [])):
+        summary["train_seconds"] = float(history["seconds"][-1])
+        summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
+        summary["skipped_updates"] = int(sum(history.get("skipped", [])))
+        summary["undone_updates"] = int(sum(history.get("undone", [])))
+    starts = run_dir.read_starts()
+    if starts:
+        summary["start_chosen"] = starts["chosen"]
+        summary["start_scores"] = starts["scores"]
+    with Checkpoints(run_dir.checkpoints, keep=train.keep_checkpoints) as ckpt:
+        summary["checkpoint_latest"] = ckpt.latest_step()
+        summary["checkpoint_best"] = ckpt.best_step()
+    if evaluation is not None:
+        summary.update(evaluation_summary(problem, run_config, evaluation, 0))
+    return summary
+
+
+def evaluation_summary(problem, run_config, evaluation: Evaluation, eval_seed: int) -> dict:
+    out = {"eval_seed": eval_seed, **evaluation.summary()}
+    entry = None if run_config.problem is None else run_config.entry
+    if entry is not None and entry.metrics is not None:
+        out.update(entry.metrics(problem, evaluation))
+    return out
+
+
+def readable_summary(run_dir: RunDirectory) -> dict:
+    """``summary.json``, or {} with a warning if it cannot be read (cut by a crash or an
+    edit): ``stso plot`` then writes a fresh one from the checkpoint, as after a kill."""
+    try:
+        return run_dir.read_summary()
+    except ValueError as error:
+        warnings.warn(f"{error}; taken as missing", stacklevel=3)
+        return {}
+
+
+def session_of(run_dir, run_config, step: int, history: dict):
+    """What :func:`run_summary` reads of a session that wrote no summary, from its checkpoint
+    ``step`` and history."""
+    completed = step >= run_config.train.iterations
+    message = (
+        f"completed {step} iterations"
+        if completed
+        else f"stopped after {step} iterations; continue with: stso train --resume {run_dir.path}"
+    )
+    return types.SimpleNamespace(
+        status="completed" if completed else "interrupted",
+        message=message,
+        iterations=step,
+        history=history,
+    )
+
+
+def warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int) -> None:
+    """Warn of a held-out result that says the design is poor however it was trained: a
+    controlled state cost not below the uncontrolled one, or two actuators at one place (within
+    half a node spacing on every axis of the actuation's grid, the shorter way round a
+    periodic one)."""
+    advice = (
+        "screen several starts (starts=4), or start from evenly spaced actuators where the "
+        "problem offers it (placement=even)"
+    )
+    if evaluation.ratio >= 1.0:
+        warnings.warn(
+            f"the controlled state cost is not below the uncontrolled one (ratio "
+            f"{evaluation.ratio:.3g}): this design does worse than no control on held-out "
+            f"noise; train longer or with lower learning rates, or {advice}",
+            stacklevel=stacklevel,
+        )
+    grid = problem.actuation.grid
+    lengths, spacing = np.asarray(grid.lengths), np.asarray(grid.spacing)
+    position = np.asarray(evaluation.position, np.float64)
+    for j in range(1, len(position)):
+        gap = position[:j] - position[j]
+        gap = np.where(grid.periodic, gap - lengths * np.round(gap / lengths), gap)
+        close = np.flatnonzero(np.all(np.abs(gap) < spacing / 2, axis=1))
+        if close.size:
+            warnings.warn(
+                f"actuators {close[0]} and {j} ended at one place (less than half a node "
+                f"spacing apart): together they act as one, the sign of a poor local optimum; "
+                f"{advice}",
+                stacklevel=stacklevel,
+            )
+            return
+
+
+def warn_other_devices(summary: dict, train: TrainConfig) -> None:
+    """Warn if this session splits the rollouts over another device count than the run's
+    last one (its ``summary``): the noise is the same, the sums' rounding is not."""
+    before = summary.get("devices")
+    now = rollout_device_count(train.rollouts, train.devices)
+    if isinstance(before, int) and before != now:
+        warnings.warn(
+            f"the run's last session split its rollouts over {before} device(s), this one "
+            f"over {now}: the same noise, but from here on the run equals one on {before} "
+            "device(s) only to float32 rounding, not bit for bit",
+            stacklevel=4,
+        )
+
+
+NOT_FINITE = (
+    "; the held-out evaluation of the final design is not finite (the design diverges on noise "
+    "it was not trained on)"
+)
