@@ -23,8 +23,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import laplacian
-from stso_jax.spde.base import AbstractSPDE
-from stso_jax.spde.initial import check_initial, initial_field_state
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 class AllenCahnEquation(AbstractSPDE):
@@ -55,7 +54,7 @@ class AllenCahnEquation(AbstractSPDE):
             raise ValueError(
                 f"dt must be <= 1 (stability of the explicit reaction at u = +-1), got {dt}"
             )
-        self.initial = check_initial(initial, grid)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def linear(self, x):
@@ -63,9 +62,6 @@ class AllenCahnEquation(AbstractSPDE):
 
     def nonlinear(self, t, x):
         return x - x**3
-
-    def initial_state(self, key):
-        return initial_field_state(self.initial, self.state_shape, key)
 
     def max_stable_dt(self):
         return min(min(self.grid.spacing) ** 2 / (2 * self.grid.ndim * self.diffusivity), 1.0)

@@ -30,8 +30,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import biharmonic, laplacian
-from stso_jax.spde.base import AbstractSPDE
-from stso_jax.spde.initial import check_initial, initial_field_state
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 class CahnHilliardEquation(AbstractSPDE):
@@ -66,7 +65,7 @@ class CahnHilliardEquation(AbstractSPDE):
             )
         self.gamma = float(_checks.positive("gamma", gamma))
         self.stabilisation = float(_checks.non_negative("stabilisation", stabilisation))
-        self.initial = check_initial(initial, grid)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def linear(self, x):
@@ -77,9 +76,6 @@ class CahnHilliardEquation(AbstractSPDE):
     def nonlinear(self, t, x):
         u = x[0]
         return laplacian(u**3 - self.stabilisation * u, self.grid)[None]
-
-    def initial_state(self, key):
-        return initial_field_state(self.initial, self.state_shape, key)
 
     def max_stable_dt(self):
         h = min(self.grid.spacing)

@@ -27,8 +27,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import derivative, laplacian
-from stso_jax.spde.base import AbstractSPDE
-from stso_jax.spde.initial import check_initial, initial_field_state
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 class ConvectionDiffusionReaction(AbstractSPDE):
@@ -65,7 +64,7 @@ class ConvectionDiffusionReaction(AbstractSPDE):
             if not _checks.is_real(value) or not np.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
         self.velocity, self.reaction = float(velocity), float(reaction)
-        self.initial = check_initial(initial, grid)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def linear(self, x):
@@ -74,9 +73,6 @@ class ConvectionDiffusionReaction(AbstractSPDE):
             u, self.grid
         )
         return (transport + self.reaction * u)[None]
-
-    def initial_state(self, key):
-        return initial_field_state(self.initial, self.state_shape, key)
 
     def max_stable_dt(self):
         return self.grid.dx**2 / (2 * self.diffusivity)

@@ -31,8 +31,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import laplacian
-from stso_jax.spde.base import AbstractSPDE
-from stso_jax.spde.initial import check_initial, initial_field_state
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 class FisherKPPEquation(AbstractSPDE):
@@ -68,7 +67,7 @@ class FisherKPPEquation(AbstractSPDE):
                 f"dt must be <= 2 / rate = {2.0 / self.rate:.6g} (stability of the explicit "
                 f"reaction at u = 1), got {dt}"
             )
-        self.initial = check_initial(initial, grid)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def linear(self, x):
@@ -80,9 +79,6 @@ class FisherKPPEquation(AbstractSPDE):
 
     def nonlinear(self, t, x):
         return self.reaction(x)
-
-    def initial_state(self, key):
-        return initial_field_state(self.initial, self.state_shape, key)
 
     def max_stable_dt(self):
         return min(

@@ -1,5 +1,6 @@
-"""Initial conditions: random fields whose law is known exactly, banks of states, and the
-checks of an SPDE's ``initial`` argument.
+"""Initial conditions: random fields whose law is known exactly, and banks of states (an SPDE
+checks its ``initial`` argument with :func:`~stso_jax.spde.base.parse_initial`, and the default
+:meth:`~stso_jax.spde.base.AbstractSPDE.initial_state` turns it into ``X_0``).
 
 A random initial state ``X_0 = initial(key)`` of an SPDE (``HeatEquation(initial=...)``) can be
 any function of a key; one that also states its mean and covariance (:meth:`moments`) can be
@@ -99,24 +100,3 @@ class StateBank:
     def __call__(self, key: jax.Array) -> jax.Array:
         index = jax.random.randint(key, (), 0, self.states.shape[0])
         return jnp.asarray(self.states, dtype=jnp.zeros(()).dtype)[index]
-
-
-def check_initial(initial, grid):
-    """``initial`` as an SPDE stores it: None (zero), a float64 field of ``grid.shape``, or a
-    callable ``key -> field``; ``ValueError`` naming ``initial`` for a field of another
-    shape."""
-    if initial is None or callable(initial):
-        return initial
-    initial = np.asarray(initial, dtype=np.float64)
-    if initial.shape != tuple(grid.shape):
-        raise ValueError(f"initial must have shape {tuple(grid.shape)}, got {initial.shape}")
-    return initial
-
-
-def initial_field_state(initial, state_shape: tuple[int, ...], key: jax.Array) -> jax.Array:
-    """The one-channel state ``(1, *grid.shape)`` of an ``initial`` from :func:`check_initial`."""
-    if initial is None:
-        return jnp.zeros(state_shape)
-    if callable(initial):
-        return jnp.reshape(initial(key), state_shape)
-    return jnp.asarray(initial, dtype=jnp.zeros(()).dtype)[None]

@@ -32,8 +32,7 @@ import numpy as np
 from stso_jax import _checks
 from stso_jax.grid import Grid
 from stso_jax.operators import derivative, fourth_derivative, laplacian
-from stso_jax.spde.base import AbstractSPDE
-from stso_jax.spde.initial import check_initial, initial_field_state
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 #: the longest burn-in of the attractor starts, in steps (the default: 100 / 0.05 = 2000)
 MAX_BURN_IN_STEPS = 10**6
@@ -70,7 +69,7 @@ class KuramotoSivashinsky(AbstractSPDE):
                 f"boundary {grid.boundary!r}"
             )
         self.hyperviscosity = float(_checks.positive("hyperviscosity", hyperviscosity))
-        self.initial = check_initial(initial, grid)
+        self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
     def linear(self, x):
@@ -81,9 +80,6 @@ class KuramotoSivashinsky(AbstractSPDE):
 
     def nonlinear(self, t, x):
         return -0.5 * derivative(x[0] ** 2, self.grid)[None]
-
-    def initial_state(self, key):
-        return initial_field_state(self.initial, self.state_shape, key)
 
     def max_stable_dt(self):
         return self.grid.dx**4 / (8 * self.hyperviscosity)
