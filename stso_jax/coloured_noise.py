@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.noise import cylindrical_increment
 from stso_jax.transforms import SpectralBasis
 
@@ -63,8 +63,7 @@ class SpectralCovariance:
     """
 
     def __init__(self, grid: Grid, eigenvalues):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "SpectralCovariance")
         self.grid = grid
         self.basis = SpectralBasis(grid)
         q = np.asarray(eigenvalues, dtype=np.float64)

@@ -257,3 +257,13 @@ def Grid3D(
     """A 3D grid of ``nx * ny * nz`` nodes on ``[0, lx] x [0, ly] x [0, lz]``; fields have shape
     ``(nx, ny, nz)``."""
     return Grid((nx, ny, nz), (lx, ly, lz), boundary)
+
+
+def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:
+    """``grid`` if it is a :class:`Grid` (with ``ndim`` axes when given), else a
+    ``ValueError`` naming ``owner``."""
+    if not isinstance(grid, Grid):
+        raise ValueError(f"{owner}'s grid must be a stso_jax.Grid, got {type(grid).__name__}")
+    if ndim is not None and grid.ndim != ndim:
+        raise ValueError(f"{owner} needs a {ndim}D grid, got shape {grid.shape}")
+    return grid

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.placement import PLACEMENTS, even_nodes, even_positions
 
 Params = dict
@@ -87,8 +87,7 @@ class AbstractActuation(abc.ABC):
         channel: int = 0,
         placement: str = "random",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, type(self).__name__)
         self.grid = grid
         self.n_actuators = _checks.positive_int("n_actuators", n_actuators)
         self.gain = float(_checks.positive("gain", gain))

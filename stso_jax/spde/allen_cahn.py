@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import laplacian
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
@@ -47,8 +47,7 @@ class AllenCahnEquation(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "AllenCahnEquation")
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         if float(_checks.positive("dt", dt)) > 1.0:
             raise ValueError(

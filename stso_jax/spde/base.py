@@ -70,7 +70,7 @@ import scipy.linalg
 from stso_jax import _checks
 from stso_jax.coloured_noise import SpectralCovariance
 from stso_jax.exponential import DENSE_MAX_SIZE, DensePropagator, SpectralPropagator
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import dense_matrix
 from stso_jax.solvers import (
     DenseImplicitSolver,
@@ -528,16 +528,6 @@ def _symmetric(fn: Callable[[jax.Array], jax.Array], state_shape: tuple[int, ...
         left, right = float(jnp.vdot(fn(x), y)), float(jnp.vdot(x, fn(y)))
         scale = float(jnp.linalg.norm(fn(x)) * jnp.linalg.norm(y)) + 1e-300
     return abs(left - right) <= 1e-10 * scale
-
-
-def check_grid(grid, owner: str, *, ndim: int | None = None) -> Grid:
-    """``grid`` if it is a :class:`~stso_jax.grid.Grid` (with ``ndim`` axes when given), else a
-    ``ValueError`` naming ``owner``."""
-    if not isinstance(grid, Grid):
-        raise ValueError(f"{owner}'s grid must be a stso_jax.Grid, got {type(grid).__name__}")
-    if ndim is not None and grid.ndim != ndim:
-        raise ValueError(f"{owner} needs a {ndim}D grid, got shape {grid.shape}")
-    return grid
 
 
 def check_channel_names(names, n_channels: int) -> tuple[str, ...] | None:

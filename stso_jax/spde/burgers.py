@@ -42,9 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import BoundaryValues, boundary_pairs, laplacian, pad
-from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 class BurgersEquation(AbstractSPDE):

@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import biharmonic, laplacian
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
@@ -57,8 +57,7 @@ class CahnHilliardEquation(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "etdrk2",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "CahnHilliardEquation")
         if "dirichlet" in grid.boundaries:
             raise ValueError(
                 f"CahnHilliardEquation needs periodic or neumann axes, got {grid.boundary!r}"

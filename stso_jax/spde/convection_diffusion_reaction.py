@@ -25,7 +25,7 @@ import jax
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import derivative, laplacian
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
@@ -55,10 +55,7 @@ class ConvectionDiffusionReaction(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "etd1",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
-        if grid.ndim != 1:
-            raise ValueError(f"ConvectionDiffusionReaction needs a 1D grid, got shape {grid.shape}")
+        check_grid(grid, "ConvectionDiffusionReaction", ndim=1)
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         for name, value in (("velocity", velocity), ("reaction", reaction)):
             if not _checks.is_real(value) or not np.isfinite(value):

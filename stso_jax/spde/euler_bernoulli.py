@@ -50,14 +50,14 @@ import numpy as np
 import scipy.linalg
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import (
     biharmonic_simply_supported,
     fourth_derivative,
     second_difference_matrix,
 )
 from stso_jax.solvers import DenseLinearMap
-from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 BEAM_SCHEMES = ("semi_implicit", "exponential", "explicit")
 

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import laplacian
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
@@ -58,8 +58,7 @@ class FisherKPPEquation(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "semi_implicit",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "FisherKPPEquation")
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         self.rate = float(_checks.positive("rate", rate))
         if float(_checks.positive("dt", dt)) > 2.0 / self.rate:

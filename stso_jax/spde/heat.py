@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import (
     BoundaryValues,
     boundary_pairs,
@@ -45,7 +45,7 @@ from stso_jax.solvers import (
     SpectralImplicitSolver,
     use_spectral,
 )
-from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 from stso_jax.transforms import SpectralBasis
 
 SOLVERS = ("auto", "dense", "separable", "spectral")

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import derivative, fourth_derivative, laplacian
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
@@ -61,8 +61,7 @@ class KuramotoSivashinsky(AbstractSPDE):
         initial: np.ndarray | Callable[[jax.Array], jax.Array] | None = None,
         scheme: str = "etdrk2",
     ):
-        if not isinstance(grid, Grid):
-            raise ValueError(f"grid must be a stso_jax.Grid, got {type(grid).__name__}")
+        check_grid(grid, "KuramotoSivashinsky")
         if grid.ndim != 1 or grid.boundary != "periodic":
             raise ValueError(
                 f"KuramotoSivashinsky needs a 1D periodic grid, got shape {grid.shape} with "

@@ -31,9 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
+from stso_jax.grid import Grid, check_grid
 from stso_jax.operators import laplacian
-from stso_jax.spde.base import AbstractSPDE, check_grid, parse_initial
+from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
 def wave_speed(diffusivity: float, alpha: float) -> float:

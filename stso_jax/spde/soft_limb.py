@@ -58,8 +58,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from stso_jax import _checks
-from stso_jax.grid import Grid
-from stso_jax.spde.base import AbstractSPDE, check_grid
+from stso_jax.grid import Grid, check_grid
+from stso_jax.spde.base import AbstractSPDE
 
 GRAVITY = 9.81 * 100.0  # the paper's gravity, 100x normal, in length units (l) per time^2
 
