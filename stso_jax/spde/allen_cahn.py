@@ -49,10 +49,8 @@ class AllenCahnEquation(AbstractSPDE):
     ):
         check_grid(grid, "AllenCahnEquation")
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
-        if float(_checks.positive("dt", dt)) > 1.0:
-            raise ValueError(
-                f"dt must be <= 1 (stability of the explicit reaction at u = +-1), got {dt}"
-            )
+        reason = "2 / |f'(+-1)| (stability of the explicit reaction at u = +-1)"
+        _checks.dt_limit(dt, 1.0, reason)
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 

@@ -61,11 +61,8 @@ class FisherKPPEquation(AbstractSPDE):
         check_grid(grid, "FisherKPPEquation")
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
         self.rate = float(_checks.positive("rate", rate))
-        if float(_checks.positive("dt", dt)) > 2.0 / self.rate:
-            raise ValueError(
-                f"dt must be <= 2 / rate = {2.0 / self.rate:.6g} (stability of the explicit "
-                f"reaction at u = 1), got {dt}"
-            )
+        reason = "2 / rate (stability of the explicit reaction at u = 1)"
+        _checks.dt_limit(dt, 2.0 / self.rate, reason)
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 
