@@ -27,6 +27,17 @@ def positive(name: str, value: float) -> float:
     return value
 
 
+def finite(name: str, value: float) -> float:
+    """Return ``value`` if it is a finite real number (not a bool), else raise naming ``name``."""
+    try:
+        ok = is_real(value) and math.isfinite(value)
+    except OverflowError:  # an integer beyond a float's range
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return value
+
+
 def dt_limit(dt, limit: float, reason: str) -> float:
     """``dt`` if it is a finite number in ``(0, limit]``, else raise naming ``dt``, the limit
     and ``reason`` (what sets it)."""

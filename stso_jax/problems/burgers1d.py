@@ -37,7 +37,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import LineTask, check_finite, check_regions, interval_regions
+from stso_jax.problems.common import LineTask, check_regions, interval_regions
 from stso_jax.problems.registry import register_problem
 
 
@@ -65,7 +65,7 @@ class Burgers1DConfig(LineTask):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_fields(self, "viscosity", "max_speed")
-        check_finite("boundary_value", self.boundary_value)
+        _checks.finite("boundary_value", self.boundary_value)
         check_regions(self.regions)
 
 

@@ -41,7 +41,7 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ZooFields, check_finite
+from stso_jax.problems.common import ZooFields
 from stso_jax.problems.registry import register_problem
 
 
@@ -80,7 +80,7 @@ class CDR1DConfig(ZooFields):
         for name in ("length", "diffusivity"):
             _checks.positive(name, getattr(self, name))
         for name in ("velocity", "reaction", "initial_mean", "initial_amplitude"):
-            check_finite(name, getattr(self, name))
+            _checks.finite(name, getattr(self, name))
 
 
 @register_problem(

@@ -250,9 +250,3 @@ def check_interval(name: str, interval) -> None:
         raise ValueError(
             f"{name} must be (start, end) with 0 <= start < end <= 1, got {interval!r}"
         )
-
-
-def check_finite(name: str, value) -> None:
-    """``value`` is a finite real number."""
-    if not _checks.is_real(value) or value != value or value in (float("inf"), float("-inf")):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")

@@ -56,7 +56,7 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import LineTask, check_finite, check_interval
+from stso_jax.problems.common import LineTask, check_interval
 from stso_jax.problems.registry import register_problem
 
 SCHEMES = ("exponential", "semi_implicit", "explicit")
@@ -90,7 +90,7 @@ class EB1DConfig(LineTask):
         for name in ("kelvin_voigt", "viscous_damping"):
             _checks.non_negative(name, getattr(self, name))
         _checks.positive_int("mode", self.mode)
-        check_finite("amplitude", self.amplitude)
+        _checks.finite("amplitude", self.amplitude)
         _checks.one_of("scheme", self.scheme, SCHEMES)
         check_interval("region", self.region)
 

@@ -42,7 +42,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import LineTask, check_finite, check_interval
+from stso_jax.problems.common import LineTask, check_interval
 from stso_jax.problems.registry import register_problem
 
 
@@ -73,7 +73,7 @@ class Nagumo1DConfig(LineTask):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive("diffusivity", self.diffusivity)
-        check_finite("alpha", self.alpha)
+        _checks.finite("alpha", self.alpha)
         if not _checks.is_real(self.front_position) or not (
             0.0 <= self.front_position <= self.length
         ):

@@ -64,7 +64,6 @@ import numpy as np
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import check_finite
 from stso_jax.problems.registry import register_problem
 
 
@@ -132,7 +131,7 @@ class SoftLimb2DConfig:
         _checks.non_negative("terminal_kappa", self.terminal_kappa)
         _checks.positive_int("substeps", self.substeps)
         _checks.positive_int("n_actuators", self.n_actuators)
-        check_finite("lift", self.lift)
+        _checks.finite("lift", self.lift)
         if not 0.0 < self.max_activation < 0.25:
             raise ValueError(f"max_activation must be in (0, 0.25), got {self.max_activation!r}")
         if self.velocity_scale is not None:

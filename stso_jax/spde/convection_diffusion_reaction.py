@@ -57,10 +57,8 @@ class ConvectionDiffusionReaction(AbstractSPDE):
     ):
         check_grid(grid, "ConvectionDiffusionReaction", ndim=1)
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
-        for name, value in (("velocity", velocity), ("reaction", reaction)):
-            if not _checks.is_real(value) or not np.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
-        self.velocity, self.reaction = float(velocity), float(reaction)
+        self.velocity = float(_checks.finite("velocity", velocity))
+        self.reaction = float(_checks.finite("reaction", reaction))
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
 

@@ -89,13 +89,7 @@ class NagumoEquation(AbstractSPDE):
     ):
         check_grid(grid, "NagumoEquation", ndim=1)
         self.diffusivity = float(_checks.positive("diffusivity", diffusivity))
-        if (
-            isinstance(alpha, bool)
-            or not isinstance(alpha, int | float)
-            or not math.isfinite(alpha)
-        ):
-            raise ValueError(f"alpha must be a finite number, got {alpha!r}")
-        self.alpha = float(alpha)
+        self.alpha = float(_checks.finite("alpha", alpha))
         reason = f"2 / max|f'| (stability of the explicit reaction for alpha={self.alpha})"
         _checks.dt_limit(dt, 2.0 / reaction_lipschitz(self.alpha), reason)
         self.initial = parse_initial(initial, grid.shape)
