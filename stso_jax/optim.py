@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import optax
 
 from stso_jax import _checks
-from stso_jax.actuation import ActuatorParameter
+from stso_jax.actuation.footprints import DEFAULT_PARAMETERS
 from stso_jax.config import SNAP_MODES, OptimizerConfig, did_you_mean
 from stso_jax.grid import Grid
 
@@ -108,12 +108,6 @@ def design_labels(design) -> dict:
         "policy": jax.tree.map(lambda _: "policy", design["policy"]),
         "actuators": {name: name for name in design["actuators"]},
     }
-
-
-DEFAULT_PARAMETERS = {
-    "position": ActuatorParameter("position_lr", "grid"),
-    "width": ActuatorParameter("width_lr", "min_width"),
-}
 
 
 def make_optimizer(

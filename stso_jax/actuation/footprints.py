@@ -56,6 +56,14 @@ class ActuatorParameter:
             )
 
 
+#: The parameters of :meth:`AbstractActuation.parameters`: position (on the grid) and width
+#: (at least ``min_width``); also the optimiser's default (:func:`stso_jax.optim.make_optimizer`).
+DEFAULT_PARAMETERS = {
+    "position": ActuatorParameter("position_lr", "grid"),
+    "width": ActuatorParameter("width_lr", "min_width"),
+}
+
+
 class AbstractActuation(abc.ABC):
     """Static description of ``n_actuators`` actuators on ``grid``.
 
@@ -122,10 +130,7 @@ class AbstractActuation(abc.ABC):
         """The learnable parameters :meth:`init_params` returns, and how each is learned: the
         optimiser's groups, the metrics columns and the evaluation follow this. A subclass with
         a parameter of its own adds it here, in :meth:`init_params` and where it is used."""
-        return {
-            "position": ActuatorParameter("position_lr", "grid"),
-            "width": ActuatorParameter("width_lr", "min_width"),
-        }
+        return dict(DEFAULT_PARAMETERS)
 
     def init_params(self, key: jax.Array) -> Params:
         """Initial parameters: positions by ``placement`` (uniform in the initial box, or
