@@ -127,7 +127,7 @@ def init_box(low: float, high: float) -> None:
     of the domain), naming the offending field."""
     for name, value in (("init_low", low), ("init_high", high)):
         if not is_real(value) or not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+            raise ValueError(f"{name} must be in [0, 1] (a fraction of the domain), got {value!r}")
     if low > high:
         raise ValueError(f"init_low must be <= init_high, got {low} > {high}")
 

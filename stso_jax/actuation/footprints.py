@@ -100,13 +100,7 @@ class AbstractActuation(abc.ABC):
         self.n_actuators = _checks.positive_int("n_actuators", n_actuators)
         self.gain = float(_checks.positive("gain", gain))
         self.width = float(_checks.positive("width", width if width is not None else 2 * grid.dx))
-        for name, value in (("init_low", init_low), ("init_high", init_high)):
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(
-                    f"{name} must be in [0, 1] (a fraction of the domain), got {value}"
-                )
-        if init_low > init_high:
-            raise ValueError(f"init_low must be <= init_high, got {init_low} > {init_high}")
+        _checks.init_box(init_low, init_high)
         self.init_low, self.init_high = float(init_low), float(init_high)
         self.n_noise_channels = _checks.positive_int("n_noise_channels", n_noise_channels)
         if not 0 <= channel < n_noise_channels:
