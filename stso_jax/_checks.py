@@ -53,11 +53,17 @@ def positive_fields(config, *names: str) -> None:
         positive(name, getattr(config, name))
 
 
+def flag(name: str, value: bool) -> bool:
+    """Return ``value`` if it is a bool, else raise naming ``name``."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be true or false, got {value!r}")
+    return value
+
+
 def flags(config, *names: str) -> None:
     """Each field ``names`` of ``config`` is a bool (``ValueError`` naming it)."""
     for name in names:
-        if not isinstance(getattr(config, name), bool):
-            raise ValueError(f"{name} must be true or false, got {getattr(config, name)!r}")
+        flag(name, getattr(config, name))
 
 
 def non_negative(name: str, value: float) -> float:

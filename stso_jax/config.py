@@ -163,8 +163,7 @@ class TrainConfig:
             )
         if not (_checks.is_real(self.lr_recovery) and 1.0 <= self.lr_recovery < math.inf):
             raise ValueError(f"lr_recovery must be a number >= 1, got {self.lr_recovery!r}")
-        if not isinstance(self.remat, bool):
-            raise ValueError(f"remat must be true or false, got {self.remat!r}")
+        _checks.flag("remat", self.remat)
         if self.devices is not None:
             _checks.positive_int("devices", self.devices)
             _checks.split_over_devices(self.rollouts, self.devices)  # before any build
@@ -288,9 +287,7 @@ def coerce_field(name: str, hint, value):
             )
         return value
     if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{name} must be true or false, got {value!r}")
-        return value
+        return _checks.flag(name, value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"{name} must be an integer, got {value!r}")

@@ -106,9 +106,7 @@ class ProblemEnv(environment.Environment):
         scale = actuation.gain if action_scale is None else action_scale
         self.action_scale = float(_checks.positive("action_scale", scale))
         self.action_bound = float(_checks.positive("action_bound", action_bound))
-        if not isinstance(observe_time, bool):
-            raise ValueError(f"observe_time must be true or false, got {observe_time!r}")
-        self.observe_time = observe_time
+        self.observe_time = _checks.flag("observe_time", observe_time)
         self.problem = problem
         self.actuators = {k: np.asarray(v) for k, v in actuators.items()}
         self.coords = state_coordinates(problem)
