@@ -53,6 +53,12 @@ def positive_fields(config, *names: str) -> None:
         positive(name, getattr(config, name))
 
 
+def non_negative_fields(config, *names: str) -> None:
+    """Each field ``names`` of ``config`` is a finite number >= 0 (``ValueError`` naming it)."""
+    for name in names:
+        non_negative(name, getattr(config, name))
+
+
 def flag(name: str, value: bool) -> bool:
     """Return ``value`` if it is a bool, else raise naming ``name``."""
     if not isinstance(value, bool):

@@ -68,8 +68,7 @@ class OptimizerConfig:
         return hash(tuple(values.items()))
 
     def __post_init__(self):
-        for name in ("policy_lr", "position_lr", "width_lr"):
-            _checks.non_negative(name, getattr(self, name))
+        _checks.non_negative_fields(self, "policy_lr", "position_lr", "width_lr")
         _checks.one_of("snap", self.snap, SNAP_MODES)
         if self.min_width is not None:
             _checks.positive("min_width", self.min_width)

@@ -39,7 +39,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ZooFields, check_regions
+from stso_jax.problems.common import ZooFields, check_regions, interval_regions
 from stso_jax.problems.registry import register_problem
 
 
@@ -71,8 +71,7 @@ class AllenCahn1DConfig(ZooFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=8)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "diffusivity")
         check_regions(self.regions)
 
 
@@ -90,6 +89,6 @@ def build(config: AllenCahn1DConfig) -> stso.Problem:
         grid, config.dt, diffusivity=config.diffusivity, initial=-1.0 + 0.0 * grid.x
     )
     # the whole ring is tracked: -1 everywhere, overwritten by the regions' targets
-    regions = [((0.0, L), -1.0)] + [((lo * L, hi * L), target) for lo, hi, target in config.regions]
+    regions = [((0.0, L), -1.0)] + interval_regions(config.regions, L)
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
     return config.problem(spde, cost, length=L, name="allen_cahn1d")

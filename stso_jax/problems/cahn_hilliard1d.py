@@ -38,7 +38,7 @@ import dataclasses
 
 import stso_jax as stso
 from stso_jax import _checks
-from stso_jax.problems.common import ZooFields, check_regions
+from stso_jax.problems.common import ZooFields, check_regions, interval_regions
 from stso_jax.problems.registry import register_problem
 
 
@@ -74,10 +74,8 @@ class CahnHilliard1DConfig(ZooFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=8)
-        for name in ("length", "gamma"):
-            _checks.positive(name, getattr(self, name))
-        for name in ("stabilisation", "mixture_std"):
-            _checks.non_negative(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "gamma")
+        _checks.non_negative_fields(self, "stabilisation", "mixture_std")
         check_regions(self.regions)
 
 
@@ -98,6 +96,6 @@ def build(config: CahnHilliard1DConfig) -> stso.Problem:
         stabilisation=config.stabilisation,
         initial=stso.spde.UniformMixture(grid, 0.0, config.mixture_std),
     )
-    regions = [((0.0, L), -1.0)] + [((lo * L, hi * L), target) for lo, hi, target in config.regions]
+    regions = [((0.0, L), -1.0)] + interval_regions(config.regions, L)
     cost = stso.region_tracking_cost(grid, regions, kappa=config.kappa)
     return config.problem(spde, cost, length=L, name="cahn_hilliard1d")

@@ -77,8 +77,7 @@ class CDR1DConfig(ZooFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=8)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "diffusivity")
         for name in ("velocity", "reaction", "initial_mean", "initial_amplitude"):
             _checks.finite(name, getattr(self, name))
 

@@ -87,8 +87,7 @@ class EB1DConfig(LineTask):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("kelvin_voigt", "viscous_damping"):
-            _checks.non_negative(name, getattr(self, name))
+        _checks.non_negative_fields(self, "kelvin_voigt", "viscous_damping")
         _checks.positive_int("mode", self.mode)
         _checks.finite("amplitude", self.amplitude)
         _checks.one_of("scheme", self.scheme, SCHEMES)

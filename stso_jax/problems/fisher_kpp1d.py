@@ -69,8 +69,7 @@ class FisherKPP1DConfig(ZooFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=8)
-        for name in ("length", "diffusivity", "rate"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "diffusivity", "rate")
         check_interval("corridor", self.corridor)
 
 

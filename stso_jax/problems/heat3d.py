@@ -81,8 +81,7 @@ class Heat3DConfig(ZooFields):
     def __post_init__(self):
         super().__post_init__()
         _checks.positive_int("n", self.n, minimum=4)
-        for name in ("length", "diffusivity"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "diffusivity")
         check_regions(self.regions, n_axes=3)
 
 

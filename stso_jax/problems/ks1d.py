@@ -85,8 +85,7 @@ class KS1DConfig(ZooFields):
         super().__post_init__()
         _checks.positive_int("n_points", self.n_points, minimum=16)
         _checks.positive_int("n_initial", self.n_initial)
-        for name in ("length", "hyperviscosity", "burn_in"):
-            _checks.positive(name, getattr(self, name))
+        _checks.positive_fields(self, "length", "hyperviscosity", "burn_in")
         _checks.one_of("scheme", self.scheme, SCHEMES)
 
 
