@@ -97,6 +97,15 @@ def bounded_int(name: str, value: int, low: int, high: int) -> int:
     return int(value)
 
 
+#: The largest seed of a run: it goes to ``jax.random.key`` (a signed 64-bit integer).
+MAX_SEED = 2**63 - 1
+
+
+def run_seed(name: str, value: int) -> int:
+    """A run's seed: an integer in [0, :data:`MAX_SEED`]."""
+    return bounded_int(name, value, 0, MAX_SEED)
+
+
 def eval_seed(name: str, value: int) -> int:
     """An evaluation stream's seed: an integer in [0, 2**32 - 1] (it is folded into the run's
     key as a uint32)."""

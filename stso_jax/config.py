@@ -30,7 +30,7 @@ DEFAULT_ESTIMATOR = "direct"
 SNAP_MODES = ("virtual", "round", "none")
 # Training keys fold in the iteration (a uint32) and the rollout index; seeds go to
 # jax.random.key (a signed 64-bit integer).
-MAX_SEED = 2**63 - 1
+MAX_SEED = _checks.MAX_SEED
 MAX_STARTS = 64  # initial designs a run may screen
 MAX_ITERATIONS = 2**31 - 1
 BASELINES = ("lqr",)  # what stso eval --baseline compares a design with
@@ -149,7 +149,7 @@ class TrainConfig:
     def __post_init__(self):
         _checks.bounded_int("iterations", self.iterations, 1, MAX_ITERATIONS)
         _checks.positive_int("rollouts", self.rollouts)
-        _checks.bounded_int("seed", self.seed, 0, MAX_SEED)
+        _checks.run_seed("seed", self.seed)
         _checks.one_of("estimator", self.estimator, ESTIMATORS)
         if not isinstance(self.optimizer, OptimizerConfig):
             raise ValueError(f"optimizer must be an OptimizerConfig, got {self.optimizer!r}")

@@ -233,7 +233,7 @@ def evaluate(
         progress: show a progress bar over the chunks.
     """
     _checks.positive_int("rollouts", rollouts)
-    _checks.bounded_int("seed", seed, 0, 2**63 - 1)
+    _checks.run_seed("seed", seed)
     _checks.eval_seed("eval_seed", eval_seed)
     asked = n_samples is not None
     n_samples = _checks.positive_int("n_samples", 4 if n_samples is None else n_samples, minimum=0)
