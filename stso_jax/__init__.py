@@ -103,6 +103,7 @@ _EXPORTS = {
     "ProblemEntry": "stso_jax.problems.registry",
     "register_problem": "stso_jax.problems.registry",
     "Evaluation": "stso_jax.evaluation",
+    "RolloutStatistics": "stso_jax.evaluation",
     "evaluate": "stso_jax.evaluation",
     "RunConfig": "stso_jax.training.run_config",
     "TrainState": "stso_jax.training.core",
@@ -182,7 +183,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         region_mask,
         region_tracking_cost,
     )
-    from stso_jax.evaluation import Evaluation, evaluate  # noqa: F401
+    from stso_jax.evaluation import Evaluation, RolloutStatistics, evaluate  # noqa: F401
     from stso_jax.exponential import DensePropagator, SpectralPropagator  # noqa: F401
     from stso_jax.grid import Grid, Grid1D, Grid2D, Grid3D  # noqa: F401
     from stso_jax.loss import (  # noqa: F401

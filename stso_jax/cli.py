@@ -249,11 +249,12 @@ def main(argv=None) -> int:
                     EXIT_INTERNAL,
                 )
             traceback.print_exc()
+            notes = "".join(f"; {note}" for note in getattr(error, "__notes__", ()))
             return _fail(
                 args,
-                f"unexpected error ({type(error).__name__}: {error}); the traceback above "
-                "says where it came from (your problem's code, memory, or a bug of stso_jax "
-                "worth reporting)",
+                f"unexpected error ({type(error).__name__}: {error}){notes}; the traceback "
+                "above says where it came from (your problem's code, memory, or a bug of "
+                "stso_jax worth reporting)",
                 EXIT_INTERNAL,
             )
         finally:

@@ -77,7 +77,8 @@ class Evaluation:
 
     Attributes:
         times: the saved times ``(F,)``, from 0 to the horizon.
-        controlled, uncontrolled: the two systems on the same noise.
+        controlled, uncontrolled: the two systems on the same noise, each a
+            :class:`RolloutStatistics`.
         position: actuator positions of the evaluated design, ``(N, ndim)``.
         width: actuator widths, ``(N,)``.
         actuators: the design's other actuator parameters by name (an actuation of one's own

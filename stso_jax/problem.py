@@ -7,6 +7,7 @@ The design is one pytree, so one ``jax.grad`` and one optax update serve policy 
 
 from __future__ import annotations
 
+import inspect
 import math
 import typing
 
@@ -82,6 +83,7 @@ class Problem:
         check_grid = getattr(policy, "check_grid", None)  # a policy that is the grid's own
         if check_grid is not None:
             check_grid(spde.grid)
+        _check_call(policy)
         out = jax.eval_shape(
             lambda k: policy.apply(
                 policy.init(k, jnp.zeros(spde.state_shape), 0.0), jnp.zeros(spde.state_shape), 0.0
@@ -233,3 +235,19 @@ def _broadcast(shape: tuple[int, ...], to: tuple[int, ...]) -> tuple[int, ...] |
     except ValueError:
         return None
     return both if math.prod(both) == math.prod(to) else None
+
+
+def _check_call(policy: nn.Module) -> None:
+    """``ValueError`` naming the policy unless its ``__call__`` takes ``(x, t)``, as every
+    rollout calls it (Flax's own TypeError does not say what the library passes)."""
+    try:
+        signature = inspect.signature(type(policy).__call__)
+    except (TypeError, ValueError):  # no signature to read: the call itself will tell
+        return
+    try:
+        signature.bind(policy, None, None)
+    except TypeError:
+        raise ValueError(
+            f"{type(policy).__name__}.__call__ must take (x, t): x the state, shape (C, *grid), "
+            f"and t the time as a fraction of the horizon; it is __call__{signature}"
+        ) from None

@@ -730,3 +730,47 @@ def test_a_probe_number_that_is_not_finite_in_both_probes_hides_no_change():
     overflowed = {**then, "state_cost": None}
     assert behaviour_change(then, overflowed)[1] is False  # finite in one probe only
     assert behaviour_change(then, {**now, "library": "0.0.1"})[1] is False
+
+
+def test_hooks_cannot_replace_the_run_s_own_summary_and_a_failing_plot_hook_says_what_is_kept(
+    problem_file, tmp_path, capsys
+):
+    """A metrics hook's names the summary already gives (the ratio, the status) are left out
+    with a warning, its own kept; a plot hook that raises after training exits 70 with a last
+    line saying the run is trained, evaluated and summarised and how to draw the figures."""
+    from stso_jax.evaluation import Evaluation
+    from stso_jax.training.summary import RUN_FACTS
+
+    source = problem_file.read_text().replace(
+        "def build(",
+        "def _metrics(problem, evaluation):\n"
+        "    return {'state_cost_ratio': 123.0, 'status': 'mine', 'my_metric': 1.5}\n\n\n"
+        "def _plot(problem, evaluation, figures):\n"
+        "    raise RuntimeError('the hook is broken')\n\n\n"
+        '@stso.register_problem("hooked_test", metrics=_metrics, plot=_plot)\ndef build(',
+    )
+    path = tmp_path / "hooked_ac.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("hooked_ac", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    out = tmp_path / "run"
+    argv = ["train", "hooked_test", "--out", str(out), "--iterations", "2", *SETTINGS]
+    assert cli.main(argv) == 70
+    err = capsys.readouterr().err
+    assert "returned 'state_cost_ratio', 'status', which summary.json gives" in err
+    last = err.strip().splitlines()[-1]
+    assert "RuntimeError: the hook is broken" in last
+    assert (
+        f"the run is trained and evaluated and its summary written; after a fix, stso plot {out}"
+        in last
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["my_metric"] == 1.5
+    assert summary["state_cost_ratio"] == pytest.approx(
+        Evaluation.load(out / "evaluation.npz").ratio
+    )
+    # every other name summary.json holds is one a hook cannot take
+    library = {"eval_seed", *Evaluation.load(out / "evaluation.npz").summary()}
+    assert set(summary) - {"my_metric"} - library <= RUN_FACTS

@@ -191,3 +191,33 @@ def test_a_short_run_s_loss_is_drawn_per_iteration_without_an_average_of_one(
     }
     history.convergence(types.SimpleNamespace(name="p"), record, tmp_path / "c.png")
     assert [line.get_label() for line in figures[0].axes[0].get_lines()] == labels
+
+
+def test_actuator_paths_end_at_the_trained_design_not_at_the_last_update_s_start(tmp_path):
+    """metrics.csv row i has the design update i started from; the path ends at the design
+    after the last update, the one evaluated (its iteration one past the history's)."""
+    from stso_jax.plotting import history
+
+    grid = stso.Grid1D(10, 1.0, "dirichlet")
+    cost = stso.TrackingCost(grid, np.zeros((1, 10)), np.ones((1, 10)))
+    problem = types.SimpleNamespace(
+        name="p",
+        grid=grid,
+        cost=cost,
+        actuation=types.SimpleNamespace(n_actuators=1),
+        spde=types.SimpleNamespace(state_shape=(1, 10)),
+    )
+    record = {"iteration": np.arange(3), "position_0": np.array([0.2, 0.3, 0.4])}
+    figures = []
+    save = style.save
+
+    def keep(figure, path):
+        figures.append(figure)
+        return save(figure, path)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(style, "save", keep)
+        for final in ((3, [[0.45]]), (7, [[0.9]]), None):  # (7: not the design after row 2)
+            history.actuator_positions(problem, record, tmp_path / "a.png", final=final)
+    ends = [fig.axes[0].get_lines()[0].get_xydata()[-1].tolist() for fig in figures]
+    assert ends == [[3.0, 0.45], [2.0, 0.4], [2.0, 0.4]]

@@ -118,3 +118,21 @@ def test_a_modal_mlp_of_another_grid_is_refused_by_the_problem():
     with pytest.raises(ValueError, match=r"ModalMLP shape \(8, 6\) must be the grid's"):
         problem((8, 6), ("periodic", "periodic"))
     assert problem((8, 8), ("periodic", "periodic")).policy.boundaries == ("periodic",) * 2
+
+
+def test_a_policy_that_does_not_take_x_and_t_is_refused_naming_the_call_the_rollouts_make():
+    import flax.linen as nn
+
+    class StateOnly(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            return nn.Dense(2)(x.ravel())
+
+    grid = stso.Grid1D(8, 1.0, "dirichlet")
+    pieces = (stso.HeatEquation(grid, 0.01), stso.GaussianActuation(grid, 2))
+    cost = stso.region_tracking_cost(grid, [((0.2, 0.4), 1.0)], kappa=1.0)
+    with pytest.raises(
+        ValueError, match=r"StateOnly.__call__ must take \(x, t\).*__call__\(self, x\)"
+    ):
+        stso.Problem(*pieces, StateOnly(), cost, horizon=0.1, rho=1.0)
+    assert stso.Problem(*pieces, stso.MLP(2), cost, horizon=0.1, rho=1.0).n_steps == 10

@@ -78,7 +78,13 @@ def draw_run_figures(
         written.append(convergence(problem, history, figures / "convergence.png", summary))
         written.append(
             actuator_positions(
-                problem, history, figures / "actuators.png", channel=cost_channels(problem)[0]
+                problem,
+                history,
+                figures / "actuators.png",
+                channel=cost_channels(problem)[0],
+                final=None
+                if evaluation.iteration is None
+                else (evaluation.iteration, evaluation.position),
             )
         )
     if extra is not None:

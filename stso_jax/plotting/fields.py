@@ -46,7 +46,10 @@ def space_time(problem, evaluation: Evaluation, path, *, sample: int = 0, channe
             position, color="black", lw=1.6, ls="--", label="actuators" if i == 0 else None
         )
     style.label_stacks(axes[1], stacks, t[-1], fontsize="small", fontweight="bold")
-    axes[1].plot([], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions (top band)")
+    if style.desired_regions(problem, channel):
+        axes[1].plot(
+            [], [], color=style.TARGET, lw=1.4, ls="-.", label="desired regions (top band)"
+        )
     axes[1].legend(loc="upper right", bbox_to_anchor=(1.0, 0.96), framealpha=0.9, fontsize="small")
     axes[0].set_ylabel(style.T_LABEL)
     colorbar = figure.colorbar(mesh, ax=axes, shrink=0.9)

@@ -76,13 +76,18 @@ def _per_iteration(ax, it, values, color, window: int, *, legend: bool = True) -
     ax.plot(it, style.moving_average(values, window), color=color, lw=1.8, label=averaged)
 
 
-def actuator_positions(problem, history: dict, path, *, channel: int = 0):
+def actuator_positions(problem, history: dict, path, *, channel: int = 0, final=None):
     """Actuator positions over the iterations: lines against iteration in 1D (desired regions
     shaded), paths in the domain in 2D (in 3D their projection on the x-y plane) over the
     outline of the nodes the cost weights on ``channel`` (projected too). A move across the
-    seam of a periodic axis breaks the line instead of crossing the domain."""
+    seam of a periodic axis breaks the line instead of crossing the domain. ``final``:
+    ``(iteration, positions (N, ndim))`` of the trained design, the end of each path when it is
+    the design after the history's last update (``metrics.csv`` has the design each update
+    started from)."""
     it = np.asarray(history["iteration"])
     n = problem.actuation.n_actuators
+    if final is not None and len(it) and final[0] == it[-1] + 1:
+        it, history = _with_final(history, problem.grid.ndim, *final)
     figure = style.new_figure(7.5, 4.2 if problem.grid.ndim == 1 else 6.0)
     ax = figure.subplots()
     colors = [f"C{i % 10}" for i in range(n)]
@@ -135,6 +140,17 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0):
         title += "\nprojected on the x-y plane; z in metrics.csv (position_i_z)"
     ax.set_title(title)
     return style.save(figure, path)
+
+
+def _with_final(history: dict, ndim: int, iteration: int, positions) -> tuple[np.ndarray, dict]:
+    """The iterations and position columns of ``history`` with the trained design's appended."""
+    positions = np.asarray(positions, dtype=float).reshape(-1, ndim)
+    extended = dict(history)
+    for i, position in enumerate(positions):
+        names = [f"position_{i}"] if ndim == 1 else [f"position_{i}_{a}" for a in "xyz"[:ndim]]
+        for name, value in zip(names, position):
+            extended[name] = np.append(np.asarray(history[name], dtype=float), value)
+    return np.append(np.asarray(history["iteration"]), iteration), extended
 
 
 def _seamless(grid, axes: list[int], *columns) -> list[np.ndarray]:

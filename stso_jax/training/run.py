@@ -202,7 +202,15 @@ def train(
             if plot and evaluation is not None and result.status == "completed" and not finished:
                 if progress:
                     print(f"{built.name}: drawing the figures", file=sys.stderr, flush=True)
-                _draw(run_dir, built, run_config, evaluation, result.summary)
+                try:
+                    _draw(run_dir, built, run_config, evaluation, result.summary)
+                except Exception as error:  # most often a plot hook of one's own
+                    error.add_note(
+                        f"raised while drawing the figures: the run is trained and evaluated "
+                        f"and its summary written; after a fix, stso plot {run_dir.path} draws "
+                        "them"
+                    )
+                    raise
         except KeyboardInterrupt:
             if result.status == "completed":
                 result.message = (

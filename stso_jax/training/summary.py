@@ -51,11 +51,53 @@ def run_summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
     return summary
 
 
+#: what summary.json and eval-*.json say of the run besides its evaluation (run_summary,
+#: evaluate_run): names a problem's metrics hook cannot take
+RUN_FACTS = frozenset(
+    {
+        "status",
+        "message",
+        "problem",
+        "iterations",
+        "estimator",
+        "seed",
+        "rollouts",
+        "devices",
+        "platform",
+        "host",
+        "train_seconds",
+        "final_train_state_cost_mean",
+        "skipped_updates",
+        "undone_updates",
+        "start_chosen",
+        "start_scores",
+        "checkpoint_latest",
+        "checkpoint_best",
+        "checkpoint",
+        "lqr",
+        "path",
+    }
+)
+
+
 def evaluation_summary(problem, run_config, evaluation: Evaluation, eval_seed: int) -> dict:
+    """The evaluation's part of a summary, with what the problem's metrics hook adds: a name
+    the library gives a value of its own (:data:`RUN_FACTS`, the evaluation's) is left out of
+    the hook's, with a warning (it would replace the run's status or its ratio)."""
     out = {"eval_seed": eval_seed, **evaluation.summary()}
     entry = None if run_config.problem is None else run_config.entry
     if entry is not None and entry.metrics is not None:
-        out.update(entry.metrics(problem, evaluation))
+        extra = entry.metrics(problem, evaluation)
+        if not isinstance(extra, dict):
+            raise TypeError(f"the problem's metrics hook must return a dict, got {extra!r}")
+        taken = sorted(set(extra) & (set(out) | RUN_FACTS))
+        if taken:
+            warnings.warn(
+                f"the problem's metrics hook returned {', '.join(map(repr, taken))}, which "
+                "summary.json gives the library's own values: left out (give them other names)",
+                stacklevel=2,
+            )
+        out.update({name: value for name, value in extra.items() if name not in taken})
     return out
 
 
