@@ -732,6 +732,37 @@ def test_a_probe_number_that_is_not_finite_in_both_probes_hides_no_change():
     assert behaviour_change(then, {**now, "library": "0.0.1"})[1] is False
 
 
+def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_whatever_it_reads():
+    """A sensor feedback whose gains start at zero outputs 0 at every state: the initial
+    policy's numbers cannot tell which nodes it reads. The probe's policy with moved weights
+    can: reading other sensors is a sure change, the same sensors none."""
+    import flax.linen as nn
+
+    from stso_jax.training.behaviour import behaviour, behaviour_change
+
+    class Sensors(nn.Module):
+        nodes: tuple[int, ...]
+
+        @nn.compact
+        def __call__(self, x, t=0.0):
+            readings = x[0][jnp.asarray(self.nodes)]
+            return nn.Dense(2, kernel_init=nn.initializers.zeros)(readings)
+
+    grid = stso.Grid1D(16, 1.0, "dirichlet")
+    spde = stso.HeatEquation(grid, 0.01, diffusivity=0.05)
+    actuation = stso.GaussianActuation(grid, 2, gain=5.0, width=0.1)
+    cost = stso.region_tracking_cost(grid, [((0.3, 0.7), 1.0)], kappa=10.0)
+
+    def probe(nodes):
+        return behaviour(stso.Problem(spde, actuation, Sensors(nodes), cost, horizon=0.2, rho=10.0))
+
+    then, now = probe((3, 8, 12)), probe((2, 9, 13))
+    assert then["later_policy_output"] == now["later_policy_output"] == 0.0
+    moved, sure = behaviour_change(then, now)
+    assert sure and moved.startswith("the output of a policy with moved weights")
+    assert behaviour_change(then, probe((3, 8, 12))) == ("", True)
+
+
 def test_hooks_cannot_replace_the_run_s_own_summary_and_a_failing_plot_hook_says_what_is_kept(
     problem_file, tmp_path, capsys
 ):

@@ -12,7 +12,9 @@ round-off) gives the same numbers on another CPU: a few steps from the initial s
 single steps at later times (a quarter, half and three quarters of the horizon, and its last
 step) from the states those steps reached and from a state three times as far from the initial
 one (so that an edit acting only at later times, or only on larger states, moves a number
-too). An edit acting only where none of this looks (a term switched on by a state the probe
+too). The policy is also probed with its initial weights moved at random (:data:`MOVE`), so
+that a policy starting at zero output whatever it reads (zero gains) still shows what it
+reads. An edit acting only where none of this looks (a term switched on by a state the probe
 does not reach) is not seen.
 """
 
@@ -29,6 +31,7 @@ from stso_jax.coloured_noise import noise_model
 from stso_jax.problem import Problem
 
 PROBE_STEPS = 5
+MOVE = 0.1  # the standard deviation of the probe's move of every policy weight
 RELATIVE_TOLERANCE = 1e-4  # float32 round-off of a few steps, summed in another order
 
 #: what each number is, for messages
@@ -44,6 +47,7 @@ NUMBERS = {
     "far_step_energy": "the energy one step on from a farther state",
     "far_state_cost": "the state cost of a farther state",
     "far_policy_output": "the initial policy's output at a farther state",
+    "moved_policy_output": "the output of a policy with moved weights at the probe's states",
 }
 
 #: the probe's later times, fractions of the horizon (the last step stands for 1)
@@ -102,11 +106,29 @@ def behaviour(problem: Problem) -> dict:
             numbers[f"{prefix}_step_energy"] = energy
             numbers[f"{prefix}_state_cost"] = cost_there + cost.terminal(state)
             numbers[f"{prefix}_policy_output"] = output
+        moved = _moved(design["policy"], jax.random.key(4))
+        numbers["moved_policy_output"] = sum(
+            jnp.sum(problem.controls(moved, state, jnp.asarray(t * problem.horizon, x0.dtype)) ** 2)
+            for state, t in ((x0, 0.0), (x, 0.5), (x0 + 3.0 * (x - x0), 0.0))
+        )
         return numbers
 
     numbers = jax.jit(probe)(problem.init_design(jax.random.key(0)))
     stamp = {name: float(value) for name, value in jax.device_get(numbers).items()}
     return {**finite_json(stamp), "library": stso_jax.__version__}
+
+
+def _moved(params, key: jax.Array):
+    """``params`` with every float weight moved by ``MOVE`` times a standard normal."""
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(key, max(len(leaves), 1))
+    moved = [
+        leaf + MOVE * jax.random.normal(k, leaf.shape, leaf.dtype)
+        if jnp.issubdtype(leaf.dtype, jnp.floating)
+        else leaf
+        for leaf, k in zip(leaves, keys)
+    ]
+    return jax.tree.unflatten(tree, moved)
 
 
 def behaviour_change(then: dict, now: dict) -> tuple[str, bool]:
