@@ -519,7 +519,7 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
             check_fingerprint(of_another, stamp, "resume", problem)
 
     # a run stored before behaviour was recorded: a warning, as then
-    with pytest.warns(UserWarning, match=r"lab\.py changed since the run started"):
+    with pytest.warns(UserWarning, match=r"lab\.py changed since the run last checked it"):
         check_fingerprint(
             dataclasses.replace(run_config, fingerprint=stamp | {"source_sha256": "0" * 64}),
             stamp,

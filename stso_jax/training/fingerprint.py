@@ -198,7 +198,7 @@ def _check_edited_file(
         changed = f"the problem file {file} cannot be read now"
     else:
         changed = (
-            f"the problem file {file} changed since the run started (SHA-256 "
+            f"the problem file {file} changed since the run last checked it (SHA-256 "
             f"{stored['source_sha256'][:12]}... then, {now['source_sha256'][:12]}... now)"
         )
         if "behaviour" not in stored:
