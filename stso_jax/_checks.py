@@ -6,6 +6,7 @@ so a user sees what to change instead of an XLA shape error.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import numbers
 from collections.abc import Iterable
@@ -18,6 +19,18 @@ class InputError(ValueError):
 
 class NumericalError(RuntimeError):
     """A run or an evaluation went numerically bad (NaN/Inf): exit status 1."""
+
+
+@contextlib.contextmanager
+def as_input_error():
+    """Errors of this block are bad input: a ``ValueError`` becomes an :class:`InputError`
+    (the command line's exit status 2)."""
+    try:
+        yield
+    except InputError:
+        raise
+    except ValueError as error:
+        raise InputError(str(error)) from error
 
 
 def positive(name: str, value: float) -> float:

@@ -571,10 +571,9 @@ def _default_dir(problem: str) -> str:
 
 
 def _inputs(thunk):
-    try:
+    """``thunk()``, its ``ValueError`` bad input (exit status 2)."""
+    with _checks.as_input_error():
         return thunk()
-    except ValueError as error:
-        raise _checks.InputError(str(error)) from error
 
 
 def _trained(out, iterations: int) -> bool:

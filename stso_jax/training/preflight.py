@@ -1,10 +1,8 @@
 """What can refuse a run before anything is compiled: the problem's type, a problem config
-of the right class, the memory a training step and the design need; and :func:`inputs`, which
-marks a block's ``ValueError`` as bad input (the command line's exit status 2)."""
+of the right class, the memory a training step and the design need."""
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import inspect
 import math
@@ -12,7 +10,6 @@ import pathlib
 
 import jax
 
-from stso_jax import _checks
 from stso_jax.config import TrainConfig
 from stso_jax.problem import Problem
 
@@ -98,15 +95,3 @@ def defined_in(kind: type) -> str | None:
     except TypeError:
         return None
     return None if file is None else str(pathlib.Path(file).resolve())
-
-
-@contextlib.contextmanager
-def inputs():
-    """Errors of this block are bad input: ``ValueError`` becomes
-    :class:`~stso_jax._checks.InputError` (the command line's exit status 2)."""
-    try:
-        yield
-    except _checks.InputError:
-        raise
-    except ValueError as error:
-        raise _checks.InputError(str(error)) from error

@@ -45,7 +45,7 @@ from stso_jax.training.fingerprint import (
     resumed_config,
     trained_with,
 )
-from stso_jax.training.preflight import as_config, check_memory, check_problem, inputs
+from stso_jax.training.preflight import as_config, check_memory, check_problem
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.summary import (
@@ -150,7 +150,7 @@ def train(
     if callback is not None and not callable(callback):
         raise _checks.InputError(f"callback must be callable or None, got {callback!r}")
     run_dir = None if out is None else RunDirectory(out)
-    with inputs():
+    with _checks.as_input_error():
         if resume and run_dir is None:
             raise ValueError("resume needs out (the run directory)")
         run_config, built = _run_config(problem, config, problem_config, run_dir, resume, overrides)
@@ -158,7 +158,7 @@ def train(
     mode = "resume" if resume else ("force" if force else "new")
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with inputs():
+        with _checks.as_input_error():
             if resume:
                 stack.enter_context(run_dir.open(mode))
                 # the lock is ours: read the stored config again
@@ -426,7 +426,7 @@ def read_run(path, *, problem=None, checkpoint="latest", what: str = "load") -> 
     the one the run was trained on (an edited file or config.json), ``"compare"`` (scoring the
     design again) refuses it as ``stso eval`` does."""
     run_dir = RunDirectory(path)
-    with inputs():
+    with _checks.as_input_error():
         run_config, built = _open_problem(run_dir, problem, what)
     return _load(run_dir, run_config, built, checkpoint)
 
@@ -465,7 +465,7 @@ def evaluate_run(
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with inputs():
+        with _checks.as_input_error():
             if rollouts is not None:
                 _checks.positive_int("rollouts", rollouts)
             seed = 0 if eval_seed is None else eval_seed
@@ -562,7 +562,7 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.handled())
-        with inputs():
+        with _checks.as_input_error():
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem, "plot")
             state, step, history = _restore(run_dir, run_config, built, "latest")
