@@ -118,7 +118,6 @@ def attractor_states(
             f"dt = {dt:g}), got {burn_in:g}"
         )
     _checks.positive_int("seed", seed, minimum=0)
-    from stso_jax.rollouts import integrate  # the rollouts import the SPDE base
 
     rng = np.random.default_rng(seed)
     waves = np.arange(1, 5)[:, None] * (2 * np.pi * grid.x / grid.lengths[0])[None]
@@ -127,5 +126,12 @@ def attractor_states(
     steps = max(1, round(burn_in / dt))
     with jax.enable_x64(True):
         spde = KuramotoSivashinsky(grid, dt, hyperviscosity=hyperviscosity, scheme="etdrk2")
-        ends = jax.jit(jax.vmap(lambda u: integrate(spde, u[None], steps, save_every=steps)[-1]))
+
+        def end(u):
+            def step(x, n):  # noise-free: a zero impulse
+                return spde.step(x, n * dt, jnp.zeros(spde.noise_shape, x.dtype)), None
+
+            return jax.lax.scan(step, u[None], jnp.arange(steps))[0]
+
+        ends = jax.jit(jax.vmap(end))
         return np.asarray(ends(jnp.asarray(starts))[:, 0], dtype=np.float64)
