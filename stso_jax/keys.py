@@ -16,13 +16,20 @@ never sees a training key (``fold_in`` of distinct stream indices gives independ
 from __future__ import annotations
 
 import jax
+import numpy as np
 
 INIT, TRAIN, EVALUATION, VALIDATION, STARTS = 0, 1, 2, 3, 4
 
 
 def root_key(seed: int) -> jax.Array:
-    """``key(seed)``."""
-    return jax.random.key(seed)
+    """``key(seed)`` with both 32-bit words of the seed (``0 <= seed < 2^63``): Threefry's key
+    ``(seed >> 32, seed mod 2^32)``, what ``jax.random.key(seed)`` gives with 64-bit integers
+    on. Without them JAX keeps the low word only, so that seeds ``2^32`` apart would share
+    every stream; below ``2^32`` it is ``jax.random.key(seed)`` itself."""
+    seed = int(seed)
+    if seed < 2**32:
+        return jax.random.key(seed)
+    return jax.random.wrap_key_data(np.array([seed >> 32, seed % 2**32], np.uint32))
 
 
 def init_key(seed: int) -> jax.Array:

@@ -491,3 +491,17 @@ def test_a_run_that_never_had_a_finite_loss_says_whether_the_problem_diverges_by
 
     assert "the uncontrolled system is finite" in why(-5.0)
     assert "dynamics diverge by themselves" in why(5.0)
+
+
+def test_seeds_2_to_the_32_apart_are_different_streams_and_small_seeds_keep_their_keys():
+    """A run's root key has both 32-bit words of its seed (JAX without 64-bit integers keeps
+    the low one: seed 2^32 was seed 0's run); as with 64-bit integers on, and unchanged below
+    2^32."""
+    data = jax.random.key_data
+    assert not jnp.array_equal(data(keys.root_key(2**32)), data(keys.root_key(0)))
+    assert jnp.array_equal(data(keys.root_key(5)), data(jax.random.key(5)))
+    seed = 2**40 + 7
+    with jax.enable_x64(True):
+        wide = data(jax.random.key(seed))
+    assert jnp.array_equal(data(keys.root_key(seed)), wide)
+    assert not jnp.array_equal(data(keys.init_key(2**32 + 3)), data(keys.init_key(3)))
