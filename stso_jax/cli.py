@@ -450,6 +450,7 @@ def cmd_eval(args) -> int:
             )
         checkpoint = int(checkpoint)
     _check_run_dir(args.dir)
+    _devices_as_trained(args.dir)
     evaluate_run = _engine("stso_jax.training.run").evaluate_run
 
     summary = evaluate_run(
@@ -470,6 +471,7 @@ def cmd_eval(args) -> int:
 
 def cmd_plot(args) -> int:
     _check_run_dir(args.dir)
+    _devices_as_trained(args.dir)
     plot_run = _engine("stso_jax.training.run").plot_run
 
     for path in plot_run(args.dir):
@@ -574,6 +576,24 @@ def _inputs(thunk):
     """``thunk()``, its ``ValueError`` bad input (exit status 2)."""
     with _checks.as_input_error():
         return thunk()
+
+
+def _devices_as_trained(run_dir) -> None:
+    """Expose the CPU devices the run's ``stso train`` had (from its ``config.json``), before
+    JAX starts: an evaluation split over another count sums in another order, and ``stso
+    plot`` (or ``stso eval --seed 0``) would not write the numbers the training's own
+    evaluation wrote."""
+    from stso_jax.training.run_config import RunConfig  # on use: --help imports none
+
+    try:
+        train = RunConfig.load(pathlib.Path(run_dir) / "config.json").train
+    except (OSError, ValueError):
+        return  # the command itself names what is wrong with the run
+    devices = _engine("stso_jax.training.devices")
+    try:
+        devices.configure_devices(train.rollouts, train.devices)
+    except ValueError:  # trained on more cores than this machine has: one per core
+        devices.configure_devices(train.rollouts)
 
 
 def _trained(out, iterations: int) -> bool:

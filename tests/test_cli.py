@@ -19,6 +19,7 @@ from stso_jax import cli, keys, problems
 from stso_jax.config import DEFAULT_ESTIMATOR
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.problems import registry
+from stso_jax.training.devices import available_cores
 from stso_jax.training.run import load_run
 from stso_jax.training.run_dir import RunDirectory
 
@@ -668,3 +669,33 @@ def test_the_lq_baseline_refuses_a_nonlinear_problem(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "baseline 'lqr' needs a linear-quadratic problem" in err[0]
     assert not list(out.glob("eval-*"))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(available_cores() < 2, reason="needs 2 cores to train on 2 CPU devices")
+def test_eval_and_plot_split_the_evaluation_over_the_devices_the_training_had(tmp_path):
+    """A run trained on 2 CPU devices: a fresh stso eval --seed 0, and stso plot of the run
+    without its evaluation, write the numbers its training's evaluation wrote, to the bit (on
+    1 device the sums round otherwise)."""
+    out = tmp_path / "run"
+    argv = ["train", "heat1d", "--out", str(out), "--devices", "2", "--quiet"]
+
+    def stso_(*args):
+        done = subprocess.run([*_stso(), *args], capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+
+    stso_(*argv, "--iterations", "4", "--rollouts", "8", "--set", *TINY)
+    summary = json.loads((out / "summary.json").read_text())
+    stso_("eval", str(out), "--quiet")
+    again = json.loads((out / "eval-seed0.json").read_text())
+    trained = Evaluation.load(out / "evaluation.npz")
+    (out / "evaluation.npz").unlink()  # as after a signal during the evaluation
+    stso_("plot", str(out))
+    for name, value in summary.items():
+        if name.startswith(("state_cost", "control_effort", "objective")):
+            assert again[name] == value, name
+    redone = Evaluation.load(out / "evaluation.npz")
+    for system in ("controlled", "uncontrolled"):
+        for field in ("state_cost", "effort_per_actuator", "state_mean", "state_std"):
+            a, b = getattr(trained, system), getattr(redone, system)
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)

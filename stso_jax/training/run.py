@@ -454,8 +454,9 @@ def evaluate_run(
     Writes ``eval-seed{eval_seed}[-best|-stepK][-rR].json`` and ``.npz`` beside the training's
     results (which stay as they are); refuses to replace such a file unless ``overwrite``.
     Returns the summary. Raises :class:`NonFiniteResult` if the evaluation is not finite
-    (nothing is written then). Uses every device of this process: results do not depend on
-    the device count.
+    (nothing is written then). Uses every device of this process (``stso eval`` exposes those
+    the run's training had, so that evaluation stream 0 gives the numbers of its
+    ``summary.json``; another device count changes the sums' float32 rounding only).
 
     ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d) adds the design's
     gaps to the exact LQ optima (:func:`stso_jax.baselines.lq_gaps`) under ``"lqr"``: the
