@@ -187,3 +187,24 @@ def test_an_unreadable_checkpoint_is_one_warning_not_a_page_of_orbax_tracebacks(
         assert reached == [other]
         logging.getLogger("asyncio").error("Task exception was never retrieved\nfuture: mine")
         assert [r.getMessage() for r in caplog.records][-1].endswith("future: mine")
+
+
+def test_a_checkpoint_that_is_never_the_best_is_written_as_strict_json(tmp_path):
+    """An interrupt's checkpoint scores +inf, and a window with a NaN iteration NaN: orbax's
+    metrics file holds the largest float instead, which strict JSON readers accept, and such a
+    checkpoint is still never the best while another one has a score."""
+    import json
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in JSON"))
+
+    state = _state(small_heat_problem())
+    with Checkpoints(tmp_path / "ckpt", keep=3) as ckpt:
+        for step, score in {1: float("inf"), 2: 3.0, 3: float("nan")}.items():
+            ckpt.save(step, state, {"loss": [float(step)]}, score)
+        assert ckpt.best_step() == 2
+    files = [p for p in (tmp_path / "ckpt").rglob("*") if p.is_file()]
+    texts = [p.read_text() for p in files if p.read_bytes()[:1] in (b"{", b"[")]
+    assert any('"score"' in t for t in texts)
+    for text in texts:
+        strict(text)

@@ -10,7 +10,7 @@ A checkpoint at step ``k`` (``k`` iterations done) holds two items:
   its ``metrics.csv`` exactly.
 
 Retention: the ``keep`` most recent steps and the one with the lowest ``score`` (a float the
-caller passes with each save, +inf for a checkpoint that must never count as the best). Saves
+caller passes with each save, not finite for a checkpoint that must never count as the best). Saves
 are synchronous and run in a :func:`~stso_jax.training.signals.critical` section, so a
 checkpoint is complete when ``save`` returns, whatever signal arrives meanwhile. Restoring the
 latest checkpoint falls back to the newest intact one, with a warning, when it is damaged;
@@ -43,6 +43,9 @@ from stso_jax.training import signals
 from stso_jax.training.run_dir import step_directories
 
 _SCORE = "score"
+#: the score of a checkpoint that must never count as the best: the largest float, not +inf,
+#: which JSON (orbax's metrics file) cannot hold
+NEVER_BEST = sys.float_info.max
 _READER_ATTEMPTS = 5  # a reader lists the checkpoints again after a writer's rotation
 
 
@@ -127,7 +130,7 @@ class Checkpoints:
             return False
         score = float(score)
         if not math.isfinite(score):
-            score = math.inf
+            score = NEVER_BEST
         with signals.critical():
             try:
                 self._manager.save(
