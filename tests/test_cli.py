@@ -150,8 +150,9 @@ def test_an_existing_run_is_never_overwritten(run_dir, capsys):
 def test_force_deletes_only_the_run_files(tmp_path):
     run = RunDirectory(tmp_path / "run")
     run.path.mkdir()
-    for name in ("config.json", "metrics.csv", "summary.json", "eval-seed2.json", "notes.txt"):
+    for name in ("metrics.csv", "summary.json", "eval-seed2.json", "notes.txt"):
         (run.path / name).write_text("x")
+    run.config.write_text('{"train_config": {}}')  # a run's (what --force may replace)
     (run.path / "checkpoints" / "3").mkdir(parents=True)
     (run.path / "checkpoints" / "4.orbax-checkpoint-tmp-1").mkdir()
     with run.open("force"):
@@ -163,6 +164,7 @@ def test_force_deletes_only_the_run_files(tmp_path):
     (run.path / "checkpoints" / "2024.txt").write_text("x")
     (run.path / "checkpoints" / "3.damaged2").mkdir()  # set aside by a reader: the run's
     (run.path / "checkpoints" / "mine").mkdir()
+    run.config.write_text('{"train_config": {}}')
     with run.open("force"):
         pass
     kept = sorted(p.name for p in (run.path / "checkpoints").iterdir())
@@ -186,9 +188,22 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
     assert (other / "config.json").read_text() == '{"my": "settings"}'
     (other / "config.json").write_text('["not", "a", "run"]')
     assert cli.main(argv) == 2
-    assert "is not a stso run's" in capsys.readouterr().err
+    assert "is not a stso run's (it has no train_config)" in capsys.readouterr().err
+    # a config.json that is not JSON, or none, beside files of a run's names: yours too (a run
+    # writes its config.json whole, first); a new run is refused without offering --force
+    for config in ("my notes", None):
+        if config is None:
+            (other / "config.json").unlink()
+        else:
+            (other / "config.json").write_text(config)
+        for flags in (["--force"], []):
+            assert cli.main([a for a in argv if a != "--force"] + flags) == 2
+            err = capsys.readouterr().err
+            why = "it is missing" if config is None else "it is not JSON"
+            assert f"is not a stso run's ({why}): the files named as a run's here" in err
+            assert "--force would delete them" in err and "metrics.csv)" in err
+        assert (other / "metrics.csv").read_text() == "mine"
     # a folder of yours named as a run's file stays (--force deleted it whole)
-    (other / "config.json").unlink()
     (other / "summary.json").mkdir()
     (other / "summary.json" / "mine.txt").write_text("x")
     RunDirectory(other).delete_run_files()

@@ -300,6 +300,7 @@ class RunDirectory:
                 f"{self.path} is in use by {holder}; wait for it to end, or choose another --out"
             )
         if self.holds_run():
+            self._check_config_is_a_runs()
             raise RunExistsError(
                 f"{self.path} already holds a run; continue it (stso train --resume "
                 f"{self.path}, or resume=True in Python), overwrite it (--force, force=True) "
@@ -321,18 +322,25 @@ class RunDirectory:
         return len(parts) == 1 and (parts[0] in RUN_ENTRIES or bool(EVAL_FILE.fullmatch(parts[0])))
 
     def _check_config_is_a_runs(self) -> None:
-        """``RunExistsError`` where ``config.json`` is JSON that no run wrote (not an object
-        with ``train_config``): --force deletes a run's files, and that directory holds
-        someone else's. A damaged one (not JSON) is a run's to overwrite."""
+        """``RunExistsError`` where files of a run's names are present but ``config.json`` is
+        not a run's: missing, not JSON (a run writes it whole, at its start) or JSON no run
+        wrote (no ``train_config``). --force deletes a run's files, and those are someone
+        else's."""
+        if not self.holds_run():
+            return
         try:
             stored = json.loads(self.config.read_text())
+        except FileNotFoundError:
+            stored, why = None, "it is missing"
         except (OSError, ValueError):
-            return
+            stored, why = None, "it is not JSON"
+        else:
+            why = "it has no train_config"
         if not (isinstance(stored, dict) and "train_config" in stored):
+            names = ", ".join(e for e in RUN_ENTRIES if (self.path / e).exists())
             raise RunExistsError(
-                f"{self.config} is not a stso run's (it has no train_config): --force "
-                "overwrites a run, and this directory holds other files of that name; choose "
-                "another --out"
+                f"{self.config} is not a stso run's ({why}): the files named as a run's here "
+                f"({names}) may be yours, and --force would delete them; choose another --out"
             )
 
     def delete_run_files(self) -> None:
