@@ -111,6 +111,9 @@ _EXPORTS = {
     "Trainer": "stso_jax.training.trainer",
     "TrainResult": "stso_jax.training.trainer",
     "configure_devices": "stso_jax.training.devices",
+    "init_key": "stso_jax.keys",
+    "train_key": "stso_jax.keys",
+    "evaluation_key": "stso_jax.keys",
     "Run": "stso_jax.training.run",
     "evaluate_run": "stso_jax.training.run",
     "load_run": "stso_jax.training.run",
@@ -186,6 +189,7 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
     from stso_jax.evaluation import Evaluation, RolloutStatistics, evaluate  # noqa: F401
     from stso_jax.exponential import DensePropagator, SpectralPropagator  # noqa: F401
     from stso_jax.grid import Grid, Grid1D, Grid2D, Grid3D  # noqa: F401
+    from stso_jax.keys import evaluation_key, init_key, train_key  # noqa: F401
     from stso_jax.loss import (  # noqa: F401
         AbstractEstimator,
         Direct,
