@@ -125,11 +125,11 @@ def eval_seed(name: str, value: int) -> int:
     return bounded_int(name, value, 0, 2**32 - 1)
 
 
-def split_over_devices(n_rollouts: int, n_devices: int) -> None:
-    """``ValueError`` unless ``n_rollouts`` divides evenly over ``n_devices``."""
+def split_over_devices(n_rollouts: int, n_devices: int, name: str = "rollouts") -> None:
+    """``ValueError`` naming ``name`` unless ``n_rollouts`` divides evenly over ``n_devices``."""
     if n_rollouts % n_devices:
         raise ValueError(
-            f"rollouts must be a multiple of the number of devices ({n_devices}), got {n_rollouts}"
+            f"{name} must be a multiple of the number of devices ({n_devices}), got {n_rollouts}"
         )
 
 

@@ -99,8 +99,8 @@ def _first_devices_per_process(n: int, available: list[jax.Device]) -> list[jax.
 
 
 def check_divisible(n_rollouts: int, mesh: Mesh | None) -> None:
-    """``ValueError`` unless ``n_rollouts`` divides evenly over the mesh."""
-    _checks.split_over_devices(n_rollouts, 1 if mesh is None else mesh.size)
+    """``ValueError`` naming ``n_rollouts`` unless it divides evenly over the mesh."""
+    _checks.split_over_devices(n_rollouts, 1 if mesh is None else mesh.size, "n_rollouts")
 
 
 def replicated(mesh: Mesh) -> NamedSharding:

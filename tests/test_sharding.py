@@ -175,7 +175,7 @@ def test_same_seed_same_rollouts_on_one_two_four_devices(sharded):
 def test_rollouts_not_dividing_over_devices_is_a_value_error_before_compiling(sharded):
     report = json.loads(str(sharded["not_divisible"]))
     assert report["message"] == (
-        f"rollouts must be a multiple of the number of devices ({N_DEVICES}), got 6"
+        f"n_rollouts must be a multiple of the number of devices ({N_DEVICES}), got 6"
     )
     assert report["compile_events"] == []
 
