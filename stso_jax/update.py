@@ -114,7 +114,28 @@ def make_update(
         return update
     # Replicated in and out: inputs equal on every process become global arrays when the mesh
     # spans processes, and every process can read the returned design and metrics.
-    return jax.jit(update, in_shardings=replicated(mesh), out_shardings=replicated(mesh))
+    sharding = replicated(mesh)
+    return _Placed(jax.jit(update, in_shardings=sharding, out_shardings=sharding), sharding)
+
+
+class _Placed:
+    """A jitted update whose arguments are first placed as its outputs are (replicated on the
+    mesh): a design fresh from ``init_design`` lies on one device, and the outputs of the first
+    call would otherwise make the second call compile the program again. ``lower`` as the
+    jitted function's. In several processes the arguments go as given (the jit makes
+    process-local values global)."""
+
+    def __init__(self, jitted, sharding):
+        self.jitted, self.sharding = jitted, sharding
+
+    def _place(self, args):
+        return args if jax.process_count() > 1 else jax.device_put(args, self.sharding)
+
+    def __call__(self, design, opt_state, key):
+        return self.jitted(*self._place((design, opt_state, key)))
+
+    def lower(self, design, opt_state, key):
+        return self.jitted.lower(*self._place((design, opt_state, key)))
 
 
 def apply_update(loss_fn, optimizer, design, opt_state, key):

@@ -144,3 +144,21 @@ def test_dropping_the_subcell_progress_puts_every_virtual_position_on_its_node()
     assert len(adam) == 2  # the policy's first and second moments, untouched
     for a, b in zip(adam, [x for x in jax.tree.leaves(dropped) if np.shape(x) == (3,)]):
         np.testing.assert_array_equal(a, b)
+
+
+def test_make_update_compiles_once_for_a_fresh_design_and_the_designs_it_returns(caplog):
+    """A fresh design lies on one device, what make_update returns on its mesh: the update
+    places its arguments as it returns them, so a plain loop compiles one program (it
+    compiled a second at its second call)."""
+    import logging
+
+    problem = small_heat_problem()
+    optimizer = stso.make_optimizer(problem.grid, actuation=problem.actuation)
+    update = stso.make_update(problem, optimizer, n_rollouts=4)
+    design = problem.init_design(stso.init_key(0))
+    caplog.set_level(logging.WARNING)
+    with jax.log_compiles(True):
+        state = update(design, optimizer.init(design), stso.train_key(0, 0))
+        update(state[0], state[1], stso.train_key(0, 1))
+    compiled = [r for r in caplog.records if "compilation of jit(update)" in r.getMessage()]
+    assert len([r for r in compiled if "Finished" in r.getMessage()]) == 1
