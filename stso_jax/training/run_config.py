@@ -165,8 +165,9 @@ class RunConfig:
         if missing:
             listed = ", ".join(f"{name} = {value!r}" for name, value in missing.items())
             warnings.warn(
-                f"{origin} has no value for {listed}: written before these fields existed, "
-                "it takes today's defaults, which may not be what the run was trained with",
+                f"{origin} has no value for {listed}: written before these fields existed (in "
+                "the library, or in the problem file's config), it takes today's defaults, "
+                "which may not be what the run was trained with",
                 RunVersionWarning,
                 stacklevel=3,
             )
