@@ -129,9 +129,8 @@ class NoiseFields(_Validated):
         """``spde`` driven by the noise these fields describe (itself for white noise)."""
         if self.noise_alpha is None:
             return spde
-        from stso_jax.coloured_noise import SpectralCovariance  # the engine, at build time only
-
-        return spde.with_noise_covariance(SpectralCovariance.power_law(spde.grid, self.noise_alpha))
+        covariance = stso.SpectralCovariance.power_law(spde.grid, self.noise_alpha)
+        return spde.with_noise_covariance(covariance)
 
 
 def check_widths(name: str, widths) -> None:
