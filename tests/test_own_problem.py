@@ -764,7 +764,7 @@ def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_what
 
 
 def test_hooks_cannot_replace_the_run_s_own_summary_and_a_failing_plot_hook_says_what_is_kept(
-    problem_file, tmp_path, capsys
+    problem_file, tmp_path, capsys, monkeypatch
 ):
     """A metrics hook's names the summary already gives (the ratio, the status) are left out
     with a warning, its own kept; a plot hook that raises after training exits 70 with a last
@@ -782,10 +782,7 @@ def test_hooks_cannot_replace_the_run_s_own_summary_and_a_failing_plot_hook_says
     )
     path = tmp_path / "hooked_ac.py"
     path.write_text(source)
-    spec = importlib.util.spec_from_file_location("hooked_ac", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    _imported("hooked_ac", path, monkeypatch)
     out = tmp_path / "run"
     argv = ["train", "hooked_test", "--out", str(out), "--iterations", "2", *SETTINGS]
     assert cli.main(argv) == 70
