@@ -763,6 +763,7 @@ def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_what
     assert behaviour_change(then, probe((3, 8, 12))) == ("", True)
 
 
+@pytest.mark.slow
 def test_hooks_cannot_replace_the_run_s_own_summary_and_a_failing_plot_hook_says_what_is_kept(
     problem_file, tmp_path, capsys, monkeypatch
 ):
