@@ -160,6 +160,8 @@ def init_box(low: float, high: float) -> None:
     """Raise unless ``0 <= init_low <= init_high <= 1`` (an initial-position box as fractions
     of the domain), naming the offending field."""
     for name, value in (("init_low", low), ("init_high", high)):
+        if getattr(value, "shape", None) == () and hasattr(value, "item"):
+            value = value.item()  # a 0-d array (np.array(0.2), a jnp scalar)
         if not is_real(value) or not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be in [0, 1] (a fraction of the domain), got {value!r}")
     if low > high:

@@ -373,7 +373,8 @@ def _overrides(args) -> dict:
     for group in args.assignments:
         for item in group:
             field, value = _inputs(lambda item=item: parse_assignment(item))
-            path = resolve_path(TrainConfig, field.removeprefix("train.")) or field
+            train_path = resolve_path(TrainConfig, field.removeprefix("train."))
+            path = train_path or field.removeprefix("problem.")
             if path in given:  # either would win over the other, silently
                 raise UsageError(f"{path} is given twice ({given[path]} and --set {item})")
             given[path] = f"--set {item}"
@@ -589,9 +590,14 @@ def _devices_as_trained(run_dir) -> None:
         train = RunConfig.load(pathlib.Path(run_dir) / "config.json").train
     except (OSError, ValueError):
         return  # the command itself names what is wrong with the run
+    try:  # the count the last session used (config.json's may say "as many as divide")
+        used = json.loads((pathlib.Path(run_dir) / "summary.json").read_text()).get("devices")
+    except (OSError, ValueError, AttributeError):
+        used = None
     devices = _engine("stso_jax.training.devices")
     try:
-        devices.configure_devices(train.rollouts, train.devices)
+        count = used if isinstance(used, int) and not isinstance(used, bool) else train.devices
+        devices.configure_devices(train.rollouts, count)
     except ValueError:  # trained on more cores than this machine has: one per core
         devices.configure_devices(train.rollouts)
 

@@ -1,6 +1,6 @@
 """The key streams of a run, all derived from its integer seed.
 
-    root        = key(seed)
+    root        = key(seed)                             (all 64 bits of the seed)
     init        = fold_in(root, 0)                      design initialisation
     train(i)    = fold_in(fold_in(root, 1), i)          rollouts of iteration i
     eval(s)     = fold_in(fold_in(root, 2), s)          held-out evaluation, evaluation seed s
@@ -21,15 +21,14 @@ import numpy as np
 INIT, TRAIN, EVALUATION, VALIDATION, STARTS = 0, 1, 2, 3, 4
 
 
-def root_key(seed: int) -> jax.Array:
-    """``key(seed)`` with both 32-bit words of the seed (``0 <= seed < 2^63``): Threefry's key
-    ``(seed >> 32, seed mod 2^32)``, what ``jax.random.key(seed)`` gives with 64-bit integers
-    on. Without them JAX keeps the low word only, so that seeds ``2^32`` apart would share
-    every stream; below ``2^32`` it is ``jax.random.key(seed)`` itself."""
-    seed = int(seed)
-    if seed < 2**32:
-        return jax.random.key(seed)
-    return jax.random.wrap_key_data(np.array([seed >> 32, seed % 2**32], np.uint32))
+def root_key(seed) -> jax.Array:
+    """``jax.random.key(seed)``, with 64-bit integers on for an integer seed of ``2^32`` or
+    more (up to ``2^63 - 1``): without them JAX keeps a seed's low 32 bits, and seeds ``2^32``
+    apart would share every stream. A traced seed (``vmap`` over seeds) is JAX's as it is."""
+    if isinstance(seed, int | np.integer) and not 0 <= int(seed) < 2**32:
+        with jax.enable_x64(True):
+            return jax.random.key(int(seed))
+    return jax.random.key(seed)
 
 
 def init_key(seed: int) -> jax.Array:

@@ -6,6 +6,7 @@ rollouts -> estimator objective -> ``jax.value_and_grad`` -> optax update, all i
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -121,21 +122,23 @@ def make_update(
 class _Placed:
     """A jitted update whose arguments are first placed as its outputs are (replicated on the
     mesh): a design fresh from ``init_design`` lies on one device, and the outputs of the first
-    call would otherwise make the second call compile the program again. ``lower`` as the
-    jitted function's. In several processes the arguments go as given (the jit makes
-    process-local values global)."""
+    call would otherwise make the second call compile the program again. Every other attribute
+    (``lower``, ``trace``, ``eval_shape``, ...) is the jitted function's, unplaced (``lower``
+    takes abstract shapes). In several processes the arguments go as given (the jit makes
+    process-local values global), and a second call compiles again there."""
 
     def __init__(self, jitted, sharding):
         self.jitted, self.sharding = jitted, sharding
-
-    def _place(self, args):
-        return args if jax.process_count() > 1 else jax.device_put(args, self.sharding)
+        functools.update_wrapper(self, jitted)
 
     def __call__(self, design, opt_state, key):
-        return self.jitted(*self._place((design, opt_state, key)))
+        args = (design, opt_state, key)
+        if jax.process_count() == 1:
+            args = jax.device_put(args, self.sharding)
+        return self.jitted(*args)
 
-    def lower(self, design, opt_state, key):
-        return self.jitted.lower(*self._place((design, opt_state, key)))
+    def __getattr__(self, name):
+        return getattr(self.jitted, name)
 
 
 def apply_update(loss_fn, optimizer, design, opt_state, key):

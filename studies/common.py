@@ -217,7 +217,7 @@ def run_variant(
     problem = build(name)
     defaults = problems.get(name).train_defaults
     config = stso.OptimizerConfig(**{**default_rates(name), **(rates or {})})
-    design = problem.init_design(jax.random.fold_in(jax.random.key(seed), 0))
+    design = problem.init_design(stso.init_key(seed))
     if design_fn is not None:
         design = design_fn(problem, design)
     result = train(

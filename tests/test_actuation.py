@@ -227,3 +227,11 @@ def test_target_boxes_wrap_round_a_periodic_axis_as_footprints_do():
     plate = stso.Grid2D(10, 9, 2.0, 2.0, ("periodic", "dirichlet"))
     mask = stso.region_mask(plate, ((1.8, 2.2), (1.8, 2.2)))
     assert set(zip(*np.nonzero(mask))) == {(0, 8), (1, 8), (9, 8)}
+
+
+def test_an_initial_box_given_as_0_d_arrays_is_taken_as_numbers():
+    grid = stso.Grid1D(16, 1.0, "dirichlet")
+    actuation = stso.GaussianActuation(grid, 2, init_low=np.array(0.2), init_high=jnp.asarray(0.8))
+    assert actuation.init_low == 0.2
+    with pytest.raises(ValueError, match=r"init_high must be in \[0, 1\].*got 1.5"):
+        stso.GaussianActuation(grid, 2, init_high=np.array(1.5))

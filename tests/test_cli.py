@@ -232,6 +232,7 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--snap", "round", "--set", "optimizer.snap=none"], "optimizer.snap is given twice"),
         # two --set of one field, whatever its spelling: the later would win silently
         (["--set", "n_points=16", "--set", "n_points=32"], "n_points is given twice"),
+        (["--set", "problem.n_points=16", "n_points=32"], "n_points is given twice"),
         (["--set", "policy_lr=0.1", "--set", "optimizer.policy_lr=0.2"], "policy_lr is given"),
     ],
 )

@@ -732,6 +732,7 @@ def test_a_probe_number_that_is_not_finite_in_both_probes_hides_no_change():
     assert behaviour_change(then, {**now, "library": "0.0.1"})[1] is False
 
 
+@pytest.mark.slow
 def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_whatever_it_reads():
     """A sensor feedback whose gains start at zero outputs 0 at every state: the initial
     policy's numbers cannot tell which nodes it reads. The probe's policy with moved weights
@@ -742,10 +743,13 @@ def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_what
 
     class Sensors(nn.Module):
         nodes: tuple[int, ...]
+        saturation: float | None = None  # log(saturation - x): NaN at the probe's far state
 
         @nn.compact
         def __call__(self, x, t=0.0):
             readings = x[0][jnp.asarray(self.nodes)]
+            if self.saturation is not None:
+                readings = jnp.log(self.saturation - readings)
             return nn.Dense(2, kernel_init=nn.initializers.zeros)(readings)
 
     grid = stso.Grid1D(16, 1.0, "dirichlet")
@@ -753,14 +757,17 @@ def test_the_probe_sees_what_a_policy_reads_when_its_initial_output_is_zero_what
     actuation = stso.GaussianActuation(grid, 2, gain=5.0, width=0.1)
     cost = stso.region_tracking_cost(grid, [((0.3, 0.7), 1.0)], kappa=10.0)
 
-    def probe(nodes):
-        return behaviour(stso.Problem(spde, actuation, Sensors(nodes), cost, horizon=0.2, rho=10.0))
+    def probe(nodes, saturation=None):
+        policy = Sensors(nodes, saturation)
+        return behaviour(stso.Problem(spde, actuation, policy, cost, horizon=0.2, rho=10.0))
 
-    then, now = probe((3, 8, 12)), probe((2, 9, 13))
-    assert then["later_policy_output"] == now["later_policy_output"] == 0.0
-    moved, sure = behaviour_change(then, now)
-    assert sure and moved.startswith("the output of a policy with moved weights")
-    assert behaviour_change(then, probe((3, 8, 12))) == ("", True)
+    for saturation in (None, 0.5):  # 0.5: the far state's numbers are not finite, kept apart
+        then, now = probe((3, 8, 12), saturation), probe((2, 9, 13), saturation)
+        assert then["later_policy_output"] == now["later_policy_output"] == 0.0
+        moved, sure = behaviour_change(then, now)
+        assert sure and moved.startswith("the output of a policy with moved weights")
+        assert behaviour_change(then, probe((3, 8, 12), saturation)) == ("", True)
+    assert then["far_moved_policy_output"] is None
 
 
 @pytest.mark.slow

@@ -158,8 +158,17 @@ def test_figures_label_channels_by_the_names_an_spde_gives():
     assert style.state_label(spde(), 1) == "state channel 1"
     with pytest.raises(ValueError, match="channel_names must name each of the 2 channel"):
         spde(channel_names=("u",))
-    with pytest.raises(ValueError, match="channel_names must be a tuple of non-empty strings"):
-        spde(channel_names="uv")
+    for bad in ("uv", 5, ("u", "")):
+        with pytest.raises(ValueError, match="channel_names must be a tuple of non-empty str"):
+            spde(channel_names=bad)
+
+    class Named(stso.SemilinearSPDE):  # names as a class attribute, not passed on
+        channel_names = ("a", "b")
+
+    named = Named(
+        grid, 0.01, linear=lambda x: -x, initial_state=lambda key: np.zeros((2, 8)), n_channels=2
+    )
+    assert style.state_label(named, 0) == "a"
     beam = stso.problems.build("eb1d")
     assert style.state_label(beam.spde, 0) == "deflection y"
 

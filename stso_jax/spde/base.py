@@ -150,6 +150,8 @@ class AbstractSPDE(abc.ABC):
             )
         self.noise_channels = noise_channels
         self.noise_gain = float(_checks.positive("noise_gain", noise_gain))
+        if channel_names is None:  # a subclass may name its channels as a class attribute
+            channel_names = type(self).channel_names
         self.channel_names = check_channel_names(channel_names, self.n_channels)
         # the explicit scheme's limit only (it may cost an eigenvalue solve)
         stable = self.max_stable_dt() if scheme == "explicit" else None
@@ -181,6 +183,9 @@ class AbstractSPDE(abc.ABC):
     def nonlinear(self, t: jax.Array, x: jax.Array) -> jax.Array:
         """The explicit part ``F(t, X)``, including constant boundary forcing. Default 0."""
         return jnp.zeros_like(x)
+
+    #: names of the state channels for figures (the constructor's ``channel_names``)
+    channel_names: tuple[str, ...] | None = None
 
     #: ``X_0`` as :func:`parse_initial` leaves it: None (zero), an array of a state's values,
     #: or ``key -> array``; read by the default :meth:`initial_state`.
@@ -535,7 +540,7 @@ def check_channel_names(names, n_channels: int) -> tuple[str, ...] | None:
     ``ValueError`` naming ``channel_names``."""
     if names is None:
         return None
-    if isinstance(names, str) or not all(isinstance(n, str) and n for n in names):
+    if not isinstance(names, tuple | list) or not all(isinstance(n, str) and n for n in names):
         raise ValueError(f"channel_names must be a tuple of non-empty strings, got {names!r}")
     names = tuple(names)
     if len(names) != n_channels:

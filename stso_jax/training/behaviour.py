@@ -48,6 +48,7 @@ NUMBERS = {
     "far_state_cost": "the state cost of a farther state",
     "far_policy_output": "the initial policy's output at a farther state",
     "moved_policy_output": "the output of a policy with moved weights at the probe's states",
+    "far_moved_policy_output": "the output of a policy with moved weights at a farther state",
 }
 
 #: the probe's later times, fractions of the horizon (the last step stands for 1)
@@ -107,10 +108,14 @@ def behaviour(problem: Problem) -> dict:
             numbers[f"{prefix}_state_cost"] = cost_there + cost.terminal(state)
             numbers[f"{prefix}_policy_output"] = output
         moved = _moved(design["policy"], jax.random.key(4))
-        numbers["moved_policy_output"] = sum(
-            jnp.sum(problem.controls(moved, state, jnp.asarray(t * problem.horizon, x0.dtype)) ** 2)
-            for state, t in ((x0, 0.0), (x, 0.5), (x0 + 3.0 * (x - x0), 0.0))
-        )
+
+        def moved_output(state, fraction):
+            t = jnp.asarray(fraction * problem.horizon, x0.dtype)
+            return jnp.sum(problem.controls(moved, state, t) ** 2)
+
+        # the farther state apart, as above: a NaN there hides nothing else
+        numbers["moved_policy_output"] = moved_output(x0, 0.0) + moved_output(x, 0.5)
+        numbers["far_moved_policy_output"] = moved_output(x0 + 3.0 * (x - x0), 0.0)
         return numbers
 
     numbers = jax.jit(probe)(problem.init_design(jax.random.key(0)))

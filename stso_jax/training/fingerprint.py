@@ -133,7 +133,7 @@ def check_fingerprint(
     ``config.json`` configs were edited (:func:`trained_with`; a resume of a run that has not
     ``trained`` yet, stopped before its first checkpoint, starts again and may take other
     ``iterations`` under a learning-rate schedule too). A problem file edited
-    since the run started is probed again (:mod:`~stso_jax.training.behaviour`) when this
+    since the run last checked it is probed again (:mod:`~stso_jax.training.behaviour`) when this
     process built the problem from the file as it is now: a problem that behaves otherwise is
     refused (only warned about when loaded: nothing is written), one that behaves the same is
     taken, with a warning, and the file's new digest (the earlier ones in
