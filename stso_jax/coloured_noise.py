@@ -79,10 +79,15 @@ class SpectralCovariance:
                 f"eigenvalues must have shape {self.basis.shape} (SpectralBasis(grid).shape), "
                 f"got {q.shape}{hint}"
             )
-        if not np.all(np.isfinite(q)) or not np.all(q > 0):
+        if not np.all(np.isfinite(q)):
+            bad = q[~np.isfinite(q)][0]
             raise ValueError(
-                f"eigenvalues must be finite and > 0 (Q positive definite), got min "
-                f"{np.nanmin(q):.3g}"
+                f"eigenvalues must be finite and > 0 (Q positive definite), got {bad} at "
+                f"{np.count_nonzero(~np.isfinite(q))} of {q.size} modes"
+            )
+        if not np.all(q > 0):
+            raise ValueError(
+                f"eigenvalues must be finite and > 0 (Q positive definite), got min {q.min():.3g}"
             )
         self.eigenvalues = q
         self.sqrt_eigenvalues = np.sqrt(q)

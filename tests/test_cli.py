@@ -317,6 +317,10 @@ def test_status_says_which_runs_are_done_and_which_are_in_use(run_dir, run_copy,
     line = capsys.readouterr().out.strip()
     ratio = json.loads((run_dir / "summary.json").read_text())["state_cost_ratio"]
     assert line == f"{run_dir}: done: 4 iterations, held-out state cost ratio {ratio:.4g}"
+    summary = json.loads((run_copy / "summary.json").read_text())
+    (run_copy / "summary.json").write_text(json.dumps({**summary, "state_cost_ratio": 3.5}))
+    assert cli.main(["status", str(run_copy)]) == 0
+    assert capsys.readouterr().out.strip().endswith("ratio 3.5 (worse than no control)")
     with RunDirectory(run_copy).open("update"):  # as stso eval holds it
         assert cli.main(["status", str(run_copy), str(run_dir / "figures"), "--json"]) == 2
     out, err = capsys.readouterr()

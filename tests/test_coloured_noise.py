@@ -8,6 +8,8 @@ E_ctrl[ratio] = 1 and E_ctrl[ratio f(X_T)] = E_unc[f(X_T)]; the white-noise term
 <Phi, dW> dV and |Phi|^2 dV dt with coloured noise are a wrong density, which must fail.
 """
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -151,6 +153,10 @@ def test_bad_covariances_are_refused_naming_the_argument():
         SpectralCovariance(grid, np.ones(7))
     with pytest.raises(ValueError, match="eigenvalues must be finite and > 0"):
         SpectralCovariance(grid, np.r_[np.ones(7), 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the message, not NumPy's all-NaN warning first
+        with pytest.raises(ValueError, match="got nan at 8 of 8 modes"):
+            SpectralCovariance(grid, np.full(8, np.nan))
     # eigenvalues laid out as the field: the message names the permutation to use
     box = stso.Grid3D(5, 4, 3, 1.0, 1.0, 1.0, ("periodic", "dirichlet", "neumann"))
     with pytest.raises(ValueError, match=r"got \(5, 4, 3\): .*to_coefficient_layout"):

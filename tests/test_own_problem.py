@@ -502,14 +502,17 @@ def test_an_edit_of_the_problem_file_that_changes_the_problem_is_refused(tmp_pat
         assert old in original
         path.write_text(original.replace(old, new))
         problem, stamp = now()
-        with pytest.raises(ValueError, match=f"cannot resume this run: .*{moved}"):
+        with pytest.raises(
+            ValueError,
+            match=f"cannot resume this run: .*new run. What moved in the probe: .*{moved}",
+        ):
             check_fingerprint(stored, stamp, "resume", problem)
         if old != "((0.3, 0.7), 0.8)":  # each check probes (a compile): the rest once
             continue
         for what in ("evaluate", "plot"):
             with pytest.raises(ValueError, match=f"cannot {what} this run: .*behaves differently"):
                 check_fingerprint(stored, stamp, what, problem)
-        with pytest.warns(UserWarning, match=f"behaves differently .*{moved}"):
+        with pytest.warns(UserWarning, match=f"behaves differently; .*probe: .*{moved}"):
             assert check_fingerprint(stored, stamp, "load", problem) == started
         # a probe of another library version may differ for the library's reasons: a warning
         of_another = dataclasses.replace(

@@ -225,14 +225,17 @@ def _check_edited_file(
                     "source_sha256_earlier": earlier,
                 }
             if moved and sure:
-                message = f"{changed}, and the problem it builds now behaves differently ({moved})"
+                # what to do before the list of what moved, which can be long
+                message = f"{changed}, and the problem it builds now behaves differently"
                 if what != "load":
                     raise ValueError(
                         f"cannot {what} this run: {message}; restore the file, or train the "
-                        "new problem as a new run"
+                        f"new problem as a new run. What moved in the probe: {moved}"
                     )
                 warnings.warn(
-                    f"{message}; the run is loaded with the problem built now", stacklevel=5
+                    f"{message}; the run is loaded with the problem built now. What moved in "
+                    f"the probe: {moved}",
+                    stacklevel=5,
                 )
                 return stored
             if moved:

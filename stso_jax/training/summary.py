@@ -128,6 +128,12 @@ def session_of(run_dir, run_config, step: int, history: dict):
     )
 
 
+# The held-out ratio from which the warning leads with a blow-up rather than poor training: a
+# design that only fails to help a stable system costs a few times the uncontrolled one, a
+# hundredfold is most often the controlled state growing (a dt stable without control only).
+UNSTABLE_RATIO = 100.0
+
+
 def warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int) -> None:
     """Warn of a held-out result that says the design is poor however it was trained: a
     controlled state cost not below the uncontrolled one, or two actuators at one place (within
@@ -137,7 +143,17 @@ def warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int)
         "screen several starts (starts=4), or start from evenly spaced actuators where the "
         "problem offers it (placement=even)"
     )
-    if evaluation.ratio >= 1.0:
+    if evaluation.ratio >= UNSTABLE_RATIO:
+        warnings.warn(
+            f"the controlled state cost is not below the uncontrolled one (ratio "
+            f"{evaluation.ratio:.3g}): most often the controlled rollouts blew up, the "
+            "control driving the state where the time step is unstable, or the design "
+            "diverged in training; try a smaller dt (halve it and compare the controlled "
+            "cost), a smaller actuator gain, lower learning rates, or a policy that starts "
+            "from zero output (zero_init_output=True)",
+            stacklevel=stacklevel,
+        )
+    elif evaluation.ratio >= 1.0:
         warnings.warn(
             f"the controlled state cost is not below the uncontrolled one (ratio "
             f"{evaluation.ratio:.3g}): this design does worse than no control on held-out "

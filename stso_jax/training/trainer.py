@@ -540,8 +540,9 @@ def _why_never_finite(problem: Problem, design: Design, seed: int) -> str:
     if finite:
         return (
             " (the uncontrolled system is finite on 4 rollouts, so the controlled rollouts of "
-            "the initial design overflow: try a smaller actuator gain or initial policy "
-            "output)"
+            "the initial design overflow: the control's forcing drives the state where the "
+            "step is unstable; try a smaller actuator gain, a policy that starts from zero "
+            "output (zero_init_output=True for stso.MLP, CNN and ModalMLP) or a smaller dt)"
         )
     return (
         " (the uncontrolled rollouts' state cost is not finite either, on 4 rollouts: the "
