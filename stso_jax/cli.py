@@ -310,7 +310,7 @@ def cmd_show(args) -> int:
 
     run_config = _problem_inputs(lambda: RunConfig.default(args.problem))
     entry = run_config.entry
-    print(f"{entry.name}: {entry.description}")
+    print(f"{entry.name}: {entry.description}" if entry.description else entry.name)
     for title, config in (
         (f"problem fields ({entry.config_type.__name__})", run_config.problem_config),
         ("training fields", run_config.train),

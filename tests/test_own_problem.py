@@ -320,6 +320,7 @@ def test_show_takes_a_problem_config_without_fields(tmp_path, capsys):
     assert cli.main(["show", f"{path}:build"]) == 0
     out = capsys.readouterr().out
     assert "problem fields (BareConfig):\n  (none)" in out and "iterations" in out
+    assert out.splitlines()[0] == f"{path}:build"  # no docstring: the name, no empty ': '
 
 
 def test_help_list_and_show_do_not_start_jax(problem_file):
