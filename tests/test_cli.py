@@ -59,6 +59,7 @@ REQUIRED_SUMMARY = [
     "state_cost_uncontrolled_mean",
     "state_cost_uncontrolled_std",
     "control_effort_mean",
+    "objective_controlled_mean",
     "control_effort_per_actuator",
     "actuator_positions",
     "iterations",

@@ -92,6 +92,19 @@ def test_summary_statistics_of_costs_near_float32s_limit_are_finite():
     assert summary["state_cost_controlled_mean"] == pytest.approx(2e25, rel=1e-6)
     assert summary["state_cost_controlled_std"] == pytest.approx(1e25, rel=1e-6)
     assert np.isfinite(ev.ratio)
+    # the objective J + P/2 per rollout: its mean is the means' sum, its spread that of the
+    # rollouts' sums (here the effort, ~1e2, is lost against 1e25: the costs' spread)
+    assert summary["objective_controlled_mean"] == pytest.approx(
+        summary["state_cost_controlled_mean"] + summary["control_effort_mean"] / 2, rel=1e-12
+    )
+    assert summary["objective_controlled_std"] == pytest.approx(1e25, rel=1e-6)
+    effort = np.array([0.0, 4.0, 0.0, 4.0], np.float32)  # J + P/2 = 1 and 3 on two rollouts each
+    small = dataclasses.replace(
+        ev.controlled, state_cost=np.ones(4, np.float32), control_effort=effort
+    )
+    small_summary = dataclasses.replace(ev, controlled=small).summary()
+    assert small_summary["objective_controlled_mean"] == 2.0
+    assert small_summary["objective_controlled_std"] == 1.0
     # an uncontrolled cost of exactly 0 (a cost of one's own): the ratio is inf, not an error
     zero = np.zeros(4, np.float32)
     ev = dataclasses.replace(ev, uncontrolled=dataclasses.replace(ev.uncontrolled, state_cost=zero))
