@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--baseline",
         choices=BASELINES,
         help="also the gaps to the exact LQ optima (a linear-quadratic problem: heat1d, heat2d, "
-        "eb1d, or one of your own, docs/baselines.md)",
+        "eb1d, cdr1d, heat3d at n <= 12, or one of your own, docs/baselines.md)",
     )
     evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -685,14 +685,21 @@ def _positions(positions) -> str:
 
 
 def _print_gaps(gaps: dict) -> None:
+    """The gaps as ``stso eval --baseline lqr`` prints them: the paired estimates (from the
+    per-rollout differences to the LQR on the same noise), so the LQR's own Monte Carlo mean
+    is printed beside its exact value, from which a reader's ratio would differ."""
     positions = _positions(sorted(gaps["lq_codesign_node_position"]))
     policy = _percent(gaps["policy_gap_paired"], gaps["policy_gap_paired_se"])
     design = _percent(gaps["design_gap_paired"], gaps["design_gap_paired_se"])
     nodes = _percent(gaps["design_gap_nodes_paired"], gaps["design_gap_nodes_paired_se"])
+    starts = gaps["lq_codesign_start_values"]
     print(
-        f"objective J + P/2: trained {gaps['objective_trained']:.4g} "
-        f"± {gaps['objective_trained_se']:.2g} (standard errors); LQ optimum at these actuators "
-        f"{gaps['lq_optimum']:.4g} (policy gap {policy}); LQ co-design optimum "
+        f"objective J + P/2 (mean ± standard error over {gaps['rollouts']} rollouts): trained "
+        f"{gaps['objective_trained']:.4g} ± {gaps['objective_trained_se']:.2g}; the LQR at "
+        f"these actuators {gaps['lq_optimum_monte_carlo']:.4g} ± "
+        f"{gaps['lq_optimum_monte_carlo_se']:.2g} on the same noise, exactly "
+        f"{gaps['lq_optimum']:.4g} (policy gap {policy}, paired); best LQ co-design found "
+        f"({len(starts)} starts, {min(starts):.4g} to {max(starts):.4g}) "
         f"{gaps['lq_codesign_optimum']:.4g} with actuators anywhere (design gap {design}), "
         f"{gaps['lq_codesign_node_optimum']:.4g} with actuators on nodes, best found at "
         f"{positions} (design gap on nodes {nodes})"

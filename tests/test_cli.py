@@ -668,8 +668,15 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]
     assert gaps["policy_gap_paired"] > -4 * gaps["policy_gap_paired_se"]
     assert gaps["design_gap"] >= gaps["policy_gap"]
+    # the paired gap beside the LQR's own Monte Carlo mean, from which it is computed
     policy = cli._percent(gaps["policy_gap_paired"], gaps["policy_gap_paired_se"])
-    assert f"policy gap {policy})" in out
+    assert (
+        f"the LQR at these actuators {gaps['lq_optimum_monte_carlo']:.4g} ± "
+        f"{gaps['lq_optimum_monte_carlo_se']:.2g} on the same noise, exactly "
+        f"{gaps['lq_optimum']:.4g} (policy gap {policy}, paired)" in out
+    )
+    starts = gaps["lq_codesign_start_values"]
+    assert f"best LQ co-design found ({len(starts)} starts, {min(starts):.4g} to" in out
 
 
 def test_a_gap_prints_its_standard_error_to_two_digits_and_its_value_to_as_many_decimals():

@@ -156,7 +156,9 @@ def test_runs_of_different_systems_are_not_compared_on_common_noise(runs, tmp_pa
     weighted = tmp_path / "weighted"
     _train(weighted, 3, "kappa=500.0")
     assert cli.main(["compare", str(a), str(weighted), "--rollouts", "8", "--quiet"]) == 2
-    assert "score the uncontrolled system differently" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "score the uncontrolled system differently" in err
+    assert "their configs differ in kappa" in err  # the field that is why, named
 
 
 def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):

@@ -657,6 +657,9 @@ def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned
     (message,) = warned(problem, 0.4, [2.55 * dx, 2.95 * dx])
     assert message.startswith("actuators 0 and 1 ended at one place")
     assert warned(problem, 0.4, [2.4 * dx, 3.0 * dx]) == []
+    # every pair, in one warning
+    (message,) = warned(problem, 0.4, [2 * dx, 5 * dx, 2 * dx, 9 * dx, 5 * dx])
+    assert message.startswith("actuators 0 and 2, 1 and 4 ended at one place")
     # on a ring (spacing 1/16) the shorter way round: 0.01 and L - 0.005 are 0.015 apart
     ring_grid = Grid((16,), (1.0,), "periodic")
     ring = types.SimpleNamespace(actuation=types.SimpleNamespace(grid=ring_grid))

@@ -1,6 +1,6 @@
 """How far a trained design is from the LQ optima: the policy gap and the design gap.
 
-For a linear-quadratic problem (heat1d, heat2d, eb1d) and a trained design with actuators
+For a linear-quadratic problem (heat1d, heat2d, eb1d, cdr1d) and a trained design with actuators
 ``a`` and objective ``E[J + P/2] = O``, measured by Monte Carlo on held-out noise,
 
     policy gap = (O - V(a)) / V(a),        design gap = (O - V*) / V*,

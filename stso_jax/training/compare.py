@@ -120,10 +120,13 @@ def compare_runs(
         if uncontrolled is None:
             uncontrolled = free
         elif not np.allclose(free, uncontrolled, rtol=1e-4, atol=0.0):  # float32 round-off
+            # which settings of the two runs could be why (every field that differs)
+            pair = config_differences([configs[0], run.config])
+            fields = f"; their configs differ in {', '.join(pair)}" if pair else ""
             raise ValueError(
                 f"{paths[0]} and {path} score the uncontrolled system differently on the same "
-                "noise (their costs or noise differ): common noise compares runs of one "
-                "problem; compare their summaries instead (no --rollouts)"
+                f"noise (their costs or noise differ{fields}): common noise compares runs of "
+                "one problem; compare their summaries instead (no --rollouts)"
             )
         summary = evaluation.summary()
         rows.append(

@@ -458,7 +458,7 @@ def evaluate_run(
     the run's training had, so that evaluation stream 0 gives the numbers of its
     ``summary.json``; another device count changes the sums' float32 rounding only).
 
-    ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d) adds the design's
+    ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d, cdr1d) adds the design's
     gaps to the exact LQ optima (:func:`stso_jax.baselines.lq_gaps`) under ``"lqr"``: the
     objective ``J + P/2`` over the LQR's at the same actuators (``policy_gap``) and over the
     LQ co-design optimum (``design_gap``), and the LQ-optimal positions, on the same noise.
@@ -524,8 +524,8 @@ def _lq_model(problem):
     except ValueError as error:
         raise ValueError(
             "baseline 'lqr' needs a linear-quadratic problem (an affine, time-invariant step, "
-            f"a quadratic tracking cost and linear actuation, as heat1d, heat2d and eb1d have): "
-            f"{error}"
+            "a quadratic tracking cost and linear actuation, as heat1d, heat2d, eb1d and cdr1d "
+            f"have): {error}"
         ) from None
 
 

@@ -163,18 +163,18 @@ def warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int)
     grid = problem.actuation.grid
     lengths, spacing = np.asarray(grid.lengths), np.asarray(grid.spacing)
     position = np.asarray(evaluation.position, np.float64)
+    pairs = []
     for j in range(1, len(position)):
         gap = position[:j] - position[j]
         gap = np.where(grid.periodic, gap - lengths * np.round(gap / lengths), gap)
-        close = np.flatnonzero(np.all(np.abs(gap) < spacing / 2, axis=1))
-        if close.size:
-            warnings.warn(
-                f"actuators {close[0]} and {j} ended at one place (less than half a node "
-                f"spacing apart): together they act as one, the sign of a poor local optimum; "
-                f"{advice}",
-                stacklevel=stacklevel,
-            )
-            return
+        pairs += [(i, j) for i in np.flatnonzero(np.all(np.abs(gap) < spacing / 2, axis=1))]
+    if pairs:
+        named = ", ".join(f"{i} and {j}" for i, j in pairs)
+        warnings.warn(
+            f"actuators {named} ended at one place (less than half a node spacing apart): "
+            f"together they act as one, the sign of a poor local optimum; {advice}",
+            stacklevel=stacklevel,
+        )
 
 
 def warn_other_devices(summary: dict, train: TrainConfig) -> None:
