@@ -735,9 +735,9 @@ def _print_comparison(comparison: dict) -> None:
             "of one seed share it, but no paired errors are formed; --rollouts R compares on "
             "common noise, paired)"
         )
-    header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled", "effort P"]
-    header += ["J + P/2"]
-    header += ["J vs first", "J + P/2 vs first"] if common else ["train s"]
+    header = ["run", "iterations", "estimator", "seed", "ratio", "J controlled ± sd"]
+    header += ["effort P", "J + P/2"]
+    header += ["J vs first ± se", "J + P/2 vs first ± se"] if common else ["train s"]
     rows = []
     for row in comparison["runs"]:
         cells = [
@@ -779,7 +779,8 @@ def _print_comparison(comparison: dict) -> None:
 def _print_summary(summary: dict) -> None:
     n = summary["eval_rollouts"]
     print(
-        f"held-out state cost over {n} rollouts (evaluation seed {summary['eval_seed']}): "
+        f"held-out state cost, mean ± standard deviation over {n} rollouts (evaluation seed "
+        f"{summary['eval_seed']}): "
         f"controlled {summary['state_cost_controlled_mean']:.4g} "
         f"± {summary['state_cost_controlled_std']:.3g}, uncontrolled "
         f"{summary['state_cost_uncontrolled_mean']:.4g} "
