@@ -8,9 +8,13 @@ problem's defaults (its config and registered training defaults):
   equal segments of the domain, as controlgym places them; same policy, budget and noise.
 
 Each run is evaluated by the library on 1000 held-out rollouts (the run directory's
-``summary.json``), so a row here is exactly what the command gives. Run directories go to
-``runs/zoo/NAME-VARIANT-SEED`` (a finished one with the problem's current default config is
-read, not retrained); the table is printed as Markdown.
+``summary.json`` and ``evaluation.npz``), so a row here is exactly what the command gives. The
+two runs of one seed are evaluated on the same noise (evaluation stream 0 of the seed), so
+their ratio is paired: even over co-design in state cost and in the objective ``J + P/2``,
+with standard errors by the delta method (``stso_jax.training.compare.paired_ratio``, as
+``stso compare --rollouts`` computes them). Run directories go to ``runs/zoo/NAME-VARIANT-SEED``
+(a finished one with the problem's current default config is read, not retrained); the
+numbers to ``studies/results/zoo/NAME.json``; the tables are printed as Markdown.
 
     .venv/bin/python studies/zoo.py [--problems ks1d heat3d] [--seeds 0 1 2] [--report]
 """
@@ -24,22 +28,46 @@ import re
 import statistics
 from pathlib import Path
 
+import numpy as np
 from study_runs import study_run
+
+from stso_jax.evaluation import Evaluation
+from stso_jax.training.compare import paired_ratio
 
 PROBLEMS = ("ks1d", "allen_cahn1d", "fisher_kpp1d", "cahn_hilliard1d", "cdr1d", "heat3d")
 SEEDS = (0, 1, 2)
 VARIANTS = {"codesign": {}, "even": {"placement": "even", "position_lr": 0.0}}
 RUNS = Path("runs/zoo")
+RESULTS = Path(__file__).parent / "results" / "zoo"
 
 
-def run_one(name: str, variant: str, seed: int, report_only: bool = False) -> dict:
-    """The ``summary.json`` of one run, training it first unless it is current
-    (``report_only``: as it is)."""
+def run_one(name: str, variant: str, seed: int) -> dict:
+    """The ``summary.json`` of one run, training it first unless it is current."""
     out = RUNS / f"{name}-{variant}-{seed}"
-    if report_only:
-        return json.loads((out / "summary.json").read_text())
     plot = variant == "codesign" and seed == 0
     return study_run(name, out, seed=seed, overrides=VARIANTS[variant], plot=plot)
+
+
+def paired(name: str, seed: int) -> dict:
+    """Even over co-design on the seed's common held-out noise: ``{"state_cost": [ratio,
+    se], "objective": [ratio, se]}`` from the two runs' ``evaluation.npz``."""
+    codesign, even = (
+        Evaluation.load(RUNS / f"{name}-{variant}-{seed}" / "evaluation.npz")
+        for variant in ("codesign", "even")
+    )
+    # the same noise, so the same uncontrolled rollouts (to float32 rounding)
+    free = codesign.uncontrolled.state_cost, even.uncontrolled.state_cost
+    if not np.allclose(*free, rtol=1e-4, atol=0.0):
+        raise RuntimeError(f"{name} seed {seed}: the two runs were not evaluated on one noise")
+
+    def objective(evaluation):
+        c = evaluation.controlled
+        return np.asarray(c.state_cost, float) + 0.5 * np.asarray(c.control_effort, float)
+
+    return {
+        "state_cost": paired_ratio(even.controlled.state_cost, codesign.controlled.state_cost),
+        "objective": paired_ratio(objective(even), objective(codesign)),
+    }
 
 
 def target(name: str) -> str:
@@ -73,24 +101,52 @@ def report(rows: dict) -> str:
     return "\n".join(lines)
 
 
+def paired_report(rows: dict) -> str:
+    """The Markdown table of the paired ratios, even over co-design per seed, ``± s.e.``."""
+    lines = [
+        "| problem | state cost, even / co-design, seeds 0 / 1 / 2 | J + P/2, even / co-design |",
+        "|---|---|---|",
+    ]
+    for name, variants in rows.items():
+        cells = [f"`{name}`"]
+        for quantity in ("state_cost", "objective"):
+            cells.append(
+                " / ".join(
+                    f"{r[quantity][0]:.3f} ± {r[quantity][1]:.3f}" if r else "–"
+                    for r in variants.get("paired", [])
+                )
+                or "–"
+            )
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", nargs="+", default=PROBLEMS, choices=PROBLEMS)
     parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
-    parser.add_argument("--variants", nargs="+", default=tuple(VARIANTS), choices=VARIANTS)
-    parser.add_argument("--report", action="store_true", help="only print the finished runs")
+    parser.add_argument("--report", action="store_true", help="only print the saved results")
     args = parser.parse_args()
     rows = {}
     for name in args.problems:
-        rows[name] = {}
-        for variant in args.variants:
-            for seed in args.seeds:
-                done = RUNS / f"{name}-{variant}-{seed}" / "summary.json"
-                if args.report and not done.exists():
-                    continue
-                record = run_one(name, variant, seed, report_only=args.report)
-                rows[name].setdefault(variant, []).append(record)
+        path = RESULTS / f"{name}.json"
+        if args.report:
+            if path.exists():
+                rows[name] = json.loads(path.read_text())
+            continue
+        record = {"seeds": list(args.seeds), "paired": []}
+        for seed in args.seeds:
+            for variant in VARIANTS:
+                summary = run_one(name, variant, seed)
+                record.setdefault(variant, []).append(summary)
+            finished = all(record[v][-1].get("status") == "completed" for v in VARIANTS)
+            record["paired"].append(paired(name, seed) if finished else None)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record, indent=1))
+        rows[name] = record
     print(report(rows))
+    print()
+    print(paired_report(rows))
 
 
 if __name__ == "__main__":
