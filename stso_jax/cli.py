@@ -693,6 +693,8 @@ def _print_gaps(gaps: dict) -> None:
     design = _percent(gaps["design_gap_paired"], gaps["design_gap_paired_se"])
     nodes = _percent(gaps["design_gap_nodes_paired"], gaps["design_gap_nodes_paired_se"])
     starts = gaps["lq_codesign_start_values"]
+    # V* is the least value found: a layout on nodes below every start's end is that
+    on_nodes = ", a layout on nodes" if gaps["lq_codesign_optimum"] < min(starts) else ""
     print(
         f"objective J + P/2 (mean ± standard error over {gaps['rollouts']} rollouts): trained "
         f"{gaps['objective_trained']:.4g} ± {gaps['objective_trained_se']:.2g}; the LQR at "
@@ -700,7 +702,8 @@ def _print_gaps(gaps: dict) -> None:
         f"{gaps['lq_optimum_monte_carlo_se']:.2g} on the same noise, exactly "
         f"{gaps['lq_optimum']:.4g} (policy gap {policy}, paired); best LQ co-design found "
         f"({len(starts)} starts, {min(starts):.4g} to {max(starts):.4g}) "
-        f"{gaps['lq_codesign_optimum']:.4g} with actuators anywhere (design gap {design}), "
+        f"{gaps['lq_codesign_optimum']:.4g}{on_nodes} with actuators anywhere (design gap "
+        f"{design}), "
         f"{gaps['lq_codesign_node_optimum']:.4g} with actuators on nodes, best found at "
         f"{positions} (design gap on nodes {nodes})"
     )

@@ -14,7 +14,8 @@ their ratio is paired: even over co-design in state cost and in the objective ``
 with standard errors by the delta method (``stso_jax.training.compare.paired_ratio``, as
 ``stso compare --rollouts`` computes them). Run directories go to ``runs/zoo/NAME-VARIANT-SEED``
 (a finished one with the problem's current default config is read, not retrained); the
-numbers to ``studies/results/zoo/NAME.json``; the tables are printed as Markdown.
+numbers of a run of every seed to ``studies/results/zoo/NAME.json``; the tables are printed as
+Markdown.
 
     .venv/bin/python studies/zoo.py [--problems ks1d heat3d] [--seeds 0 1 2] [--report]
 """
@@ -77,12 +78,13 @@ def target(name: str) -> str:
     return found.group(1) if found else "–"
 
 
-def report(rows: dict) -> str:
+def report(rows: dict, seeds) -> str:
     """The Markdown table of docs/results_zoo.md: per problem, its target, the held-out ratio
     of each seed and the median of the finished ones for both variants ("NaN" for a run the
     guard stopped), and the even median over the co-design's."""
+    named = " / ".join(map(str, seeds))
     lines = [
-        "| problem | target | co-design, seeds 0 / 1 / 2 | median | even, seeds 0 / 1 / 2 "
+        f"| problem | target | co-design, seeds {named} | median | even, seeds {named} "
         "| median | even / co-design |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -101,10 +103,11 @@ def report(rows: dict) -> str:
     return "\n".join(lines)
 
 
-def paired_report(rows: dict) -> str:
+def paired_report(rows: dict, seeds) -> str:
     """The Markdown table of the paired ratios, even over co-design per seed, ``± s.e.``."""
+    named = " / ".join(map(str, seeds))
     lines = [
-        "| problem | state cost, even / co-design, seeds 0 / 1 / 2 | J + P/2, even / co-design |",
+        f"| problem | state cost, even / co-design, seeds {named} | J + P/2, even / co-design |",
         "|---|---|---|",
     ]
     for name, variants in rows.items():
@@ -125,7 +128,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", nargs="+", default=PROBLEMS, choices=PROBLEMS)
     parser.add_argument("--seeds", nargs="+", type=int, default=SEEDS)
-    parser.add_argument("--report", action="store_true", help="only print the saved results")
+    parser.add_argument(
+        "--report", action="store_true", help="only print the saved results (every seed)"
+    )
     args = parser.parse_args()
     rows = {}
     for name in args.problems:
@@ -141,12 +146,14 @@ def main():
                 record.setdefault(variant, []).append(summary)
             finished = all(record[v][-1].get("status") == "completed" for v in VARIANTS)
             record["paired"].append(paired(name, seed) if finished else None)
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=1))
+        if tuple(args.seeds) == SEEDS:  # the kept results are those of every seed
+            RESULTS.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(record, indent=1))
         rows[name] = record
-    print(report(rows))
+    seeds = SEEDS if args.report else args.seeds
+    print(report(rows, seeds))
     print()
-    print(paired_report(rows))
+    print(paired_report(rows, seeds))
 
 
 if __name__ == "__main__":

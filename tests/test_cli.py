@@ -321,7 +321,7 @@ def test_status_says_which_runs_are_done_and_which_are_in_use(run_dir, run_copy,
     summary = json.loads((run_copy / "summary.json").read_text())
     (run_copy / "summary.json").write_text(json.dumps({**summary, "state_cost_ratio": 3.5}))
     assert cli.main(["status", str(run_copy)]) == 0
-    assert capsys.readouterr().out.strip().endswith("ratio 3.5 (worse than no control)")
+    assert "ratio 3.5 (no better than no control)" in capsys.readouterr().out
     with RunDirectory(run_copy).open("update"):  # as stso eval holds it
         assert cli.main(["status", str(run_copy), str(run_dir / "figures"), "--json"]) == 2
     out, err = capsys.readouterr()

@@ -158,7 +158,7 @@ def test_runs_of_different_systems_are_not_compared_on_common_noise(runs, tmp_pa
     assert cli.main(["compare", str(a), str(weighted), "--rollouts", "8", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "score the uncontrolled system differently" in err
-    assert "their configs differ in kappa" in err  # the field that is why, named
+    assert "their problems differ in kappa: 1000.0 and 500.0)" in err  # why, and only that
 
 
 def test_bad_comparisons_are_one_line_errors(tmp_path, capsys):

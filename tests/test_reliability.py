@@ -648,11 +648,14 @@ def test_a_design_worse_than_no_control_or_with_actuators_at_one_place_is_warned
     assert warned(problem, 0.4, [2 * dx, 3 * dx]) == []  # a good design: silence
     (message,) = warned(problem, 1.33, [2 * dx, 5 * dx])
     assert "not below the uncontrolled one (ratio 1.33)" in message
-    assert "blew up" not in message
-    # a hundredfold is more often a blow-up than poor training: the message says what to check
+    assert "grew far beyond" not in message
+    # a hundredfold is more often growth than poor training: the message says what to check
     (message,) = warned(problem, 5.9e11, [2 * dx, 5 * dx])
-    assert "(ratio 5.9e+11): most often the controlled rollouts blew up" in message
+    assert "(ratio 5.9e+11): most often the controlled rollouts grew far beyond" in message
     assert "smaller dt" in message and "zero_init_output=True" in message
+    # an uncontrolled cost of 0 (ratio inf) is no sign of growth
+    (message,) = warned(problem, np.inf, [2 * dx, 5 * dx])
+    assert "(ratio inf): this design does worse than no control" in message
     # within half a spacing, whichever nodes they would snap to; not at 0.6 of one
     (message,) = warned(problem, 0.4, [2.55 * dx, 2.95 * dx])
     assert message.startswith("actuators 0 and 1 ended at one place")

@@ -1,7 +1,8 @@
 """How far a trained design is from the LQ optima: the policy gap and the design gap.
 
-For a linear-quadratic problem (heat1d, heat2d, eb1d, cdr1d) and a trained design with actuators
-``a`` and objective ``E[J + P/2] = O``, measured by Monte Carlo on held-out noise,
+For a linear-quadratic problem (heat1d, heat2d, eb1d, cdr1d, heat3d at n <= 12) and a trained
+design with actuators ``a`` and objective ``E[J + P/2] = O``, measured by Monte Carlo on
+held-out noise,
 
     policy gap = (O - V(a)) / V(a),        design gap = (O - V*) / V*,
 

@@ -120,9 +120,8 @@ def compare_runs(
         if uncontrolled is None:
             uncontrolled = free
         elif not np.allclose(free, uncontrolled, rtol=1e-4, atol=0.0):  # float32 round-off
-            # which settings of the two runs could be why (every field that differs)
-            pair = config_differences([configs[0], run.config])
-            fields = f"; their configs differ in {', '.join(pair)}" if pair else ""
+            why = _problem_differences(configs[0], run.config)
+            fields = f"; their problems differ in {why}" if why else ""
             raise ValueError(
                 f"{paths[0]} and {path} score the uncontrolled system differently on the same "
                 f"noise (their costs or noise differ{fields}): common noise compares runs of "
@@ -184,6 +183,22 @@ def config_differences(configs: list[RunConfig]) -> dict[str, list]:
         if name != "seed" and any(v != compared[0] for v in compared[1:]):
             differ[name] = values
     return differ
+
+
+def _problem_differences(a: RunConfig, b: RunConfig) -> str:
+    """``"kappa: 100.0 and 500.0; ..."``: the problem config fields (and the problem or its
+    file's digest) two runs differ in, what can make their uncontrolled systems differ; the
+    training fields cannot."""
+    dicts = [config.to_dict() for config in (a, b)]
+    problem_fields = {"problem", "problem_sha256"}.union(
+        *(_flat(d.get("problem_config") or {}) for d in dicts)
+    )
+    differ = config_differences([a, b])
+    return "; ".join(
+        f"{name}: {values[0]} and {values[1]}"
+        for name, values in differ.items()
+        if name in problem_fields
+    )
 
 
 def _flat(fields: dict, prefix: str = "") -> dict:

@@ -458,10 +458,11 @@ def evaluate_run(
     the run's training had, so that evaluation stream 0 gives the numbers of its
     ``summary.json``; another device count changes the sums' float32 rounding only).
 
-    ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d, cdr1d) adds the design's
-    gaps to the exact LQ optima (:func:`stso_jax.baselines.lq_gaps`) under ``"lqr"``: the
-    objective ``J + P/2`` over the LQR's at the same actuators (``policy_gap``) and over the
-    LQ co-design optimum (``design_gap``), and the LQ-optimal positions, on the same noise.
+    ``baseline="lqr"`` (a linear-quadratic problem: heat1d, heat2d, eb1d, cdr1d, heat3d at
+    n <= 12) adds the design's gaps to the exact LQ optima
+    (:func:`stso_jax.baselines.lq_gaps`) under ``"lqr"``: the objective ``J + P/2`` over the
+    LQR's at the same actuators (``policy_gap``) and over the LQ co-design optimum
+    (``design_gap``), and the LQ-optimal positions, on the same noise.
     """
     run_dir = RunDirectory(path)
     with contextlib.ExitStack() as stack:
@@ -524,8 +525,8 @@ def _lq_model(problem):
     except ValueError as error:
         raise ValueError(
             "baseline 'lqr' needs a linear-quadratic problem (an affine, time-invariant step, "
-            "a quadratic tracking cost and linear actuation, as heat1d, heat2d, eb1d and cdr1d "
-            f"have): {error}"
+            "a quadratic tracking cost and linear actuation, as heat1d, heat2d, eb1d, cdr1d and "
+            f"heat3d at n <= 12 have): {error}"
         ) from None
 
 

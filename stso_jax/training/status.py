@@ -115,7 +115,7 @@ def describe(status: dict) -> str:
         ratio = status["state_cost_ratio"]
         held_out = f"held-out state cost ratio {ratio:.4g}" if ratio is not None else "no ratio"
         if ratio is not None and ratio >= 1.0:
-            held_out += " (worse than no control)"
+            held_out += " (no better than no control)"
         drawn = "" if status["figures"] else ", figures not drawn of this design"
         state = f"done: {status['planned']} iterations, {held_out}{drawn}"
     elif status["status"] is None and status["message"] is None:

@@ -3,6 +3,7 @@ held-out result or a resume on other devices calls for."""
 
 from __future__ import annotations
 
+import math
 import platform
 import types
 import warnings
@@ -143,14 +144,14 @@ def warn_about_design(problem: Problem, evaluation: Evaluation, stacklevel: int)
         "screen several starts (starts=4), or start from evenly spaced actuators where the "
         "problem offers it (placement=even)"
     )
-    if evaluation.ratio >= UNSTABLE_RATIO:
+    if math.isfinite(evaluation.ratio) and evaluation.ratio >= UNSTABLE_RATIO:
         warnings.warn(
             f"the controlled state cost is not below the uncontrolled one (ratio "
-            f"{evaluation.ratio:.3g}): most often the controlled rollouts blew up, the "
-            "control driving the state where the time step is unstable, or the design "
-            "diverged in training; try a smaller dt (halve it and compare the controlled "
-            "cost), a smaller actuator gain, lower learning rates, or a policy that starts "
-            "from zero output (zero_init_output=True)",
+            f"{evaluation.ratio:.3g}): most often the controlled rollouts grew far beyond the "
+            "uncontrolled ones, the control driving the state where the time step is unstable, "
+            "or the design diverged in training; try a smaller dt (halve it and compare the "
+            "controlled cost), a smaller actuator gain, lower learning rates, or a policy "
+            "that starts from zero output (zero_init_output=True)",
             stacklevel=stacklevel,
         )
     elif evaluation.ratio >= 1.0:
