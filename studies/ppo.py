@@ -30,7 +30,7 @@ import jax
 import numpy as np
 
 import stso_jax as stso
-from stso_jax.baselines.env import ProblemEnv, episode_objectives
+from stso_jax.baselines.env import ProblemEnv, episode_statistics
 from stso_jax.baselines.ppo import make_ppo, mean_policy
 from stso_jax.keys import evaluation_key
 from stso_jax.placement import even_positions
@@ -41,9 +41,11 @@ HELD_OUT = 1000
 PPO_ENVS = 64  # parallel environments: one PPO update is this many episodes
 
 
-def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, float]:
+def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, float, float]:
     """``J + P/2`` per held-out key of PPO trained for ``steps`` environment steps on
-    ``actuators``, and the training's seconds."""
+    ``actuators``, the training's seconds, and the fraction of the held-out episodes' steps
+    whose action the environment clipped to its bound (where a PPO episode is not the
+    library's rollout of the same feedback)."""
     env = ProblemEnv(problem, actuators, observe_time=True)
     algo = make_ppo(
         env,
@@ -58,8 +60,8 @@ def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, flo
     start = time.perf_counter()
     train_state, _ = jax.block_until_ready(jax.jit(algo.train)(jax.random.key(0)))
     seconds = time.perf_counter() - start
-    objectives = episode_objectives(env, mean_policy(algo, train_state), keys)
-    return np.asarray(objectives, np.float64), seconds
+    objectives, clipped = episode_statistics(env, mean_policy(algo, train_state), keys)
+    return np.asarray(objectives, np.float64), seconds, float(np.mean(clipped))
 
 
 def summary(samples: np.ndarray) -> dict:
@@ -112,17 +114,19 @@ def main():
     codesign = _codesign_objectives(problem, run.state.design, keys)
     record = {"problem": problem.name, "budget_steps": budget, "codesign": summary(codesign)}
     for name, actuators in layouts:
-        samples, seconds = ppo_objective(problem, actuators, budget, keys)
+        samples, seconds, clipped = ppo_objective(problem, actuators, budget, keys)
         record[name] = {
             **summary(samples),
             "minus_codesign": summary(samples - codesign),  # paired: the same noise paths
             "seconds": seconds,
+            "clipped_fraction": clipped,
+            "positions": np.asarray(actuators["position"]).tolist(),
         }
         paired = record[name]["minus_codesign"]
         print(
             f"{problem.name} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
             f"(minus the co-design's {paired['mean']:+.4g} ± {paired['se']:.2g}, paired; "
-            f"{seconds:.0f} s)",
+            f"{seconds:.0f} s; {100 * clipped:.1f} % of its steps clipped to the action bound)",
             flush=True,
         )
     out.write_text(json.dumps(record, indent=1))

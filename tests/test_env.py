@@ -9,7 +9,7 @@ import pytest
 import stso_jax as stso
 from stso_jax import problems
 from stso_jax.baselines import lqr_problem
-from stso_jax.baselines.env import ProblemEnv, episode_objectives
+from stso_jax.baselines.env import ProblemEnv, episode_objectives, episode_statistics
 from stso_jax.baselines.ppo import make_ppo, mean_policy
 from stso_jax.problems.fisher_kpp1d import FisherKPP1DConfig
 from stso_jax.problems.heat1d import Heat1DConfig
@@ -120,6 +120,23 @@ def test_return_of_a_random_policy_equals_the_rollout_objective(name):
         for size, clipped in ((0.5, False), (1.5, True)):
             action = jnp.full(problem.actuation.n_actuators, size)
             assert bool(_step(bounded, key, state, action, params)[-1]["clipped"]) == clipped
+        # an episode counts its clipped steps: none, every one, or those past t = T / 2 (on
+        # one problem: each policy compiles an episode)
+        if name != "heat1d":
+            return
+        n = problem.actuation.n_actuators
+        for action, fraction in (
+            (lambda obs: jnp.full(n, 0.5), 0.0),
+            (lambda obs: jnp.full(n, 1.5), 1.0),
+            (lambda obs: jnp.where(obs[-1] >= 0.5, 1.5, 0.5) * jnp.ones(n), None),
+        ):
+            objectives, clipped = episode_statistics(bounded, action, keys)
+            np.testing.assert_array_equal(objectives, episode_objectives(bounded, action, keys))
+            if fraction is None:  # the steps that start at t / T >= 1/2
+                times = np.arange(problem.n_steps) / problem.n_steps
+                fraction = np.mean(times >= 0.5)
+                assert 0.0 < fraction < 1.0
+            np.testing.assert_allclose(clipped, fraction, rtol=1e-6)
 
 
 def test_bad_environment_options_are_value_errors():

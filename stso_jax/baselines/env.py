@@ -193,18 +193,29 @@ def episode_objectives(env: ProblemEnv, policy, keys: jax.Array, params=None) ->
     ``rollout(problem, design, keys[r])``, so a policy trained on the environment and a
     library design compare on the same held-out noise (to rounding where no action is
     clipped to ``env.action_bound``)."""
+    return episode_statistics(env, policy, keys, params)[0]
+
+
+def episode_statistics(
+    env: ProblemEnv, policy, keys: jax.Array, params=None
+) -> tuple[jax.Array, jax.Array]:
+    """``(J + P/2, clipped)`` of one episode per key, as :func:`episode_objectives`, with
+    ``clipped`` the fraction of the episode's steps whose action the environment clipped
+    (``(len(keys),)`` each): where it is not 0, the episode is not the library's rollout of
+    the same policy, and a policy that needs larger actions needs a larger ``action_bound``."""
     params = env.default_params if params is None else params
 
     def episode(key):
         obs, state = env.reset_env(key, params)
 
         def step(carry, _):
-            obs, state, total = carry
-            obs, state, reward, _, _ = env.step_env(key, state, policy(obs), params)
-            return (obs, state, total + reward), None
+            obs, state, total, clipped = carry
+            obs, state, reward, _, info = env.step_env(key, state, policy(obs), params)
+            return (obs, state, total + reward, clipped + info["clipped"]), None
 
         zero = jnp.zeros((), obs.dtype)
-        (_, _, total), _ = jax.lax.scan(step, (obs, state, zero), None, env.problem.n_steps)
-        return -total
+        carry = (obs, state, zero, jnp.zeros((), jnp.int32))
+        (_, _, total, clipped), _ = jax.lax.scan(step, carry, None, env.problem.n_steps)
+        return -total, clipped / env.problem.n_steps
 
     return jax.vmap(episode)(keys)
