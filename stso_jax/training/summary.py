@@ -129,7 +129,7 @@ def session_of(run_dir, run_config, step: int, history: dict):
     )
 
 
-# The held-out ratio from which the warning leads with a blow-up rather than poor training: a
+# The held-out ratio from which the warning leads with growth rather than poor training: a
 # design that only fails to help a stable system costs a few times the uncontrolled one, a
 # hundredfold is most often the controlled state growing (a dt stable without control only).
 UNSTABLE_RATIO = 100.0
