@@ -70,6 +70,14 @@ class RolloutStatistics:
     samples: np.ndarray
     sample_controls: np.ndarray
 
+    @property
+    def objective(self) -> np.ndarray:
+        """``J + P/2`` per rollout, what training minimises (docs/concepts.md §4), ``(R,)``
+        float64 (a float32 sum of two costs near its limit would overflow)."""
+        return np.asarray(self.state_cost, np.float64) + 0.5 * np.asarray(
+            self.control_effort, np.float64
+        )
+
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
@@ -120,9 +128,6 @@ class Evaluation:
     def summary(self) -> dict:
         """Scalars and short lists for ``summary.json``."""
         c, u = self.controlled, self.uncontrolled
-        objective = np.asarray(c.state_cost, np.float64) + 0.5 * np.asarray(
-            c.control_effort, np.float64
-        )
         return {
             "state_cost_controlled_mean": _mean(c.state_cost),
             "state_cost_controlled_std": _std(c.state_cost),
@@ -131,9 +136,8 @@ class Evaluation:
             "state_cost_ratio": self.ratio,
             "control_effort_mean": _mean(c.control_effort),
             "control_effort_std": _std(c.control_effort),
-            # what training minimises, J + P/2 per rollout (docs/concepts.md §4)
-            "objective_controlled_mean": _mean(objective),
-            "objective_controlled_std": _std(objective),
+            "objective_controlled_mean": _mean(c.objective),
+            "objective_controlled_std": _std(c.objective),
             "control_effort_per_actuator": np.mean(c.effort_per_actuator, axis=0).tolist(),
             "actuator_positions": self.position.tolist(),
             "actuator_widths": self.width.tolist(),

@@ -60,14 +60,9 @@ def paired(name: str, seed: int) -> dict:
     free = codesign.uncontrolled.state_cost, even.uncontrolled.state_cost
     if not np.allclose(*free, rtol=1e-4, atol=0.0):
         raise RuntimeError(f"{name} seed {seed}: the two runs were not evaluated on one noise")
-
-    def objective(evaluation):
-        c = evaluation.controlled
-        return np.asarray(c.state_cost, float) + 0.5 * np.asarray(c.control_effort, float)
-
     return {
         "state_cost": paired_ratio(even.controlled.state_cost, codesign.controlled.state_cost),
-        "objective": paired_ratio(objective(even), objective(codesign)),
+        "objective": paired_ratio(even.controlled.objective, codesign.controlled.objective),
     }
 
 

@@ -92,9 +92,8 @@ def lq_gaps(
         key: held-out evaluation key (e.g. :func:`~stso_jax.keys.evaluation_key`).
         rollouts: R (>= 2) held-out rollouts of the trained design and of the LQR.
         trained: the trained design's ``J + P/2`` per rollout on those keys, if already known
-            (an :class:`~stso_jax.evaluation.Evaluation`'s
-            ``controlled.state_cost + controlled.control_effort / 2`` with the same key); None
-            rolls them out.
+            (an :class:`~stso_jax.evaluation.Evaluation`'s ``controlled.objective`` with the
+            same key); None rolls them out.
         codesign: a precomputed :func:`~stso_jax.baselines.lq_codesign` result (its own
             starts, iterations, widths); None runs it with its defaults, its first start at
             the trained actuators and the others drawn with ``key(0)``.

@@ -110,10 +110,8 @@ def compare_runs(
             eval_seed=eval_seed,
             progress=progress,
         )
-        controlled = np.asarray(evaluation.controlled.state_cost, float)
-        costs.append(controlled)
-        effort = np.asarray(evaluation.controlled.control_effort, float)
-        objectives.append(controlled + 0.5 * effort)
+        costs.append(np.asarray(evaluation.controlled.state_cost, float))
+        objectives.append(evaluation.controlled.objective)
         # the uncontrolled system on the same noise costs the same in every run, unless the
         # runs' problems differ where the fingerprint does not look (the cost, the noise)
         free = np.asarray(evaluation.uncontrolled.state_cost, float)

@@ -543,13 +543,12 @@ def _of_step(path: pathlib.Path, step: int) -> str:
 
 
 def _lqr_gaps(problem, design, model, seed: int, eval_seed: int, evaluation) -> dict:
-    controlled = evaluation.controlled
     return lq_gaps(
         problem,
         design,
         key=keys.evaluation_key(seed, eval_seed),
         rollouts=evaluation.n_rollouts,
-        trained=controlled.state_cost + 0.5 * controlled.control_effort,
+        trained=evaluation.controlled.objective,
         model=model,
     )
 
