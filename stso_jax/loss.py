@@ -117,10 +117,13 @@ class Weights:
 class AbstractEstimator(abc.ABC):
     """A gradient estimator: the scalar whose ``jax.grad`` is the estimator's gradient, and
     what it needs from the rollouts (:attr:`score_function`: the likelihood-ratio rollout,
-    where states and noise are data and a surrogate is accumulated)."""
+    where states and noise are data and a surrogate is accumulated; :attr:`noise_term_gradient`:
+    whether its value differentiates the noise term ``N``, whose gradient needs every step's
+    noise increment in the backward pass)."""
 
     name: str
     score_function: bool = False
+    noise_term_gradient: bool = True
 
     @abc.abstractmethod
     def value(self, trajectories: Trajectory, weights: Weights) -> jax.Array:
@@ -141,6 +144,7 @@ class Direct(AbstractEstimator):
     ``E[J + P/2]``, no importance weights. The default."""
 
     name = "direct"
+    noise_term_gradient = False
 
     def value(self, trajectories, weights):
         return jnp.mean(trajectories.state_cost + 0.5 * trajectories.energy_term)

@@ -293,15 +293,20 @@ class RolloutOptions:
             ``stop_gradient(X)``, the dynamics see ``stop_gradient(Phi)``, and ``surrogate``
             accumulates ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``,
             whose gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
-        remat: rematerialise each step in the backward pass; only the carry and the noise
-            increment of each step are kept, and in modal coordinates ``X_n`` too (memory ~
-            n_steps x (state + noise), or 2 state + noise, per rollout).
+        noise_term_gradient: False accumulates the noise term ``N = sum_n <Phi_n, dW_n> dV``
+            with ``Phi`` held constant: the same value, no gradient, and the backward pass then
+            needs no noise increment. For an estimator whose value does not use ``N`` (``direct``)
+            the gradient is the same and the update faster (docs/benchmarks.md).
+        remat: rematerialise each step in the backward pass; only the carry, the noise
+            increment of each step (where the gradient needs it) and in modal coordinates
+            ``X_n`` are kept (memory ~ n_steps x (state + noise) per rollout at most).
         unroll: ``lax.scan`` unroll factor (>= 1).
     """
 
     save_every: int | None = None
     controlled: bool = True
     score_function: bool = False
+    noise_term_gradient: bool = True
     remat: bool = False
     unroll: int = 1
 
@@ -331,6 +336,7 @@ def rollout(
     """
     save_every, controlled = options.save_every, options.controlled
     score_function, remat, unroll = options.score_function, options.remat, options.unroll
+    noise_term_gradient = options.noise_term_gradient
     n_steps = problem.n_steps
     if save_every is not None and n_steps % save_every:
         raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
@@ -379,7 +385,7 @@ def rollout(
         with jax.named_scope(GIRSANOV):
             # Phi as it pairs with dW: Phi itself under white noise, Q^{-1/2} Phi under coloured
             paired = noise_law.cameron_martin(phi_dynamics)
-            noise = noise + jnp.sum(paired * dw) * dV
+            noise = noise + jnp.sum((paired if noise_term_gradient else sg(paired)) * dw) * dV
             energy = energy + jnp.sum(paired**2) * dV * dt
             if score_function:
                 shifted = dw + sqrt_rho * paired * dt
@@ -391,10 +397,10 @@ def rollout(
         return (z_next, (j, noise, energy, surrogate)), u
 
     if remat:
-        # Saves the carry, the noise increment and (in modal coordinates, where it is not the
-        # carry) the state per step and recomputes the rest of the step backwards: memory
-        # O(n_steps * (state + noise)) and, on CPU, faster than storing every residual (and
-        # than regenerating the noise, the costliest part of a step).
+        # Saves the carry, the noise increment (if the gradient needs it) and (in modal
+        # coordinates, where it is not the carry) the state per step and recomputes the rest
+        # of the step backwards: memory O(n_steps * (state + noise)) and, on CPU, faster than
+        # storing every residual (and than regenerating the noise, the costliest part of a step).
         step = jax.checkpoint(
             step, policy=jax.checkpoint_policies.save_only_these_names("noise", "state")
         )

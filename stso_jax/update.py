@@ -50,7 +50,12 @@ def make_loss(
     mesh = rollout_mesh(devices)
     check_divisible(n_rollouts, mesh)
 
-    options = RolloutOptions(score_function=estimator.score_function, remat=remat, unroll=unroll)
+    options = RolloutOptions(
+        score_function=estimator.score_function,
+        noise_term_gradient=estimator.noise_term_gradient,
+        remat=remat,
+        unroll=unroll,
+    )
 
     def loss_fn(design, key):
         if "physics" in design and estimator.name != "direct":

@@ -83,6 +83,32 @@ def test_remat_changes_nothing_but_memory(small_problem):
     tree_allclose(g, g_remat, rtol=1e-4, atol=1e-4)
 
 
+def test_noise_term_held_constant_keeps_its_value_and_the_direct_gradient(small_problem):
+    # noise_term_gradient=False (what the direct estimator asks for) may change N's gradient
+    # only: N's value, and the gradient of J + P/2, are those of the full rollout
+    design = small_problem.init_design(jax.random.key(0))
+    key = jax.random.key(6)
+    full = stso.RolloutOptions(remat=True)
+    held = stso.RolloutOptions(remat=True, noise_term_gradient=False)
+
+    def noise_term(d, options):
+        return stso.batch_rollout(small_problem, d, key, 4, options=options).noise_term.sum()
+
+    def direct(d, options):
+        t = stso.batch_rollout(small_problem, d, key, 4, options=options)
+        return jnp.mean(t.state_cost + 0.5 * t.energy_term)
+
+    np.testing.assert_array_equal(noise_term(design, held), noise_term(design, full))
+    moved = jax.grad(noise_term)(design, full)
+    assert max(float(jnp.abs(g).max()) for g in jax.tree.leaves(moved)) > 0
+    still = jax.grad(noise_term)(design, held)
+    assert max(float(jnp.abs(g).max()) for g in jax.tree.leaves(still)) == 0
+    grads = [jax.grad(direct)(design, options) for options in (held, full)]
+    tree_allclose(*grads, rtol=1e-5, atol=1e-6)
+    assert not stso.Direct.noise_term_gradient
+    assert stso.Pathwise.noise_term_gradient and stso.Naive.noise_term_gradient
+
+
 def test_save_every_must_divide_the_horizon(small_problem):
     design = small_problem.init_design(jax.random.key(0))
     with pytest.raises(ValueError, match="save_every"):
