@@ -44,13 +44,13 @@ Parameter choices the paper leaves open:
   25 x 25 field at every second node (13 x 13, pooled to 7 x 7; the second pools to
   4 x 4 x 4 features): a spacing of about the actuators' footprint width
   (0.08 a, 2 nodes) and under half a region's side (0.2 a, 5 nodes). It makes an update
-  1.6-2.3x faster than strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
+  1.6x faster than strides ``(1, 1)`` at a similar held-out cost (docs/results_2d.md).
 * trained with the ``direct`` estimator (the library default), the update
   ``benchmarks/bench_update.py --workload heat2d`` times: with the CNN it reached about the
   held-out ratio of ``pathwise`` on seed 0 (0.079 against 0.075).
 * ``policy="affine"`` is ``u = K h + b`` on the whole field: the form of the
   optimal feedback of this linear-quadratic problem up to its time dependence, and an update
-  about three quarters of the strided CNN's cost. Trained with ``--estimator direct`` and
+  about two thirds of the strided CNN's cost. Trained with ``--estimator direct`` and
   ``policy_lr=3e-3`` it reaches a held-out ratio of 0.11 in 1000 iterations
   (docs/results_2d.md).
 """
