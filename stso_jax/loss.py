@@ -118,8 +118,10 @@ class AbstractEstimator(abc.ABC):
     """A gradient estimator: the scalar whose ``jax.grad`` is the estimator's gradient, and
     what it needs from the rollouts (:attr:`score_function`: the likelihood-ratio rollout,
     where states and noise are data and a surrogate is accumulated; :attr:`noise_term_gradient`:
-    whether its value differentiates the noise term ``N``, whose gradient needs every step's
-    noise increment in the backward pass)."""
+    whether its value may differentiate the noise term ``N``). Set ``noise_term_gradient =
+    False`` only for a value that never differentiates ``trajectories.noise_term``: the
+    rollouts then hold the control constant in ``N``, whose gradient is then silently zero
+    (docs/extending.md §7)."""
 
     name: str
     score_function: bool = False
@@ -141,7 +143,10 @@ class AbstractEstimator(abc.ABC):
 
 class Direct(AbstractEstimator):
     """``mean_r (J_r + P_r / 2)`` by backpropagation through time: an unbiased gradient of
-    ``E[J + P/2]``, no importance weights. The default."""
+    ``E[J + P/2]``, no importance weights. The default.
+
+    Its value does not use ``N``, so it sets ``noise_term_gradient = False``; a subclass whose
+    value does must set it back to True."""
 
     name = "direct"
     noise_term_gradient = False

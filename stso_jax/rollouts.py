@@ -294,12 +294,15 @@ class RolloutOptions:
             accumulates ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``,
             whose gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
         noise_term_gradient: False accumulates the noise term ``N = sum_n <Phi_n, dW_n> dV``
-            with ``Phi`` held constant: the same value, no gradient, and the backward pass then
-            needs no noise increment. For an estimator whose value does not use ``N`` (``direct``)
-            the gradient is the same and the update faster (docs/benchmarks.md).
+            with ``Phi`` held constant: the same value, no gradient, and ``N`` then needs no
+            noise increment in the backward pass (a rematerialised step in state coordinates
+            still keeps it, to recompute ``X_{n+1}`` for the cost). For an estimator whose
+            value does not use ``N`` (``direct``) the gradient is the same and the update
+            faster (heat2d: 5-8 %, docs/extending.md §7).
         remat: rematerialise each step in the backward pass; only the carry, the noise
             increment of each step (where the gradient needs it) and in modal coordinates
-            ``X_n`` are kept (memory ~ n_steps x (state + noise) per rollout at most).
+            ``X_n`` are kept (memory ~ n_steps x (state + noise), or 2 state + noise in modal
+            coordinates, per rollout at most).
         unroll: ``lax.scan`` unroll factor (>= 1).
     """
 
