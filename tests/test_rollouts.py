@@ -83,6 +83,7 @@ def test_remat_changes_nothing_but_memory(small_problem):
     tree_allclose(g, g_remat, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_noise_term_held_constant_keeps_its_value_and_the_direct_gradient(small_problem):
     # noise_term_gradient=False (what the direct estimator asks for) may change N's gradient
     # only: N's value, and the gradient of J + P/2, are those of the full rollout
