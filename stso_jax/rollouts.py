@@ -6,9 +6,10 @@ Per step ``n`` (time ``t_n = n dt``), for one rollout:
     Phi_n = actuation.force(u_n, X_n)                       (noise channels, *grid)
     dW_n  ~ Normal(0, dt / dV) i.i.d.                       (noise channels, *grid)
     X_{n+1} = spde.step(X_n, t_n, dt Phi_n + rho^{-1/2} dW_n)
-    J += running_cost(t_{n+1}, X_{n+1}) dt,  N += <Phi_n, dW_n> dV,  P += |Phi_n|^2 dV dt
+    J += running_cost(t_n, X_n) dt (n >= 1),  N += <Phi_n, dW_n> dV,  P += |Phi_n|^2 dV dt
 
-and ``J += terminal_cost(X_K)`` at the end. ``exp(-sqrt(rho) N - rho/2 P)`` is then exactly the
+and ``J += running_cost(t_K, X_K) dt + terminal_cost(X_K)`` at the end: ``J`` sums the
+running cost over ``X_1 .. X_K``. ``exp(-sqrt(rho) N - rho/2 P)`` is then exactly the
 density of the uncontrolled chain over the controlled one along the sampled path. Under
 coloured noise (:meth:`~stso_jax.spde.base.AbstractSPDE.with_noise_covariance`) the step
 draws the white coefficients ``xi_n = B^T dW_n``, the impulse carries ``Q^{1/2} dW_n`` and
@@ -22,18 +23,16 @@ footprints are changed to the basis once per rollout, ``dW_n`` is drawn as modal
 and ``c_{n+1} = s * (c_n + dt Q^T Phi_n + rho^{-1/2} dW_n)``. Because ``Q`` is orthogonal this
 is the same chain in law (white noise is white in any orthonormal basis) and the same
 ``N``, ``P`` (inner products are kept), at one change of basis per step instead of the solve's
-two. A modal step does not form ``X_{n+1}``, so there ``J`` adds the same terms in another
-order: ``running_cost(t_n, X_n) dt`` in step ``n >= 1`` and ``X_K``'s after the scan.
+two.
 A :class:`~stso_jax.policies.ModalMLP` policy on the separable solve's basis reads its
 coefficients off ``c_n`` (a gather: its modes are the basis's, up to sign), and a
 :class:`~stso_jax.cost.TrackingCost` is then scored on ``X_n`` formed only on the rows of each
 axis where its weights are nonzero, and of those only at the nodes it weights
 (:func:`~stso_jax.cost.cost_support`): at 64 x 64 heat2d's five regions need 40 of 64 rows
 per axis and 872 of the 4096 nodes, so the change of basis shrinks to 40 / 64 of its work and
-the state a rematerialised step keeps to 872 values per rollout. The same chain, in another
-order of sums. A key
-gives another noise path in modal coordinates than in the state's (e.g. ``solver="dense"``):
-the same law, not common random numbers.
+the state a rematerialised step keeps to 872 values per rollout. A key gives another noise
+path in modal coordinates than in the state's (e.g. ``solver="dense"``): the same law, not
+common random numbers.
 
 Keys: a rollout splits its key into ``(key_init, key_noise)``; the increment of step ``n`` is a
 pure function of ``(key_noise, n)`` (:mod:`stso_jax.noise`), and the step index is the scan
@@ -379,12 +378,11 @@ def rollout(
         with jax.named_scope(DYNAMICS):
             z_next = coords.advance(z, t, dt * phi_dynamics + kick / sqrt_rho)
         with jax.named_scope(COST):
-            if coords.modal:
-                # a modal step does not form X_{n+1}: the cost of X_n (n >= 1) here and X_K's
-                # after the scan, the same sum
-                j = j + jnp.where(n > 0, cost.running(t, x), 0.0) * dt
-            else:
-                j = j + cost.running(t + dt, z_next) * dt
+            # the cost of X_n (n >= 1) here and X_K's after the scan: the sum of
+            # running(t_n, X_n) dt over n = 1..K in that order. Scoring the carry X_n rather
+            # than X_{n+1} lets a rematerialised step's backward pass skip recomputing
+            # X_{n+1} (and keeping dW_n for it); a modal step does not form X_{n+1} at all.
+            j = j + jnp.where(n > 0, cost.running(t, x), 0.0) * dt
         with jax.named_scope(GIRSANOV):
             # Phi as it pairs with dW: Phi itself under white noise, Q^{-1/2} Phi under coloured
             paired = noise_law.cameron_martin(phi_dynamics)
@@ -425,8 +423,7 @@ def rollout(
     x_final = coords.observe(z_final)[1]
 
     j, noise, energy, surrogate = sums
-    if coords.modal:
-        j = j + cost.running(n_steps * dt, x_final) * dt
+    j = j + cost.running(n_steps * dt, x_final) * dt
     return Trajectory(
         state_cost=j + cost.terminal(x_final),
         noise_term=noise,
