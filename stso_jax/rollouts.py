@@ -293,11 +293,11 @@ class RolloutOptions:
             accumulates ``-sqrt(rho) <Phi, dW + sqrt(rho) sg(Phi) dt> dV + rho/2 |Phi|^2 dV dt``,
             whose gradient is ``-sqrt(rho) sum_n <dPhi/dTheta, dW_n> dV``.
         noise_term_gradient: False accumulates the noise term ``N = sum_n <Phi_n, dW_n> dV``
-            with ``Phi`` held constant: the same value, no gradient, and ``N`` then needs no
-            noise increment in the backward pass (a rematerialised step in state coordinates
-            still keeps it, to recompute ``X_{n+1}`` for the cost). For an estimator whose
-            value does not use ``N`` (``direct``) the gradient is the same and the update
-            faster (heat2d: 5-8 %, docs/extending.md §7).
+            with ``Phi`` held constant: the same value, no gradient, and the backward pass
+            keeps a noise increment only where the SPDE's step needs it for its own
+            derivative (a step nonlinear in the impulse). For an estimator whose value does
+            not use ``N`` (``direct``) the gradient is the same and the update faster
+            (heat2d: 5-8 %, docs/extending.md §7).
         remat: rematerialise each step in the backward pass; only the carry, the noise
             increment of each step (where the gradient needs it) and in modal coordinates
             ``X_n`` are kept (memory ~ n_steps x (state + noise), or 2 state + noise in modal
@@ -423,7 +423,7 @@ def rollout(
     x_final = coords.observe(z_final)[1]
 
     j, noise, energy, surrogate = sums
-    j = j + cost.running(n_steps * dt, x_final) * dt
+    j = j + cost.running(jnp.asarray(n_steps, jnp.int32) * dt, x_final) * dt  # as t_n in the scan
     return Trajectory(
         state_cost=j + cost.terminal(x_final),
         noise_term=noise,
