@@ -120,8 +120,8 @@ class AbstractEstimator(abc.ABC):
     where states and noise are data and a surrogate is accumulated; :attr:`noise_term_gradient`:
     whether its value may differentiate the noise term ``N``). Set ``noise_term_gradient =
     False`` only for a value that never differentiates ``trajectories.noise_term``: the
-    rollouts then hold the control constant in ``N``, whose gradient is then silently zero
-    (docs/extending.md §7)."""
+    rollouts then hold the control constant in ``N``, so ``N``'s part of the gradient is
+    silently zero (docs/extending.md §7)."""
 
     name: str
     score_function: bool = False
