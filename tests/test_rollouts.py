@@ -1,5 +1,8 @@
 """Rollouts: vmap equals a loop, jit equals eager, saved states, the uncontrolled mode."""
 
+import contextlib
+import io
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -108,6 +111,24 @@ def test_noise_term_held_constant_keeps_its_value_and_the_direct_gradient(small_
     tree_allclose(*grads, rtol=1e-5, atol=1e-6)
     assert not stso.Direct.noise_term_gradient
     assert stso.Pathwise.noise_term_gradient and stso.Naive.noise_term_gradient
+
+
+def test_a_rematerialised_step_keeps_the_noise_only_for_an_estimator_that_needs_it(small_problem):
+    # per step and rollout the backward pass keeps the state, and dW_n too where the gradient
+    # differentiates N (pathwise). Direct keeps none: its value does not use N, and the cost
+    # scores the carry X_n, so no step recomputes X_{n+1} from dW_n backwards
+    design = small_problem.init_design(jax.random.key(0))
+    key = jax.random.key(1)
+    state = small_problem.spde.initial_state(jax.random.key(0)).shape
+    per_step = "[" + ",".join(map(str, (small_problem.n_steps, 4, *state))) + "]"
+    kept = {}
+    for estimator in ("direct", "pathwise"):
+        loss = stso.make_loss(small_problem, n_rollouts=4, estimator=estimator, devices=1)
+        report = io.StringIO()
+        with contextlib.redirect_stdout(report):
+            jax.ad_checkpoint.print_saved_residuals(lambda d, loss=loss: loss(d, key)[0], design)
+        kept[estimator] = sum(per_step in line for line in report.getvalue().splitlines())
+    assert kept == {"direct": 1, "pathwise": 2}
 
 
 def test_save_every_must_divide_the_horizon(small_problem):
