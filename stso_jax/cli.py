@@ -47,6 +47,7 @@ from stso_jax._files import finite_json, write_json
 from stso_jax.config import (
     BASELINES,
     ESTIMATORS,
+    LQ_PROBLEMS,
     SNAP_MODES,
     TrainConfig,
     describe_fields,
@@ -155,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--baseline",
         choices=BASELINES,
-        help="also the gaps to the exact LQ optima (a linear-quadratic problem: heat1d, heat2d, "
-        "eb1d, cdr1d, heat3d at n <= 12, or one of your own, docs/baselines.md)",
+        help=f"also the gaps to the exact LQ optima (a linear-quadratic problem: {LQ_PROBLEMS}, "
+        "or one of your own, docs/baselines.md)",
     )
     evaluate.add_argument("--quiet", action="store_true", help="no progress output")
 

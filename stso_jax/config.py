@@ -34,6 +34,8 @@ MAX_SEED = _checks.MAX_SEED
 MAX_STARTS = 64  # initial designs a run may screen
 MAX_ITERATIONS = 2**31 - 1
 BASELINES = ("lqr",)  # what stso eval --baseline compares a design with
+# the registered problems the "lqr" baseline takes (linear-quadratic), as messages name them
+LQ_PROBLEMS = "heat1d, heat2d, eb1d, cdr1d, heat3d at n <= 12"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,7 @@ from stso_jax import config as configs
 from stso_jax._files import write_json
 from stso_jax.baselines import lq_gaps, lq_model
 from stso_jax.baselines.linear_model import TooLarge
-from stso_jax.config import BASELINES, TrainConfig, load_json_object
+from stso_jax.config import BASELINES, LQ_PROBLEMS, TrainConfig, load_json_object
 from stso_jax.evaluation import Evaluation, evaluate
 from stso_jax.plotting import draw_run_figures
 from stso_jax.problem import Problem
@@ -525,8 +525,7 @@ def _lq_model(problem):
     except ValueError as error:
         raise ValueError(
             "baseline 'lqr' needs a linear-quadratic problem (an affine, time-invariant step, "
-            "a quadratic tracking cost and linear actuation, as heat1d, heat2d, eb1d, cdr1d and "
-            f"heat3d at n <= 12 have): {error}"
+            f"a quadratic tracking cost and linear actuation, as {LQ_PROBLEMS} have): {error}"
         ) from None
 
 
