@@ -8,14 +8,17 @@ several), times ``--budget-fraction``; at least one PPO update (64 environments 
 episode). Every policy is then scored on the same 1000 held-out noise paths (the keys of
 ``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]`` of PPO's deterministic policy, and
 of the co-designed policy on its actuators, each with its standard error, and PPO minus the
-co-design paired on those paths.
+co-design paired on those paths. PPO is trained from each of ``--seeds`` (default 0, 1, 2: the
+initialisation of its networks and its own sampling), so a layout's result shows PPO's spread
+across seeds rather than one draw of it.
 
-    .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0]
+    .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0] [--seeds 0 1 2]
     .venv/bin/python studies/ppo.py --run runs/mine [--out ppo-mine.json]   # any run
 
 Results: ``studies/results/ppo/<problem name>.json`` for ``--problem``, ``ppo-<run>.json`` in
 the working directory for ``--run`` (or ``--out``; an existing file needs ``--overwrite``), and
-printed as JSON. A problem whose actuator count has no even layout (a 2D grid needs a
+printed as JSON: per layout the median over the seeds of PPO's held-out mean, and each seed's
+row. A problem whose actuator count has no even layout (a 2D grid needs a
 square number, 3D a cube) is trained on its co-designed actuators only.
 """
 
@@ -41,9 +44,11 @@ HELD_OUT = 1000
 PPO_ENVS = 64  # parallel environments: one PPO update is this many episodes
 
 
-def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, float, float]:
-    """``J + P/2`` per held-out key of PPO trained for ``steps`` environment steps on
-    ``actuators``, the training's seconds, and the fraction of the held-out episodes' steps
+def ppo_objective(
+    problem, actuators, steps: int, keys, seed: int
+) -> tuple[np.ndarray, float, float]:
+    """``J + P/2`` per held-out key of PPO trained from ``seed`` for ``steps`` environment
+    steps on ``actuators``, the training's seconds, and the fraction of the held-out episodes' steps
     whose action the environment clipped to its bound (where a PPO episode is not the
     library's rollout of the same feedback)."""
     env = ProblemEnv(problem, actuators, observe_time=True)
@@ -58,7 +63,7 @@ def ppo_objective(problem, actuators, steps: int, keys) -> tuple[np.ndarray, flo
         learning_rate=3e-4,
     )
     start = time.perf_counter()
-    train_state, _ = jax.block_until_ready(jax.jit(algo.train)(jax.random.key(0)))
+    train_state, _ = jax.block_until_ready(jax.jit(algo.train)(jax.random.key(seed)))
     seconds = time.perf_counter() - start
     objectives, clipped = episode_statistics(env, mean_policy(algo, train_state), keys)
     return np.asarray(objectives, np.float64), seconds, float(np.mean(clipped))
@@ -73,11 +78,14 @@ def main():
     parser.add_argument("--problem", default="heat1d")
     parser.add_argument("--run", help="run directory of the co-design (default runs/baselines)")
     parser.add_argument("--budget-fraction", type=float, default=1.0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="PPO seeds")
     parser.add_argument("--out", help="results file (module docstring for the default)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     args = parser.parse_args()
     if not 0.0 < args.budget_fraction:
         parser.error(f"--budget-fraction must be > 0, got {args.budget_fraction}")
+    if min(args.seeds) < 0 or len(set(args.seeds)) < len(args.seeds):
+        parser.error(f"--seeds must be distinct integers >= 0, got {args.seeds}")
     try:
         run = stso.load_run(args.run or f"runs/baselines/{args.problem}-0")
     except ValueError as error:
@@ -114,21 +122,31 @@ def main():
     codesign = _codesign_objectives(problem, run.state.design, keys)
     record = {"problem": problem.name, "budget_steps": budget, "codesign": summary(codesign)}
     for name, actuators in layouts:
-        samples, seconds, clipped = ppo_objective(problem, actuators, budget, keys)
+        runs = []
+        for seed in args.seeds:
+            samples, seconds, clipped = ppo_objective(problem, actuators, budget, keys, seed)
+            runs.append(
+                {
+                    "seed": seed,
+                    **summary(samples),
+                    "minus_codesign": summary(samples - codesign),  # paired: same noise paths
+                    "seconds": seconds,
+                    "clipped_fraction": clipped,
+                }
+            )
+            paired = runs[-1]["minus_codesign"]
+            print(
+                f"{problem.name} {name} seed {seed}: {runs[-1]['mean']:.4g} ± "
+                f"{runs[-1]['se']:.2g} (minus the co-design's {paired['mean']:+.4g} ± "
+                f"{paired['se']:.2g}, paired; {seconds:.0f} s; {100 * clipped:.1f} % of its "
+                "steps clipped to the action bound)",
+                flush=True,
+            )
         record[name] = {
-            **summary(samples),
-            "minus_codesign": summary(samples - codesign),  # paired: the same noise paths
-            "seconds": seconds,
-            "clipped_fraction": clipped,
+            "median": float(np.median([r["mean"] for r in runs])),
+            "seeds": runs,
             "positions": np.asarray(actuators["position"]).tolist(),
         }
-        paired = record[name]["minus_codesign"]
-        print(
-            f"{problem.name} {name}: {record[name]['mean']:.4g} ± {record[name]['se']:.2g} "
-            f"(minus the co-design's {paired['mean']:+.4g} ± {paired['se']:.2g}, paired; "
-            f"{seconds:.0f} s; {100 * clipped:.1f} % of its steps clipped to the action bound)",
-            flush=True,
-        )
     out.write_text(json.dumps(record, indent=1))
     print(json.dumps(record))
 
