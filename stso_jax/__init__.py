@@ -94,6 +94,8 @@ _EXPORTS = {
     "OptimizerConfig": "stso_jax.config",
     "TrainConfig": "stso_jax.config",
     "GridSnapState": "stso_jax.optim",
+    "RunningNormState": "stso_jax.optim",
+    "clip_to_running_norm": "stso_jax.optim",
     "grid_snap": "stso_jax.optim",
     "keep_at_least": "stso_jax.optim",
     "make_optimizer": "stso_jax.optim",
@@ -210,7 +212,14 @@ if typing.TYPE_CHECKING:  # for type checkers and editors; at run time names loa
         laplacian,
         second_derivative,
     )
-    from stso_jax.optim import GridSnapState, grid_snap, keep_at_least, make_optimizer  # noqa: F401
+    from stso_jax.optim import (  # noqa: F401
+        GridSnapState,
+        RunningNormState,
+        clip_to_running_norm,
+        grid_snap,
+        keep_at_least,
+        make_optimizer,
+    )
     from stso_jax.placement import even_nodes, even_positions  # noqa: F401
     from stso_jax.policies import CNN, MLP, ModalMLP, TimeVaryingAffine  # noqa: F401
     from stso_jax.problem import Design, Problem  # noqa: F401

@@ -53,6 +53,10 @@ class OptimizerConfig:
         b2: Adam's second-moment decay rate, in [0, 1).
         learning_rates: learning rates of actuator parameters other than position and width,
             by name (an actuation of one's own declares them; each >= 0).
+        grad_clip: scale each parameter group's gradient down to at most this multiple of
+            the median norm of its last 16 gradients before Adam sees it (>= 1; null: no
+            clipping), a guard against the rare rollout whose gradient is thousands of times
+            the usual (:func:`~stso_jax.optim.clip_to_running_norm`).
     """
 
     policy_lr: float = 1e-3
@@ -63,6 +67,7 @@ class OptimizerConfig:
     b1: float = 0.9
     b2: float = 0.999
     learning_rates: dict[str, float] = dataclasses.field(default_factory=dict)
+    grad_clip: float | None = None
 
     def __hash__(self):  # learning_rates is a dict: hash its items
         values = dataclasses.asdict(self)
@@ -82,6 +87,10 @@ class OptimizerConfig:
             raise ValueError(f"learning_rates must be an object, got {self.learning_rates!r}")
         for name, value in self.learning_rates.items():
             _checks.non_negative(f"learning_rates.{name}", value)
+        if self.grad_clip is not None and not (
+            _checks.is_real(self.grad_clip) and 1.0 <= self.grad_clip < math.inf
+        ):
+            raise ValueError(f"grad_clip must be a number >= 1 or null, got {self.grad_clip!r}")
 
 
 @dataclasses.dataclass(frozen=True)

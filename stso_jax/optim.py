@@ -64,6 +64,48 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
     return optax.GradientTransformation(init_fn, update_fn)
 
 
+class RunningNormState(NamedTuple):
+    """State of :func:`clip_to_running_norm`: the latest finite gradient norms (``+inf`` in the
+    slots not yet filled) and how many were seen."""
+
+    norms: jax.Array  # (window,) float32
+    count: jax.Array  # () int32
+
+
+def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTransformation:
+    """Scale a gradient whose global norm exceeds ``factor`` times the median norm of the last
+    ``window`` gradients down to that bound (its direction kept).
+
+    A guard against heavy-tailed gradient estimates: one rollout whose backpropagated
+    gradient is thousands of times the usual (a closed loop that is briefly unstable) would
+    otherwise fill Adam's moment estimates, and move every parameter in its direction for
+    tens of steps. The median ignores such outliers, and follows a sustained change of scale
+    within ``window / 2`` steps. The first ``window / 2 + 1`` gradients pass unclipped (the
+    median of a buffer that is at least half ``+inf`` is ``+inf``). A non-finite norm passes
+    unchanged and is not recorded (the training guard skips such an update).
+    """
+    if not (_checks.is_real(factor) and 1.0 <= factor < float("inf")):
+        raise ValueError(f"grad_clip must be a number >= 1 or null, got {factor!r}")
+    _checks.positive_int("window", window, minimum=2)
+
+    def init_fn(params):
+        del params
+        return RunningNormState(jnp.full((window,), jnp.inf, jnp.float32), jnp.zeros((), jnp.int32))
+
+    def update_fn(updates, state, params=None):
+        del params
+        norm = optax.tree.norm(updates).astype(jnp.float32)
+        bound = factor * jnp.median(state.norms)
+        scale = jnp.where(norm > bound, bound / norm, 1.0)
+        finite = jnp.isfinite(norm)
+        slot = state.count % window
+        norms = jnp.where(finite, state.norms.at[slot].set(norm), state.norms)
+        state = RunningNormState(norms, state.count + finite.astype(jnp.int32))
+        return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
+
+    return optax.GradientTransformation(init_fn, update_fn)
+
+
 def drop_subcell_progress(opt_state, grid: Grid):
     """``opt_state`` with the virtual positions of every :func:`grid_snap` state moved onto
     their snapped nodes (the sub-cell progress dropped).
@@ -147,13 +189,14 @@ def make_optimizer(
         "min_width": lambda: keep_at_least(min_width),
     }
     _check_learning_rates(config, parameters)
-    transforms = {"policy": adam(config.policy_lr)}
+    clip = [] if config.grad_clip is None else [clip_to_running_norm(config.grad_clip)]
+    transforms = {"policy": optax.chain(*clip, adam(config.policy_lr))}
     for name, spec in parameters.items():
         if isinstance(spec.learning_rate, str):
             lr = getattr(config, spec.learning_rate)
         else:
             lr = config.learning_rates.get(name, spec.learning_rate)
-        steps = [adam(lr, lr_scale * actuator_lr_scale)]
+        steps = [*clip, adam(lr, lr_scale * actuator_lr_scale)]
         steps += [constraints[spec.constraint]()] if spec.constraint else []
         transforms[name] = optax.chain(*steps)
     return optax.partition(transforms, design_labels)

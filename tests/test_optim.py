@@ -8,7 +8,7 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.optim import GridSnapState, drop_subcell_progress
+from stso_jax.optim import GridSnapState, clip_to_running_norm, drop_subcell_progress
 
 
 def _run(transform, position, step, n):
@@ -90,6 +90,8 @@ def test_zero_learning_rate_freezes_a_group():
         (dict(snap="floor"), "snap"),
         (dict(min_width=0.0), "min_width"),
         (dict(b1=1.0), "b1"),
+        (dict(grad_clip=0.5), "grad_clip"),
+        (dict(grad_clip=float("inf")), "grad_clip"),
     ],
 )
 def test_bad_optimizer_config_names_the_field(kwargs, field):
@@ -162,3 +164,72 @@ def test_make_update_compiles_once_for_a_fresh_design_and_the_designs_it_returns
         update(state[0], state[1], stso.train_key(0, 1))
     compiled = [r for r in caplog.records if "compilation of jit(update)" in r.getMessage()]
     assert len([r for r in compiled if "Finished" in r.getMessage()]) == 1
+
+
+def test_a_gradient_far_above_the_running_median_norm_is_scaled_to_the_bound():
+    """Window 4, factor 2: the first three gradients pass (the buffer is at least half +inf);
+    then the
+    bound is 2 x the median of the last four finite norms, the direction is kept, and a
+    non-finite gradient passes unchanged without entering the buffer."""
+    clip = clip_to_running_norm(2.0, window=4)
+    direction = {"a": jnp.array([3.0, 0.0]), "b": jnp.array([[4.0]])}  # norm 5
+    state = clip.init(direction)
+
+    def step(norm, state):
+        grad = jax.tree.map(lambda x: x * (norm / 5.0), direction)
+        out, state = clip.update(grad, state)
+        return float(optax.tree.norm(out)), out, state
+
+    seen = []
+    for norm in (100.0, 1.0, 1.0):  # 100 would be clipped by any finite bound below it
+        got, _, state = step(norm, state)
+        seen.append(got)
+    # buffer (100, 1, 1, inf): median 50.5, bound 101: 3 passes
+    got, _, state = step(3.0, state)
+    seen.append(got)
+    np.testing.assert_allclose(seen, [100.0, 1.0, 1.0, 3.0], rtol=1e-6)
+    # buffer (100, 1, 1, 3): median 2, bound 4
+    got, out, state = step(1000.0, state)
+    assert got == pytest.approx(4.0, rel=1e-6)
+    np.testing.assert_allclose(out["a"], [4.0 * 3.0 / 5.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(out["b"], [[4.0 * 4.0 / 5.0]], rtol=1e-6)
+    # the slot of 100 now holds 1000 (raw norms are recorded): (1000, 1, 1, 3), bound 4
+    got, _, state = step(3.5, state)
+    assert got == pytest.approx(3.5, rel=1e-6)
+    before = np.asarray(state.norms)
+    out, state = clip.update(jax.tree.map(lambda x: x * jnp.nan, direction), state)
+    assert np.all(np.isnan(np.asarray(out["a"])[:1]))
+    np.testing.assert_array_equal(np.asarray(state.norms), before)
+    assert int(state.count) == 6
+
+
+def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():
+    """With grad_clip the policy and position groups each keep their own buffer of norms
+    (Adam's first step is sign-like, so compare the gradients the transform passes on)."""
+    problem = small_heat_problem()
+    design = problem.init_design(jax.random.key(0))
+    config = stso.OptimizerConfig(grad_clip=3.0)
+    optimizer = stso.make_optimizer(problem.grid, config)
+    state = optimizer.init(design)
+    buffers = [
+        leaf
+        for leaf in jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
+        if hasattr(leaf, "norms")
+    ]
+    assert len(buffers) == 3  # policy, position, width
+    grads = jax.tree.map(jnp.ones_like, design)
+    _, state = optimizer.update(grads, state, design)
+    norms = sorted(
+        float(leaf.norms[0])
+        for leaf in jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
+        if hasattr(leaf, "norms")
+    )
+    sizes = sorted(
+        float(np.sqrt(sum(x.size for x in jax.tree.leaves(part))))
+        for part in (
+            design["policy"],
+            design["actuators"]["position"],
+            design["actuators"]["width"],
+        )
+    )
+    np.testing.assert_allclose(norms, sizes, rtol=1e-6)

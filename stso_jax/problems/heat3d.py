@@ -33,6 +33,12 @@ Parameter choices:
 * training: 300 updates of 32 rollouts, policy learning rate ``3e-3``, position learning rate
   0.05 (at most 0.85 of a cell per step; at 0.02 an actuator that starts far from a box may
   not reach it within the 300 updates, and its seed ends with a ratio several times larger).
+* ``grad_clip = 3``: a few iterations of a run backpropagate a gradient 50 to 20 000 times
+  the median norm (a rollout whose closed loop is briefly unstable), and without clipping one
+  such iteration ended a run well above the others (seed 1's co-design at 0.195; the even
+  layout of seed 0 at 0.50 against 0.28 and 0.29 on seeds 1 and 2). Clipped to three times the
+  median norm of the last 16 gradients (:func:`~stso_jax.optim.clip_to_running_norm`), every
+  seed ends within its target.
 
 Target: held-out ratio ``<= 0.15`` for the default ``stso train heat3d``
 (docs/results_zoo.md).
@@ -89,7 +95,13 @@ class Heat3DConfig(ZooFields):
     "heat3d",
     description="3D stochastic heat equation in a cube, coloured noise: heat one box to 1 and "
     "another to 0.5",
-    train_defaults={"iterations": 300, "rollouts": 32, "policy_lr": 3e-3, "position_lr": 0.05},
+    train_defaults={
+        "iterations": 300,
+        "rollouts": 32,
+        "policy_lr": 3e-3,
+        "position_lr": 0.05,
+        "grad_clip": 3.0,
+    },
 )
 def build(config: Heat3DConfig) -> stso.Problem:
     """The heat3d :class:`~stso_jax.problem.Problem` for ``config``."""
