@@ -56,7 +56,7 @@ class OptimizerConfig:
         grad_clip: scale each parameter group's gradient down to at most this multiple of
             the median norm of its last 16 gradients before Adam sees it (>= 1; null: no
             clipping), a guard against the rare rollout whose gradient is thousands of times
-            the usual (:func:`~stso_jax.optim.clip_to_running_norm`).
+            the usual (stso_jax.optim.clip_to_running_norm).
     """
 
     policy_lr: float = 1e-3

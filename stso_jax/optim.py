@@ -2,7 +2,8 @@
 
 ``make_optimizer`` builds ``optax.partition`` over three groups — policy weights, actuator
 positions, actuator widths — each with its own Adam learning rate. Positions then pass through
-:func:`grid_snap`, widths through :func:`keep_at_least`.
+:func:`grid_snap`, widths through :func:`keep_at_least`. With ``grad_clip`` set, each group's
+gradient first passes :func:`clip_to_running_norm`.
 
 Grid snap (paper §6.3, docs/concepts.md §7). The system only sees positions on grid nodes. With
 ``mode="virtual"`` the transform keeps a continuous virtual position ``v`` in its state:
@@ -80,13 +81,18 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     gradient is thousands of times the usual (a closed loop that is briefly unstable) would
     otherwise fill Adam's moment estimates, and move every parameter in its direction for
     tens of steps. The median ignores such outliers, and follows a sustained change of scale
-    within ``window / 2`` steps. The first ``window / 2 + 1`` gradients pass unclipped (the
-    median of a buffer that is at least half ``+inf`` is ``+inf``). A non-finite norm passes
-    unchanged and is not recorded (the training guard skips such an update).
+    within ``window / 2`` steps. The first ``window // 2 + 1`` gradients pass unclipped (the
+    median of a buffer that is at least half ``+inf`` is ``+inf``), so a run's first large
+    gradients reach Adam as they are (its first step is sign-like whatever their size). A
+    gradient whose norm is not finite, or while the median is 0 (a group whose gradient has
+    been exactly zero), passes unchanged; a non-finite norm is not recorded (the training
+    guard skips such an update). The norm is computed in the gradient's dtype and recorded in
+    float32 (capped at float32's largest value).
     """
     if not (_checks.is_real(factor) and 1.0 <= factor < float("inf")):
-        raise ValueError(f"grad_clip must be a number >= 1 or null, got {factor!r}")
+        raise ValueError(f"factor must be a number >= 1, got {factor!r}")
     _checks.positive_int("window", window, minimum=2)
+    largest = float(jnp.finfo(jnp.float32).max)
 
     def init_fn(params):
         del params
@@ -94,12 +100,13 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
 
     def update_fn(updates, state, params=None):
         del params
-        norm = optax.tree.norm(updates).astype(jnp.float32)
-        bound = factor * jnp.median(state.norms)
-        scale = jnp.where(norm > bound, bound / norm, 1.0)
+        norm = optax.tree.norm(updates)
+        bound = (factor * jnp.median(state.norms)).astype(norm.dtype)
         finite = jnp.isfinite(norm)
+        scale = jnp.where(finite & (bound > 0) & (norm > bound), bound / norm, 1.0)
         slot = state.count % window
-        norms = jnp.where(finite, state.norms.at[slot].set(norm), state.norms)
+        recorded = jnp.minimum(norm, largest).astype(jnp.float32)
+        norms = jnp.where(finite, state.norms.at[slot].set(recorded), state.norms)
         state = RunningNormState(norms, state.count + finite.astype(jnp.int32))
         return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
 
@@ -162,7 +169,9 @@ def make_optimizer(
 ):
     """The design optimiser: Adam for the policy and for each actuator parameter, the grid snap
     on positions, a floor on widths (what each parameter's
-    :class:`~stso_jax.actuation.ActuatorParameter` asks).
+    :class:`~stso_jax.actuation.ActuatorParameter` asks); with ``config.grad_clip``, each
+    group's gradient is clipped to its running median norm first
+    (:func:`clip_to_running_norm`).
 
     Args:
         grid: the grid actuator positions snap to.

@@ -193,14 +193,34 @@ def test_a_gradient_far_above_the_running_median_norm_is_scaled_to_the_bound():
     assert got == pytest.approx(4.0, rel=1e-6)
     np.testing.assert_allclose(out["a"], [4.0 * 3.0 / 5.0, 0.0], rtol=1e-6)
     np.testing.assert_allclose(out["b"], [[4.0 * 4.0 / 5.0]], rtol=1e-6)
-    # the slot of 100 now holds 1000 (raw norms are recorded): (1000, 1, 1, 3), bound 4
-    got, _, state = step(3.5, state)
+    # raw norms are recorded, not the clipped 4: the slot of 100 now holds 1000
+    np.testing.assert_allclose(np.asarray(state.norms), [1000.0, 1.0, 1.0, 3.0], rtol=1e-6)
+    got, _, state = step(3.5, state)  # bound 4: passes
     assert got == pytest.approx(3.5, rel=1e-6)
     before = np.asarray(state.norms)
-    out, state = clip.update(jax.tree.map(lambda x: x * jnp.nan, direction), state)
-    assert np.all(np.isnan(np.asarray(out["a"])[:1]))
-    np.testing.assert_array_equal(np.asarray(state.norms), before)
+    for bad in (jnp.nan, jnp.inf):  # passes unchanged (the guard skips it), not recorded
+        out, state = clip.update(jax.tree.map(lambda x, b=bad: x * b, direction), state)
+        expected = jax.tree.map(lambda x, b=bad: x * b, direction)  # what went in
+        np.testing.assert_array_equal(np.asarray(out["a"]), np.asarray(expected["a"]))
+        np.testing.assert_array_equal(np.asarray(state.norms), before)
     assert int(state.count) == 6
+
+
+def test_a_zero_median_norm_clips_nothing():
+    """A group whose gradient was exactly zero (e.g. before a zero-initialised output layer
+    passes any signal back) has median 0: the next nonzero gradient is not zeroed."""
+    clip = clip_to_running_norm(2.0, window=4)
+    grad = {"a": jnp.zeros(3)}
+    state = clip.init(grad)
+    for _ in range(3):
+        _, state = clip.update(grad, state)
+    out, state = clip.update({"a": jnp.ones(3)}, state)
+    np.testing.assert_array_equal(np.asarray(out["a"]), np.ones(3))
+
+
+def test_heat3d_trains_with_grad_clip_and_other_problems_without():
+    assert stso.RunConfig.default("heat3d").train.optimizer.grad_clip == 3.0
+    assert stso.RunConfig.default("heat1d").train.optimizer.grad_clip is None
 
 
 def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():

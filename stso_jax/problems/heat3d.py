@@ -33,7 +33,7 @@ Parameter choices:
 * training: 300 updates of 32 rollouts, policy learning rate ``3e-3``, position learning rate
   0.05 (at most 0.85 of a cell per step; at 0.02 an actuator that starts far from a box may
   not reach it within the 300 updates, and its seed ends with a ratio several times larger).
-* ``grad_clip = 3``: a few iterations of a run backpropagate a gradient 50 to 20 000 times
+* ``grad_clip = 3``: a few iterations of a run backpropagate a gradient 26 to 18 700 times
   the median norm (a rollout whose closed loop is briefly unstable), and without clipping one
   such iteration ended a run well above the others (seed 1's co-design at 0.195; the even
   layout of seed 0 at 0.50 against 0.28 and 0.29 on seeds 1 and 2). Clipped to three times the
