@@ -67,10 +67,11 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
 
 class RunningNormState(NamedTuple):
     """State of :func:`clip_to_running_norm`: the latest finite gradient norms (``+inf`` in the
-    slots not yet filled) and how many were seen."""
+    slots not yet filled), how many were seen, and the latest scale."""
 
     norms: jax.Array  # (window,) float32
     count: jax.Array  # () int32
+    scale: jax.Array  # () float32: the factor the latest gradient was scaled by (1: not clipped)
 
 
 def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTransformation:
@@ -96,7 +97,11 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
 
     def init_fn(params):
         del params
-        return RunningNormState(jnp.full((window,), jnp.inf, jnp.float32), jnp.zeros((), jnp.int32))
+        return RunningNormState(
+            jnp.full((window,), jnp.inf, jnp.float32),
+            jnp.zeros((), jnp.int32),
+            jnp.ones((), jnp.float32),
+        )
 
     def update_fn(updates, state, params=None):
         del params
@@ -107,7 +112,9 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
         slot = state.count % window
         recorded = jnp.minimum(norm, largest).astype(jnp.float32)
         norms = jnp.where(finite, state.norms.at[slot].set(recorded), state.norms)
-        state = RunningNormState(norms, state.count + finite.astype(jnp.int32))
+        state = RunningNormState(
+            norms, state.count + finite.astype(jnp.int32), scale.astype(jnp.float32)
+        )
         return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
 
     return optax.GradientTransformation(init_fn, update_fn)

@@ -9,6 +9,7 @@ from conftest import small_heat_problem
 
 import stso_jax as stso
 from stso_jax.optim import GridSnapState, clip_to_running_norm, drop_subcell_progress
+from stso_jax.training.core import make_train
 
 
 def _run(transform, position, step, n):
@@ -253,3 +254,26 @@ def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():
         )
     )
     np.testing.assert_allclose(norms, sizes, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_a_run_with_grad_clip_reports_the_smallest_scale_of_its_groups():
+    """make_train with grad_clip = 1 (clip anything above the median): the metric is 1 for the
+    first window // 2 + 1 = 9 updates, at most 1 after, below 1 at least once in 14 (the
+    gradient norm falls as the policy learns, so some update sits above the median), and the
+    step compiles once."""
+    problem = small_heat_problem(n_points=8, horizon=0.2)
+    config = stso.TrainConfig(
+        iterations=14, rollouts=4, optimizer=stso.OptimizerConfig(grad_clip=1.0), devices=1
+    )
+    init_fn, step_fn = make_train(problem, config)
+    state, scales = init_fn(), []
+    for _ in range(14):
+        state, metrics = step_fn(state)
+        scales.append(float(metrics["grad_clip_scale"]))
+    assert scales[:9] == [1.0] * 9
+    assert all(0.0 < s <= 1.0 for s in scales) and min(scales[9:]) < 1.0
+    assert step_fn._cache_size() == 1
+    unclipped = stso.TrainConfig(iterations=2, rollouts=4, devices=1)
+    init, step = make_train(problem, unclipped)
+    assert "grad_clip_scale" not in jax.eval_shape(step, jax.eval_shape(init))[1]

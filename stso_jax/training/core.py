@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from stso_jax import keys
 from stso_jax.config import TrainConfig
-from stso_jax.optim import drop_subcell_progress, make_optimizer
+from stso_jax.optim import RunningNormState, drop_subcell_progress, make_optimizer
 from stso_jax.problem import Problem
 from stso_jax.sharding import replicated, rollout_mesh
 from stso_jax.training.devices import rollout_device_count
@@ -127,6 +127,8 @@ def make_train(
         design, opt_state, metrics = apply_update(
             loss_fn, scaled, state.design, state.opt_state, key
         )
+        if config.optimizer.grad_clip is not None:
+            metrics = {**metrics, "grad_clip_scale": _smallest_clip_scale(opt_state)}
         cost = metrics["state_cost_mean"]
         rollouts_ok = jnp.isfinite(metrics["loss"]) & jnp.isfinite(cost)
         if config.max_cost_jump is not None:
@@ -170,6 +172,14 @@ def make_train(
         return new_state, metrics
 
     return init_fn, jax.jit(step_fn, in_shardings=sharding, out_shardings=sharding)
+
+
+def _smallest_clip_scale(opt_state) -> jax.Array:
+    """The smallest factor :func:`~stso_jax.optim.clip_to_running_norm` scaled a parameter
+    group's gradient by in this update (1: no group was clipped)."""
+    is_clip = lambda node: isinstance(node, RunningNormState)  # noqa: E731
+    scales = [n.scale for n in jax.tree.leaves(opt_state, is_leaf=is_clip) if is_clip(n)]
+    return jnp.min(jnp.stack(scales))
 
 
 def _restored(state: TrainState) -> jax.Array:
