@@ -14,6 +14,7 @@ across seeds rather than one draw of it.
 
     .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0] [--seeds 0 1 2]
     .venv/bin/python studies/ppo.py --run runs/mine [--out ppo-mine.json]   # any run
+    .venv/bin/python studies/ppo.py --report        # the table of studies/results/ppo/
 
 Results: ``studies/results/ppo/<problem name>.json`` for ``--problem``, ``ppo-<run>.json`` in
 the working directory for ``--run`` (or ``--out``; an existing file needs ``--overwrite``), and
@@ -81,7 +82,13 @@ def main():
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="PPO seeds")
     parser.add_argument("--out", help="results file (module docstring for the default)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    parser.add_argument(
+        "--report", action="store_true", help="only print the table of the saved results"
+    )
     args = parser.parse_args()
+    if args.report:
+        print(report(sorted(RESULTS.glob("*.json"))))
+        return
     if not 0.0 < args.budget_fraction:
         parser.error(f"--budget-fraction must be > 0, got {args.budget_fraction}")
     if min(args.seeds) < 0 or len(set(args.seeds)) < len(args.seeds):
@@ -149,6 +156,36 @@ def main():
         }
     out.write_text(json.dumps(record, indent=1))
     print(json.dumps(record))
+
+
+def report(paths) -> str:
+    """The Markdown table of saved results: per layout each seed's held-out ``E[J + P/2]``
+    ± its standard error, and the range of the training times."""
+
+    def cell(entry):
+        if entry is None:
+            return "—"
+        return " / ".join(f"{r['mean']:.4g} ± {r['se']:.2g}" for r in entry["seeds"])
+
+    lines = [
+        "| problem | budget (steps) | co-design `E[J + P/2]` | PPO seeds | PPO, co-designed "
+        "actuators, per seed | PPO, even actuators, per seed | PPO training per run |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for path in paths:
+        record = json.loads(path.read_text())
+        layouts = [record.get(k) for k in ("ppo_codesigned_actuators", "ppo_even")]
+        if any(entry is not None and "seeds" not in entry for entry in layouts):
+            continue  # a file written before PPO had seeds
+        seconds = [r["seconds"] for e in layouts if e is not None for r in e["seeds"]]
+        codesign = record["codesign"]
+        lines.append(
+            f"| {record['problem']} | {record['budget_steps'] / 1e6:.1f} M | "
+            f"{codesign['mean']:.2f} ± {codesign['se']:.2f} | "
+            f"{' / '.join(str(r['seed']) for r in layouts[0]['seeds'])} | {cell(layouts[0])} | "
+            f"{cell(layouts[1])} | {min(seconds):.0f}–{max(seconds):.0f} s |"
+        )
+    return "\n".join(lines)
 
 
 def _codesign_objectives(problem, design, keys) -> np.ndarray:
