@@ -155,13 +155,15 @@ def dense_matrix(linear_fn, in_shape: tuple[int, ...]) -> np.ndarray:
     """Matrix of a *linear* map on arrays of ``in_shape``, built from its action on unit vectors.
 
     Returns a float64 ``(out_size, in_size)`` array with ``fn(u).ravel() == M @ u.ravel()``.
-    Evaluated eagerly in float64, also when called while a function is traced (a rollout
-    under ``jit`` that binds a traced coefficient builds its solve there).
+    Evaluated in float64 as one compiled program (op by op, a fresh process compiled each
+    primitive of the stencil on its own: half a second for heat1d's), also when called while
+    a function is traced (a rollout under ``jit`` that binds a traced coefficient builds its
+    solve there).
     """
     size = int(np.prod(in_shape))
     with jax.enable_x64(True), jax.ensure_compile_time_eval():
-        basis = jnp.eye(size, dtype=jnp.float64).reshape(size, *in_shape)
-        columns = jax.vmap(linear_fn)(basis)
+        basis = np.eye(size, dtype=np.float64).reshape(size, *in_shape)
+        columns = jax.jit(jax.vmap(linear_fn))(basis)
         columns = np.asarray(columns, dtype=np.float64).reshape(size, -1)
     return columns.T
 

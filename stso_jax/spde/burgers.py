@@ -101,8 +101,11 @@ class BurgersEquation(AbstractSPDE):
         _checks.dt_limit(dt, dx / self.max_speed, "dx / max_speed (CFL limit of the advection)")
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
+        # one compiled program: op by op, a fresh process compiles each primitive on its own
         self.boundary_forcing = np.asarray(
-            self.viscosity * laplacian(jnp.zeros(grid.shape), grid, self.boundary_values)
+            jax.jit(lambda z: self.viscosity * laplacian(z, grid, self.boundary_values))(
+                np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
+            )
         )
 
     def advection(self, h: jax.Array) -> jax.Array:

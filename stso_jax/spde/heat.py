@@ -89,8 +89,11 @@ class HeatEquation(AbstractSPDE):
         self.boundary_values = boundary_pairs(grid, boundary_values)
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
+        # one compiled program: op by op, a fresh process compiles each primitive on its own
         self.boundary_forcing = np.asarray(
-            self.diffusivity * laplacian(jnp.zeros(grid.shape), grid, self.boundary_values)
+            jax.jit(lambda z: self.diffusivity * laplacian(z, grid, self.boundary_values))(
+                np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
+            )
         )
 
     def linear(self, x):

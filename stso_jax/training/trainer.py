@@ -146,7 +146,10 @@ class Trainer:
         self.run_dir = run_dir
         self.progress, self.callback = progress, callback
         self.init_fn, self.step_fn = make_train(problem, config)
-        shapes = jax.eval_shape(self.step_fn, jax.eval_shape(self.init_fn))[1]
+        # traced once: the metrics' shapes name the columns, and compiling lowers this trace
+        # (tracing a large problem's update takes seconds; eval_shape then lower traced twice)
+        self.traced_step = self.step_fn.trace(jax.eval_shape(self.init_fn))
+        shapes = self.traced_step.out_info[1]
         scalars = [k for k, v in shapes.items() if v.shape == ()]
         self.columns = metric_columns(scalars, actuator_columns(problem), config.eval_every > 0)
         self._validate = None
@@ -490,7 +493,7 @@ class _Loop:
                 flush=True,
             )
         clock = time.perf_counter()
-        compiled = trainer.step_fn.lower(self.state).compile()
+        compiled = trainer.traced_step.lower().compile()
         if say and not signals.hung_up():  # a SIGHUP meanwhile: the terminal is gone
             try:
                 print(f" {time.perf_counter() - clock:.1f} s", file=sys.stderr, flush=True)
