@@ -804,6 +804,12 @@ def _print_summary(summary: dict) -> None:
             "columns skipped, undone; docs/reliability.md): many mean the learning rates or "
             "the problem's dt are too large"
         )
+    clipped = summary.get("clipped_updates", 0)
+    if clipped:
+        print(
+            f"grad_clip scaled the gradient down in {clipped} of the {summary['iterations']} "
+            "updates (metrics.csv column grad_clip_scale)"
+        )
 
 
 if __name__ == "__main__":

@@ -163,6 +163,25 @@ def test_a_completed_run_counts_its_undone_updates_where_the_user_sees_them(
 
 
 @pytest.mark.slow
+def test_a_run_with_grad_clip_counts_its_clipped_updates_where_the_user_sees_them(tmp_path, capsys):
+    """grad_clip = 1 clips every update whose gradient is above the median of the last 16
+    (from update 10 on): summary.json counts the rows of metrics.csv with a scale below 1,
+    and stso train's last lines say how many."""
+    out = tmp_path / "run"
+    argv = ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", "--no-plot"]
+    fields = {**TINY, "iterations": 16, "grad_clip": 1.0}
+    settings = [f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in fields.items()]
+    assert cli.main([*argv, "--set", *settings]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    scales = RunDirectory(out).read_metrics()["grad_clip_scale"]
+    assert np.all(np.asarray(scales[:9]) == 1.0)
+    clipped = int(np.sum(np.asarray(scales) < 1.0))
+    assert clipped >= 1 and summary["clipped_updates"] == clipped
+    printed = capsys.readouterr().out
+    assert f"grad_clip scaled the gradient down in {clipped} of the 16 updates" in printed
+
+
+@pytest.mark.slow
 def test_a_run_whose_every_update_is_undone_stops_though_undos_alternate(monkeypatch):
     """Every design but the initial one gives NaN rollouts: undo, an accepted update from the
     restored design, undo, ... The accepted updates are thrown away each time, so the count

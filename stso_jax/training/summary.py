@@ -40,6 +40,8 @@ def run_summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
         summary["final_train_state_cost_mean"] = float(history["state_cost_mean"][-1])
         summary["skipped_updates"] = int(sum(history.get("skipped", [])))
         summary["undone_updates"] = int(sum(history.get("undone", [])))
+        if "grad_clip_scale" in history:  # the run clipped gradients (grad_clip)
+            summary["clipped_updates"] = int(sum(v < 1.0 for v in history["grad_clip_scale"]))
     starts = run_dir.read_starts()
     if starts:
         summary["start_chosen"] = starts["chosen"]
@@ -70,6 +72,7 @@ RUN_FACTS = frozenset(
         "final_train_state_cost_mean",
         "skipped_updates",
         "undone_updates",
+        "clipped_updates",
         "start_chosen",
         "start_scores",
         "checkpoint_latest",
