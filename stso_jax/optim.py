@@ -78,9 +78,9 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     """Scale a gradient whose global norm exceeds ``factor`` times the median norm of the last
     ``window`` gradients down to that bound (its direction kept).
 
-    A guard against heavy-tailed gradient estimates: one rollout whose backpropagated
-    gradient is thousands of times the usual (a closed loop that is briefly unstable) would
-    otherwise fill Adam's moment estimates, and move every parameter in its direction for
+    A guard against heavy-tailed gradient estimates: a gradient thousands of times the usual
+    (from a rollout whose closed loop is briefly unstable, for instance) would otherwise fill
+    Adam's moment estimates, and move every parameter in its direction for
     tens of steps. The median ignores such outliers, and follows a sustained change of scale
     within ``window / 2`` steps. The first ``window // 2 + 1`` gradients pass unclipped (the
     median of a buffer that is at least half ``+inf`` is ``+inf``), so a run's first large

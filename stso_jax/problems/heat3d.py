@@ -34,11 +34,10 @@ Parameter choices:
   0.05 (at most 0.85 of a cell per step; at 0.02 an actuator that starts far from a box may
   not reach it within the 300 updates, and its seed ends with a ratio several times larger).
 * ``grad_clip = 3``: a few iterations of a run backpropagate a gradient 26 to 18 700 times
-  the median norm (a rollout whose closed loop is briefly unstable), and without clipping one
-  such iteration ended a run well above the others (seed 1's co-design at 0.195; the even
-  layout of seed 0 at 0.50 against 0.28 and 0.29 on seeds 1 and 2). Clipped to three times the
-  median norm of the last 16 gradients (:func:`~stso_jax.optim.clip_to_running_norm`), every
-  seed ends within its target.
+  the median norm, and without clipping one such iteration ended a run well above the others
+  (seed 1's co-design at 0.195; the even layout of seed 0 at 0.50 against 0.28 and 0.29 on
+  seeds 1 and 2). Clipped to three times the median norm of the last 16 gradients
+  (:func:`~stso_jax.optim.clip_to_running_norm`), every seed ends within its target.
 
 Target: held-out ratio ``<= 0.15`` for the default ``stso train heat3d``
 (docs/results_zoo.md).
