@@ -89,6 +89,19 @@ def laplacian(u: jax.Array, grid: Grid, values: BoundaryValues = 0.0) -> jax.Arr
     return sum(second_derivative(u, grid, axis, values) for axis in range(grid.ndim))
 
 
+def laplacian_boundary_term(
+    grid: Grid, values: BoundaryValues, coefficient: float = 1.0
+) -> np.ndarray:
+    """``coefficient * laplacian(0, values)``: the affine part of the Laplacian, what boundary
+    values add to ``coefficient * Δu`` (nonzero only next to a wall with a nonzero value).
+
+    A NumPy array of ``grid.shape`` in JAX's default float dtype, computed as one compiled
+    program (op by op, a fresh process compiles each primitive of the stencil on its own).
+    """
+    zeros = np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
+    return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, values))(zeros))
+
+
 def derivative(
     u: jax.Array,
     grid: Grid,

@@ -43,7 +43,13 @@ import numpy as np
 
 from stso_jax import _checks
 from stso_jax.grid import Grid, check_grid
-from stso_jax.operators import BoundaryValues, boundary_pairs, laplacian, pad
+from stso_jax.operators import (
+    BoundaryValues,
+    boundary_pairs,
+    laplacian,
+    laplacian_boundary_term,
+    pad,
+)
 from stso_jax.spde.base import AbstractSPDE, parse_initial
 
 
@@ -101,12 +107,7 @@ class BurgersEquation(AbstractSPDE):
         _checks.dt_limit(dt, dx / self.max_speed, "dx / max_speed (CFL limit of the advection)")
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
-        # one compiled program: op by op, a fresh process compiles each primitive on its own
-        self.boundary_forcing = np.asarray(
-            jax.jit(lambda z: self.viscosity * laplacian(z, grid, self.boundary_values))(
-                np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
-            )
-        )
+        self.boundary_forcing = laplacian_boundary_term(grid, self.boundary_values, self.viscosity)
 
     def advection(self, h: jax.Array) -> jax.Array:
         """``(h^2 / 2)_x`` by the central flux, boundary values as ghosts; ``h`` of grid shape."""

@@ -37,6 +37,7 @@ from stso_jax.operators import (
     boundary_pairs,
     dense_matrix,
     laplacian,
+    laplacian_boundary_term,
     second_difference_matrix,
 )
 from stso_jax.solvers import (
@@ -89,11 +90,8 @@ class HeatEquation(AbstractSPDE):
         self.boundary_values = boundary_pairs(grid, boundary_values)
         self.initial = parse_initial(initial, grid.shape)
         super().__init__(grid, dt, scheme=scheme)
-        # one compiled program: op by op, a fresh process compiles each primitive on its own
-        self.boundary_forcing = np.asarray(
-            jax.jit(lambda z: self.diffusivity * laplacian(z, grid, self.boundary_values))(
-                np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
-            )
+        self.boundary_forcing = laplacian_boundary_term(
+            grid, self.boundary_values, self.diffusivity
         )
 
     def linear(self, x):

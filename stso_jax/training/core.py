@@ -177,7 +177,10 @@ def make_train(
 def _smallest_clip_scale(opt_state) -> jax.Array:
     """The smallest factor :func:`~stso_jax.optim.clip_to_running_norm` scaled a parameter
     group's gradient by in this update (1: no group was clipped)."""
-    is_clip = lambda node: isinstance(node, RunningNormState)  # noqa: E731
+
+    def is_clip(node):
+        return isinstance(node, RunningNormState)
+
     scales = [n.scale for n in jax.tree.leaves(opt_state, is_leaf=is_clip) if is_clip(n)]
     return jnp.min(jnp.stack(scales))
 
