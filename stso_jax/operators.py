@@ -23,6 +23,8 @@ is second order, ``u_xxxx + h^2 u_xxxxxx / 6``; on a periodic axis a Fourier mod
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -96,10 +98,18 @@ def laplacian_boundary_term(
     values add to ``coefficient * Δu`` (nonzero only next to a wall with a nonzero value).
 
     A NumPy array of ``grid.shape`` in JAX's default float dtype, computed as one compiled
-    program (op by op, a fresh process compiles each primitive of the stencil on its own).
+    program (op by op, a fresh process compiles each primitive of the stencil on its own) and
+    kept for the next problem built on the same grid.
     """
-    zeros = np.zeros(grid.shape, jax.dtypes.canonicalize_dtype(np.float64))
-    return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, values))(zeros))
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
+    pairs = boundary_pairs(grid, values)
+    return _laplacian_boundary_term(grid, pairs, float(coefficient), dtype).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _laplacian_boundary_term(grid: Grid, pairs, coefficient: float, dtype) -> np.ndarray:
+    zeros = np.zeros(grid.shape, dtype)
+    return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, pairs))(zeros))
 
 
 def derivative(
@@ -201,5 +211,11 @@ def second_difference_matrix(grid: Grid, axis: int = 0) -> np.ndarray:
 
     Symmetric for every boundary type; the 1D factor of a separable Laplacian.
     """
-    line = axis_grid(grid, axis)
+    return _second_difference_matrix(axis_grid(grid, axis)).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _second_difference_matrix(line: Grid) -> np.ndarray:
+    # kept per line grid: a fresh compile per call (dense_matrix jits its function) would cost
+    # each problem built on the same grid a tenth of a second
     return dense_matrix(lambda u: second_derivative(u, line), line.shape)
