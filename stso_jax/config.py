@@ -53,10 +53,11 @@ class OptimizerConfig:
         b2: Adam's second-moment decay rate, in [0, 1).
         learning_rates: learning rates of actuator parameters other than position and width,
             by name (an actuation of one's own declares them; each >= 0).
-        grad_clip: scale each parameter group's gradient down to at most this multiple of
-            the median norm of its last 16 gradients before Adam sees it (>= 1; null: no
-            clipping), a guard against the rare gradient estimate thousands of times the
-            usual (stso_jax.optim.clip_to_running_norm).
+        grad_clip: scale each trained parameter group's gradient down to at most this
+            multiple of the median norm of its last 16 gradients before Adam sees it (>= 1;
+            null: no clipping; a group's first 8 gradients pass as they are), a guard against
+            the rare gradient estimate thousands of times the usual
+            (stso_jax.optim.clip_to_running_norm).
     """
 
     policy_lr: float = 1e-3
@@ -90,7 +91,9 @@ class OptimizerConfig:
         if self.grad_clip is not None and not (
             _checks.is_real(self.grad_clip) and 1.0 <= self.grad_clip < math.inf
         ):
-            raise ValueError(f"grad_clip must be a number >= 1 or null, got {self.grad_clip!r}")
+            raise ValueError(
+                f"grad_clip must be a finite number in [1, inf) or null, got {self.grad_clip!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -67,7 +67,7 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
 
 class RunningNormState(NamedTuple):
     """State of :func:`clip_to_running_norm`: the latest finite gradient norms (``+inf`` in the
-    slots not yet filled), how many were seen, and the latest scale."""
+    slots not yet filled), how many finite norms were recorded, and the latest scale."""
 
     norms: jax.Array  # (window,) float32
     count: jax.Array  # () int32
@@ -82,18 +82,19 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     (from a rollout whose closed loop is briefly unstable, for instance) would otherwise fill
     Adam's moment estimates, and move every parameter in its direction for
     tens of steps. The median ignores such outliers, and follows a sustained change of scale
-    within ``window / 2`` steps. The first ``window // 2 + 1`` gradients pass unclipped (the
-    median of a buffer that is at least half ``+inf`` is ``+inf``), so a run's first large
-    gradients reach Adam as they are (its first step is sign-like whatever their size). A
-    gradient whose norm is not finite, or while the median is 0 (a group whose gradient has
-    been exactly zero), passes unchanged; a non-finite norm is not recorded (the training
-    guard skips such an update). The norm is computed in the gradient's dtype and recorded in
-    float32 (capped at float32's largest value).
+    within ``window / 2`` steps. The first ``window // 2`` gradients pass unclipped, so a run's
+    first large gradients reach Adam as they are (its first step is sign-like whatever their
+    size); from then on the median is that of the finite norms recorded so far, up to the last
+    ``window``. A gradient whose norm is not finite, or while the median is 0 (a group whose
+    gradient has been exactly zero), passes unchanged; a non-finite norm is not recorded (the
+    training guard skips such an update). The norm is computed in the gradient's dtype and
+    recorded in float32 (capped at float32's largest value).
     """
     if not (_checks.is_real(factor) and 1.0 <= factor < float("inf")):
-        raise ValueError(f"factor must be a number >= 1, got {factor!r}")
+        raise ValueError(f"factor must be a finite number in [1, inf), got {factor!r}")
     _checks.positive_int("window", window, minimum=2)
     largest = float(jnp.finfo(jnp.float32).max)
+    warm_up = window // 2
 
     def init_fn(params):
         del params
@@ -106,9 +107,11 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     def update_fn(updates, state, params=None):
         del params
         norm = optax.tree.norm(updates)
-        bound = (factor * jnp.median(state.norms)).astype(norm.dtype)
+        bound = (factor * recorded_median(state)).astype(norm.dtype)
+        active = state.count >= warm_up
         finite = jnp.isfinite(norm)
-        scale = jnp.where(finite & (bound > 0) & (norm > bound), bound / norm, 1.0)
+        clip = active & finite & (bound > 0) & (norm > bound)
+        scale = jnp.where(clip, bound / norm, 1.0)
         slot = state.count % window
         recorded = jnp.minimum(norm, largest).astype(jnp.float32)
         norms = jnp.where(finite, state.norms.at[slot].set(recorded), state.norms)
@@ -118,6 +121,17 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
         return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
 
     return optax.GradientTransformation(init_fn, update_fn)
+
+
+def recorded_median(state: RunningNormState) -> jax.Array:
+    """The median of the finite norms ``state`` holds (the ``min(count, window)`` filled
+    slots; the others are ``+inf``, so they sort last); ``+inf`` before any was recorded."""
+    window = state.norms.shape[0]
+    filled = jnp.minimum(state.count, window)
+    ordered = jnp.sort(state.norms)
+    low = ordered[jnp.maximum(filled - 1, 0) // 2]
+    high = ordered[filled // 2]
+    return jnp.where(filled > 0, 0.5 * (low + high), jnp.inf)
 
 
 def drop_subcell_progress(opt_state, grid: Grid):
@@ -205,14 +219,20 @@ def make_optimizer(
         "min_width": lambda: keep_at_least(min_width),
     }
     _check_learning_rates(config, parameters)
-    clip = [] if config.grad_clip is None else [clip_to_running_norm(config.grad_clip)]
-    transforms = {"policy": optax.chain(*clip, adam(config.policy_lr))}
+
+    def clip(lr):
+        # a frozen group (learning rate 0) is neither clipped nor counted as clipped
+        if config.grad_clip is None or lr == 0:
+            return []
+        return [clip_to_running_norm(config.grad_clip)]
+
+    transforms = {"policy": optax.chain(*clip(config.policy_lr), adam(config.policy_lr))}
     for name, spec in parameters.items():
         if isinstance(spec.learning_rate, str):
             lr = getattr(config, spec.learning_rate)
         else:
             lr = config.learning_rates.get(name, spec.learning_rate)
-        steps = [*clip, adam(lr, lr_scale * actuator_lr_scale)]
+        steps = [*clip(lr), adam(lr, lr_scale * actuator_lr_scale)]
         steps += [constraints[spec.constraint]()] if spec.constraint else []
         transforms[name] = optax.chain(*steps)
     return optax.partition(transforms, design_labels)

@@ -8,7 +8,12 @@ import pytest
 from conftest import small_heat_problem
 
 import stso_jax as stso
-from stso_jax.optim import GridSnapState, clip_to_running_norm, drop_subcell_progress
+from stso_jax.optim import (
+    GridSnapState,
+    clip_to_running_norm,
+    drop_subcell_progress,
+    recorded_median,
+)
 from stso_jax.training.core import make_train
 
 
@@ -168,10 +173,9 @@ def test_make_update_compiles_once_for_a_fresh_design_and_the_designs_it_returns
 
 
 def test_a_gradient_far_above_the_running_median_norm_is_scaled_to_the_bound():
-    """Window 4, factor 2: the first three gradients pass (the buffer is at least half +inf);
-    then the
-    bound is 2 x the median of the last four finite norms, the direction is kept, and a
-    non-finite gradient passes unchanged without entering the buffer."""
+    """Window 4, factor 2: the first two gradients pass (the warm-up, window // 2); then the
+    bound is 2 x the median of the finite norms recorded (up to the last four), the direction
+    is kept, and a non-finite gradient passes unchanged without entering the buffer."""
     clip = clip_to_running_norm(2.0, window=4)
     direction = {"a": jnp.array([3.0, 0.0]), "b": jnp.array([[4.0]])}  # norm 5
     state = clip.init(direction)
@@ -182,29 +186,48 @@ def test_a_gradient_far_above_the_running_median_norm_is_scaled_to_the_bound():
         return float(optax.tree.norm(out)), out, state
 
     seen = []
-    for norm in (100.0, 1.0, 1.0):  # 100 would be clipped by any finite bound below it
+    for norm in (100.0, 1.0):  # 100 would be clipped by any finite bound below it
         got, _, state = step(norm, state)
         seen.append(got)
-    # buffer (100, 1, 1, inf): median 50.5, bound 101: 3 passes
-    got, _, state = step(3.0, state)
+    got, _, state = step(3.0, state)  # recorded (100, 1): median 50.5, bound 101
     seen.append(got)
-    np.testing.assert_allclose(seen, [100.0, 1.0, 1.0, 3.0], rtol=1e-6)
-    # buffer (100, 1, 1, 3): median 2, bound 4
+    np.testing.assert_allclose(seen, [100.0, 1.0, 3.0], rtol=1e-6)
+    # recorded (100, 1, 3): median 3, bound 6 (the median of the whole buffer, its unfilled
+    # slot +inf, would be 51.5)
     got, out, state = step(1000.0, state)
-    assert got == pytest.approx(4.0, rel=1e-6)
-    np.testing.assert_allclose(out["a"], [4.0 * 3.0 / 5.0, 0.0], rtol=1e-6)
-    np.testing.assert_allclose(out["b"], [[4.0 * 4.0 / 5.0]], rtol=1e-6)
-    # raw norms are recorded, not the clipped 4: the slot of 100 now holds 1000
-    np.testing.assert_allclose(np.asarray(state.norms), [1000.0, 1.0, 1.0, 3.0], rtol=1e-6)
-    got, _, state = step(3.5, state)  # bound 4: passes
-    assert got == pytest.approx(3.5, rel=1e-6)
+    assert got == pytest.approx(6.0, rel=1e-6)
+    np.testing.assert_allclose(out["a"], [6.0 * 3.0 / 5.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(out["b"], [[6.0 * 4.0 / 5.0]], rtol=1e-6)
+    # raw norms are recorded, not the clipped 6
+    np.testing.assert_allclose(np.asarray(state.norms), [100.0, 1.0, 3.0, 1000.0], rtol=1e-6)
+    got, _, state = step(200.0, state)  # median (3 + 100) / 2, bound 103
+    assert got == pytest.approx(103.0, rel=1e-6)
+    np.testing.assert_allclose(np.asarray(state.norms), [200.0, 1.0, 3.0, 1000.0], rtol=1e-6)
     before = np.asarray(state.norms)
     for bad in (jnp.nan, jnp.inf):  # passes unchanged (the guard skips it), not recorded
         out, state = clip.update(jax.tree.map(lambda x, b=bad: x * b, direction), state)
         expected = jax.tree.map(lambda x, b=bad: x * b, direction)  # what went in
         np.testing.assert_array_equal(np.asarray(out["a"]), np.asarray(expected["a"]))
         np.testing.assert_array_equal(np.asarray(state.norms), before)
-    assert int(state.count) == 6
+    assert int(state.count) == 5
+
+
+def test_the_running_median_is_that_of_the_last_window_finite_norms():
+    """recorded_median after each of 40 norms (with non-finite ones among them, which are not
+    recorded) equals NumPy's median of the last min(count, 16) finite norms."""
+    clip = clip_to_running_norm(3.0)
+    grad = {"a": jnp.ones(1)}
+    state = clip.init(grad)
+    norms = np.random.default_rng(0).lognormal(0.0, 2.0, 40).astype(np.float32)
+    norms[[5, 17, 18]] = np.inf
+    finite = []
+    for norm in norms:
+        _, state = clip.update({"a": jnp.full(1, norm)}, state)
+        if np.isfinite(norm):
+            finite.append(norm)
+        expected = np.median(np.asarray(finite[-16:], np.float64))
+        assert float(recorded_median(state)) == pytest.approx(expected, rel=1e-6)
+    assert int(state.count) == len(finite) == 37
 
 
 def test_a_zero_median_norm_clips_nothing():
@@ -229,22 +252,20 @@ def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():
     (Adam's first step is sign-like, so compare the gradients the transform passes on)."""
     problem = small_heat_problem()
     design = problem.init_design(jax.random.key(0))
-    config = stso.OptimizerConfig(grad_clip=3.0)
+
+    def buffers(state):
+        leaves = jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
+        return [leaf for leaf in leaves if hasattr(leaf, "norms")]
+
+    frozen = stso.make_optimizer(problem.grid, stso.OptimizerConfig(grad_clip=3.0))
+    assert len(buffers(frozen.init(design))) == 2  # width_lr = 0: widths are not clipped
+    config = stso.OptimizerConfig(grad_clip=3.0, width_lr=1e-3)
     optimizer = stso.make_optimizer(problem.grid, config)
     state = optimizer.init(design)
-    buffers = [
-        leaf
-        for leaf in jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
-        if hasattr(leaf, "norms")
-    ]
-    assert len(buffers) == 3  # policy, position, width
+    assert len(buffers(state)) == 3  # policy, position, width
     grads = jax.tree.map(jnp.ones_like, design)
     _, state = optimizer.update(grads, state, design)
-    norms = sorted(
-        float(leaf.norms[0])
-        for leaf in jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
-        if hasattr(leaf, "norms")
-    )
+    norms = sorted(float(leaf.norms[0]) for leaf in buffers(state))
     sizes = sorted(
         float(np.sqrt(sum(x.size for x in jax.tree.leaves(part))))
         for part in (
@@ -258,10 +279,10 @@ def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():
 
 @pytest.mark.slow
 def test_a_run_with_grad_clip_reports_the_smallest_scale_of_its_groups():
-    """make_train with grad_clip = 1 (clip anything above the median): the metric is 1 for the
-    first window // 2 + 1 = 9 updates, at most 1 after, below 1 at least once in 14 (the
-    gradient norm falls as the policy learns, so some update sits above the median), and the
-    step compiles once."""
+    """make_train with grad_clip = 1 (clip anything above the median of the policy's or the
+    positions' norms): the metric is 1 for the first window // 2 = 8 updates, at most 1 after,
+    below 1 at least once in 14 (a gradient norm above the median of those before it), and
+    the step compiles once."""
     problem = small_heat_problem(n_points=8, horizon=0.2)
     config = stso.TrainConfig(
         iterations=14, rollouts=4, optimizer=stso.OptimizerConfig(grad_clip=1.0), devices=1
@@ -271,9 +292,30 @@ def test_a_run_with_grad_clip_reports_the_smallest_scale_of_its_groups():
     for _ in range(14):
         state, metrics = step_fn(state)
         scales.append(float(metrics["grad_clip_scale"]))
-    assert scales[:9] == [1.0] * 9
-    assert all(0.0 < s <= 1.0 for s in scales) and min(scales[9:]) < 1.0
+    assert scales[:8] == [1.0] * 8
+    assert all(0.0 < s <= 1.0 for s in scales) and min(scales[8:]) < 1.0
     assert step_fn._cache_size() == 1
     unclipped = stso.TrainConfig(iterations=2, rollouts=4, devices=1)
     init, step = make_train(problem, unclipped)
     assert "grad_clip_scale" not in jax.eval_shape(step, jax.eval_shape(init))[1]
+
+
+@pytest.mark.slow
+def test_an_undone_update_keeps_the_gradient_norms_the_clip_measured():
+    """A policy learning rate of 3 and max_cost_jump 1.05 make the guard undo updates; the
+    clip's running norms are a record of the gradients, so each group's count still grows by
+    one every iteration (an undo restoring the optimizer state would take it back)."""
+    problem = small_heat_problem(n_points=8, horizon=0.2)
+    optimizer = stso.OptimizerConfig(grad_clip=3.0, policy_lr=3.0)
+    config = stso.TrainConfig(
+        iterations=12, rollouts=4, optimizer=optimizer, max_cost_jump=1.05, devices=1
+    )
+    init_fn, step_fn = make_train(problem, config)
+    state, undone = init_fn(), []
+    for iteration in range(12):
+        state, metrics = step_fn(state)
+        undone.append(bool(metrics["undone"]))
+        leaves = jax.tree.leaves(state.opt_state, is_leaf=lambda x: hasattr(x, "norms"))
+        counts = [int(leaf.count) for leaf in leaves if hasattr(leaf, "norms")]
+        assert counts == [iteration + 1] * 2  # policy, position
+    assert sum(undone) >= 2

@@ -50,7 +50,9 @@ def assert_trees_equal(a, b):
 
 @pytest.mark.slow
 def test_interrupted_and_resumed_run_ends_bit_identical(tmp_path):
-    run_config = tiny_run_config()
+    """Also the gradient clip's running norms: grad_clip = 1 starts clipping at update 8,
+    the first after the interruption, from the half-filled buffer the checkpoint kept."""
+    run_config = tiny_run_config(grad_clip=1.0)
     straight = trainer(run_config, tmp_path / "straight").fit()
     assert straight.status == "completed" and straight.iterations == 12
 
@@ -165,17 +167,18 @@ def test_a_completed_run_counts_its_undone_updates_where_the_user_sees_them(
 @pytest.mark.slow
 def test_a_run_with_grad_clip_counts_its_clipped_updates_where_the_user_sees_them(tmp_path, capsys):
     """grad_clip = 1 clips every update whose gradient is above the median of the last 16
-    (from update 10 on): summary.json counts the rows of metrics.csv with a scale below 1,
-    and stso train's last lines say how many."""
+    (from update 9 on): summary.json counts the applied updates of metrics.csv with a scale
+    below 1, and stso train's last lines say how many."""
     out = tmp_path / "run"
     argv = ["train", "heat1d", "--out", str(out), "--devices", "1", "--quiet", "--no-plot"]
     fields = {**TINY, "iterations": 16, "grad_clip": 1.0}
     settings = [f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in fields.items()]
     assert cli.main([*argv, "--set", *settings]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    scales = RunDirectory(out).read_metrics()["grad_clip_scale"]
-    assert np.all(np.asarray(scales[:9]) == 1.0)
-    clipped = int(np.sum(np.asarray(scales) < 1.0))
+    metrics = RunDirectory(out).read_metrics()
+    scales, skipped = np.asarray(metrics["grad_clip_scale"]), np.asarray(metrics["skipped"])
+    assert np.all(scales[:8] == 1.0)
+    clipped = int(np.sum((scales < 1.0) & (skipped == 0)))
     assert clipped >= 1 and summary["clipped_updates"] == clipped
     printed = capsys.readouterr().out
     assert f"grad_clip scaled the gradient down in {clipped} of the 16 updates" in printed

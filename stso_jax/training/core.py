@@ -156,7 +156,10 @@ def make_train(
         undone_opt_state = drop_subcell_progress(state.fallback_opt_state, problem.grid)
         new_state = TrainState(
             pick(design, state.design, state.fallback_design),
-            pick(opt_state, state.opt_state, undone_opt_state),
+            # the clip's norms are a record of the gradients measured, not of the design: a
+            # skip or an undo keeps them (an undo would otherwise drop the last accepted
+            # update's norm too, and keep the clip in its warm-up while training is unstable)
+            _carry_running_norms(pick(opt_state, state.opt_state, undone_opt_state), opt_state),
             state.iteration + 1,
             lr_scale,
             # an accepted update of a design an undo restored (the previous iteration's) does
@@ -174,15 +177,22 @@ def make_train(
     return init_fn, jax.jit(step_fn, in_shardings=sharding, out_shardings=sharding)
 
 
+def _is_clip(node) -> bool:
+    return isinstance(node, RunningNormState)
+
+
 def _smallest_clip_scale(opt_state) -> jax.Array:
     """The smallest factor :func:`~stso_jax.optim.clip_to_running_norm` scaled a parameter
-    group's gradient by in this update (1: no group was clipped)."""
+    group's gradient by in this update (1: no group was clipped, or none is trained)."""
+    scales = [n.scale for n in jax.tree.leaves(opt_state, is_leaf=_is_clip) if _is_clip(n)]
+    return jnp.min(jnp.stack(scales)) if scales else jnp.ones((), jnp.float32)
 
-    def is_clip(node):
-        return isinstance(node, RunningNormState)
 
-    scales = [n.scale for n in jax.tree.leaves(opt_state, is_leaf=is_clip) if is_clip(n)]
-    return jnp.min(jnp.stack(scales))
+def _carry_running_norms(opt_state, proposed):
+    """``opt_state`` with the state of every gradient clip taken from ``proposed``."""
+    return jax.tree.map(
+        lambda node, new: new if _is_clip(node) else node, opt_state, proposed, is_leaf=_is_clip
+    )
 
 
 def _restored(state: TrainState) -> jax.Array:
@@ -192,9 +202,12 @@ def _restored(state: TrainState) -> jax.Array:
     (its state is the last applied one's), an undo sets them back to the fallback's. The
     design alone cannot tell: an accepted update can leave it as it was (a learning rate of
     0, positions that stay on their nodes)."""
+
+    def steps(opt_state):  # the integer leaves but the clip's, which an undo keeps
+        leaves = jax.tree.leaves(opt_state, is_leaf=_is_clip)
+        return [x for x in leaves if not _is_clip(x) and jnp.issubdtype(x.dtype, jnp.integer)]
+
     counters = [
-        jnp.all(a == b)
-        for a, b in zip(jax.tree.leaves(state.opt_state), jax.tree.leaves(state.fallback_opt_state))
-        if jnp.issubdtype(a.dtype, jnp.integer)
+        jnp.all(a == b) for a, b in zip(steps(state.opt_state), steps(state.fallback_opt_state))
     ]
     return jnp.all(jnp.stack(counters)) if counters else jnp.asarray(False)

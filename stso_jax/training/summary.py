@@ -41,7 +41,9 @@ def run_summary(run_dir, problem, run_config, result, evaluation=None) -> dict:
         summary["skipped_updates"] = int(sum(history.get("skipped", [])))
         summary["undone_updates"] = int(sum(history.get("undone", [])))
         if "grad_clip_scale" in history:  # the run clipped gradients (grad_clip)
-            summary["clipped_updates"] = int(sum(v < 1.0 for v in history["grad_clip_scale"]))
+            # the applied updates the clip scaled down (a skipped or undone one is not applied)
+            clipped = zip(history["grad_clip_scale"], history.get("skipped", []))
+            summary["clipped_updates"] = int(sum(v < 1.0 and not s for v, s in clipped))
     starts = run_dir.read_starts()
     if starts:
         summary["start_chosen"] = starts["chosen"]
