@@ -527,3 +527,14 @@ def test_seeds_2_to_the_32_apart_are_different_streams_and_small_seeds_keep_thei
         wide = data(jax.random.key(seed))
     assert jnp.array_equal(data(keys.root_key(seed)), wide)
     assert not jnp.array_equal(data(keys.init_key(2**32 + 3)), data(keys.init_key(3)))
+
+
+@pytest.mark.slow
+def test_a_run_trains_under_64_bit_floats():
+    """Under jax_enable_x64 the rollouts' costs are float64; the training state keeps its
+    float32 fields, so the update compiled once takes the state it returns."""
+    with jax.enable_x64(True):
+        result = trainer(tiny_run_config(iterations=3, devices=1)).fit()
+        assert result.status == "completed" and result.iterations == 3
+        assert np.all(np.isfinite(result.history["loss"]))
+        assert result.state.cost_ema.dtype == np.float32

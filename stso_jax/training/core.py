@@ -143,7 +143,8 @@ def make_train(
                 lambda a, b, c: jnp.where(ok, a, jnp.where(rollouts_ok, b, c)), new, kept, undone
             )
 
-        ema = jnp.where(jnp.isnan(state.cost_ema), cost, 0.9 * state.cost_ema + 0.1 * cost)
+        cost_32 = cost.astype(state.cost_ema.dtype)  # float64 under x64: the state stays float32
+        ema = jnp.where(jnp.isnan(state.cost_ema), cost_32, 0.9 * state.cost_ema + 0.1 * cost_32)
         recovered = jnp.minimum(1.0, state.lr_scale * config.lr_recovery)
         lr_scale = jnp.where(ok, recovered, 0.5 * state.lr_scale)
         metrics = {
