@@ -70,6 +70,9 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         text = " ".join(message.split())
+        if text.startswith("unrecognized arguments:") and "=" in text:
+            # FIELD=VALUE after another flag: --set takes the words up to the next flag
+            text += " (--set FIELD=VALUE ... ends at the next flag: write --set again after it)"
         self.exit(EXIT_USAGE, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
@@ -365,22 +368,38 @@ def cmd_train(args) -> int:
 
 def _overrides(args) -> dict:
     """The fields ``stso train``'s flags and ``--set`` give, by name."""
-    overrides, given = {}, {}  # given: the training field of each flag set, as typed
+    # given: each field set, as "train.PATH" or "problem.NAME", and how it was typed. A flag
+    # names the training field, also where the problem's config has a field of that name
+    # (a problem's own seed or iterations).
+    overrides, given = {}, {}
     for flag in FLAGS:
         value = getattr(args, flag)
         if value is not None:
-            overrides[flag] = parse_assignment(f"{flag}={value}")[1]
-            given[resolve_path(TrainConfig, flag)] = f"--{flag} {value}"
+            key = f"train.{resolve_path(TrainConfig, flag)}"
+            overrides[key] = parse_assignment(f"{flag}={value}")[1]
+            given[key] = f"--{flag} {value}"
     for group in args.assignments:
         for item in group:
             field, value = _inputs(lambda item=item: parse_assignment(item))
-            train_path = resolve_path(TrainConfig, field.removeprefix("train."))
-            path = train_path or field.removeprefix("problem.")
-            if path in given:  # either would win over the other, silently
-                raise UsageError(f"{path} is given twice ({given[path]} and --set {item})")
-            given[path] = f"--set {item}"
+            key = _field_key(field)
+            if key in given:  # either would win over the other, silently
+                shown = key.split(".", 1)[1]
+                raise UsageError(f"{shown} is given twice ({given[key]} and --set {item})")
+            given[key] = f"--set {item}"
             overrides[field] = value
     return overrides
+
+
+def _field_key(field: str) -> str:
+    """``train.PATH`` or ``problem.NAME`` for a ``--set`` field as typed: ``problem.`` and
+    ``train.`` say which config; a bare name is the training field it resolves to, if any
+    (RunConfig.with_overrides refuses a bare name that both configs have)."""
+    if field.startswith("problem."):
+        return field
+    train_path = resolve_path(TrainConfig, field.removeprefix("train."))
+    if train_path is not None:
+        return f"train.{train_path}"
+    return field if field.startswith("train.") else f"problem.{field}"
 
 
 def _resume_options(args, overrides: dict) -> tuple[pathlib.Path, dict]:

@@ -235,6 +235,8 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--set", "n_points=16", "--set", "n_points=32"], "n_points is given twice"),
         (["--set", "problem.n_points=16", "n_points=32"], "n_points is given twice"),
         (["--set", "policy_lr=0.1", "--set", "optimizer.policy_lr=0.2"], "policy_lr is given"),
+        # an assignment after another flag is no longer --set's
+        (["--set", "kappa=1", "--rollouts", "4", "eval_rollouts=4"], "--set again after it"),
     ],
 )
 def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
@@ -727,3 +729,42 @@ def test_eval_and_plot_split_the_evaluation_over_the_devices_the_training_had(tm
         for field in ("state_cost", "effort_per_actuator", "state_mean", "state_std"):
             a, b = getattr(trained, system), getattr(redone, system)
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+
+
+CLASHING_PROBLEM = """
+import dataclasses
+
+@dataclasses.dataclass(frozen=True)
+class LabConfig:
+    seed: int = 7
+    iterations: int = 3
+
+def build(config: LabConfig):
+    raise AssertionError("not built here")
+"""
+
+
+def test_flags_name_training_fields_where_the_problem_has_fields_of_the_same_name(tmp_path):
+    """A problem config with its own seed and iterations: --seed and --iterations are the
+    training's, --set problem.X and --set train.X are two fields (no false 'given twice'),
+    and a bare --set X that both configs have is refused with how to write either."""
+    from stso_jax.training.run_config import RunConfig
+
+    path = tmp_path / "clash_lab.py"
+    path.write_text(CLASHING_PROBLEM)
+    reference = f"{path}:build"
+
+    def configured(*argv):
+        args = cli.build_parser().parse_args(["train", reference, *argv])
+        return RunConfig.default(reference).with_overrides(cli._overrides(args))
+
+    config = configured("--seed", "3", "--iterations", "5")
+    assert (config.train.seed, config.train.iterations) == (3, 5)
+    assert (config.problem_config.seed, config.problem_config.iterations) == (7, 3)
+    config = configured("--set", "train.iterations=5", "problem.iterations=2", "problem.seed=1")
+    assert config.train.iterations == 5 and config.problem_config.iterations == 2
+    assert config.problem_config.seed == 1
+    with pytest.raises(cli.UsageError, match="iterations is given twice"):
+        configured("--iterations", "5", "--set", "train.iterations=6")
+    with pytest.raises(ValueError, match=r"write problem.seed or train.seed .*'train.seed'"):
+        configured("--set", "seed=2")

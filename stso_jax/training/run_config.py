@@ -108,7 +108,8 @@ class RunConfig:
         if in_train and in_problem:
             raise ValueError(
                 f"{name} is a field of both the problem and the training config: write "
-                f"problem.{name} or train.{name}"
+                f"problem.{name} or train.{name} (as a keyword of stso_jax.train, "
+                f"**{{'train.{name}': ...}})"
             )
         if in_train:
             return "train"
