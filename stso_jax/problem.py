@@ -75,6 +75,7 @@ class Problem:
             )
         _check_cost_channels(cost, spde.state_shape)
         _check_same_grid(spde.grid, actuation, cost)
+        _check_step(spde)
         self.horizon = float(_checks.positive("horizon", horizon))
         self.rho = float(_checks.positive("rho", rho))
         self.n_steps = _checks.whole_steps(self.horizon, spde.dt)
@@ -170,6 +171,19 @@ def _shapes(params) -> dict[str, tuple[int, ...]]:
         "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path): tuple(jnp.shape(leaf))
         for path, leaf in leaves
     }
+
+
+def _check_step(spde: AbstractSPDE) -> None:
+    """``ValueError`` unless ``spde.step`` maps a state and an impulse to one state (traced,
+    not run: an SPDE of one's own that overrides ``step`` is caught here, not inside the
+    rollouts' ``scan``)."""
+    state = jax.ShapeDtypeStruct(spde.state_shape, jnp.float32)
+    impulse = jax.ShapeDtypeStruct(spde.noise_shape, jnp.float32)
+    out = jax.eval_shape(spde.step, state, jnp.zeros(()), impulse)
+    name = f"{type(spde).__name__}.step(x, t, impulse)"
+    if not isinstance(out, jax.ShapeDtypeStruct):
+        raise ValueError(f"{name} must return one array of the state's shape, got {out!r}")
+    _checks.shape(name, out.shape, spde.state_shape)
 
 
 def _check_same_grid(grid, actuation, cost) -> None:

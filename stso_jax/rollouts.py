@@ -340,8 +340,7 @@ def rollout(
     score_function, remat, unroll = options.score_function, options.remat, options.unroll
     noise_term_gradient = options.noise_term_gradient
     n_steps = problem.n_steps
-    if save_every is not None and n_steps % save_every:
-        raise ValueError(f"save_every must divide n_steps={n_steps}, got {save_every}")
+    _check_save_every(problem, save_every)
     spde, actuation = problem.spde, problem.actuation
     if "physics" in design:  # physical coefficients as design variables (AbstractSPDE.bind)
         spde = spde.bind(design["physics"])
@@ -442,6 +441,11 @@ def rollout_keys(key: jax.Array, count: int) -> jax.Array:
     return jax.random.split(key, count)
 
 
+def _check_save_every(problem: Problem, save_every: int | None) -> None:
+    if save_every is not None and problem.n_steps % save_every:
+        raise ValueError(f"save_every must divide n_steps={problem.n_steps}, got {save_every}")
+
+
 def batch_rollout(
     problem: Problem,
     design: Design,
@@ -469,6 +473,7 @@ def batch_rollout(
     """
     _checks.positive_int("n_rollouts", n_rollouts)
     check_divisible(n_rollouts, mesh)
+    _check_save_every(problem, options.save_every)  # here, not from inside the vmap
     if not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(design)):
         problem.check_design(jax.device_get(design))
     keys = rollout_keys(key, n_rollouts)

@@ -120,6 +120,29 @@ def test_bad_problem_inputs(pieces, no_compilation):
             stso.region_tracking_cost(plate, [(box, 0.0)], kappa=1.0)
 
 
+class _FlatStep(stso.HeatEquation):
+    """A step of one's own that drops the channel axis: (8,) for a state (1, 8)."""
+
+    def step(self, x, t, impulse):
+        return super().step(x, t, impulse)[0]
+
+
+class _PairStep(stso.HeatEquation):
+    def step(self, x, t, impulse):
+        y = super().step(x, t, impulse)
+        return y, y
+
+
+def test_an_spde_whose_step_returns_another_shape_is_refused_by_the_problem(pieces, no_compilation):
+    grid, _, actuation, cost, _, _ = pieces
+    with pytest.raises(
+        ValueError, match=r"_FlatStep.step\(x, t, impulse\) must have shape \(1, 8\)"
+    ):
+        stso.Problem(_FlatStep(grid, 0.1), actuation, stso.MLP(2), cost, horizon=1.0, rho=1.0)
+    with pytest.raises(ValueError, match="_PairStep.step.* must return one array"):
+        stso.Problem(_PairStep(grid, 0.1), actuation, stso.MLP(2), cost, horizon=1.0, rho=1.0)
+
+
 def test_bad_run_inputs(pieces, no_compilation):
     *_, problem, optimizer = pieces
     for bad in (0, -3, 2.5):
@@ -179,6 +202,16 @@ def test_a_first_design_its_own_actuation_refuses_is_refused_before_training(pie
     with pytest.raises(ValueError, match=r"actuators.width must be > 0"):
         stso.train(bad, out=tmp_path / "run", iterations=2, rollouts=4, progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_batch_rollout_refuses_a_save_every_that_does_not_divide_the_steps(
+    pieces, no_compilation
+):
+    *_, problem, _ = pieces  # 10 steps
+    design = problem.init_design(jax.random.key(0))
+    options = stso.RolloutOptions(save_every=7)
+    with pytest.raises(ValueError, match="save_every must divide n_steps=10, got 7"):
+        stso.batch_rollout(problem, design, jax.random.key(1), 4, options=options)
 
 
 def test_batch_rollout_refuses_a_concrete_design_its_problem_refuses(pieces, no_compilation):
