@@ -351,9 +351,10 @@ def _combine(parts: list[dict], n_rollouts: int) -> RolloutStatistics:
         mean_b = np.asarray(part["mean"], np.float64)
         m2_b = np.asarray(part["m2"], np.float64)
         total = count + n_b
-        delta = mean_b - mean
-        mean = mean + delta * (n_b / total)
-        m2 = m2 + m2_b + delta**2 * (count * n_b / total)
+        with np.errstate(invalid="ignore", over="ignore"):  # a non-finite part: NaN, reported
+            delta = mean_b - mean
+            mean = mean + delta * (n_b / total)
+            m2 = m2 + m2_b + delta**2 * (count * n_b / total)
         count = total
 
     def joined(name):

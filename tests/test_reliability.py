@@ -320,7 +320,7 @@ def test_a_run_whose_loss_is_never_finite_exits_1_and_writes_valid_json(
     assert cli.main([*argv, "actuator_gain=1e39", f"max_skips={max_skips}"]) == 1
     err = capsys.readouterr().err
     assert says in err and "none is kept" in err
-    assert "the uncontrolled system is finite on 4 rollouts" in err  # the gain of 1e39 did it
+    assert "the uncontrolled system is finite on iteration 0's 8 rollouts" in err  # gain 1e39
     summary = json.loads((out / "summary.json").read_text())  # strict JSON: no NaN
     assert summary["status"] == "non_finite" and summary["checkpoint_latest"] is None
     text = (out / "summary.json").read_text()
@@ -677,7 +677,8 @@ def test_a_run_the_guard_stopped_is_not_resumed_into_the_same_divergence(run_cop
     summary = json.loads(path.read_text())
     path.write_text(json.dumps({**summary, "status": "non_finite", "iterations": 2}))
     assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 2
-    assert "stopped non_finite after 2 iterations (summary.json)" in one_line(capsys)
+    said = one_line(capsys)  # quoting the run's message: what went wrong says what to change
+    assert f"stopped non_finite after 2 iterations (summary.json: {summary['message']})" in said
     assert json.loads(path.read_text())["iterations"] == 2  # nothing written
 
 

@@ -3,6 +3,7 @@ streams are disjoint, and configs survive a JSON round trip."""
 
 import json
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -509,7 +510,7 @@ def test_a_run_that_never_had_a_finite_loss_says_whether_the_problem_diverges_by
     # u' = -5 u + u^3 from 1 decays; u' = 5 u + u^3 overflows in float32 within the horizon
     def why(growth):
         built = problem(growth)
-        return _why_never_finite(built, built.init_design(jax.random.key(0)), 0)
+        return _why_never_finite(built, built.init_design(jax.random.key(0)), 0, 4)
 
     assert "the uncontrolled system is finite" in why(-5.0)
     assert "dynamics diverge by themselves" in why(5.0)
@@ -538,3 +539,49 @@ def test_a_run_trains_under_64_bit_floats():
         assert result.status == "completed" and result.iterations == 3
         assert np.all(np.isfinite(result.history["loss"]))
         assert result.state.cost_ema.dtype == np.float32
+
+
+def blowing_up_problem(rho: float) -> stso.Problem:
+    """``u_t = 0.01 u_xx + u^3`` from 0 on 8 nodes: a noise path that pushes ``u`` high enough
+    blows up within the horizon, with control or without (rho 8: 13 % of the paths, rho 12 a
+    few per cent)."""
+    grid = stso.Grid1D(8, 1.0, "dirichlet")
+    spde = stso.SemilinearSPDE(
+        grid,
+        0.05,
+        linear=lambda x: 0.01 * stso.laplacian(x[0], grid)[None],
+        nonlinear=lambda t, x: x**3,
+        initial_state=lambda key: jnp.zeros((1, 8)),
+    )
+    cost = stso.region_tracking_cost(grid, [((0.2, 0.8), 0.0)], kappa=1.0)
+    actuation = stso.GaussianActuation(grid, 2, gain=1.0, width=0.1)
+    policy = stso.MLP(2, hidden=(8,))
+    return stso.Problem(spde, actuation, policy, cost, horizon=1.0, rho=rho, name="blowup")
+
+
+@pytest.mark.slow
+def test_noise_paths_that_blow_up_without_control_are_named_as_the_cause():
+    """A run the guard stops after finite iterations, and a held-out evaluation that is not
+    finite, check the uncontrolled system on the same noise: it blows up on some of those
+    rollouts too, so the message says the dynamics, not the design or the learning rates."""
+    from stso_jax.training.summary import dynamics_diverge, not_finite_evaluation
+
+    result = stso.train(
+        blowing_up_problem(12.0),
+        iterations=30,
+        rollouts=8,
+        max_skips=1,
+        devices=1,
+        progress=False,
+    )
+    assert result.status == "non_finite" and 0 < result.iterations < 30
+    assert "the loss was not finite" in result.message
+    pattern = r"the uncontrolled system is not finite either, on [1-8] of iteration \d+'s 8 "
+    assert re.search(pattern, result.message) and "learning rates will not help" in result.message
+
+    problem = blowing_up_problem(8.0)
+    evaluation = stso.evaluate(problem, problem.init_design(jax.random.key(0)), rollouts=64)
+    bad = int(np.sum(~np.isfinite(evaluation.uncontrolled.state_cost)))
+    assert not evaluation.finite and 0 < bad < 64
+    assert f"on {bad} of the 64 held-out rollouts" in not_finite_evaluation(evaluation)
+    assert dynamics_diverge(np.ones(4), "4 rollouts") == ""

@@ -204,9 +204,7 @@ def test_a_first_design_its_own_actuation_refuses_is_refused_before_training(pie
     assert not (tmp_path / "run").exists()
 
 
-def test_batch_rollout_refuses_a_save_every_that_does_not_divide_the_steps(
-    pieces, no_compilation
-):
+def test_batch_rollout_refuses_a_save_every_that_does_not_divide_the_steps(pieces, no_compilation):
     *_, problem, _ = pieces  # 10 steps
     design = problem.init_design(jax.random.key(0))
     options = stso.RolloutOptions(save_every=7)

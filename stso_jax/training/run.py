@@ -49,8 +49,9 @@ from stso_jax.training.preflight import as_config, check_memory, check_problem
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.summary import (
-    NOT_FINITE,
+    dynamics_diverge,
     evaluation_summary,
+    not_finite_evaluation,
     readable_summary,
     run_summary,
     session_of,
@@ -271,10 +272,11 @@ def _check_not_diverged(run_dir: RunDirectory, summary: dict) -> None:
         planned = RunConfig.load(run_dir.config).train.iterations  # not yet this session's
         if done < planned:
             raise ValueError(
-                f"{run_dir.path} stopped non_finite after {done} iterations (summary.json): "
-                "resuming it would diverge again; train its config as a new run with lower "
-                "learning rates (stso train --config DIR/config.json --set policy_lr=... --out "
-                "NEW), from its last good design if you load it in Python"
+                f"{run_dir.path} stopped non_finite after {done} iterations (summary.json: "
+                f"{summary.get('message', '')}); resuming it would diverge again: train its "
+                "config as a new run with what that points to changed (stso train --config "
+                "DIR/config.json --set FIELD=... --out NEW; lower learning rates where the "
+                "updates diverged), from its last good design if you load it in Python"
             )
 
 
@@ -304,6 +306,8 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         check_problem(problem, "problem")
         if problem_config is not None:
             raise ValueError("problem_config needs a problem name, reference or factory")
+        # a Problem object has only the training's fields: train.NAME is NAME
+        overrides = {k.removeprefix("train."): v for k, v in overrides.items()}
         unknown = [k for k in overrides if configs.resolve_path(TrainConfig, k) is None]
         if unknown:
             near = configs.did_you_mean(unknown[0], configs.field_paths(TrainConfig))
@@ -359,7 +363,7 @@ def _evaluate_trained(run_dir, problem, run_config, result, progress, stored=Non
     )
     if not evaluation.finite:
         result.status = "non_finite"
-        result.message += NOT_FINITE
+        result.message += not_finite_evaluation(evaluation)
     else:
         warn_about_design(problem, evaluation, stacklevel=4)  # train's caller
     return evaluation
@@ -492,10 +496,11 @@ def evaluate_run(
         )
         evaluation = dataclasses.replace(evaluation, iteration=int(state.iteration))
         if not evaluation.finite:
+            why = dynamics_diverge(evaluation.uncontrolled.state_cost, f"the {n} rollouts")
             raise NonFiniteResult(
                 f"the held-out evaluation of checkpoint {step} is not finite (state cost "
-                f"{evaluation.summary()['state_cost_controlled_mean']}): the design diverges "
-                "on this noise"
+                f"{evaluation.summary()['state_cost_controlled_mean']})"
+                + (why or ": the design diverges on this noise")
             )
         warn_about_design(built, evaluation, stacklevel=3)  # evaluate_run's caller
         summary = {
@@ -581,7 +586,9 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             # session: the summary of the latest checkpoint, as its session would have written
             updated = run_summary(run_dir, built, run_config, session, evaluation)
         if updated.get("status") == "completed" and not evaluation.finite:
-            updated.update(status="non_finite", message=updated["message"] + NOT_FINITE)
+            updated.update(
+                status="non_finite", message=updated["message"] + not_finite_evaluation(evaluation)
+            )
         if updated != summary:
             run_dir.write_summary(updated)
         return _draw(run_dir, built, run_config, evaluation, updated)

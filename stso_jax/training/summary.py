@@ -201,3 +201,28 @@ NOT_FINITE = (
     "; the held-out evaluation of the final design is not finite (the design diverges on noise "
     "it was not trained on)"
 )
+
+
+def dynamics_diverge(uncontrolled_state_cost, rollouts: str) -> str:
+    """A clause for a message about non-finite rollouts: where the uncontrolled system, on
+    the same noise, is not finite on some of ``rollouts`` (e.g. "the 1000 held-out rollouts")
+    too, it is the dynamics that blow up, not the design; "" where it is finite throughout."""
+    free = np.asarray(uncontrolled_state_cost)
+    bad = int(np.sum(~np.isfinite(free)))
+    if not bad:
+        return ""
+    return (
+        f"; the uncontrolled system is not finite either, on {bad} of {rollouts} (the same "
+        "noise): the dynamics blow up by themselves on some noise paths, whatever the design, "
+        "so other learning rates will not help; try a smaller dt, less noise (a larger rho) or "
+        "other coefficients"
+    )
+
+
+def not_finite_evaluation(evaluation: Evaluation) -> str:
+    """What a run's message adds when its final design's held-out evaluation is not finite."""
+    n = np.size(evaluation.uncontrolled.state_cost)
+    why = dynamics_diverge(evaluation.uncontrolled.state_cost, f"the {n} held-out rollouts")
+    return (
+        f"; the held-out evaluation of the final design is not finite{why}" if why else NOT_FINITE
+    )

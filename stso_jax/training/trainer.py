@@ -46,6 +46,7 @@ from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import rollout_device_count
 from stso_jax.training.run_dir import RunDirectory, metric_columns
+from stso_jax.training.summary import dynamics_diverge
 
 METRICS_EVERY = 2.0  # seconds between rewrites of metrics.csv
 
@@ -459,10 +460,20 @@ class _Loop:
         else:  # the last iteration came first
             message = f"ended at iteration {i}: {what} in every iteration of the run"
         never = not any(math.isfinite(v) for v in self.history["loss"])
+        design = jax.device_get(self.state.design)
         if never:
             message += "; no design of this run gave a finite loss, none is kept"
-            design = jax.device_get(self.state.design)  # the initial design, never replaced
-            message += _why_never_finite(self.trainer.problem, design, self.config.seed)
+            message += _why_never_finite(
+                self.trainer.problem, design, self.config.seed, self.config.rollouts
+            )
+        elif what == "the loss was not finite":
+            # the same noise without control: if it diverges too, the design is not to blame
+            n = self.config.rollouts
+            free = _uncontrolled_state_cost(
+                self.trainer.problem, design, keys.train_key(self.config.seed, i), n
+            )
+            if free is not None:
+                message += dynamics_diverge(free, f"iteration {i}'s {n} rollouts")
         with signals.critical(absorb=True):  # the session ends here anyway
             if never:
                 for column in self.history.values():
@@ -527,29 +538,41 @@ class _Loop:
             self.bar = None
 
 
-def _why_never_finite(problem: Problem, design: Design, seed: int) -> str:
-    """Where a run that never had a finite loss went wrong: whether 4 rollouts of the
-    uncontrolled system (``design``'s physics, if any) are finite (a few seconds of compiling,
-    only on this path); "" if that cannot be told."""
+def _uncontrolled_state_cost(problem: Problem, design: Design, key, n_rollouts: int):
+    """The state costs ``(n_rollouts,)`` of the uncontrolled system (``design``'s physics, if
+    any) on the noise of the training key ``key``, the noise the controlled rollouts of that
+    iteration saw; None if that cannot be told. A diagnosis on the way out of a run that went
+    bad: a few seconds of compiling, only there."""
     try:
         with signals.soft():
             options = RolloutOptions(controlled=False)
-            traj = jax.jit(lambda k: batch_rollout(problem, design, k, 4, options=options))(
-                keys.train_key(seed, 0)
-            )
-            finite = bool(np.all(np.isfinite(np.asarray(traj.state_cost))))
+            run = jax.jit(lambda k: batch_rollout(problem, design, k, n_rollouts, options=options))
+            return np.asarray(run(key).state_cost)
     except (Exception, KeyboardInterrupt):  # a diagnosis only: the run ends as it was going to
+        return None
+
+
+def _why_never_finite(problem: Problem, design: Design, seed: int, n_rollouts: int) -> str:
+    """Where a run that never had a finite loss went wrong: whether the uncontrolled system
+    is finite on iteration 0's ``n_rollouts`` rollouts (its noise); "" if that cannot be
+    told."""
+    free = _uncontrolled_state_cost(problem, design, keys.train_key(seed, 0), n_rollouts)
+    if free is None:
         return ""
-    if finite:
+    bad = int(np.sum(~np.isfinite(free)))
+    if bad == 0:
         return (
-            " (the uncontrolled system is finite on 4 rollouts, so the controlled rollouts of "
-            "the initial design overflow: the control's forcing drives the state where the "
-            "step is unstable; try a smaller actuator gain, a policy that starts from zero "
-            "output (zero_init_output=True for stso.MLP, CNN and ModalMLP) or a smaller dt)"
+            f" (the uncontrolled system is finite on iteration 0's {n_rollouts} rollouts, the "
+            "same noise, so the controlled rollouts of the initial design overflow: the "
+            "control's forcing drives the state where the step is unstable; try a smaller "
+            "actuator gain, a policy that starts from zero output (zero_init_output=True for "
+            "stso.MLP, CNN and ModalMLP) or a smaller dt)"
         )
+    if bad < n_rollouts:
+        return dynamics_diverge(free, f"iteration 0's {n_rollouts} rollouts")
     return (
-        " (the uncontrolled rollouts' state cost is not finite either, on 4 rollouts: the "
-        "dynamics diverge by themselves, e.g. a time step too large for the explicit part of "
-        "the step or a coefficient of the wrong sign, or the cost or initial state is not "
-        "finite)"
+        f" (the uncontrolled rollouts' state cost is not finite either, on all {n_rollouts} "
+        "of iteration 0's rollouts: the dynamics diverge by themselves, e.g. a time step too "
+        "large for the explicit part of the step or a coefficient of the wrong sign, or the "
+        "cost or initial state is not finite)"
     )
