@@ -23,6 +23,7 @@ the fourth difference is ``dt <= dx^4 / (8 nu)`` (1.7e-3 there). The semi-implic
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import jax
@@ -118,7 +119,14 @@ def attractor_states(
             f"dt = {dt:g}), got {burn_in:g}"
         )
     _checks.positive_int("seed", seed, minimum=0)
+    return _attractor_states(
+        grid, float(dt), count, float(burn_in), float(hyperviscosity), seed
+    ).copy()
 
+
+@functools.lru_cache(maxsize=8)
+def _attractor_states(grid, dt, count, burn_in, hyperviscosity, seed) -> np.ndarray:
+    # kept for the next problem built with the same arguments (seconds of burn-in otherwise)
     rng = np.random.default_rng(seed)
     waves = np.arange(1, 5)[:, None] * (2 * np.pi * grid.x / grid.lengths[0])[None]
     a, b = rng.standard_normal((2, count, 4))
