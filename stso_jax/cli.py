@@ -70,9 +70,11 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         text = " ".join(message.split())
-        if text.startswith("unrecognized arguments:") and "=" in text:
-            # FIELD=VALUE after another flag: --set takes the words up to the next flag
-            text += " (--set FIELD=VALUE ... ends at the next flag: write --set again after it)"
+        if self.prog.endswith(" train") and text.startswith("unrecognized arguments:"):
+            words = text.removeprefix("unrecognized arguments:").split()
+            if any("=" in w and not w.startswith("-") for w in words):
+                # FIELD=VALUE after another flag: --set takes the words up to the next flag
+                text += " (--set FIELD=VALUE ... ends at the next flag: write --set again after it)"
         self.exit(EXIT_USAGE, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
 
@@ -825,9 +827,10 @@ def _print_summary(summary: dict) -> None:
         )
     clipped = summary.get("clipped_updates", 0)
     if clipped:
+        applied = summary["iterations"] - summary.get("skipped_updates", 0)
         print(
-            f"grad_clip scaled the gradient down in {clipped} of the {summary['iterations']} "
-            "updates (metrics.csv column grad_clip_scale)"
+            f"grad_clip scaled the gradient down in {clipped} of the {applied} applied "
+            "updates (metrics.csv: grad_clip_scale below 1 where skipped is 0)"
         )
 
 

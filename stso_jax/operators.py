@@ -92,7 +92,7 @@ def laplacian(u: jax.Array, grid: Grid, values: BoundaryValues = 0.0) -> jax.Arr
 
 
 def laplacian_boundary_term(
-    grid: Grid, values: BoundaryValues, coefficient: float = 1.0
+    grid: Grid, values: BoundaryValues, coefficient: float | np.ndarray = 1.0
 ) -> np.ndarray:
     """``coefficient * laplacian(0, values)``: the affine part of the Laplacian, what boundary
     values add to ``coefficient * Δu`` (nonzero only next to a wall with a nonzero value).
@@ -103,7 +103,10 @@ def laplacian_boundary_term(
     """
     dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
     pairs = boundary_pairs(grid, values)
-    return _laplacian_boundary_term(grid, pairs, float(coefficient), dtype).copy()
+    if np.ndim(coefficient) == 0:
+        return _laplacian_boundary_term(grid, pairs, float(coefficient), dtype).copy()
+    zeros = np.zeros(grid.shape, dtype)  # a coefficient field: not kept
+    return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, pairs))(zeros))
 
 
 @functools.lru_cache(maxsize=32)

@@ -2,8 +2,8 @@
 
 ``make_optimizer`` builds ``optax.partition`` over three groups — policy weights, actuator
 positions, actuator widths — each with its own Adam learning rate. Positions then pass through
-:func:`grid_snap`, widths through :func:`keep_at_least`. With ``grad_clip`` set, each group's
-gradient first passes :func:`clip_to_running_norm`.
+:func:`grid_snap`, widths through :func:`keep_at_least`. With ``grad_clip`` set, each trained
+group's gradient (learning rate > 0) first passes :func:`clip_to_running_norm`.
 
 Grid snap (paper §6.3, docs/concepts.md §7). The system only sees positions on grid nodes. With
 ``mode="virtual"`` the transform keeps a continuous virtual position ``v`` in its state:
@@ -82,9 +82,9 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     (from a rollout whose closed loop is briefly unstable, for instance) would otherwise fill
     Adam's moment estimates, and move every parameter in its direction for
     tens of steps. The median ignores such outliers, and follows a sustained change of scale
-    within ``window / 2`` steps. The first ``window // 2`` gradients pass unclipped, so a run's
-    first large gradients reach Adam as they are (its first step is sign-like whatever their
-    size); from then on the median is that of the finite norms recorded so far, up to the last
+    within ``window / 2`` steps. The first ``window // 2`` finite gradients pass unclipped, so
+    a run's first large gradients reach Adam as they are (its first step is sign-like whatever
+    their size); from then on the median is that of the finite norms recorded so far, up to the last
     ``window``. A gradient whose norm is not finite, or while the median is 0 (a group whose
     gradient has been exactly zero), passes unchanged; a non-finite norm is not recorded (the
     training guard skips such an update). The norm is computed in the gradient's dtype and
@@ -119,6 +119,26 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
             norms, state.count + finite.astype(jnp.int32), scale.astype(jnp.float32)
         )
         return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
+
+    return optax.GradientTransformation(init_fn, update_fn)
+
+
+def _unclipped_running_norm(window: int = 16) -> optax.GradientTransformation:
+    """The state of :func:`clip_to_running_norm` for a group that is not trained: updates pass
+    unchanged, no norm is recorded and the scale stays 1 (a checkpoint of the design
+    optimizer has the same layout whether a group's rate is 0 or not)."""
+
+    def init_fn(params):
+        del params
+        return RunningNormState(
+            jnp.full((window,), jnp.inf, jnp.float32),
+            jnp.zeros((), jnp.int32),
+            jnp.ones((), jnp.float32),
+        )
+
+    def update_fn(updates, state, params=None):
+        del params
+        return updates, state._replace(scale=jnp.ones_like(state.scale))
 
     return optax.GradientTransformation(init_fn, update_fn)
 
@@ -191,7 +211,7 @@ def make_optimizer(
     """The design optimiser: Adam for the policy and for each actuator parameter, the grid snap
     on positions, a floor on widths (what each parameter's
     :class:`~stso_jax.actuation.ActuatorParameter` asks); with ``config.grad_clip``, each
-    group's gradient is clipped to its running median norm first
+    trained group's gradient is clipped to its running median norm first
     (:func:`clip_to_running_norm`).
 
     Args:
@@ -221,10 +241,11 @@ def make_optimizer(
     _check_learning_rates(config, parameters)
 
     def clip(lr):
-        # a frozen group (learning rate 0) is neither clipped nor counted as clipped
-        if config.grad_clip is None or lr == 0:
+        if config.grad_clip is None:
             return []
-        return [clip_to_running_norm(config.grad_clip)]
+        # a frozen group (learning rate 0) is neither clipped nor counted as clipped, but
+        # keeps the clip's state: the optimizer state has one layout whatever the rates
+        return [_unclipped_running_norm() if lr == 0 else clip_to_running_norm(config.grad_clip)]
 
     transforms = {"policy": optax.chain(*clip(config.policy_lr), adam(config.policy_lr))}
     for name, spec in parameters.items():

@@ -177,13 +177,19 @@ def _check_step(spde: AbstractSPDE) -> None:
     """``ValueError`` unless ``spde.step`` maps a state and an impulse to one state (traced,
     not run: an SPDE of one's own that overrides ``step`` is caught here, not inside the
     rollouts' ``scan``)."""
-    state = jax.ShapeDtypeStruct(spde.state_shape, jnp.float32)
-    impulse = jax.ShapeDtypeStruct(spde.noise_shape, jnp.float32)
-    out = jax.eval_shape(spde.step, state, jnp.zeros(()), impulse)
+    x0 = jax.eval_shape(spde.initial_state, jax.random.key(0))  # the rollouts' carry
+    state = jax.ShapeDtypeStruct(spde.state_shape, x0.dtype)
+    impulse = jax.ShapeDtypeStruct(spde.noise_shape, x0.dtype)
+    out = jax.eval_shape(spde.step, state, jnp.zeros((), x0.dtype), impulse)
     name = f"{type(spde).__name__}.step(x, t, impulse)"
     if not isinstance(out, jax.ShapeDtypeStruct):
         raise ValueError(f"{name} must return one array of the state's shape, got {out!r}")
     _checks.shape(name, out.shape, spde.state_shape)
+    if out.dtype != x0.dtype:
+        raise ValueError(
+            f"{name} must return the state's dtype {x0.dtype} (that of initial_state), got "
+            f"{out.dtype}"
+        )
 
 
 def _check_same_grid(grid, actuation, cost) -> None:

@@ -257,8 +257,16 @@ def test_grad_clip_clips_each_group_of_the_design_optimizer_on_its_own():
         leaves = jax.tree.leaves(state, is_leaf=lambda x: hasattr(x, "norms"))
         return [leaf for leaf in leaves if hasattr(leaf, "norms")]
 
-    frozen = stso.make_optimizer(problem.grid, stso.OptimizerConfig(grad_clip=3.0))
-    assert len(buffers(frozen.init(design))) == 2  # width_lr = 0: widths are not clipped
+    # width_lr = 0: the widths keep the clip's state (one layout whatever the rates, which
+    # checkpoints rely on) but are never clipped, however large their gradient
+    frozen = stso.make_optimizer(problem.grid, stso.OptimizerConfig(grad_clip=1.0))
+    state = frozen.init(design)
+    for scale in (1.0, 1.0, 1e6):
+        grads = jax.tree.map(lambda x, s=scale: jnp.full_like(x, s), design)
+        _, state = frozen.update(grads, state, design)
+    width_buffer = state.inner_states["width"].inner_state[0]
+    assert int(width_buffer.count) == 0 and float(width_buffer.scale) == 1.0
+    assert len(buffers(state)) == 3
     config = stso.OptimizerConfig(grad_clip=3.0, width_lr=1e-3)
     optimizer = stso.make_optimizer(problem.grid, config)
     state = optimizer.init(design)
@@ -316,6 +324,6 @@ def test_an_undone_update_keeps_the_gradient_norms_the_clip_measured():
         state, metrics = step_fn(state)
         undone.append(bool(metrics["undone"]))
         leaves = jax.tree.leaves(state.opt_state, is_leaf=lambda x: hasattr(x, "norms"))
-        counts = [int(leaf.count) for leaf in leaves if hasattr(leaf, "norms")]
-        assert counts == [iteration + 1] * 2  # policy, position
+        counts = sorted(int(leaf.count) for leaf in leaves if hasattr(leaf, "norms"))
+        assert counts == [0, iteration + 1, iteration + 1]  # width (frozen), policy, position
     assert sum(undone) >= 2

@@ -182,7 +182,8 @@ def test_a_run_with_grad_clip_counts_its_clipped_updates_where_the_user_sees_the
     clipped = int(np.sum((scales < 1.0) & (skipped == 0)))
     assert clipped >= 1 and summary["clipped_updates"] == clipped
     printed = capsys.readouterr().out
-    assert f"grad_clip scaled the gradient down in {clipped} of the 16 updates" in printed
+    applied = 16 - int(np.sum(skipped))
+    assert f"grad_clip scaled the gradient down in {clipped} of the {applied} applied" in printed
 
 
 @pytest.mark.slow
@@ -564,7 +565,7 @@ def test_noise_paths_that_blow_up_without_control_are_named_as_the_cause():
     """A run the guard stops after finite iterations, and a held-out evaluation that is not
     finite, check the uncontrolled system on the same noise: it blows up on some of those
     rollouts too, so the message says the dynamics, not the design or the learning rates."""
-    from stso_jax.training.summary import dynamics_diverge, not_finite_evaluation
+    from stso_jax.training.summary import not_finite_evaluation
 
     result = stso.train(
         blowing_up_problem(12.0),
@@ -576,12 +577,29 @@ def test_noise_paths_that_blow_up_without_control_are_named_as_the_cause():
     )
     assert result.status == "non_finite" and 0 < result.iterations < 30
     assert "the loss was not finite" in result.message
-    pattern = r"the uncontrolled system is not finite either, on [1-8] of iteration \d+'s 8 "
-    assert re.search(pattern, result.message) and "learning rates will not help" in result.message
+    # iteration 7's controlled rollouts fail only where the uncontrolled ones do
+    pattern = r"where it is not finite \([1-8] of iteration 7's 8 rollouts\) the uncontrolled"
+    assert re.search(pattern, result.message) and "learning rates are unlikely" in result.message
 
     problem = blowing_up_problem(8.0)
     evaluation = stso.evaluate(problem, problem.init_design(jax.random.key(0)), rollouts=64)
     bad = int(np.sum(~np.isfinite(evaluation.uncontrolled.state_cost)))
     assert not evaluation.finite and 0 < bad < 64
-    assert f"on {bad} of the 64 held-out rollouts" in not_finite_evaluation(evaluation)
-    assert dynamics_diverge(np.ones(4), "4 rollouts") == ""
+    controlled = ~np.isfinite(evaluation.controlled.state_cost)
+    alone = int(np.sum(controlled & np.isfinite(evaluation.uncontrolled.state_cost)))
+    said = not_finite_evaluation(evaluation)
+    assert f"diverges on {alone} of the 64 held-out rollouts where the uncontrolled" in said
+    assert f"blows up by itself on {bad}" in said
+
+
+def test_the_divergence_clause_compares_the_two_systems_rollout_by_rollout():
+    from stso_jax.training.summary import divergence_clause
+
+    inf, label = np.inf, "the 4 rollouts"
+    assert divergence_clause([1, inf, 1, 1], [1, 1, 1, 1], label) == ""  # the design alone
+    only_free = divergence_clause([1, 1, 1, 1], [1, inf, 1, 1], label)
+    assert "the controlled rollouts are finite" in only_free and "on 1 of the 4" in only_free
+    same = divergence_clause([1, inf, 1, 1], [inf, inf, 1, 1], label)
+    assert "where it is not finite (1 of the 4 rollouts)" in same and "2 of them" in same
+    mixed = divergence_clause([inf, inf, 1, 1], [1, inf, inf, 1], label)
+    assert "the design diverges on 1 of the 4 rollouts" in mixed and "on 2" in mixed

@@ -127,6 +127,11 @@ class _FlatStep(stso.HeatEquation):
         return super().step(x, t, impulse)[0]
 
 
+class _HalfStep(stso.HeatEquation):
+    def step(self, x, t, impulse):
+        return super().step(x, t, impulse).astype(jnp.float16)
+
+
 class _PairStep(stso.HeatEquation):
     def step(self, x, t, impulse):
         y = super().step(x, t, impulse)
@@ -141,6 +146,8 @@ def test_an_spde_whose_step_returns_another_shape_is_refused_by_the_problem(piec
         stso.Problem(_FlatStep(grid, 0.1), actuation, stso.MLP(2), cost, horizon=1.0, rho=1.0)
     with pytest.raises(ValueError, match="_PairStep.step.* must return one array"):
         stso.Problem(_PairStep(grid, 0.1), actuation, stso.MLP(2), cost, horizon=1.0, rho=1.0)
+    with pytest.raises(ValueError, match="_HalfStep.step.* must return the state's dtype float32"):
+        stso.Problem(_HalfStep(grid, 0.1), actuation, stso.MLP(2), cost, horizon=1.0, rho=1.0)
 
 
 def test_bad_run_inputs(pieces, no_compilation):
@@ -307,3 +314,18 @@ def test_an_actuator_channel_of_the_state_says_what_the_index_counts(no_compilat
     grid = stso.Grid1D(8)
     with pytest.raises(ValueError, match=r"must be in \[0, 0\], got 1: it counts the force"):
         stso.GaussianActuation(grid, 1, channel=1)
+
+
+def test_one_field_given_twice_from_python_is_refused(pieces, no_compilation):
+    """Two spellings of one field in one call: either would win over the other silently."""
+    from stso_jax.training.run_config import RunConfig
+
+    *_, problem, _ = pieces
+    with pytest.raises(ValueError, match=r"seed is given twice \(as seed, train.seed\)"):
+        stso.train(problem, seed=1, **{"train.seed": 2}, progress=False)
+    default = RunConfig.default("heat1d")
+    with pytest.raises(ValueError, match="optimizer.policy_lr is given twice"):
+        default.with_overrides({"policy_lr": 1e-3, "optimizer.policy_lr": 2e-3})
+    with pytest.raises(ValueError, match="kappa is given twice"):
+        default.with_overrides({"kappa": 1.0, "problem.kappa": 2.0})
+    assert default.with_overrides({"train.seed": 3, "kappa": 2.0}).train.seed == 3

@@ -129,7 +129,9 @@ def make_train(
         )
         if config.optimizer.grad_clip is not None:
             metrics = {**metrics, "grad_clip_scale": _smallest_clip_scale(opt_state)}
-        cost = metrics["state_cost_mean"]
+        # float64 under x64: the guard's state stays float32, and a cost beyond float32's
+        # range counts as not finite (it would make the running average inf)
+        cost = metrics["state_cost_mean"].astype(jnp.float32)
         rollouts_ok = jnp.isfinite(metrics["loss"]) & jnp.isfinite(cost)
         if config.max_cost_jump is not None:
             jumped = cost > config.max_cost_jump * state.cost_ema  # False while the EMA is NaN
@@ -143,8 +145,7 @@ def make_train(
                 lambda a, b, c: jnp.where(ok, a, jnp.where(rollouts_ok, b, c)), new, kept, undone
             )
 
-        cost_32 = cost.astype(state.cost_ema.dtype)  # float64 under x64: the state stays float32
-        ema = jnp.where(jnp.isnan(state.cost_ema), cost_32, 0.9 * state.cost_ema + 0.1 * cost_32)
+        ema = jnp.where(jnp.isnan(state.cost_ema), cost, 0.9 * state.cost_ema + 0.1 * cost)
         recovered = jnp.minimum(1.0, state.lr_scale * config.lr_recovery)
         lr_scale = jnp.where(ok, recovered, 0.5 * state.lr_scale)
         metrics = {

@@ -49,7 +49,7 @@ from stso_jax.training.preflight import as_config, check_memory, check_problem
 from stso_jax.training.run_config import RunConfig
 from stso_jax.training.run_dir import RunDirectory
 from stso_jax.training.summary import (
-    dynamics_diverge,
+    divergence_clause,
     evaluation_summary,
     not_finite_evaluation,
     readable_summary,
@@ -307,7 +307,12 @@ def _run_config(problem, config, problem_config, run_dir, resume, overrides):
         if problem_config is not None:
             raise ValueError("problem_config needs a problem name, reference or factory")
         # a Problem object has only the training's fields: train.NAME is NAME
-        overrides = {k.removeprefix("train."): v for k, v in overrides.items()}
+        bare = {k.removeprefix("train."): v for k, v in overrides.items()}
+        paths = [configs.resolve_path(TrainConfig, k.removeprefix("train.")) for k in overrides]
+        twice = sorted({p for p in paths if p is not None and paths.count(p) > 1})
+        if twice:
+            raise ValueError(f"{twice[0]} is given twice (as {', '.join(overrides)})")
+        overrides = bare
         unknown = [k for k in overrides if configs.resolve_path(TrainConfig, k) is None]
         if unknown:
             near = configs.did_you_mean(unknown[0], configs.field_paths(TrainConfig))
@@ -496,7 +501,11 @@ def evaluate_run(
         )
         evaluation = dataclasses.replace(evaluation, iteration=int(state.iteration))
         if not evaluation.finite:
-            why = dynamics_diverge(evaluation.uncontrolled.state_cost, f"the {n} rollouts")
+            why = divergence_clause(
+                evaluation.controlled.state_cost,
+                evaluation.uncontrolled.state_cost,
+                f"the {n} rollouts",
+            )
             raise NonFiniteResult(
                 f"the held-out evaluation of checkpoint {step} is not finite (state cost "
                 f"{evaluation.summary()['state_cost_controlled_mean']})"

@@ -79,13 +79,18 @@ class RunConfig:
         Raises ``ValueError`` naming the field for an unknown name, a value of the wrong kind
         or one out of range.
         """
-        problem_values, train_values = {}, {}
+        problem_values, train_values, given = {}, {}, {}
         for name, value in overrides.items():
             target = self._owner(name)
             if target == "train":
-                train_values[name.removeprefix(TRAIN_PREFIX)] = value
+                bare, config_type = name.removeprefix(TRAIN_PREFIX), TrainConfig
             else:
-                problem_values[name.removeprefix(PROBLEM_PREFIX)] = value
+                bare, config_type = name.removeprefix(PROBLEM_PREFIX), type(self.problem_config)
+            field = (target, configs.resolve_path(config_type, bare))
+            if field in given:  # one spelling would win over the other, silently
+                raise ValueError(f"{field[1]} is given twice (as {given[field]} and {name})")
+            given[field] = name
+            (train_values if target == "train" else problem_values)[bare] = value
         problem_config = self.problem_config
         if problem_values:
             problem_config = configs.with_overrides(problem_config, problem_values)

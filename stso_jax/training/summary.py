@@ -203,26 +203,46 @@ NOT_FINITE = (
 )
 
 
-def dynamics_diverge(uncontrolled_state_cost, rollouts: str) -> str:
-    """A clause for a message about non-finite rollouts: where the uncontrolled system, on
-    the same noise, is not finite on some of ``rollouts`` (e.g. "the 1000 held-out rollouts")
-    too, it is the dynamics that blow up, not the design; "" where it is finite throughout."""
-    free = np.asarray(uncontrolled_state_cost)
-    bad = int(np.sum(~np.isfinite(free)))
-    if not bad:
+def divergence_clause(controlled_state_cost, uncontrolled_state_cost, rollouts: str) -> str:
+    """A clause for a message about non-finite rollouts, from the state costs ``(R,)`` of the
+    controlled and the uncontrolled system on the same noise (``rollouts`` names them, e.g.
+    "the 1000 held-out rollouts"): where the uncontrolled system blows up too, on which
+    paths; "" where it is finite on every one (the design alone diverges)."""
+    controlled = ~np.isfinite(np.asarray(controlled_state_cost))
+    free = ~np.isfinite(np.asarray(uncontrolled_state_cost))
+    c, u = int(controlled.sum()), int(free.sum())
+    if not u:
         return ""
+    remedy = "a smaller dt, less noise (a larger rho) or other coefficients"
+    if not c:
+        return (
+            f"; the controlled rollouts are finite, but the uncontrolled system is not, on {u} "
+            f"of {rollouts} (the same noise), so the ratio to it is not defined: the design "
+            "holds noise paths on which the dynamics blow up by themselves"
+        )
+    alone = int((controlled & ~free).sum())
+    if not alone:
+        return (
+            f"; where it is not finite ({c} of {rollouts}) the uncontrolled system is not "
+            f"finite either, on the same noise (it blows up on {u} of them in all): the "
+            "dynamics diverge on those noise paths by themselves, and other learning rates are "
+            f"unlikely to help; {remedy} make them tractable"
+        )
     return (
-        f"; the uncontrolled system is not finite either, on {bad} of {rollouts} (the same "
-        "noise): the dynamics blow up by themselves on some noise paths, whatever the design, "
-        "so other learning rates will not help; try a smaller dt, less noise (a larger rho) or "
-        "other coefficients"
+        f"; the design diverges on {alone} of {rollouts} where the uncontrolled system stays "
+        f"finite, and the uncontrolled system blows up by itself on {u} (the same noise; "
+        f"{remedy} would remove those)"
     )
 
 
 def not_finite_evaluation(evaluation: Evaluation) -> str:
     """What a run's message adds when its final design's held-out evaluation is not finite."""
     n = np.size(evaluation.uncontrolled.state_cost)
-    why = dynamics_diverge(evaluation.uncontrolled.state_cost, f"the {n} held-out rollouts")
+    why = divergence_clause(
+        evaluation.controlled.state_cost,
+        evaluation.uncontrolled.state_cost,
+        f"the {n} held-out rollouts",
+    )
     return (
         f"; the held-out evaluation of the final design is not finite{why}" if why else NOT_FINITE
     )

@@ -46,7 +46,7 @@ from stso_jax.training.checkpoints import Checkpoints
 from stso_jax.training.core import TrainState, make_train
 from stso_jax.training.devices import rollout_device_count
 from stso_jax.training.run_dir import RunDirectory, metric_columns
-from stso_jax.training.summary import dynamics_diverge
+from stso_jax.training.summary import divergence_clause
 
 METRICS_EVERY = 2.0  # seconds between rewrites of metrics.csv
 
@@ -258,6 +258,7 @@ class _Loop:
     def __init__(self, trainer: Trainer, state: TrainState, history: dict, ckpt):
         self.trainer, self.config = trainer, trainer.config
         self.state, self.history, self.ckpt = state, history, ckpt
+        self.evaluated_design = state.design  # the design the latest iteration's rollouts ran
         self.start = int(state.iteration)
         self.bar = None
         self.starts = None  # the screening's report, once done
@@ -401,6 +402,7 @@ class _Loop:
     def advance(self, i: int, row: dict, new_state: TrainState) -> None:
         for column in self.trainer.columns:
             self.history[column].append(row[column])
+        self.evaluated_design = self.state.design
         self.state = new_state
         done = i + 1
         run_dir = self.trainer.run_dir
@@ -460,20 +462,20 @@ class _Loop:
         else:  # the last iteration came first
             message = f"ended at iteration {i}: {what} in every iteration of the run"
         never = not any(math.isfinite(v) for v in self.history["loss"])
-        design = jax.device_get(self.state.design)
         if never:
             message += "; no design of this run gave a finite loss, none is kept"
+            design = jax.device_get(self.state.design)  # the initial design, never replaced
             message += _why_never_finite(
                 self.trainer.problem, design, self.config.seed, self.config.rollouts
             )
         elif what == "the loss was not finite":
-            # the same noise without control: if it diverges too, the design is not to blame
+            # iteration i's rollouts again, and the same noise without control: if that
+            # diverges on the same paths, the dynamics are to blame, not the design
             n = self.config.rollouts
-            free = _uncontrolled_state_cost(
-                self.trainer.problem, design, keys.train_key(self.config.seed, i), n
-            )
-            if free is not None:
-                message += dynamics_diverge(free, f"iteration {i}'s {n} rollouts")
+            key = keys.train_key(self.config.seed, i)
+            costs = _state_costs(self.trainer.problem, self.evaluated_design, key, n)
+            if costs is not None:
+                message += divergence_clause(*costs, f"iteration {i}'s {n} rollouts")
         with signals.critical(absorb=True):  # the session ends here anyway
             if never:
                 for column in self.history.values():
@@ -538,16 +540,23 @@ class _Loop:
             self.bar = None
 
 
-def _uncontrolled_state_cost(problem: Problem, design: Design, key, n_rollouts: int):
-    """The state costs ``(n_rollouts,)`` of the uncontrolled system (``design``'s physics, if
-    any) on the noise of the training key ``key``, the noise the controlled rollouts of that
-    iteration saw; None if that cannot be told. A diagnosis on the way out of a run that went
-    bad: a few seconds of compiling, only there."""
+def _state_costs(problem: Problem, design: Design, key, n_rollouts: int):
+    """``(controlled, uncontrolled)`` state costs ``(n_rollouts,)`` of ``design`` on the noise
+    of the training key ``key`` (the uncontrolled system with ``design``'s physics, if any),
+    the rollouts that iteration ran; None if that cannot be told. A diagnosis on the way out of
+    a run that went bad: a few seconds of compiling, only there."""
     try:
         with signals.soft():
-            options = RolloutOptions(controlled=False)
-            run = jax.jit(lambda k: batch_rollout(problem, design, k, n_rollouts, options=options))
-            return np.asarray(run(key).state_cost)
+
+            def both(k):
+                return tuple(
+                    batch_rollout(
+                        problem, design, k, n_rollouts, options=RolloutOptions(controlled=c)
+                    ).state_cost
+                    for c in (True, False)
+                )
+
+            return tuple(np.asarray(c) for c in jax.jit(both)(key))
     except (Exception, KeyboardInterrupt):  # a diagnosis only: the run ends as it was going to
         return None
 
@@ -556,10 +565,10 @@ def _why_never_finite(problem: Problem, design: Design, seed: int, n_rollouts: i
     """Where a run that never had a finite loss went wrong: whether the uncontrolled system
     is finite on iteration 0's ``n_rollouts`` rollouts (its noise); "" if that cannot be
     told."""
-    free = _uncontrolled_state_cost(problem, design, keys.train_key(seed, 0), n_rollouts)
-    if free is None:
+    costs = _state_costs(problem, design, keys.train_key(seed, 0), n_rollouts)
+    if costs is None:
         return ""
-    bad = int(np.sum(~np.isfinite(free)))
+    bad = int(np.sum(~np.isfinite(costs[1])))
     if bad == 0:
         return (
             f" (the uncontrolled system is finite on iteration 0's {n_rollouts} rollouts, the "
@@ -569,7 +578,7 @@ def _why_never_finite(problem: Problem, design: Design, seed: int, n_rollouts: i
             "stso.MLP, CNN and ModalMLP) or a smaller dt)"
         )
     if bad < n_rollouts:
-        return dynamics_diverge(free, f"iteration 0's {n_rollouts} rollouts")
+        return divergence_clause(*costs, f"iteration 0's {n_rollouts} rollouts")
     return (
         f" (the uncontrolled rollouts' state cost is not finite either, on all {n_rollouts} "
         "of iteration 0's rollouts: the dynamics diverge by themselves, e.g. a time step too "
