@@ -337,6 +337,21 @@ def test_problems_that_are_not_linear_quadratic_are_refused():
     )
     with pytest.raises(ValueError, match="moments"):
         lq_model(random_start)
+    # a source switched on for the last tenth of the horizon: affine at every time, but not
+    # time-invariant; each step time is probed (one random step per scale missed this one)
+    n_steps = round(base.horizon / base.dt)
+    late = stso.SemilinearSPDE(
+        grid,
+        base.dt,
+        linear=base.spde.linear,
+        nonlinear=lambda t, x: 20.0 * (t >= (n_steps - 1) * base.dt - 1e-9) * jnp.ones_like(x),
+        initial_state=lambda key: jnp.zeros((1, *grid.shape)),
+    )
+    switched = stso.Problem(
+        late, base.actuation, base.policy, base.cost, horizon=base.horizon, rho=base.rho
+    )
+    with pytest.raises(ValueError, match=rf"varies in time: at step {n_steps - 1} "):
+        lq_model(switched)
     # linear-quadratic but too large for dense matrices: refused before anything is built
     large = problems.build("heat3d", problems.get("heat3d").config_type(n=13))
     with pytest.raises(ValueError, match=r"'heat3d' has 2197 state values, over the 2048"):
@@ -575,3 +590,17 @@ def test_lq_codesign_wraps_positions_round_a_periodic_axis():
         problem, {"position": np.array([[1.0 - 3 * grid.dx]]), "width": np.array([0.1])}
     )
     np.testing.assert_allclose(position, [[0.0]])
+
+
+def test_an_lqr_whose_rollouts_miss_its_exact_value_is_refused():
+    """The LQR's J + P/2 on the problem's rollouts has mean exactly V(a); 6 standard errors
+    off (by chance about 2e-9), the rollouts are another system and no gap is reported."""
+    from stso_jax.baselines.gaps import _check_exact_value
+
+    samples = np.random.default_rng(0).normal(10.0, 1.0, 1000)
+    se = float(np.std(samples, ddof=1) / np.sqrt(1000))
+    _check_exact_value(float(np.mean(samples)) + 3 * se, samples, se)  # 3 se: chance
+    with pytest.raises(ValueError, match="more than 6 standard errors apart"):
+        _check_exact_value(float(np.mean(samples)) + 7 * se, samples, se)
+    with pytest.raises(ValueError, match="no LQ gap is reported"):
+        _check_exact_value(10.0, np.array([np.inf, 1.0]), 1.0)

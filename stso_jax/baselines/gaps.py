@@ -127,6 +127,13 @@ def lq_gaps(
     model = model if model is not None else lq_model(problem)
     at_actuators = lqr(problem, design["actuators"], model=model)
     lqr_seconds = time.perf_counter() - start
+    root = math.sqrt(rollouts)
+
+    def se(samples):
+        return float(np.std(samples, ddof=1) / root)
+
+    optimal = objective_samples(at_actuators.problem, at_actuators.design, key, rollouts)
+    _check_exact_value(at_actuators.value, optimal, se(optimal))
     given = codesign is not None
     start = time.perf_counter()
     if not given:
@@ -153,12 +160,6 @@ def lq_gaps(
 
     if trained is None:
         trained = objective_samples(problem, design, key, rollouts)
-    optimal = objective_samples(at_actuators.problem, at_actuators.design, key, rollouts)
-    root = math.sqrt(rollouts)
-
-    def se(samples):
-        return float(np.std(samples, ddof=1) / root)
-
     value = at_actuators.value
     mean = float(np.mean(trained))
     difference = trained - optimal
@@ -195,3 +196,25 @@ def lq_gaps(
         "lqr_seconds": lqr_seconds,
         "codesign_seconds": codesign_seconds,
     }
+
+
+#: How many standard errors the LQR's Monte Carlo objective may lie from its exact value: the
+#: rollouts' J + P/2 under the LQR has mean exactly V(a) where the model is the problem, so a
+#: larger distance (probability ~2e-9 by chance) says the rollouts are another system.
+EXACT_VALUE_Z = 6.0
+
+
+def _check_exact_value(value: float, samples: np.ndarray, se: float) -> None:
+    """``ValueError`` if the LQR's rollouts on the problem (``samples`` of ``J + P/2``, their
+    mean's standard error ``se``) disagree with its exact value beyond ``EXACT_VALUE_Z``
+    standard errors (or are not finite)."""
+    mean = float(np.mean(samples))
+    if np.isfinite(mean) and abs(mean - value) <= EXACT_VALUE_Z * max(se, 1e-12 * abs(value)):
+        return
+    raise ValueError(
+        f"baseline 'lqr': the LQR's rollouts on this problem average {mean:.6g} ± {se:.2g}, "
+        f"but its exact value is {value:.6g} (more than {EXACT_VALUE_Z:g} standard errors "
+        "apart): the rollouts are not the linear-quadratic system the exact value solves (a "
+        "term of the step that varies with time or the state where the probes did not look, "
+        "or a policy input the model does not see), so no LQ gap is reported"
+    )

@@ -238,8 +238,9 @@ def check_structure(problem: Problem) -> None:
             "LQ baselines are built for (its step is checked for being affine only below that "
             "size): their matrices are dense (n, n) and the co-design "
             "search evaluates a Riccati recursion over them hundreds of times (hours at this "
-            "size); compare on a coarser grid of the same problem (its config's grid size: "
-            "--set n=12 for heat3d)"
+            "size); compare on a coarser grid of the same problem: train a run with a "
+            "smaller grid in its config (stso train heat3d --set n=12, whose search takes "
+            "about half an hour) and evaluate that run"
         )
 
 
@@ -248,8 +249,10 @@ def affine_step(spde: AbstractSPDE, n_steps: int) -> tuple[np.ndarray, np.ndarra
     for every step time ``t`` of a horizon of ``n_steps`` steps (float64; call under x64).
 
     Raises:
-        ValueError: if a random probe (at a random step time, at scales 1 and 100) differs
-            from the affine map by more than ``AFFINE_TOLERANCE`` relative.
+        ValueError: if a random probe at any step time (a fresh state and impulse per step, at
+            scales 1 and 100) differs from the affine map by more than ``AFFINE_TOLERANCE``
+            relative: the step is not affine (the same probe at ``t = 0`` differs too) or
+            varies in time.
     """
     state_shape, noise_shape = spde.state_shape, spde.noise_shape
     n, m = math.prod(state_shape), math.prod(noise_shape)
@@ -262,27 +265,48 @@ def affine_step(spde: AbstractSPDE, n_steps: int) -> tuple[np.ndarray, np.ndarra
     input_map = np.asarray(rows_b).reshape(n, m)
     offset = np.asarray(offset).reshape(n)
 
-    rng = np.random.default_rng(0)
-    for scale in PROBE_SCALES:
-        step_index = int(rng.integers(n_steps))
-        x = scale * rng.standard_normal(n)
-        w = scale * rng.standard_normal(m)
+    step = jax.jit(jax.vmap(spde.step))  # one probe per step time
+
+    def errors(x, t, w):
         exact = np.asarray(
-            spde.step(
-                jnp.asarray(x.reshape(state_shape)),
-                jnp.asarray(step_index * spde.dt),
-                jnp.asarray(w.reshape(noise_shape)),
+            step(
+                jnp.asarray(x.reshape(-1, *state_shape)),
+                jnp.asarray(t),
+                jnp.asarray(w.reshape(-1, *noise_shape)),
             )
-        ).reshape(n)
-        model = transition @ x + input_map @ w + offset
-        error = np.linalg.norm(exact - model) / max(np.linalg.norm(exact), 1e-300)
-        if not error <= AFFINE_TOLERANCE:
-            raise ValueError(
-                f"the step of {type(spde).__name__} is not affine in (state, impulse) and "
-                f"time-invariant, so the problem is not linear-quadratic: at step {step_index}, "
-                f"probe scale {scale:g}, it differs from its affine part by {error:.2e} relative "
-                f"(allowed {AFFINE_TOLERANCE:g})"
+        ).reshape(len(t), n)
+        model = x @ transition.T + w @ input_map.T + offset
+        return np.linalg.norm(exact - model, axis=1) / np.maximum(
+            np.linalg.norm(exact, axis=1), 1e-300
+        )
+
+    rng = np.random.default_rng(0)
+    times = np.arange(n_steps) * spde.dt
+    for scale in PROBE_SCALES:
+        x = scale * rng.standard_normal((n_steps, n))
+        w = scale * rng.standard_normal((n_steps, m))
+        error = errors(x, times, w)
+        worst = int(np.argmax(np.where(np.isfinite(error), error, np.inf)))
+        if error[worst] <= AFFINE_TOLERANCE:
+            continue
+        at_zero = errors(x[worst : worst + 1], times[:1], w[worst : worst + 1])[0]
+        if not at_zero <= AFFINE_TOLERANCE:
+            why = (
+                f"is not affine in (state, impulse): a probe of scale {scale:g} differs from "
+                f"its affine part by {at_zero:.2e} relative at t = 0 (a nonlinear term: the "
+                "SPDE's nonlinear part, or a step of its own)"
             )
+        else:
+            why = (
+                f"varies in time: at step {worst} (t = {times[worst]:g}) a probe of scale "
+                f"{scale:g} differs from the affine step of t = 0 by {error[worst]:.2e} "
+                "relative (a term of the drift that depends on t, e.g. a forcing switched on "
+                "later)"
+            )
+        raise ValueError(
+            f"the step of {type(spde).__name__} {why}, so the problem is not linear-quadratic "
+            f"(allowed {AFFINE_TOLERANCE:g} relative)"
+        )
     return transition, input_map, offset
 
 

@@ -523,7 +523,8 @@ def evaluate_run(
         if model is not None:
             if progress:
                 print(f"{built.name}: the exact LQ optima (Riccati, LQ co-design)", file=sys.stderr)
-            summary["lqr"] = _lqr_gaps(built, state.design, model, train.seed, seed, evaluation)
+            with _checks.as_input_error():  # e.g. rollouts that are not the LQ model's system
+                summary["lqr"] = _lqr_gaps(built, state.design, model, train.seed, seed, evaluation)
         with signals.critical():  # both files or neither: a signal waits for the pair
             evaluation.save(npz_path)
             write_json(json_path, summary)
