@@ -70,12 +70,19 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         text = " ".join(message.split())
-        if self.prog.endswith(" train") and text.startswith("unrecognized arguments:"):
-            words = text.removeprefix("unrecognized arguments:").split()
-            if any("=" in w and not w.startswith("-") for w in words):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+    def parse_args(self, args=None, namespace=None):
+        args, extra = self.parse_known_args(args, namespace)
+        if extra:
+            text = f"unrecognized arguments: {' '.join(extra)}"
+            if getattr(args, "command", None) == "train" and any(
+                "=" in w and not w.startswith("-") for w in extra
+            ):
                 # FIELD=VALUE after another flag: --set takes the words up to the next flag
                 text += " (--set FIELD=VALUE ... ends at the next flag: write --set again after it)"
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+            self.error(text)
+        return args
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -727,8 +734,15 @@ def _print_gaps(gaps: dict) -> None:
         f"{gaps['lq_codesign_optimum']:.4g}{on_nodes} with actuators anywhere (design gap "
         f"{design}), "
         f"{gaps['lq_codesign_node_optimum']:.4g} with actuators on nodes, best found at "
-        f"{positions} (design gap on nodes {nodes})"
+        f"{positions} (design gap on nodes {nodes}); placement gap, exact: the best policy at "
+        f"these actuators {_exact_percent(gaps['placement_gap'])} above the best layout's "
+        f"({_exact_percent(gaps['placement_gap_nodes'])} above the best on nodes)"
     )
+
+
+def _exact_percent(value: float) -> str:
+    """``+0.01 %``: an exact gap to two decimals (round-off below them printed as 0, not -0)."""
+    return f"{100 * value + 0.0:+.2f} %" if abs(value) >= 5e-5 else "+0.00 %"
 
 
 def _percent(value: float, se: float) -> str:
