@@ -1,23 +1,26 @@
 """Study — PPO (rejax) on a problem's environment view against the library's co-design.
 
 For a problem's default run (``runs/baselines/NAME-0``, or ``--run``), PPO trains a feedback on
-two fixed layouts: the co-designed actuators of that run, and evenly spaced ones
-(``placement="even"``). Its budget is the co-design's own number of simulated steps
-(iterations x rollouts x steps per rollout, plus the screening of ``starts`` if the run had
-several), times ``--budget-fraction``; at least one PPO update (64 environments x one
-episode). Every policy is then scored on the same 1000 held-out noise paths (the keys of
-``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]`` of PPO's deterministic policy, and
-of the co-designed policy on its actuators, each with its standard error, and PPO minus the
-co-design paired on those paths. PPO is trained from each of ``--seeds`` (default 0, 1, 2: the
-initialisation of its networks and its own sampling), so a layout's result shows PPO's spread
-across seeds rather than one draw of it.
+two fixed layouts: the co-designed actuators of that run, and evenly spaced ones on the grid
+nodes that ``placement="even"`` starts from (``stso_jax.placement.even_nodes``, the layout of
+``stso train NAME --set placement=even --set position_lr=0``). Its budget is the co-design's
+own number of simulated steps (iterations x rollouts x steps per rollout, plus the screening of
+``starts`` if the run had several), times ``--budget-fraction``; at least one PPO update (64
+environments x one episode). Every policy is then scored on the same 1000 held-out noise paths
+(the keys of ``stso eval``'s rollouts, evaluation seed 0): ``E[J + P/2]`` of PPO's
+deterministic policy, and of the co-designed policy on its actuators, each with its standard
+error, and PPO minus the co-design paired on those paths. PPO is trained from each of
+``--seeds`` (default 0, 1, 2: the initialisation of its networks and its own sampling), so a
+layout's result shows PPO's spread across seeds rather than one draw of it.
 
     .venv/bin/python studies/ppo.py --problem heat1d [--budget-fraction 1.0] [--seeds 0 1 2]
     .venv/bin/python studies/ppo.py --run runs/mine [--out ppo-mine.json]   # any run
+    .venv/bin/python studies/ppo.py --problem heat1d --layouts even --overwrite  # one layout
     .venv/bin/python studies/ppo.py --report        # the table of studies/results/ppo/
 
 Results: ``studies/results/ppo/<problem name>.json`` for ``--problem``, ``ppo-<run>.json`` in
-the working directory for ``--run`` (or ``--out``; an existing file needs ``--overwrite``), and
+the working directory for ``--run`` (or ``--out``; an existing file needs ``--overwrite``,
+which keeps the saved results of a layout ``--layouts`` leaves out), and
 printed as JSON: per layout the median over the seeds of PPO's held-out mean, and each seed's
 row. A problem whose actuator count has no even layout (a 2D grid needs a
 square number, 3D a cube) is trained on its co-designed actuators only.
@@ -37,10 +40,12 @@ import stso_jax as stso
 from stso_jax.baselines.env import ProblemEnv, episode_statistics
 from stso_jax.baselines.ppo import make_ppo, mean_policy
 from stso_jax.keys import evaluation_key
-from stso_jax.placement import even_positions
+from stso_jax.placement import even_nodes
 from stso_jax.rollouts import rollout_keys
 
 RESULTS = Path(__file__).parent / "results" / "ppo"
+#: the layouts PPO trains on, by --layouts name: their keys in the results
+LAYOUTS = {"codesigned": "ppo_codesigned_actuators", "even": "ppo_even"}
 HELD_OUT = 1000
 PPO_ENVS = 64  # parallel environments: one PPO update is this many episodes
 
@@ -83,6 +88,13 @@ def main():
     parser.add_argument("--out", help="results file (module docstring for the default)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument(
+        "--layouts",
+        nargs="+",
+        choices=sorted(LAYOUTS),
+        default=sorted(LAYOUTS),
+        help="the layouts to train PPO on (with --overwrite the others keep their results)",
+    )
+    parser.add_argument(
         "--report", action="store_true", help="only print the table of the saved results"
     )
     args = parser.parse_args()
@@ -120,14 +132,23 @@ def main():
         )
     keys = rollout_keys(evaluation_key(train.seed, 0), HELD_OUT)
     codesigned = jax.device_get(run.state.design["actuators"])
-    layouts = [("ppo_codesigned_actuators", codesigned)]
-    try:
-        position = even_positions(problem.grid, problem.actuation.n_actuators)
-        layouts.append(("ppo_even", {"position": position, "width": codesigned["width"]}))
-    except ValueError as error:
-        print(f"{problem.name}: no even layout ({error}); co-designed actuators only")
+    layouts = []
+    if "codesigned" in args.layouts:
+        layouts.append((LAYOUTS["codesigned"], codesigned))
+    if "even" in args.layouts:
+        try:
+            position = even_nodes(problem.grid, problem.actuation.n_actuators)
+            layouts.append((LAYOUTS["even"], {"position": position, "width": codesigned["width"]}))
+        except ValueError as error:
+            print(f"{problem.name}: no even layout ({error}); co-designed actuators only")
     codesign = _codesign_objectives(problem, run.state.design, keys)
     record = {"problem": problem.name, "budget_steps": budget, "codesign": summary(codesign)}
+    if out.exists():  # --overwrite: the layouts not trained now keep their saved results
+        saved = json.loads(out.read_text())
+        kept = [k for k in LAYOUTS.values() if k in saved and k not in dict(layouts)]
+        if kept and saved.get("budget_steps") != budget:
+            parser.error(f"{out} was trained with another budget; train every layout anew")
+        record.update({k: saved[k] for k in kept})
     for name, actuators in layouts:
         runs = []
         for seed in args.seeds:

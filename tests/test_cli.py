@@ -665,6 +665,15 @@ def test_eval_reports_the_gaps_to_the_lq_optima(run_copy, capsys):
         f"(design gap on nodes {node_gap})" in out
     )
     assert gaps["lq_codesign_node_optimum"] <= gaps["lq_optimum"] * (1 + 1e-9)
+    # the placement's share, exact: V(a) over V* and over V_nodes
+    for key, best in (
+        ("placement_gap", "lq_codesign_optimum"),
+        ("placement_gap_nodes", "lq_codesign_node_optimum"),
+    ):
+        expected = gaps["lq_optimum"] / gaps[best] - 1
+        assert gaps[key] == pytest.approx(expected, rel=1e-12) and gaps[key] >= -1e-9
+    assert f"{cli._exact_percent(gaps['placement_gap'])} above the best layout's" in out
+    assert cli._exact_percent(-1e-14) == "+0.00 %" and cli._exact_percent(0.0123) == "+1.23 %"
     # the LQ optimum is the least objective any policy reaches with these actuators, and the
     # co-design's the least over positions too (up to the Monte Carlo error of the trained one)
     assert gaps["lq_codesign_optimum"] <= gaps["lq_optimum"]

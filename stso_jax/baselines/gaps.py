@@ -16,6 +16,10 @@ over positions anywhere, which a layout on grid nodes may not reach; the *design
 for a trained layout on nodes, as training keeps them, ``V_nodes <= V(a)`` and that gap is >=
 the policy gap as well).
 
+The *placement gap* ``(V(a) - V*) / V*`` (and ``(V(a) - V_nodes) / V_nodes`` on nodes) is
+exact, with no Monte Carlo in it: how much the best policy at the trained actuators costs above
+the best layout's, the part of the design gap that the placement alone accounts for.
+
 The *paired* estimates replace ``O - V(a)`` by the mean per-rollout difference between the
 trained design and the LQR on the same noise (whose expectation is the same, since the LQR's
 expected objective is exactly ``V(a)``): ``policy_gap_paired = mean(O_r - O^LQR_r) / V(a)`` and
@@ -113,7 +117,8 @@ def lq_gaps(
         layout on nodes found: :func:`~stso_jax.baselines.codesign.node_search` from the
         snapped optimum and from the trained layout, so never worse than the ``lq_optimum``
         of a trained layout on nodes), ``design_gap_nodes``, ``design_gap_nodes_paired`` and
-        ``_se`` (the gap to it, which a design on nodes can close), the trained
+        ``_se`` (the gap to it, which a design on nodes can close), ``placement_gap`` and
+        ``placement_gap_nodes`` (exact: ``V(a)`` over ``V*`` and over ``V_nodes``), the trained
         ``actuator_positions`` and ``actuator_widths``, ``rollouts``, and the seconds the LQ
         computations took.
     """
@@ -191,6 +196,8 @@ def lq_gaps(
         "design_gap_nodes": (mean - node_value) / node_value,
         "design_gap_nodes_paired": (float(np.mean(difference)) + value - node_value) / node_value,
         "design_gap_nodes_paired_se": se(difference) / node_value,
+        "placement_gap": (value - best) / best,
+        "placement_gap_nodes": (value - node_value) / node_value,
         "actuator_positions": np.asarray(design["actuators"]["position"]).tolist(),
         "actuator_widths": np.asarray(design["actuators"]["width"]).tolist(),
         "lqr_seconds": lqr_seconds,
