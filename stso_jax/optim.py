@@ -96,14 +96,6 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     largest = float(jnp.finfo(jnp.float32).max)
     warm_up = window // 2
 
-    def init_fn(params):
-        del params
-        return RunningNormState(
-            jnp.full((window,), jnp.inf, jnp.float32),
-            jnp.zeros((), jnp.int32),
-            jnp.ones((), jnp.float32),
-        )
-
     def update_fn(updates, state, params=None):
         del params
         norm = optax.tree.norm(updates)
@@ -120,13 +112,23 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
         )
         return jax.tree.map(lambda u: u * scale.astype(u.dtype), updates), state
 
-    return optax.GradientTransformation(init_fn, update_fn)
+    return optax.GradientTransformation(_empty_running_norms(window), update_fn)
 
 
 def _unclipped_running_norm(window: int = 16) -> optax.GradientTransformation:
     """The state of :func:`clip_to_running_norm` for a group that is not trained: updates pass
     unchanged, no norm is recorded and the scale stays 1 (a checkpoint of the design
     optimizer has the same layout whether a group's rate is 0 or not)."""
+
+    def update_fn(updates, state, params=None):
+        del params
+        return updates, state._replace(scale=jnp.ones_like(state.scale))
+
+    return optax.GradientTransformation(_empty_running_norms(window), update_fn)
+
+
+def _empty_running_norms(window: int):
+    """The ``init`` of both: no norm recorded yet (``+inf`` slots), scale 1."""
 
     def init_fn(params):
         del params
@@ -136,11 +138,7 @@ def _unclipped_running_norm(window: int = 16) -> optax.GradientTransformation:
             jnp.ones((), jnp.float32),
         )
 
-    def update_fn(updates, state, params=None):
-        del params
-        return updates, state._replace(scale=jnp.ones_like(state.scale))
-
-    return optax.GradientTransformation(init_fn, update_fn)
+    return init_fn
 
 
 def recorded_median(state: RunningNormState) -> jax.Array:
