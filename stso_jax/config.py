@@ -55,8 +55,8 @@ class OptimizerConfig:
             by name (an actuation of one's own declares them; each >= 0).
         grad_clip: scale each trained parameter group's gradient down to at most this
             multiple of the median norm of its last 16 gradients before Adam sees it (>= 1;
-            null: no clipping; a group's first 8 finite gradients pass as they are), a guard against
-            the rare gradient estimate thousands of times the usual
+            null: no clipping; a group's first 8 finite gradients pass as they are), a guard
+            against the rare gradient estimate thousands of times the usual
             (stso_jax.optim.clip_to_running_norm).
     """
 

@@ -104,15 +104,16 @@ def laplacian_boundary_term(
     dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.float64))
     pairs = boundary_pairs(grid, values)
     if np.ndim(coefficient) == 0:
-        return _laplacian_boundary_term(grid, pairs, float(coefficient), dtype).copy()
-    zeros = np.zeros(grid.shape, dtype)  # a coefficient field: not kept
-    return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, pairs))(zeros))
+        return _kept_boundary_term(grid, pairs, float(coefficient), dtype).copy()
+    return _boundary_term(grid, pairs, coefficient, dtype)  # a coefficient field: not kept
 
 
-@functools.lru_cache(maxsize=32)
-def _laplacian_boundary_term(grid: Grid, pairs, coefficient: float, dtype) -> np.ndarray:
+def _boundary_term(grid: Grid, pairs, coefficient, dtype) -> np.ndarray:
     zeros = np.zeros(grid.shape, dtype)
     return np.asarray(jax.jit(lambda z: coefficient * laplacian(z, grid, pairs))(zeros))
+
+
+_kept_boundary_term = functools.lru_cache(maxsize=32)(_boundary_term)
 
 
 def derivative(

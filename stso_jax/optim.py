@@ -65,6 +65,10 @@ def grid_snap(grid: Grid, mode: str = "virtual") -> optax.GradientTransformation
     return optax.GradientTransformation(init_fn, update_fn)
 
 
+#: gradients whose norms grad_clip's median is taken over (OptimizerConfig.grad_clip)
+CLIP_WINDOW = 16
+
+
 class RunningNormState(NamedTuple):
     """State of :func:`clip_to_running_norm`: the latest finite gradient norms (``+inf`` in the
     slots not yet filled), how many finite norms were recorded, and the latest scale."""
@@ -74,7 +78,7 @@ class RunningNormState(NamedTuple):
     scale: jax.Array  # () float32: the factor the latest gradient was scaled by (1: not clipped)
 
 
-def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTransformation:
+def clip_to_running_norm(factor: float, window: int = CLIP_WINDOW) -> optax.GradientTransformation:
     """Scale a gradient whose global norm exceeds ``factor`` times the median norm of the last
     ``window`` gradients down to that bound (its direction kept).
 
@@ -115,7 +119,7 @@ def clip_to_running_norm(factor: float, window: int = 16) -> optax.GradientTrans
     return optax.GradientTransformation(_empty_running_norms(window), update_fn)
 
 
-def _unclipped_running_norm(window: int = 16) -> optax.GradientTransformation:
+def _unclipped_running_norm(window: int = CLIP_WINDOW) -> optax.GradientTransformation:
     """The state of :func:`clip_to_running_norm` for a group that is not trained: updates pass
     unchanged, no norm is recorded and the scale stays 1 (a checkpoint of the design
     optimizer has the same layout whether a group's rate is 0 or not)."""
