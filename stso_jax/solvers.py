@@ -22,6 +22,8 @@ Which one an SPDE uses by default is decided by :func:`use_spectral` (measured c
 from __future__ import annotations
 
 import functools
+import math
+import warnings
 from collections.abc import Callable
 
 import jax
@@ -56,6 +58,70 @@ def state_matrix(matrix, state_shape: tuple[int, ...]) -> tuple[np.ndarray, int]
     return matrix, n
 
 
+def check_implicit_growth(eigenvalues: np.ndarray, dt: float) -> None:
+    """Refuses a ``dt`` at which the semi-implicit step misstates a growing mode.
+
+    The step multiplies a mode of real eigenvalue ``lambda`` of ``A`` by ``1 / (1 - dt lambda)``
+    where the equation multiplies it by ``e^{dt lambda}``. For ``dt lambda >= 1`` that factor is
+    negative or infinite: the mode flips sign at every step (or the solve is singular) instead
+    of growing, with no error downstream, so it is a ``ValueError``. For ``1/2 < dt lambda < 1``
+    the factor is over 2 and more than 20 % above ``e^{dt lambda}`` (a ``UserWarning``).
+    Decaying modes (``lambda <= 0``) are damped at any ``dt``.
+
+    Args:
+        eigenvalues: eigenvalues of ``A`` (any shape; complex ones with a nonzero imaginary
+            part are not looked at).
+        dt: time step (> 0).
+    """
+    eigenvalues = np.asarray(eigenvalues).ravel()
+    scale = max(float(np.abs(eigenvalues).max(initial=0.0)), 1e-300)
+    real = eigenvalues[np.abs(np.imag(eigenvalues)) <= 1e-9 * scale].real
+    if real.size == 0:
+        return
+    largest = float(real.max())
+    growth = dt * largest
+    if growth <= 0.5:
+        return
+    remedy = (
+        f"a dt of at most {0.5 / largest:.6g} (dt lambda <= 1/2) follows the mode within about "
+        "20 % per step; or move the growth term from linear to nonlinear, or use an "
+        "exponential scheme ('etd1', 'etdrk2': exact for the linear part); large positive "
+        "eigenvalues at the finest scales mean a diffusion coefficient of the wrong sign"
+    )
+    if growth >= 1.0 - 1e-12:
+        raise ValueError(
+            f"dt must be < 1 / lambda = {1 / largest:.6g} for the semi-implicit step, got dt "
+            f"{dt}: the linear part has the growing eigenvalue lambda = {largest:.6g} (dt "
+            f"lambda = {growth:.3g}), and the step multiplies that mode by 1 / (1 - dt lambda), "
+            f"which is {'infinite' if abs(1 - growth) < 1e-12 else f'{1 / (1 - growth):.3g}'} "
+            f"where the equation grows it by e^(dt lambda) = {math.exp(growth):.3g}; {remedy}"
+        )
+    warnings.warn(
+        f"dt lambda = {growth:.3g} for the linear part's growing eigenvalue lambda = "
+        f"{largest:.6g}: the semi-implicit step grows that mode by 1 / (1 - dt lambda) = "
+        f"{1 / (1 - growth):.3g} per step where the equation grows it by e^(dt lambda) = "
+        f"{math.exp(growth):.3g}; {remedy}",
+        stacklevel=3,
+    )
+
+
+def _dense_eigenvalues(matrix: np.ndarray, dt: float) -> np.ndarray | None:
+    """The eigenvalues :func:`check_implicit_growth` needs of a dense ``A``, or None where it
+    needs none or they would cost more than the inverse (a non-symmetric ``A`` of over 1024
+    rows: unchecked). A symmetric ``A`` is tested first by a Cholesky factorisation of
+    ``I - 2 dt A``, which exists exactly when every ``dt lambda < 1/2``."""
+    scale = max(float(np.abs(matrix).max(initial=0.0)), 1e-300)
+    if np.allclose(matrix, matrix.T, atol=1e-10 * scale):
+        try:
+            np.linalg.cholesky(np.eye(matrix.shape[0]) - 2.0 * dt * matrix)
+            return None
+        except np.linalg.LinAlgError:
+            return np.linalg.eigvalsh(0.5 * (matrix + matrix.T))
+    if matrix.shape[0] > 1024:
+        return None
+    return np.linalg.eigvals(matrix)
+
+
 class DenseImplicitSolver:
     """Precomputed dense inverse: one ``(n, n)`` matrix-vector product per step.
 
@@ -72,6 +138,9 @@ class DenseImplicitSolver:
     def __init__(self, matrix: np.ndarray, dt: float, state_shape: tuple[int, ...]):
         matrix, n = state_matrix(matrix, state_shape)
         self.state_shape = tuple(state_shape)
+        eigenvalues = _dense_eigenvalues(matrix, dt)
+        if eigenvalues is not None:
+            check_implicit_growth(eigenvalues, dt)
         self.inverse = np.linalg.inv(np.eye(n) - dt * matrix)
 
     def __call__(self, rhs: jax.Array) -> jax.Array:
@@ -123,6 +192,7 @@ class SeparableImplicitSolver:
             eigenvalue_sum = eigenvalue_sum + eigenvalues.reshape(shape)
         self.field_shape = tuple(b.shape[0] for b in self.bases)
         self.n_channels = n_channels
+        check_implicit_growth(eigenvalue_sum, dt)
         inverse_symbol = 1.0 / (1.0 - dt * eigenvalue_sum)
         # the order of the solve (see _solve): every change of basis on the minor axis
         self._plan, order = minor_axis_plan(len(self.bases))
@@ -304,14 +374,9 @@ class SpectralImplicitSolver:
 
     def __init__(self, basis: SpectralBasis, symbol: np.ndarray, dt: float):
         symbol = channel_symbol(symbol, basis)
-        denominator = 1.0 - dt * symbol
-        if np.any(np.abs(denominator) < 1e-12):
-            raise ValueError(
-                f"dt must not be 1 / lambda for an eigenvalue lambda of the linear part "
-                f"(I - dt A is singular); got dt {dt}, largest lambda {symbol.max():.6g}"
-            )
+        check_implicit_growth(symbol, dt)
         self.basis = basis
-        self.modal_symbol = 1.0 / denominator
+        self.modal_symbol = 1.0 / (1.0 - dt * symbol)
 
     @property
     def modal_shape(self) -> tuple[int, ...]:

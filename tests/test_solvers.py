@@ -6,6 +6,8 @@ same matrix, so they agree to float64 round-off: ``cond(I - dt A)`` times ~1e-16
 ~1e2, so 1e-12 is a bound with a margin).
 """
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -231,11 +233,49 @@ def test_documented_default_runs_keep_their_solves():
     assert long_axis.modal_solver.basis.axis_methods == ("fft", "matrix")
 
 
-def test_singular_implicit_solve_is_refused():
+def test_implicit_step_that_flips_a_growing_mode_is_refused():
+    """A real eigenvalue with dt lambda >= 1 makes the step's factor 1 / (1 - dt lambda)
+    negative or infinite (a mode the equation grows by e^(dt lambda) flips sign instead): every
+    solver refuses it, warns for 1/2 < dt lambda < 1, and is silent at or below 1/2."""
     grid = stso.Grid1D(8, 1.0, "periodic")
     basis = SpectralBasis(grid)
-    symbol = np.full(basis.shape, 2.0)
-    with pytest.raises(ValueError, match="dt"):
-        SpectralImplicitSolver(basis, symbol, 0.5)
+    matrices = {
+        "spectral": lambda rate, dt: SpectralImplicitSolver(basis, np.full(basis.shape, rate), dt),
+        "separable": lambda rate, dt: SeparableImplicitSolver([rate * np.eye(8)], dt),
+        "dense symmetric": lambda rate, dt: DenseImplicitSolver(rate * np.eye(8), dt, (1, 8)),
+        # upper triangular: real eigenvalues (the diagonal) of a non-symmetric matrix
+        "dense non-symmetric": lambda rate, dt: DenseImplicitSolver(
+            rate * np.eye(8) + np.triu(np.ones((8, 8)), 1), dt, (1, 8)
+        ),
+    }
+    for build in matrices.values():
+        for dt in (0.5, 0.75):  # dt lambda = 1 (singular) and 1.5 (factor -2)
+            with pytest.raises(ValueError, match=r"dt must be < 1 / lambda = 0\.5"):
+                build(2.0, dt)
+        with pytest.warns(UserWarning, match=r"1 / \(1 - dt lambda\) = 5 per step"):
+            build(2.0, 0.4)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            build(2.0, 0.25)  # dt lambda = 1/2
+            build(-1e4, 1.0)  # decaying modes: any dt
     with pytest.raises(ValueError, match="symbol must have shape"):
         SpectralImplicitSolver(basis, np.zeros(3), 0.1)
+
+
+def test_semilinear_growth_in_the_implicit_part_is_refused_before_it_flips_sign():
+    """u_t = 0.01 u_xx + 8 u at dt = 0.25: the implicit step's factor for the constant mode is
+    1 / (1 - 2) = -1 (the state alternates +-0.5 where it grows by e^2 a step); refused at
+    construction, naming the limit, and accepted at a dt that follows it."""
+    grid = stso.Grid1D(16, 1.0, "neumann")
+
+    def spde(dt):
+        return stso.SemilinearSPDE(
+            grid,
+            dt,
+            linear=lambda x: 0.01 * stso.laplacian(x[0], grid)[None] + 8.0 * x,
+            initial_state=lambda key: jnp.full((1, 16), 0.5),
+        )
+
+    with pytest.raises(ValueError, match=r"1 / lambda = 0\.125.*e\^\(dt lambda\) = 7\.39"):
+        spde(0.25)
+    assert spde(0.01).implicit_solve is not None
