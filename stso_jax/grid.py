@@ -203,6 +203,19 @@ class Grid:
         nearest = offset - lengths * jnp.round(offset / lengths)
         return jnp.where(jnp.asarray(self.periodic), nearest, offset)
 
+    def describe_domain(self) -> str:
+        """The range :meth:`contains` accepts, one axis at a time, for messages: e.g.
+        ``"axis 0 in [0, 1] (periodic), axis 1 in [0.0417, 0.958]"``."""
+        parts = []
+        for axis, (low, high, side, periodic) in enumerate(
+            zip(self.lower, self.upper, self.lengths, self.periodic)
+        ):
+            if periodic:
+                parts.append(f"axis {axis} in [0, {side:.3g}] (periodic)")
+            else:
+                parts.append(f"axis {axis} in [{low:.3g}, {high:.3g}]")
+        return ", ".join(parts)
+
     def matches(self, other: Grid) -> bool:
         """Whether ``other`` is this grid: the same shape and boundaries, and side lengths
         equal to 1e-9 relative (a side computed two ways, ``3 * 0.1`` and ``0.3``, is one)."""

@@ -152,12 +152,13 @@ class AbstractActuation(abc.ABC):
         inside = self.grid.contains(position)
         if not np.all(inside):
             outside = np.flatnonzero(~inside)
-            shown = ", ".join(f"{i}: {position[i].tolist()}" for i in outside[:3])
+            shown = ", ".join(
+                f"{i}: ({', '.join(f'{v:.4g}' for v in position[i])})" for i in outside[:3]
+            )
             more = f" and {len(outside) - 3} more" if len(outside) > 3 else ""
             raise ValueError(
-                "actuators.position must lie inside the grid's node range "
-                f"[{self.grid.lower.tolist()}, {self.grid.upper.tolist()}] ([0, L] on a "
-                f"periodic axis); outside: actuator {shown}{more}"
+                "actuators.position must lie inside the grid's node range, "
+                f"{self.grid.describe_domain()}; outside: actuator {shown}{more}"
             )
         width = np.asarray(params["width"])
         _checks.shape("actuators.width", width.shape, (self.n_actuators,))
@@ -224,9 +225,10 @@ class GaussianActuation(FootprintActuation):
 
     Warns (``UserWarning``) for a width under a quarter of the largest node spacing, where the
     footprint is below ``e^-8`` at the next node and so gives its position next to no gradient
-    (often a width meant as a fraction of the domain), and for one over ``L / 8`` on a
-    periodic axis of side ``L``, where the nearest image no longer stands for the periodic
-    footprint (:func:`footprint_offsets`)."""
+    (often a width meant as a fraction of the domain), for one of at least the shortest side,
+    where a footprint is over 0.61 of its peak everywhere on that axis, and for one over
+    ``L / 8`` on a periodic axis of side ``L``, where the nearest image no longer stands for
+    the periodic footprint (:func:`footprint_offsets`)."""
 
     def __init__(self, grid: Grid, n_actuators: int, **kwargs):
         super().__init__(grid, n_actuators, **kwargs)
@@ -237,6 +239,15 @@ class GaussianActuation(FootprintActuation):
                 "each footprint is one node (below e^-8 at the next), so its position gets "
                 "next to no gradient; width is in length units (the domain's sides are "
                 f"{', '.join(f'{side:g}' for side in grid.lengths)})",
+                stacklevel=2,
+            )
+        shortest = min(grid.lengths)
+        if self.width >= shortest:
+            warnings.warn(
+                f"width={self.width:g} is not below the domain's shortest side {shortest:g}: "
+                "each footprint keeps over e^-1/2 = 0.61 of its peak across the whole domain on "
+                "that axis, so the actuators push the field nearly alike and their positions "
+                "get little gradient; width is in length units, not a fraction of the domain",
                 stacklevel=2,
             )
         for axis, (side, kind) in enumerate(zip(grid.lengths, grid.boundaries)):
