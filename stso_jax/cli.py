@@ -66,7 +66,13 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, with its errors as one line (``stso train: error: ...``), exit status 2."""
+    """argparse, with its errors as one line (``stso train: error: ...``), exit status 2, and
+    no abbreviated flags (``--iteration`` is refused, not read as ``--iterations``: a prefix
+    would change meaning the day another flag starts with it)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         text = " ".join(message.split())
@@ -156,11 +162,18 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         help="evaluate a run on fresh noise",
         description="Evaluate a run's design on an evaluation noise stream of its seed and "
-        "write DIR/eval-seedS[...].json and .npz beside the training's results.",
+        "write DIR/eval-seedS[-best|-stepN][-rR].json and .npz beside the training's results "
+        "(-best or -stepN with --checkpoint, -rR with --rollouts).",
     )
     evaluate.add_argument("dir", metavar="DIR")
     evaluate.add_argument("--rollouts", metavar="R", help="default: the run's eval_rollouts")
-    evaluate.add_argument("--seed", metavar="S", default="0", help="evaluation stream (default: 0)")
+    evaluate.add_argument(
+        "--seed",
+        metavar="S",
+        default="0",
+        help="evaluation stream, not the run's seed (read from DIR); 0, the default, is the "
+        "one stso train reports, any other is fresh noise",
+    )
     evaluate.add_argument(
         "--checkpoint", default="latest", help="latest, best or a step (default: latest)"
     )

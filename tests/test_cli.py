@@ -237,6 +237,8 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--set", "policy_lr=0.1", "--set", "optimizer.policy_lr=0.2"], "policy_lr is given"),
         # an assignment after another flag is no longer --set's
         (["--set", "kappa=1", "--rollouts", "4", "eval_rollouts=4"], "--set again after it"),
+        # no abbreviated flags: a prefix would change meaning when a flag is added
+        (["--iteration", "3"], "unrecognized arguments: --iteration 3"),
     ],
 )
 def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):
