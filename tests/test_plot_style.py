@@ -174,7 +174,8 @@ def test_figures_label_channels_by_the_names_an_spde_gives():
 
 
 @pytest.mark.parametrize(
-    "iterations, labels", [(10, ["per iteration"]), (200, ["per iteration", "moving average (4)"])]
+    "iterations, labels",
+    [(10, ["per iteration"]), (200, ["per iteration", "moving average over 4 iterations"])],
 )
 def test_a_short_run_s_loss_is_drawn_per_iteration_without_an_average_of_one(
     tmp_path, monkeypatch, iterations, labels
@@ -230,3 +231,31 @@ def test_actuator_paths_end_at_the_trained_design_not_at_the_last_update_s_start
             history.actuator_positions(problem, record, tmp_path / "a.png", final=final)
     ends = [fig.axes[0].get_lines()[0].get_xydata()[-1].tolist() for fig in figures]
     assert ends == [[3.0, 0.45], [2.0, 0.4], [2.0, 0.4]]
+
+
+def test_a_contour_reaches_neumann_walls_and_periodic_seams_but_not_dirichlet_walls():
+    """Cell-centred Neumann nodes stop dx/2 short of the walls: the wall gets the next node's
+    value (zero flux, to first order) so the contours fill the frame; a periodic axis repeats
+    its first node at L; a Dirichlet axis keeps its nodes (the wall value is the SPDE's)."""
+    grid = stso.Grid2D(4, 3, 2.0, 1.5, ("periodic", "neumann"))
+    field = np.arange(12.0).reshape(4, 3)
+    (x, y), filled = style.to_walls(grid, field)
+    np.testing.assert_allclose(x, [0.0, 0.5, 1.0, 1.5, 2.0])
+    np.testing.assert_allclose(y, [0.0, 0.25, 0.75, 1.25, 1.5])
+    assert filled.shape == (5, 5)
+    np.testing.assert_array_equal(filled[:4, 1:4], field)
+    np.testing.assert_array_equal(filled[:4, 0], field[:, 0])  # the wall at y = 0
+    np.testing.assert_array_equal(filled[:4, 4], field[:, 2])  # and at y = L
+    np.testing.assert_array_equal(filled[4], filled[0])  # x = L is x = 0
+    walls = stso.Grid2D(4, 3, 2.0, 1.5, "dirichlet")
+    (x, y), filled = style.to_walls(walls, field)
+    np.testing.assert_allclose(x, walls.axes[0])
+    np.testing.assert_array_equal(filled, field)
+
+
+def test_no_actuator_is_drawn_in_the_cost_region_s_green_or_the_uncontrolled_gray():
+    from matplotlib.colors import to_rgba
+
+    reserved = {to_rgba(style.TARGET), to_rgba(style.UNCONTROLLED)}
+    assert not {to_rgba(c) for c in style.ACTUATOR_COLORS} & reserved
+    assert len(set(style.ACTUATOR_COLORS)) == len(style.ACTUATOR_COLORS)

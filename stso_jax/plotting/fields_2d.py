@@ -32,14 +32,13 @@ from stso_jax.plotting.style import (
     UNCONTROLLED,
     cell_outline,
     check_drawable,
-    closed,
-    closed_axes,
     draw_outline,
     frame_domain,
     new_figure,
     save,
     state_label,
     target_values,
+    to_walls,
     weighted_nodes,
 )
 
@@ -94,7 +93,6 @@ def field_snapshots(
     ``field_snapshots.png`` for those without a figure of their own)."""
     check_drawable("field_snapshots", problem, evaluation, 2, channel=channel, sample=sample)
     grid = problem.grid
-    x, y = closed_axes(grid)
     times = evaluation.times
     frames = [0, len(times) // 2, len(times) - 1]
     systems = (
@@ -133,7 +131,8 @@ def field_snapshots(
     for r, row in enumerate(panels):
         for c, (heading, field) in enumerate(row):
             ax = axes[r, c]
-            filled = ax.contourf(x, y, closed(grid, field).T, levels=levels, cmap=cmap)
+            (x, y), filled_field = to_walls(grid, field)
+            filled = ax.contourf(x, y, filled_field.T, levels=levels, cmap=cmap)
             if mask is not None:
                 draw_outline(ax, outline)
             if r == 1:

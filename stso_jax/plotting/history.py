@@ -68,7 +68,8 @@ def convergence(problem, history: dict, path, evaluation_summary: dict | None = 
 def _per_iteration(ax, it, values, color, window: int, *, legend: bool = True) -> None:
     """``values`` per iteration, faint, under their moving average over ``window``; alone where
     ``window`` is 1 (under 100 iterations), which the average would hide."""
-    raw, averaged = ("per iteration", f"moving average ({window})") if legend else (None, None)
+    averaged = f"moving average over {window} iterations"
+    raw, averaged = ("per iteration", averaged) if legend else (None, None)
     if window == 1:
         ax.plot(it, values, color=color, lw=1.2, label=raw)
         return
@@ -90,7 +91,7 @@ def actuator_positions(problem, history: dict, path, *, channel: int = 0, final=
         it, history = _with_final(history, problem.grid.ndim, *final)
     figure = style.new_figure(7.5, 4.2 if problem.grid.ndim == 1 else 6.0)
     ax = figure.subplots()
-    colors = [f"C{i % 10}" for i in range(n)]
+    colors = [style.ACTUATOR_COLORS[i % len(style.ACTUATOR_COLORS)] for i in range(n)]
     if problem.grid.ndim == 1:
         for k, (low, high, _) in enumerate(style.desired_regions(problem, channel)):
             ax.axhspan(low, high, color=style.REGION, label="desired region" if k == 0 else None)

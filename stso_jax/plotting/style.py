@@ -20,6 +20,9 @@ from stso_jax.cost import TrackingCost
 X_LABEL = "position x [length unit]"
 T_LABEL = "time t [time unit]"
 CONTROLLED, UNCONTROLLED, TARGET, REGION = "tab:blue", "tab:gray", "tab:green", "#c7e9c0"
+#: one colour per actuator, in turn: matplotlib's default cycle without the target's green
+#: and the uncontrolled gray, which would read as the cost's region or the other system
+ACTUATOR_COLORS = ("C0", "C1", "C3", "C4", "C5", "C6", "C8", "C9")
 WALL_WIDTH = 3.0  # points: the spines of a 2D field's walls (its periodic sides stay thin)
 
 
@@ -223,6 +226,22 @@ def closed(grid, field: np.ndarray) -> np.ndarray:
             first = np.take(field, [0], axis=axis)
             field = np.concatenate([field, first], axis=axis)
     return field
+
+
+def to_walls(grid, field: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """Coordinates per axis and ``field`` (``grid.shape``) for a contour plot that fills the
+    domain: :func:`closed` on a periodic axis, and on a Neumann axis (cell-centred nodes,
+    ``dx / 2`` from each wall) the walls added with the value of the node next to each, which
+    is the zero-flux condition to first order. A Dirichlet axis is left at its nodes (the wall
+    value is the SPDE's)."""
+    coordinates = closed_axes(grid)
+    field = closed(grid, field)
+    for axis, (kind, length) in enumerate(zip(grid.boundaries, grid.lengths)):
+        if kind == "neumann":
+            coordinates[axis] = np.concatenate([[0.0], coordinates[axis], [length]])
+            n = field.shape[axis]
+            field = np.take(field, [0, *range(n), n - 1], axis=axis)
+    return coordinates, field
 
 
 def stacked(positions: np.ndarray) -> list[tuple[float, int]]:
