@@ -64,7 +64,8 @@ def test_separable_solver_equals_the_kronecker_sum_inverse_on_any_number_of_axes
     ``I - dt sum_k A_k``, and so must its VJP (the transpose, equal by symmetry)."""
     with jax.enable_x64(True):
         rng = np.random.default_rng(3)
-        matrices = [(m + m.T) / 2 for m in (rng.normal(size=(n, n)) for n in shape)]
+        # symmetric and negative semidefinite, as a Laplacian along an axis is
+        matrices = [-(m @ m.T) / n for m, n in ((rng.normal(size=(n, n)), n) for n in shape)]
         total = 0.0
         for k, matrix in enumerate(matrices):
             factors = [np.eye(n) for n in shape]
