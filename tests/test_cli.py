@@ -452,9 +452,20 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     path.write_text(json.dumps(data))
     assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
     assert "(optimizer.learning_rates: {} then, {'gain': 0.1} now)" in capsys.readouterr().err
+    # a search and replace that changes both copies of a field: the record's digest is off
+    data = json.loads(original)
+    data["problem_config"]["kappa"] = data["fingerprint"]["trained_with"]["problem_config"][
+        "kappa"
+    ] = 5.0
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4"]) == 2
+    assert "no longer matches its SHA-256" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(run_copy), "--iterations", "5"]) == 2
+    assert "cannot resume this run: config.json was edited" in capsys.readouterr().err
     data = json.loads(original)
     del data["fingerprint"]["trained_with"]["train_config"]["optimizer"]["b2"]
-    del data["train_config"]["optimizer"]["b2"]  # as written before b2 existed
+    del data["fingerprint"]["trained_with"]["sha256"]
+    del data["train_config"]["optimizer"]["b2"]  # as written before b2 (and the digest) existed
     path.write_text(json.dumps(data))
     with pytest.warns(UserWarning, match="b2"):  # the default it takes, not a refusal
         load_run(run_copy)

@@ -375,6 +375,37 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(run_copy, ca
     assert "checkpoint 4" in err and "damaged" in err and "using checkpoint 2" in err
     assert "Traceback" not in err
     assert json.loads((run_copy / "eval-seed0.json").read_text())["checkpoint"] == 2
+    # the summary is of checkpoint 4, which is gone: not done, and a resume goes on
+    assert cli.main(["status", "--json", str(run_copy)]) == 0
+    (status,) = json.loads(capsys.readouterr().out)
+    assert not status["done"] and status["iterations"] == 2
+    assert status["resume"] == f"stso train --resume {run_copy}"
+    assert "summary is of checkpoint 4, which is gone" in status["message"]
+    assert status["state_cost_ratio"] is None
+    # stso plot would replace the record of the result with the older design's: refused
+    summary = (run_copy / "summary.json").read_text()
+    assert cli.main(["plot", str(run_copy)]) == 2
+    line = one_line(capsys)
+    assert "is of checkpoint 4, which is gone" in line and "stso train --resume" in line
+    assert (run_copy / "summary.json").read_text() == summary
+
+
+@pytest.mark.slow
+def test_a_run_whose_last_checkpoint_was_lost_is_trained_to_the_same_result(run_copy, capsys):
+    """The resume that stso status and stso plot name after a damaged last checkpoint: the
+    lost iterations again, on the same keys, so the same design and held-out result."""
+    summary = json.loads((run_copy / "summary.json").read_text())
+    for path in (run_copy / "checkpoints" / "4").rglob("*"):
+        if path.is_file():
+            path.write_bytes(b"\0" * 7)
+    assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
+    capsys.readouterr()
+    again = json.loads((run_copy / "summary.json").read_text())
+    assert again["status"] == "completed" and again["iterations"] == 4
+    assert again["state_cost_ratio"] == summary["state_cost_ratio"]
+    assert cli.main(["status", "--json", str(run_copy)]) == 0
+    (status,) = json.loads(capsys.readouterr().out)
+    assert status["done"] and status["resume"] is None
 
 
 @pytest.mark.slow

@@ -11,6 +11,8 @@ problem with it before anything is resumed, evaluated, plotted or loaded;
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import warnings
 
 import jax
@@ -257,7 +259,15 @@ def trained_with(run_config: RunConfig) -> dict:
     # under a schedule over the iterations their number is part of every learning rate
     kept = RESUMABLE_FIELDS if run_config.train.lr_schedule == "constant" else ("devices",)
     train = {k: v for k, v in data["train_config"].items() if k not in kept}
-    return finite_json({"problem_config": problem, "train_config": train})
+    return _sealed(finite_json({"problem_config": problem, "train_config": train}))
+
+
+def _sealed(record: dict) -> dict:
+    """``record`` with ``"sha256"``, the digest of the rest: an edit of a field that changes
+    both of ``config.json``'s copies of it (a search and replace) no longer matches it."""
+    rest = {k: v for k, v in record.items() if k != "sha256"}
+    text = json.dumps(rest, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return {**rest, "sha256": hashlib.sha256(text.encode()).hexdigest()}
 
 
 def _with_iterations(stored: dict, iterations: int) -> dict:
@@ -268,7 +278,8 @@ def _with_iterations(stored: dict, iterations: int) -> dict:
     if not isinstance(train, dict) or "iterations" not in train:
         return stored
     train = {**train, "iterations": iterations}
-    return {**stored, "trained_with": {**then, "train_config": train}}
+    record = {**then, "train_config": train}
+    return {**stored, "trained_with": _sealed(record) if "sha256" in then else record}
 
 
 def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> None:
@@ -276,6 +287,19 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
     it started with; fields only one of them has (another library version's) are left out."""
     if not isinstance(then, dict):
         return  # a run stored before this was recorded
+    if "sha256" in then and _sealed(then)["sha256"] != then["sha256"]:
+        message = (
+            "config.json was edited since the run started: its record of the configs the run "
+            "was trained with (fingerprint.trained_with) no longer matches its SHA-256, so "
+            "neither copy says what the run was trained with"
+        )
+        if what == "load":
+            warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
+            return
+        raise ValueError(
+            f"cannot {what} this run: {message}; restore config.json, or train the edited "
+            "config as a new run (stso train --config DIR/config.json --out NEW)"
+        )
     now = trained_with(run_config)
     of = {"problem_config": run_config.problem_config, "train_config": run_config.train}
     changed = [

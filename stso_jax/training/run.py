@@ -581,6 +581,7 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
             stack.enter_context(run_dir.open("update"))
             run_config, built = _open_problem(run_dir, problem, "plot")
             state, step, history = _restore(run_dir, run_config, built, "latest")
+            _check_summary_is_not_lost(run_dir, run_config, step)
         evaluation = _stored_evaluation(run_dir, step)
         if evaluation is None:
             evaluation = _evaluate_design(run_dir, built, run_config.train, state.design, step)
@@ -602,6 +603,27 @@ def plot_run(path, *, problem: Problem | None = None) -> list[pathlib.Path]:
         if updated != summary:
             run_dir.write_summary(updated)
         return _draw(run_dir, built, run_config, evaluation, updated)
+
+
+def _check_summary_is_not_lost(run_dir: RunDirectory, run_config, step: int) -> None:
+    """``ValueError`` if the summary is of a later checkpoint than the newest intact one
+    (``step``): that checkpoint was set aside as damaged or removed, and a summary of the
+    older design would replace the record of the run's result. A resume trains the lost
+    iterations again (the same noise, so the same design) and then evaluates and draws."""
+    summarised = readable_summary(run_dir).get("iterations")
+    if isinstance(summarised, bool) or not isinstance(summarised, int) or summarised <= step:
+        return
+    resume = (
+        f"stso train --resume {run_dir.path}"
+        if run_config.problem is not None
+        else f"stso_jax.train(problem, out={str(run_dir.path)!r}, resume=True)"
+    )
+    raise ValueError(
+        f"{run_dir.summary} is of checkpoint {summarised}, which is gone (set aside as "
+        f"damaged, or removed); the newest intact checkpoint is {step}. Drawing it would "
+        f"replace the run's summary with an older design's: {resume} trains on from {step} "
+        "to the same result, then evaluates and draws it"
+    )
 
 
 def _draw(run_dir, problem, run_config, evaluation, summary) -> list[pathlib.Path]:

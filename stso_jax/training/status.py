@@ -30,8 +30,9 @@ def run_status(path) -> dict:
         ``iterations`` the step of its newest checkpoint (0 without one: what a resume
         starts from, current while it trains); ``planned`` ``config.json``'s iterations;
         ``done`` whether the run was trained to the end and its summary says ``completed``
-        at the planned iterations (evaluated, unless it was trained with ``--no-eval``), and
-        it is not in use; ``figures`` whether a done run's figures are
+        at the planned iterations (evaluated, unless it was trained with ``--no-eval``), the
+        checkpoint it describes is still there (not set aside as damaged), and it is not in
+        use; ``figures`` whether a done run's figures are
         of its final design (False: not drawn, drawn of an earlier one, or one is missing;
         ``resume`` then draws them); ``state_cost_ratio`` the summary's held-out
         controlled over uncontrolled state cost (None before an evaluation of its latest
@@ -65,7 +66,13 @@ def run_status(path) -> dict:
     steps = run_dir.checkpoint_steps()
     iterations = steps[-1] if steps else 0
     holder = run_dir.in_use_by()
-    done = holder is None and status == "completed" and summary.get("iterations") == planned
+    summarised = summary.get("iterations")
+    # the checkpoint the summary describes is gone (set aside as damaged, or removed): what
+    # is left is the newest one, which a resume trains on from
+    lost = (
+        isinstance(summarised, int) and not isinstance(summarised, bool) and summarised > iterations
+    )
+    done = holder is None and status == "completed" and summarised == planned and not lost
     # figures of a version that did not record their design's iteration count as the run's
     drawn = done and run_dir.figures_of(planned, or_unrecorded=True)
     missing = _missing_problem_file(stored.get("problem_source"))
@@ -75,7 +82,7 @@ def run_status(path) -> dict:
     resume = None
     if holder is not None or missing or status == "non_finite" or (done and drawn):
         pass  # nothing to run: in use, its problem file is gone, stopped by the guard, done
-    elif done or trained:  # evaluate and draw what is not yet
+    elif (done or trained) and not lost:  # evaluate and draw what is not yet
         resume = (
             f"stso plot {where}"
             if problem is not None
@@ -90,6 +97,13 @@ def run_status(path) -> dict:
     message = summary.get("message") if isinstance(summary.get("message"), str) else None
     if unreadable is not None:
         message = f"{unreadable} (stso train --resume or stso plot writes it again)"
+    elif lost:
+        ratio = None  # of a design that is gone
+        message = (
+            f"its summary is of checkpoint {summarised}, which is gone (set aside as damaged, "
+            f"or removed); the newest intact one is {iterations}, and a resume trains on from "
+            "it to the same result"
+        )
     return {
         "path": str(run_dir.path),
         "problem": problem,
@@ -129,7 +143,7 @@ def describe(status: dict) -> str:
             f"; its problem file {status['missing_problem_file']} is missing: put it back, or "
             "set problem_source in config.json to its new place"
         )
-    if status["resume"] is not None:
+    if status["resume"] is not None and status["resume"] not in state:
         state += f"; go on with: {status['resume']}"
     return f"{pathlib.Path(status['path'])}: {state}"
 
