@@ -87,6 +87,8 @@ class _Parser(argparse.ArgumentParser):
             ):
                 # FIELD=VALUE after another flag: --set takes the words up to the next flag
                 text += " (--set FIELD=VALUE ... ends at the next flag: write --set again after it)"
+            if getattr(args, "command", None) == "train" and "--overwrite" in extra:
+                text += " (stso train replaces a run's directory with --force)"
             self.error(text)
         return args
 

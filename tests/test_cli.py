@@ -239,6 +239,7 @@ def test_force_leaves_a_config_json_that_no_run_wrote(tmp_path, capsys):
         (["--set", "kappa=1", "--rollouts", "4", "eval_rollouts=4"], "--set again after it"),
         # no abbreviated flags: a prefix would change meaning when a flag is added
         (["--iteration", "3"], "unrecognized arguments: --iteration 3"),
+        (["--overwrite"], "replaces a run's directory with --force"),
     ],
 )
 def test_bad_values_exit_2_with_one_line(tmp_path, capsys, args, field):

@@ -362,6 +362,29 @@ def test_a_full_disk_during_eval_exits_74_and_writes_nothing(run_copy, monkeypat
     assert sorted(p.name for p in run_copy.iterdir()) == before
 
 
+@pytest.mark.slow
+def test_an_io_error_while_resuming_is_what_the_summary_says_stopped_it(
+    run_copy, monkeypatch, capsys
+):
+    """Exit 74, and summary.json says the I/O error (not 'killed?', which the session's start
+    wrote in case it was), with the checkpoint it goes on from and the resume."""
+    from stso_jax.training.checkpoints import Checkpoints
+
+    def denied(self, step, *args, **kwargs):
+        raise _files.RunIOError(errno.EACCES, f"cannot write checkpoint {step}: Permission denied")
+
+    monkeypatch.setattr(Checkpoints, "save", denied)
+    argv = ["train", "--resume", str(run_copy), "--iterations", "6", "--quiet"]
+    assert cli.main(argv) == 74
+    assert "Permission denied" in capsys.readouterr().err
+    summary = json.loads((run_copy / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and "killed" not in summary["message"]
+    assert summary["message"] == (
+        "stopped by an I/O error after checkpoint 4 (cannot write checkpoint 6: Permission "
+        f"denied); once that is fixed, continue with: stso train --resume {run_copy}"
+    )
+
+
 # -- damaged files --------------------------------------------------------------------------
 
 

@@ -177,7 +177,12 @@ def train(
                 if resume:
                     _mark_resumed(run_dir, run_config.train.iterations)
         done_before = iterations_done(run_dir) if resume else None
-        result = trainer.fit(resume=resume)
+        try:
+            result = trainer.fit(resume=resume)
+        except OSError as error:
+            if run_dir is not None:
+                _mark_io_error(run_dir, error)
+            raise
         if run_dir is None:
             return result
         evaluation = None
@@ -296,6 +301,31 @@ def _mark_resumed(run_dir: RunDirectory, iterations: int) -> None:
             ),
         }
     )
+
+
+def _mark_io_error(run_dir: RunDirectory, error: OSError) -> None:
+    """Say in an existing ``summary.json`` (a resumed run's, which :func:`_mark_resumed` left
+    saying the session may have been killed) that an I/O error stopped training, if the disk
+    still takes that; the error itself goes on to the caller (exit status 74)."""
+    summary = readable_summary(run_dir)
+    if not summary:
+        return
+    done = iterations_done(run_dir)
+    at = f"after checkpoint {done}" if done else "before its first checkpoint"
+    reason = " ".join(str(error.strerror or error).split())
+    try:
+        run_dir.write_summary(
+            {
+                **summary,
+                "status": "interrupted",
+                "message": (
+                    f"stopped by an I/O error {at} ({reason}); once that is fixed, continue "
+                    f"with: stso train --resume {run_dir.path}"
+                ),
+            }
+        )
+    except OSError:
+        pass  # the disk takes nothing: the message on stderr is all there is
 
 
 def _run_config(problem, config, problem_config, run_dir, resume, overrides):
