@@ -208,3 +208,17 @@ def test_a_checkpoint_that_is_never_the_best_is_written_as_strict_json(tmp_path)
     assert any('"score"' in t for t in texts)
     for text in texts:
         strict(text)
+
+
+def test_a_damaged_checkpoint_s_reason_is_one_line_cut_at_a_word():
+    from stso_jax.training.checkpoints import _brief
+
+    tensorstore = Exception(
+        'Encountered error while reading array index: NOT_FOUND: "d/0a" in OCDBT\n database '
+        "See full TensorStore details: <bound method pybind11_detail_function_record_v1_"
+    )
+    assert _brief(tensorstore) == (
+        'Encountered error while reading array index: NOT_FOUND: "d/0a" in OCDBT database'
+    )
+    long = _brief(Exception("word " * 100))
+    assert long.endswith("word ...") and len(long) <= 164

@@ -275,7 +275,7 @@ class Checkpoints:
         """``checkpoint STEP in DIR <state> (<error>); <done>, using checkpoint K``."""
         older = [s for s in step_directories(self.directory) if s < step]
         what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
-        reason = " ".join(str(error).split())[:160]
+        reason = _brief(error)
         warnings.warn(
             f"checkpoint {step} in {self.directory} {state} ({type(error).__name__}: "
             f"{reason}); {done}, {what}",
@@ -473,3 +473,13 @@ def _os_error(error: BaseException) -> OSError | None:
         seen.add(id(error))
         error = error.__cause__ or error.__context__
     return None
+
+
+def _brief(error: BaseException, limit: int = 160) -> str:
+    """``error``'s text on one line for a warning: up to TensorStore's pointer to its "full
+    details" (the repr of a bound method), and at most ``limit`` characters, cut at a word."""
+    text = " ".join(str(error).split())
+    text = text.split(" See full TensorStore details")[0]
+    if len(text) <= limit:
+        return text
+    return text[:limit].rsplit(" ", 1)[0] + " ..."
