@@ -37,7 +37,7 @@ def tutorial_script(markdown: str) -> tuple[dict[str, str], str]:
 
 def test_the_tutorial_blocks_are_found():
     files, script = tutorial_script((ROOT / "docs" / "tutorial.md").read_text())
-    assert list(files) == ["allen_cahn.py", "fitzhugh_nagumo.py"]
+    assert list(files) == ["allen_cahn.py", "fitzhugh_nagumo.py", "strip.py"]
     assert "stso.train(" in script and "stso eval runs/ac" in script
 
 
