@@ -33,6 +33,7 @@ directory says "nothing was written": run it again as it was).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import json
 import math
@@ -286,6 +287,9 @@ def main(argv=None) -> int:
                 EXIT_INTERNAL,
             )
         finally:
+            # a damaged checkpoint's abandoned reads are collected now, under the quiet hook,
+            # not at exit under the default one (a traceback each, 100 KB and more)
+            gc.collect()
             sys.unraisablehook = default_hook
 
 

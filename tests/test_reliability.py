@@ -952,3 +952,39 @@ def test_a_run_stopped_at_once_or_during_its_evaluation_is_finished_by_stso_plot
     monkeypatch.setattr(Evaluation, "finite", property(lambda self: False))
     assert cli.main(["plot", str(run_copy)]) == 0
     assert summary()["status"] == "non_finite" and "not finite" in summary()["message"]
+
+
+def test_reads_a_command_abandoned_are_collected_under_its_quiet_hook(monkeypatch):
+    """orbax's reads of a damaged checkpoint's other arrays fail after the restore has given
+    up on it, and their coroutines end in a reference cycle: collected at exit, under
+    Python's default hook, each printed a traceback with a TensorStore spec (100 KB after a
+    comparison's table). The command collects them before it gives the hook back."""
+    import gc
+
+    class Pending:
+        def __await__(self):
+            yield
+
+    async def _read_array_index_and_device_put(box):
+        try:
+            await Pending()
+        finally:
+            raise Exception("Encountered error while reading array index")
+
+    def abandon_a_read(args):
+        box = []
+        read = _read_array_index_and_device_put(box)
+        box.append(read)  # a cycle: only the collector frees it
+        read.send(None)
+        return 0
+
+    reported = []
+    monkeypatch.setattr(sys, "unraisablehook", reported.append)
+    monkeypatch.setattr(cli, "cmd_list", abandon_a_read)
+    gc.disable()  # no collection but the command's own
+    try:
+        assert cli.main(["list"]) == 0
+        gc.collect()
+    finally:
+        gc.enable()
+    assert reported == []
