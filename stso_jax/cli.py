@@ -157,8 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--config", metavar="FILE", help="start from a run's config.json")
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
     train.add_argument("--force", action="store_true", help="overwrite the run in DIR")
-    train.add_argument("--no-eval", action="store_true", help="skip evaluation and figures")
-    train.add_argument("--no-plot", action="store_true", help="skip the figures")
+    train.add_argument(
+        "--no-eval",
+        action="store_true",
+        help="skip evaluation and figures (this command only: a later --resume or stso plot "
+        "evaluates and draws)",
+    )
+    train.add_argument(
+        "--no-plot",
+        action="store_true",
+        help="skip the figures (this command only: a later --resume or stso plot draws them)",
+    )
     train.add_argument("--quiet", action="store_true", help="no progress output")
 
     evaluate = commands.add_parser(
