@@ -205,15 +205,15 @@ class Grid:
 
     def describe_domain(self) -> str:
         """The range :meth:`contains` accepts, one axis at a time, for messages: e.g.
-        ``"axis 0 in [0, 1] (periodic), axis 1 in [0.0417, 0.958]"``."""
+        ``"axis 0 in [0, 1] (periodic), axis 1 in [0.0416667, 0.958333]"``."""
         parts = []
         for axis, (low, high, side, periodic) in enumerate(
             zip(self.lower, self.upper, self.lengths, self.periodic)
         ):
             if periodic:
-                parts.append(f"axis {axis} in [0, {side:.3g}] (periodic)")
+                parts.append(f"axis {axis} in [0, {side:.6g}] (periodic)")
             else:
-                parts.append(f"axis {axis} in [{low:.3g}, {high:.3g}]")
+                parts.append(f"axis {axis} in [{low:.6g}, {high:.6g}]")
         return ", ".join(parts)
 
     def matches(self, other: Grid) -> bool:

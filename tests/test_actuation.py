@@ -106,7 +106,7 @@ def test_check_params_rejects_positions_outside_and_nonpositive_widths():
         act.check_params({**good, "position": jnp.array([[0.1], [1.2]])})
     mixed = stso.Grid2D(8, 8, 2.0, 1.0, ("periodic", "neumann"))
     periodic = stso.GaussianActuation(mixed, 1, width=0.2)
-    ranges = r"axis 0 in \[0, 2\] \(periodic\), axis 1 in \[0\.0625, 0\.938\]"
+    ranges = r"axis 0 in \[0, 2\] \(periodic\), axis 1 in \[0\.0625, 0\.9375\]"
     with pytest.raises(ValueError, match=ranges):
         periodic.check_params({"position": jnp.array([[1.0, 0.95]]), "width": jnp.array([0.1])})
     with pytest.raises(ValueError, match="position must have shape"):
@@ -221,20 +221,18 @@ def test_a_footprint_wider_than_an_eighth_of_a_ring_warns_and_sane_widths_do_not
 
 
 def test_a_footprint_as_wide_as_the_domain_warns_and_is_nearly_flat():
-    """A width of the shortest side or more: the footprint keeps at least e^-1/2 of its peak
-    at every node (an actuator at one wall reaches the other at distance L), so all actuators
+    """A width of the longest side or more: from a corner the footprint keeps at least e^-1/2
+    of its peak along either axis (the far wall is at most that side away), so all actuators
     push the field nearly alike; the warning names the width and the side."""
     grid = stso.Grid2D(8, 8, 1.0, 2.0, "dirichlet")
-    with pytest.warns(UserWarning, match=r"width=1 is not below the domain's shortest side 1"):
-        act = stso.GaussianActuation(grid, 1, width=1.0)
+    with pytest.warns(UserWarning, match=r"width=2 is not below the domain's longest side 2"):
+        act = stso.GaussianActuation(grid, 1, width=2.0)
     corner = jnp.asarray(grid.lower)[None]
-    m = np.asarray(act.footprints({"position": corner, "width": jnp.array([1.0])}))
-    side = grid.upper - grid.lower
-    assert m.min() == pytest.approx(np.exp(-np.sum(side**2) / 2), rel=1e-5)
-    assert m[0, -1, 0] >= np.exp(-0.5)  # across the short axis
+    m = np.asarray(act.footprints({"position": corner, "width": jnp.array([2.0])}))
+    assert m[0, -1, 0] >= np.exp(-0.5) and m[0, 0, -1] >= np.exp(-0.5)  # along either axis
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        stso.GaussianActuation(grid, 1, width=0.9)
+        stso.GaussianActuation(grid, 1, width=1.9)  # wider than the short side: apart along y
 
 
 def test_target_boxes_wrap_round_a_periodic_axis_as_footprints_do():

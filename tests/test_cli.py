@@ -463,6 +463,12 @@ def test_a_hand_edited_config_json_is_refused_naming_the_field(run_copy, capsys)
     assert "no longer matches its SHA-256" in capsys.readouterr().err
     assert cli.main(["train", "--resume", str(run_copy), "--iterations", "5"]) == 2
     assert "cannot resume this run: config.json was edited" in capsys.readouterr().err
+    # a writer that spells a whole float as an integer (1.0 as 1) changes no value
+    data = json.loads(original)
+    for section in (data["problem_config"], data["fingerprint"]["trained_with"]["problem_config"]):
+        section["kappa"] = int(section["kappa"])
+    path.write_text(json.dumps(data))
+    assert cli.main(["eval", str(run_copy), "--rollouts", "4", "--seed", "2", "--quiet"]) == 0
     data = json.loads(original)
     del data["fingerprint"]["trained_with"]["train_config"]["optimizer"]["b2"]
     del data["fingerprint"]["trained_with"]["sha256"]

@@ -418,14 +418,18 @@ def test_a_run_whose_last_checkpoint_was_lost_is_trained_to_the_same_result(run_
     """The resume that stso status and stso plot name after a damaged last checkpoint: the
     lost iterations again, on the same keys, so the same design and held-out result."""
     summary = json.loads((run_copy / "summary.json").read_text())
+    kept = [run_copy / "evaluation.npz", *(run_copy / "figures").glob("*.png")]
+    written = {path: path.stat().st_mtime_ns for path in kept}
     for path in (run_copy / "checkpoints" / "4").rglob("*"):
         if path.is_file():
             path.write_bytes(b"\0" * 7)
     assert cli.main(["train", "--resume", str(run_copy), "--quiet"]) == 0
-    capsys.readouterr()
+    assert "nothing to do" not in capsys.readouterr().out
+    # the lost design's evaluation and figures are made again, of the design trained again
+    assert all(path.stat().st_mtime_ns > written[path] for path in kept)
     again = json.loads((run_copy / "summary.json").read_text())
     assert again["status"] == "completed" and again["iterations"] == 4
-    assert again["state_cost_ratio"] == summary["state_cost_ratio"]
+    assert again["state_cost_ratio"] == summary["state_cost_ratio"]  # the same keys
     assert cli.main(["status", "--json", str(run_copy)]) == 0
     (status,) = json.loads(capsys.readouterr().out)
     assert status["done"] and status["resume"] is None
@@ -776,6 +780,14 @@ def test_a_scheduled_run_stopped_before_its_first_checkpoint_takes_other_iterati
     tiny = ["--rollouts", "4", "--no-eval", "--set", *TINY, "lr_schedule=cosine"]
     assert cli.main(train_args(out, "--iterations", "2", *tiny)) == 0
     shutil.rmtree(out / "checkpoints")  # as if stopped while compiling
+    original = (out / "config.json").read_text()
+    edited = json.loads(original)  # both copies of a field: the record's digest is off
+    record = edited["fingerprint"]["trained_with"]
+    for config in (edited["problem_config"], record["problem_config"]):
+        config["kappa"] = 5.0
+    (out / "config.json").write_text(json.dumps(edited))
+    assert cli.main(["train", "--resume", str(out), "--iterations", "3", "--quiet"]) == 2
+    (out / "config.json").write_text(original)
     assert cli.main(["train", "--resume", str(out), "--iterations", "3", "--quiet"]) == 0
     stored = json.loads((out / "config.json").read_text())
     assert stored["fingerprint"]["trained_with"]["train_config"]["iterations"] == 3

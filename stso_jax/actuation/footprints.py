@@ -153,7 +153,7 @@ class AbstractActuation(abc.ABC):
         if not np.all(inside):
             outside = np.flatnonzero(~inside)
             shown = ", ".join(
-                f"{i}: ({', '.join(f'{v:.4g}' for v in position[i])})" for i in outside[:3]
+                f"{i}: ({', '.join(f'{v:.6g}' for v in position[i])})" for i in outside[:3]
             )
             more = f" and {len(outside) - 3} more" if len(outside) > 3 else ""
             raise ValueError(
@@ -225,8 +225,8 @@ class GaussianActuation(FootprintActuation):
 
     Warns (``UserWarning``) for a width under a quarter of the largest node spacing, where the
     footprint is below ``e^-8`` at the next node and so gives its position next to no gradient
-    (often a width meant as a fraction of the domain), for one of at least the shortest side,
-    where a footprint is over 0.61 of its peak everywhere on that axis, and for one over
+    (often a width meant as a fraction of the domain), for one of at least the longest side,
+    where a footprint is over 0.61 of its peak along every axis, and for one over
     ``L / 8`` on a periodic axis of side ``L``, where the nearest image no longer stands for
     the periodic footprint (:func:`footprint_offsets`)."""
 
@@ -241,13 +241,13 @@ class GaussianActuation(FootprintActuation):
                 f"{', '.join(f'{side:g}' for side in grid.lengths)})",
                 stacklevel=2,
             )
-        shortest = min(grid.lengths)
-        if self.width >= shortest:
+        longest = max(grid.lengths)
+        if self.width >= longest:
             warnings.warn(
-                f"width={self.width:g} is not below the domain's shortest side {shortest:g}: "
-                "each footprint keeps over e^-1/2 = 0.61 of its peak across the whole domain on "
-                "that axis, so the actuators push the field nearly alike and their positions "
-                "get little gradient; width is in length units, not a fraction of the domain",
+                f"width={self.width:g} is not below the domain's longest side {longest:g}: "
+                "each footprint keeps over 0.61 of its peak along every axis (e^-1/2 a side "
+                "away), so the actuators push the field nearly alike and their positions get "
+                "little gradient; width is in length units, not a fraction of the domain",
                 stacklevel=2,
             )
         for axis, (side, kind) in enumerate(zip(grid.lengths, grid.boundaries)):

@@ -159,6 +159,7 @@ def check_fingerprint(
     if not all(_agree(stored[k], now[k]) for k in both):
         raise ValueError(_mismatch({k: stored[k] for k in both}, {k: now[k] for k in both}, what))
     _check_actuator_parameters(stored.get("actuator_parameters"), now, what)
+    _check_seal(stored.get("trained_with"), what)  # before an untrained resume reseals it
     if not trained and isinstance(stored.get("trained_with"), dict):
         stored = _with_iterations(stored, run_config.train.iterations)
     _check_trained_with(run_config, stored.get("trained_with"), what)
@@ -264,10 +265,44 @@ def trained_with(run_config: RunConfig) -> dict:
 
 def _sealed(record: dict) -> dict:
     """``record`` with ``"sha256"``, the digest of the rest: an edit of a field that changes
-    both of ``config.json``'s copies of it (a search and replace) no longer matches it."""
+    both of ``config.json``'s copies of it (a search and replace) no longer matches it. The
+    digest is of the values, not of how a JSON writer spells them: a number equal to a float
+    counts as that float (``1`` and ``1.0`` are one value, as the field-by-field check has it)."""
     rest = {k: v for k, v in record.items() if k != "sha256"}
-    text = json.dumps(rest, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    text = json.dumps(_canonical(rest), sort_keys=True, separators=(",", ":"), allow_nan=False)
     return {**rest, "sha256": hashlib.sha256(text.encode()).hexdigest()}
+
+
+def _canonical(value):
+    """``value`` (parsed JSON) with every number that a float equals as that float."""
+    if isinstance(value, dict):
+        return {k: _canonical(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_canonical(v) for v in value]
+    if isinstance(value, int | float) and not isinstance(value, bool) and float(value) == value:
+        return float(value)
+    return value
+
+
+def _check_seal(then: dict | None, what: str) -> None:
+    """Refuse (warn when loading) a ``trained_with`` record that no longer matches its own
+    digest (:func:`_sealed`); a record without one (an earlier version's) passes."""
+    if not isinstance(then, dict) or "sha256" not in then:
+        return
+    if _sealed(then)["sha256"] == then["sha256"]:
+        return
+    message = (
+        "config.json was edited since the run started: its record of the configs the run was "
+        "trained with (fingerprint.trained_with) no longer matches its SHA-256, so neither "
+        "copy says what the run was trained with"
+    )
+    if what == "load":
+        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
+        return
+    raise ValueError(
+        f"cannot {what} this run: {message}; restore config.json, or train the edited config "
+        "as a new run (stso train --config DIR/config.json --out NEW)"
+    )
 
 
 def _with_iterations(stored: dict, iterations: int) -> dict:
@@ -287,19 +322,6 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
     it started with; fields only one of them has (another library version's) are left out."""
     if not isinstance(then, dict):
         return  # a run stored before this was recorded
-    if "sha256" in then and _sealed(then)["sha256"] != then["sha256"]:
-        message = (
-            "config.json was edited since the run started: its record of the configs the run "
-            "was trained with (fingerprint.trained_with) no longer matches its SHA-256, so "
-            "neither copy says what the run was trained with"
-        )
-        if what == "load":
-            warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
-            return
-        raise ValueError(
-            f"cannot {what} this run: {message}; restore config.json, or train the edited "
-            "config as a new run (stso train --config DIR/config.json --out NEW)"
-        )
     now = trained_with(run_config)
     of = {"problem_config": run_config.problem_config, "train_config": run_config.train}
     changed = [

@@ -176,13 +176,14 @@ def train(
                 run_config.save(run_dir.config)
                 if resume:
                     _mark_resumed(run_dir, run_config.train.iterations)
-        done_before = iterations_done(run_dir) if resume else None
         try:
             result = trainer.fit(resume=resume)
         except OSError as error:
             if run_dir is not None:
                 _mark_io_error(run_dir, error)
             raise
+        # the checkpoint the session started from: not one set aside as damaged on the way
+        done_before = trainer.resumed_from
         if run_dir is None:
             return result
         evaluation = None

@@ -154,6 +154,8 @@ class Trainer:
         scalars = [k for k, v in shapes.items() if v.shape == ()]
         self.columns = metric_columns(scalars, actuator_columns(problem), config.eval_every > 0)
         self._validate = None
+        #: the checkpoint the last :meth:`fit` resumed from (None: it started afresh)
+        self.resumed_from: int | None = None
 
     # -- state ------------------------------------------------------------------------------
 
@@ -193,9 +195,11 @@ class Trainer:
 
     def _fit(self, resume: bool, stack: contextlib.ExitStack) -> TrainResult:
         config, run_dir = self.config, self.run_dir
+        self.resumed_from = None
         if resume and (run_dir is None or run_dir.has_checkpoint()):
             state, history = self.restore()
             done = int(state.iteration)
+            self.resumed_from = done
             if done > config.iterations:
                 raise ValueError(
                     f"iterations must be >= {done} to resume this run (it has done {done}), got "
