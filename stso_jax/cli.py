@@ -298,7 +298,10 @@ def main(argv=None) -> int:
         finally:
             # a damaged checkpoint's abandoned reads are collected now, under the quiet hook,
             # not at exit under the default one (a traceback each, 100 KB and more)
-            gc.collect()
+            checkpoints = sys.modules.get("stso_jax.training.checkpoints")
+            if getattr(checkpoints, "abandoned_reads", False):
+                gc.collect()
+                checkpoints.abandoned_reads = False
             sys.unraisablehook = default_hook
 
 

@@ -973,6 +973,8 @@ def test_reads_a_command_abandoned_are_collected_under_its_quiet_hook(monkeypatc
     comparison's table). The command collects them before it gives the hook back."""
     import gc
 
+    from stso_jax.training import checkpoints
+
     class Pending:
         def __await__(self):
             yield
@@ -984,6 +986,7 @@ def test_reads_a_command_abandoned_are_collected_under_its_quiet_hook(monkeypatc
             raise Exception("Encountered error while reading array index")
 
     def abandon_a_read(args):
+        checkpoints.abandoned_reads = True  # what a restore that gave up on one says
         box = []
         read = _read_array_index_and_device_put(box)
         box.append(read)  # a cycle: only the collector frees it
@@ -999,4 +1002,4 @@ def test_reads_a_command_abandoned_are_collected_under_its_quiet_hook(monkeypatc
         gc.collect()
     finally:
         gc.enable()
-    assert reported == []
+    assert reported == [] and not checkpoints.abandoned_reads

@@ -276,6 +276,8 @@ class Checkpoints:
         older = [s for s in step_directories(self.directory) if s < step]
         what = f"using checkpoint {older[-1]}" if older else "no older checkpoint"
         reason = _brief(error)
+        global abandoned_reads
+        abandoned_reads = True
         warnings.warn(
             f"checkpoint {step} in {self.directory} {state} ({type(error).__name__}: "
             f"{reason}); {done}, {what}",
@@ -394,6 +396,10 @@ def _quiet_orphaned_reads() -> None:
     if not any(isinstance(f, _OrphanedReads) for f in logger.filters):
         logger.addFilter(_OrphanedReads())
 
+
+#: whether a restore has given up on a damaged checkpoint in this process: its other reads
+#: end in reference cycles, which a command collects under its quiet hook (stso_jax.cli)
+abandoned_reads = False
 
 _ORPHAN_SECONDS = 60.0  # how long after a read began its orphans may still complete
 _last_read = -math.inf  # time.monotonic() when a Checkpoints last began to read

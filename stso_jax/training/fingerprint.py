@@ -291,17 +291,12 @@ def _check_seal(then: dict | None, what: str) -> None:
         return
     if _sealed(then)["sha256"] == then["sha256"]:
         return
-    message = (
+    _edited(
         "config.json was edited since the run started: its record of the configs the run was "
         "trained with (fingerprint.trained_with) no longer matches its SHA-256, so neither "
-        "copy says what the run was trained with"
-    )
-    if what == "load":
-        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
-        return
-    raise ValueError(
-        f"cannot {what} this run: {message}; restore config.json, or train the edited config "
-        "as a new run (stso train --config DIR/config.json --out NEW)"
+        "copy says what the run was trained with",
+        what,
+        "restore config.json",
     )
 
 
@@ -333,16 +328,22 @@ def _check_trained_with(run_config: RunConfig, then: dict | None, what: str) -> 
     ]
     if not changed:
         return
-    message = (
+    _edited(
         f"config.json was edited since the run started ({'; '.join(changed[:3])}), so it no "
-        "longer says what the run was trained with"
+        "longer says what the run was trained with",
+        what,
+        "restore those values",
     )
+
+
+def _edited(message: str, what: str, restore: str) -> None:
+    """A hand edit of ``config.json``: refused for ``what``, warned of when loading."""
     if what == "load":
-        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=5)
+        warnings.warn(f"{message}; the run is loaded with the edited config", stacklevel=6)
         return
     raise ValueError(
-        f"cannot {what} this run: {message}; restore those values, or train the edited config "
-        "as a new run (stso train --config DIR/config.json --out NEW)"
+        f"cannot {what} this run: {message}; {restore}, or train the edited config as a new "
+        "run (stso train --config DIR/config.json --out NEW)"
     )
 
 
