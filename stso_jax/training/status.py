@@ -99,10 +99,14 @@ def run_status(path) -> dict:
         message = f"{unreadable} (stso train --resume or stso plot writes it again)"
     elif lost:
         ratio = None  # of a design that is gone
+        left = (
+            f"the newest intact one is {iterations}, and a resume trains on from it"
+            if iterations
+            else "no checkpoint is left, and a resume trains the run again from the start"
+        )
         message = (
             f"its summary is of checkpoint {summarised}, which is gone (set aside as damaged, "
-            f"or removed); the newest intact one is {iterations}, and a resume trains on from "
-            "it to the same result"
+            f"or removed); {left} to the same result"
         )
     return {
         "path": str(run_dir.path),
